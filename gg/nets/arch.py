@@ -1,0 +1,217 @@
+"""Architectures as data, and the pure `init` / `apply` over plain param pytrees.
+
+An `Arch` is a tuple of `Layer` specs plus the four linear heads. Params are
+`{"layers": [layer_params, ...], "head": {"kernel", "bias"}}` where a conv layer holds
+`kernel` (k, k, in, out) and `bias` (out,), a transposed conv holds `kernel`
+(k, k, out, in) -- the Keras `Conv2DTranspose` layout -- and parameter-free layers
+(max-pool, upsample) hold `{}`. The four heads (quality, cos 2θ, sin 2θ, width) are one
+conv with 4 output channels in that order: the same function and parameter count as
+four 1-channel convs, in one kernel call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from gg.types import GGError, GraspMaps, Params, PRNGKey
+
+LayerKind = Literal["conv", "conv_transpose", "max_pool", "upsample"]
+_DN = ("NHWC", "HWIO", "NHWC")
+HEAD_NAMES = ("quality", "cos2", "sin2", "width")
+
+
+@dataclasses.dataclass(frozen=True)
+class Layer:
+    """One hidden layer.
+
+    kind: "conv" | "conv_transpose" (both ReLU), "max_pool" (window = stride = `stride`),
+        "upsample" (bilinear, factor `stride`).
+    features: output channels (ignored by max_pool/upsample, which keep channels).
+    kernel, stride, dilation: square sizes in pixels.
+    padding: "SAME" (TensorFlow semantics, as Keras) or "VALID".
+    """
+
+    kind: LayerKind
+    features: int = 0
+    kernel: int = 1
+    stride: int = 1
+    padding: Literal["SAME", "VALID"] = "SAME"
+    dilation: int = 1
+
+    @property
+    def has_params(self) -> bool:
+        return self.kind in ("conv", "conv_transpose")
+
+    def __str__(self) -> str:
+        if self.kind == "max_pool":
+            return f"P{self.stride}"
+        if self.kind == "upsample":
+            return f"U{self.stride}"
+        tag = "C" if self.kind == "conv" else "T"
+        s = f"{tag}{self.kernel}x{self.kernel}x{self.features}"
+        if self.stride != 1:
+            s += f"s{self.stride}"
+        if self.dilation != 1:
+            s += f"d{self.dilation}"
+        return s
+
+
+@dataclasses.dataclass(frozen=True)
+class Arch:
+    """A grasp network: hidden layers then four linear heads of `head_kernel`."""
+
+    layers: tuple[Layer, ...]
+    head_kernel: int = 2
+    head_padding: Literal["SAME", "VALID"] = "SAME"
+    name: str = ""
+
+    def __str__(self) -> str:
+        return " ".join(str(l) for l in self.layers)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "Arch":
+        layers = tuple(Layer(**l) for l in d["layers"])
+        return Arch(layers=layers, head_kernel=d["head_kernel"], head_padding=d["head_padding"],
+                    name=d.get("name", ""))
+
+    @property
+    def out_channels(self) -> int:
+        """Channels feeding the heads."""
+        c = 1
+        for l in self.layers:
+            if l.has_params:
+                c = l.features
+        return c
+
+
+def C(features: int, kernel: int, stride: int = 1, dilation: int = 1) -> Layer:
+    return Layer("conv", features, kernel, stride, "SAME", dilation)
+
+
+def T(features: int, kernel: int, stride: int = 1) -> Layer:
+    return Layer("conv_transpose", features, kernel, stride, "SAME")
+
+
+# GG-CNN, RSS 2018 (ORIGINAL_CODE.md §1.1): Keras 'same' padding throughout, 2×2 linear heads.
+GGCNN = Arch((C(32, 9, 3), C(16, 5, 2), C(8, 3, 2), T(8, 3, 2), T(16, 5, 2), T(32, 9, 3)), name="ggcnn")
+# GG-CNN+ of the thesis (§5.2.1): deeper(3), deeper(4), wider(3), deeper(3) from GG-CNN.
+GGCNN_PLUS = Arch((C(32, 9, 3), C(16, 5, 2), C(16, 3, 2), C(16, 3), C(8, 3), C(8, 3),
+                   T(8, 3, 2), T(16, 5, 2), T(32, 9, 3)), name="ggcnn_plus")
+# GG-CNN2 (IJRR 2019, dougsm/ggcnn models/ggcnn2.py at HEAD): bilinear-upsampling decoder, 1×1 heads.
+GGCNN2 = Arch((C(16, 11), C(16, 5), Layer("max_pool", stride=2), C(16, 5), C(16, 5),
+               Layer("max_pool", stride=2), C(32, 5, dilation=2), C(32, 5, dilation=4),
+               Layer("upsample", stride=2), C(16, 3), Layer("upsample", stride=2), C(16, 3)),
+              head_kernel=1, name="ggcnn2")
+# The thesis's "narrow" start point (ORIGINAL_CODE.md §1.3), GG-CNN strides.
+NARROW = Arch((C(8, 9, 3), C(4, 5, 2), C(2, 3, 2), T(2, 3, 2), T(4, 5, 2), T(8, 9, 3)), name="narrow")
+# "Shallow": C5x5x4 C3x3x2 T3x3x2 T5x5x4; the thesis does not give strides, we use 2 throughout.
+SHALLOW = Arch((C(4, 5, 2), C(2, 3, 2), T(2, 3, 2), T(4, 5, 2)), name="shallow")
+
+ARCHS = {a.name: a for a in (GGCNN, GGCNN_PLUS, GGCNN2, NARROW, SHALLOW)}
+
+
+def get_arch(name: str) -> Arch:
+    """Look an architecture up by name (ggcnn, ggcnn_plus, ggcnn2, narrow, shallow)."""
+    try:
+        return ARCHS[name]
+    except KeyError:
+        raise GGError(f"unknown architecture {name!r}; known: {', '.join(ARCHS)}") from None
+
+
+def _glorot(key: PRNGKey, shape: tuple[int, ...], fan_in: int, fan_out: int) -> jax.Array:
+    limit = math.sqrt(6.0 / (fan_in + fan_out))
+    return jax.random.uniform(key, shape, jnp.float32, -limit, limit)
+
+
+def init(key: PRNGKey, arch: Arch, in_channels: int = 1) -> Params:
+    """Glorot-uniform kernels and zero biases (the Keras defaults of the original)."""
+    keys = jax.random.split(key, len(arch.layers) + 1)
+    layers, c = [], in_channels
+    for k, l in zip(keys[:-1], arch.layers):
+        if not l.has_params:
+            layers.append({})
+            continue
+        fan_in, fan_out = l.kernel * l.kernel * c, l.kernel * l.kernel * l.features
+        shape = (l.kernel, l.kernel, c, l.features) if l.kind == "conv" else (l.kernel, l.kernel, l.features, c)
+        layers.append({"kernel": _glorot(k, shape, fan_in, fan_out), "bias": jnp.zeros((l.features,), jnp.float32)})
+        c = l.features
+    hk = arch.head_kernel
+    head = {"kernel": _glorot(keys[-1], (hk, hk, c, 4), hk * hk * c, hk * hk),
+            "bias": jnp.zeros((4,), jnp.float32)}
+    return {"layers": layers, "head": head}
+
+
+def count_params(params: Params) -> int:
+    """Total number of scalars in a param pytree."""
+    return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
+
+
+def layer_forward(layer: Layer, p: dict, x: jax.Array) -> jax.Array:
+    """One hidden layer on x (B, H, W, C) float32, with its ReLU."""
+    s = (layer.stride, layer.stride)
+    if layer.kind == "conv":
+        y = lax.conv_general_dilated(x, p["kernel"], s, layer.padding,
+                                     rhs_dilation=(layer.dilation, layer.dilation), dimension_numbers=_DN)
+        return jax.nn.relu(y + p["bias"])
+    if layer.kind == "conv_transpose":
+        y = lax.conv_transpose(x, p["kernel"], s, layer.padding, dimension_numbers=_DN, transpose_kernel=True)
+        return jax.nn.relu(y + p["bias"])
+    if layer.kind == "max_pool":
+        return lax.reduce_window(x, -jnp.inf, lax.max, (1, *s, 1), (1, *s, 1), "VALID")
+    if layer.kind == "upsample":
+        b, h, w, c = x.shape
+        return jax.image.resize(x, (b, h * layer.stride, w * layer.stride, c), "bilinear")
+    raise GGError(f"unknown layer kind {layer.kind!r}")
+
+
+def features(arch: Arch, params: Params, x: jax.Array) -> jax.Array:
+    """Hidden activations feeding the heads, (B, H', W', C)."""
+    for layer, p in zip(arch.layers, params["layers"]):
+        x = layer_forward(layer, p, x)
+    return x
+
+
+def heads(arch: Arch, head: dict, h: jax.Array) -> GraspMaps:
+    y = lax.conv_general_dilated(h, head["kernel"], (1, 1), arch.head_padding, dimension_numbers=_DN)
+    y = y + head["bias"]
+    return GraspMaps(*(y[..., i] for i in range(4)))
+
+
+def apply(arch: Arch, params: Params, x: jax.Array) -> GraspMaps:
+    """Run the network.
+
+    Args:
+      arch: the architecture.
+      params: its param pytree (from `init`, `load_keras` or a checkpoint).
+      x: (B, H, W, 1) float32, the preprocessed network input (metres, mean-subtracted).
+
+    Returns:
+      GraspMaps with each field (B, H, W) for the usual 'SAME' archs.
+    """
+    if x.ndim != 4:
+        raise GGError(f"network input must be (B, H, W, C), got shape {tuple(x.shape)}")
+    return heads(arch, params["head"], features(arch, params, x))
+
+
+def check_params(arch: Arch, params: Params, in_channels: int = 1) -> None:
+    """Raise GGError naming the first layer whose params do not fit `arch`."""
+    want = jax.eval_shape(lambda: init(jax.random.key(0), arch, in_channels))
+    if len(params.get("layers", ())) != len(arch.layers):
+        raise GGError(f"params have {len(params.get('layers', ()))} layers, arch {arch.name or arch} has "
+                      f"{len(arch.layers)}")
+    for i, (w, g) in enumerate(zip(want["layers"] + [want["head"]], params["layers"] + [params["head"]])):
+        for name in w:
+            if name not in g or tuple(g[name].shape) != tuple(w[name].shape):
+                got = tuple(g[name].shape) if name in g else None
+                where = "head" if i == len(arch.layers) else f"layer {i}"
+                raise GGError(f"weights do not match the architecture: {where} {name} has shape {got}, "
+                              f"expected {tuple(w[name].shape)}")
