@@ -1,0 +1,185 @@
+"""Convert Cornell and Jacquard folders into gg's HDF5 dataset format, at the networks' 300 × 300.
+
+* Cornell (480 × 640): holes filled with the nearest valid depth (the original uses OpenCV's
+  Navier–Stokes inpainting), then a `size` × `size` crop around the image centre. `crop="gt"` is
+  the original's crop around the mean of the ground-truth corners (clamped to the image), which
+  leaks the labels into the input (dougsm/ggcnn issue #21): use it only to reproduce old numbers.
+* Jacquard (1024 × 1024): resized to `size` × `size` (bilinear with antialiasing), rectangles
+  mapped with the same pixel-centre convention, p' = (p + 0.5) · size / 1024 - 0.5 (the original
+  scales corners by size / 1024, 0.35 px off at the far border).
+
+Both go through `DatasetWriter`, so an interrupted conversion resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import jax
+import numpy as np
+from scipy import ndimage
+
+from gg.data.cornell import CORNELL_SHAPE, DepthKind, cornell_prefixes, read_cornell_sample, read_cpos
+from gg.data.h5 import DatasetWriter
+from gg.data.jacquard import jacquard_prefixes, read_jacquard_grasps, read_jacquard_sample
+from gg.types import GGError
+
+_CHUNK = 16  # images per DatasetWriter chunk
+
+
+def fill_holes(depth_m: np.ndarray) -> np.ndarray:
+    """Replaces missing depth (NaN, inf or <= 0) by the nearest valid pixel's value.
+
+    Args:
+      depth_m: (H, W) float depth, metres.
+
+    Returns:
+      (H, W) float32 without holes.
+    """
+    depth_m = np.asarray(depth_m, np.float32)
+    holes = ~np.isfinite(depth_m) | (depth_m <= 0)
+    if holes.all():
+        raise GGError("depth image has no valid pixel")
+    if not holes.any():
+        return depth_m
+    idx = ndimage.distance_transform_edt(holes, return_distances=False, return_indices=True)
+    return depth_m[idx[0], idx[1]]
+
+
+def crop_cornell(depth_m: np.ndarray, rects: np.ndarray, *, size: int = 300,
+                 crop: Literal["center", "gt"] = "center") -> tuple[np.ndarray, np.ndarray]:
+    """A `size` × `size` crop of a Cornell image and its rectangles moved into the crop.
+
+    Args:
+      depth_m: (H, W) float depth, metres.
+      rects: (R, 4, 2) float corners, [row, col] pixels.
+      size: side of the crop.
+      crop: "center" (image centre) or "gt" (the original: mean of all corners, truncated to int,
+        clamped so the crop stays inside the image).
+
+    Returns:
+      (size, size) depth and (R, 4, 2) corners in crop pixels.
+    """
+    h, w = depth_m.shape
+    if h < size or w < size:
+        raise GGError(f"image {h}x{w} is smaller than the {size}x{size} crop")
+    if crop == "center":
+        top, left = (h - size) // 2, (w - size) // 2
+    elif crop == "gt":
+        if len(rects) == 0:
+            raise GGError("crop='gt' needs at least one rectangle")
+        c = rects.reshape(-1, 2).mean(0).astype(int)
+        top = max(0, min(int(c[0]) - size // 2, h - size))
+        left = max(0, min(int(c[1]) - size // 2, w - size))
+    else:
+        raise GGError(f"crop must be 'center' or 'gt', got {crop!r}")
+    return depth_m[top:top + size, left:left + size], rects - np.array([top, left], np.float32)
+
+
+def _pad(rects: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
+    out = np.zeros((r, 4, 2), np.float32)
+    out[: len(rects)] = rects
+    valid = np.zeros(r, bool)
+    valid[: len(rects)] = True
+    return out, valid
+
+
+class _Buffer:
+    def __init__(self, writer: DatasetWriter):
+        self.writer, self.items = writer, []
+
+    def add(self, depth, rects, valid, id_, object_name):
+        self.items.append((depth, rects, valid, id_, object_name))
+        if len(self.items) >= _CHUNK:
+            self.flush()
+
+    def flush(self):
+        if self.items:
+            d, r, v, i, o = zip(*self.items)
+            self.writer.append(np.stack(d), np.stack(r), np.stack(v), ids=i, object_names=o)
+            self.items = []
+
+
+def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300,
+                    crop: Literal["center", "gt"] = "center", source: Literal["pcd", "tiff"] = "pcd",
+                    depth: DepthKind = "z", max_rects: int | None = None, command: str = "") -> Path:
+    """Converts a Cornell folder into a gg dataset file (resumable).
+
+    Args:
+      folder: Cornell root (pcd*cpos.txt found recursively), read with `iter_cornell`.
+      out_path: output `.h5` file.
+      size: side of the square crop, pixels.
+      crop: see `crop_cornell`.
+      source, depth: see `gg.data.cornell.iter_cornell`.
+      max_rects: R; default the largest count in the folder.
+      command: the command line that ran this, for the provenance.
+
+    Returns:
+      `out_path`.
+    """
+    folder = Path(folder)
+    prefixes = cornell_prefixes(folder)
+    if not prefixes:
+        raise GGError(f"no pcd*cpos.txt files under {folder}")
+    if max_rects is None:
+        max_rects = max(1, max(len(read_cpos(f"{p}cpos.txt")) for p in prefixes))
+    meta = {"source": f"cornell:{folder.resolve()}", "generator": "gg.data.convert_cornell",
+            "command": command, "size": size, "crop": crop, "depth_source": source,
+            "depth": "range" if source == "tiff" else depth, "hole_fill": "nearest",
+            "image_shape": list(CORNELL_SHAPE)}
+    writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
+    buf = _Buffer(writer)
+    for prefix in prefixes[writer.n_written:]:  # skips what an interrupted earlier run wrote
+        sample = read_cornell_sample(folder, prefix, source=source, depth=depth)
+        if len(sample.rects) > max_rects:
+            raise GGError(f"{sample.id}: {len(sample.rects)} rectangles exceed max_rects={max_rects}")
+        d, r = crop_cornell(fill_holes(sample.depth), sample.rects, size=size, crop=crop)
+        buf.add(d, *_pad(r, max_rects), sample.id, "")
+    buf.flush()
+    return writer.finalize()
+
+
+def resize_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
+    """Bilinear, antialiased resize of a depth image to `size` × `size` (pixel-centre aligned)."""
+    return np.asarray(jax.image.resize(np.asarray(depth_m, np.float32), (size, size), "linear",
+                                       antialias=True))
+
+
+def convert_jacquard(folder: str | Path, out_path: str | Path, *, size: int = 300,
+                     max_rects: int | None = None, command: str = "") -> Path:
+    """Converts a Jacquard folder into a gg dataset file (resumable), resized to `size` × `size`.
+
+    Args:
+      folder: Jacquard root (*_grasps.txt found recursively), read with `iter_jacquard`.
+      out_path: output `.h5` file.
+      size: output side, pixels.
+      max_rects: R; default the largest count in the folder.
+      command: the command line that ran this, for the provenance.
+
+    Returns:
+      `out_path`.
+    """
+    folder = Path(folder)
+    prefixes = jacquard_prefixes(folder)
+    if not prefixes:
+        raise GGError(f"no *_grasps.txt files under {folder}")
+    if max_rects is None:
+        max_rects = max(1, max(len(read_jacquard_grasps(f"{p}_grasps.txt")) for p in prefixes))
+    meta = {"source": f"jacquard:{folder.resolve()}", "generator": "gg.data.convert_jacquard",
+            "command": command, "size": size, "depth": "z", "resize": "linear-antialias"}
+    writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
+    buf = _Buffer(writer)
+    for prefix in prefixes[writer.n_written:]:  # skips what an interrupted earlier run wrote
+        sample = read_jacquard_sample(folder, prefix)
+        if len(sample.rects) > max_rects:
+            raise GGError(f"{sample.id}: {len(sample.rects)} rectangles exceed max_rects={max_rects}")
+        h, w = sample.depth.shape
+        if h != w:
+            raise GGError(f"{sample.id}: Jacquard depth must be square, got {h}x{w}")
+        scale = size / h
+        rects = (sample.rects + 0.5) * scale - 0.5
+        buf.add(resize_depth(fill_holes(sample.depth), size), *_pad(rects, max_rects), sample.id,
+                sample.object_name)
+    buf.flush()
+    return writer.finalize()

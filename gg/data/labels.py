@@ -1,0 +1,88 @@
+"""Training targets: label maps from grasp rectangles (as the original), and training batches.
+
+The original (`BoundingBoxes.draw` + the dataset code, ORIGINAL_CODE.md §2.1) fills, for every
+ground-truth rectangle in file order, the central third of the rectangle along the opening axis
+(full jaw extent) with quality 1, angle = the rectangle's angle and width = its full length in
+pixels; later rectangles overwrite earlier ones. The targets are cos 2θ, sin 2θ and
+clip(width, 0, 150) / 150, so the background is quality 0, cos 1, sin 0, width 0.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from gg.data.rect import compact_corners, corners_to_rect, polygon_mask
+from gg.types import GraspMaps
+
+MAX_WIDTH_PX = 150.0  # width targets are fractions of this opening (the original's constant)
+
+
+def label_maps(rects: jax.Array, rect_valid: jax.Array, *, shape: tuple[int, int],
+               int_center: bool = False) -> GraspMaps:
+    """Label maps of one image from its ground-truth rectangles.
+
+    Args:
+      rects: (R, 4, 2) float corners, [row, col] pixels, padded to a fixed R.
+      rect_valid: (R,) bool, False for padding rows (they draw nothing).
+      shape: static (H, W) of the maps.
+      int_center: truncate rectangle centres to integer pixels, as the original does (shifts the
+        regions by < 1 px); off by default.
+
+    Returns:
+      `GraspMaps` with fields of shape (H, W) float32: quality in {0, 1}, cos2 / sin2 of twice the
+      rectangle angle, width = clip(length_px, 0, 150) / 150. vmap for batches.
+    """
+    rects = jnp.asarray(rects, jnp.float32)
+    rect_valid = jnp.asarray(rect_valid, bool)
+    params = corners_to_rect(rects)
+    regions = compact_corners(rects, int_center=int_center)
+
+    def draw(carry, x):
+        quality, angle, width = carry
+        region, valid, ang, length = x
+        inside = polygon_mask(region, shape) & valid
+        return (jnp.where(inside, 1.0, quality), jnp.where(inside, ang, angle),
+                jnp.where(inside, length, width)), None
+
+    zeros = jnp.zeros(shape, jnp.float32)
+    # A scan in rectangle order keeps "later overwrites earlier" and holds one (H, W) map at a time.
+    (quality, angle, width), _ = lax.scan(draw, (zeros, zeros, zeros),
+                                          (regions, rect_valid, params.angle, params.length))
+    return GraspMaps(quality=quality, cos2=jnp.cos(2 * angle), sin2=jnp.sin(2 * angle),
+                     width=jnp.clip(width, 0.0, MAX_WIDTH_PX) / MAX_WIDTH_PX)
+
+
+def net_input(depth_m: jax.Array) -> jax.Array:
+    """The network input of the original: clip(depth - mean(depth), -1, 1).
+
+    Args:
+      depth_m: (H, W) float depth, metres (holes already filled).
+
+    Returns:
+      (H, W) float32.
+    """
+    depth_m = jnp.asarray(depth_m, jnp.float32)
+    return jnp.clip(depth_m - jnp.mean(depth_m), -1.0, 1.0)
+
+
+def make_training_batch(depth: jax.Array, rects: jax.Array, rect_valid: jax.Array, *,
+                        int_center: bool = False) -> tuple[jax.Array, GraspMaps]:
+    """Network inputs and label maps for a batch of (augmented) images. Traceable under jit.
+
+    Args:
+      depth: (B, H, W) float depth, metres.
+      rects: (B, R, 4, 2) float ground-truth corners, [row, col] pixels.
+      rect_valid: (B, R) bool.
+      int_center: see `label_maps`.
+
+    Returns:
+      x: (B, H, W, 1) float32 network input (`net_input` per image).
+      targets: `GraspMaps`, fields (B, H, W) float32.
+    """
+    depth = jnp.asarray(depth, jnp.float32)
+    shape = (depth.shape[1], depth.shape[2])
+    x = jax.vmap(net_input)(depth)[..., None]
+    targets = jax.vmap(lambda r, v: label_maps(r, v, shape=shape, int_center=int_center))(rects, rect_valid)
+    return x, targets
