@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from gg.nets.subpixel import conv_transpose_subpixel, fused_last_and_heads
 from gg.types import GGError, GraspMaps, Params, PRNGKey
 
 LayerKind = Literal["conv", "conv_transpose", "max_pool", "upsample"]
@@ -155,9 +156,15 @@ def count_params(params: Params) -> int:
     return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
 
 
-def layer_forward(layer: Layer, p: dict, x: jax.Array) -> jax.Array:
-    """One hidden layer on x (B, H, W, C) float32, with its ReLU."""
+def layer_forward(layer: Layer, p: dict, x: jax.Array, *, subpixel: bool = True) -> jax.Array:
+    """One hidden layer on x (B, H, W, C) float32, with its ReLU.
+
+    subpixel: evaluate strided transposed convs as sub-pixel convs (`gg.nets.subpixel`;
+        same numbers, ~9× fewer multiply-adds than XLA's zero-dilated `lax.conv_transpose`).
+    """
     s = (layer.stride, layer.stride)
+    if layer.kind == "conv_transpose" and layer.stride > 1 and subpixel:
+        return jax.nn.relu(conv_transpose_subpixel(x, p["kernel"], layer.stride, layer.padding) + p["bias"])
     if layer.kind == "conv":
         y = lax.conv_general_dilated(x, p["kernel"], s, layer.padding,
                                      rhs_dilation=(layer.dilation, layer.dilation), dimension_numbers=_DN)
@@ -173,10 +180,10 @@ def layer_forward(layer: Layer, p: dict, x: jax.Array) -> jax.Array:
     raise GGError(f"unknown layer kind {layer.kind!r}")
 
 
-def features(arch: Arch, params: Params, x: jax.Array) -> jax.Array:
+def features(arch: Arch, params: Params, x: jax.Array, *, subpixel: bool = True) -> jax.Array:
     """Hidden activations feeding the heads, (B, H', W', C)."""
     for layer, p in zip(arch.layers, params["layers"]):
-        x = layer_forward(layer, p, x)
+        x = layer_forward(layer, p, x, subpixel=subpixel)
     return x
 
 
@@ -186,20 +193,32 @@ def heads(arch: Arch, head: dict, h: jax.Array) -> GraspMaps:
     return GraspMaps(*(y[..., i] for i in range(4)))
 
 
-def apply(arch: Arch, params: Params, x: jax.Array) -> GraspMaps:
+def apply(arch: Arch, params: Params, x: jax.Array, *, subpixel: bool = True) -> GraspMaps:
     """Run the network.
 
     Args:
       arch: the architecture.
       params: its param pytree (from `init`, `load_keras` or a checkpoint).
       x: (B, H, W, 1) float32, the preprocessed network input (metres, mean-subtracted).
+      subpixel: the fast evaluation of strided transposed convs (default); False runs plain
+        `lax.conv_transpose` (the reference form; same outputs to float rounding).
 
     Returns:
       GraspMaps with each field (B, H, W) for the usual 'SAME' archs.
     """
     if x.ndim != 4:
         raise GGError(f"network input must be (B, H, W, C), got shape {tuple(x.shape)}")
-    return heads(arch, params["head"], features(arch, params, x))
+    layers, last = arch.layers, (arch.layers[-1] if arch.layers else None)
+    # Heads before the last strided transposed conv's interleave when that moves fewer channels.
+    fuse = (subpixel and last is not None and last.kind == "conv_transpose" and last.stride > 1
+            and 4 * arch.head_kernel ** 2 < last.features)
+    if not fuse:
+        return heads(arch, params["head"], features(arch, params, x, subpixel=subpixel))
+    for layer, p in zip(layers[:-1], params["layers"][:-1]):
+        x = layer_forward(layer, p, x)
+    p = params["layers"][-1]
+    return fused_last_and_heads(p["kernel"], p["bias"], last.stride, last.padding, params["head"],
+                                arch.head_kernel, arch.head_padding, x)
 
 
 def check_params(arch: Arch, params: Params, in_channels: int = 1) -> None:

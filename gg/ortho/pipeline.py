@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gg.nets.arch import Arch, check_params, init
-from gg.nets.postprocess import grasps_from_maps, network, smooth_maps
+from gg.nets.arch import apply
+from gg.nets.postprocess import grasps_from_maps, smooth_maps
 from gg.ortho.geometry import depth_to_points, rotate_directions, transform_points
 from gg.ortho.grasp import Jaws, grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
@@ -209,7 +210,7 @@ def view_grasps(arch: Arch, params: Params, image: jax.Array, *, k: int, setting
     """
     s = settings
     x = jnp.clip(image - jnp.mean(image), -1.0, 1.0)
-    raw = network(arch, params, x[None, :, :, None])
+    raw = apply(arch, params, x[None, :, :, None])
     maps = smooth_maps(jax.tree.map(lambda a: a[0], raw), sigma_quality=s.sigma_quality,
                        sigma_angle=s.sigma_angle, sigma_width=s.sigma_width)
     return grasps_from_maps(maps, k=k, min_distance=s.min_distance, threshold=s.threshold)
@@ -332,7 +333,7 @@ def _check_common(arch, params, depth_m, view, k, padding, settings, batched: bo
 def _out_size(arch: Arch, size: int) -> tuple[int, ...]:
     p = jax.eval_shape(lambda: init(jax.random.key(0), arch))
     x = jax.ShapeDtypeStruct((1, size, size, 1), jnp.float32)
-    return tuple(jax.eval_shape(lambda p, x: network(arch, p, x), p, x).quality.shape[1:])
+    return tuple(jax.eval_shape(lambda p, x: apply(arch, p, x), p, x).quality.shape[1:])
 
 
 def _check_network(arch: Arch, params: Params, size: int) -> None:

@@ -84,3 +84,12 @@ def test_keras_import_errors(tmp_path):
     bad.write_bytes(b"not hdf5")
     with pytest.raises(GGError, match="HDF5"):
         nets.load_keras(bad)
+
+
+def test_keras_import_reference_path_too(shared_weights):
+    # The plain lax.conv_transpose path (subpixel=False) reproduces Keras as well.
+    arch, params = nets.load_keras(shared_weights / "ggcnn_rss_epoch29.hdf5")
+    ref = np.load(shared_weights / "ggcnn_rss_reference.npz")
+    out = nets.apply(arch, params, jnp.asarray(ref["net_input"]), subpixel=False)
+    for key, got in zip(("pos", "cos", "sin", "width"), out):
+        assert float(np.abs(np.asarray(got) - ref[key][..., 0]).max()) <= 1e-4, key

@@ -1,0 +1,288 @@
+"""Latency and throughput of `gg.predict_grasp` vs the original PyTorch + scipy/skimage pipeline.
+
+Measures, on this machine:
+  * the median latency of `predict_grasp` for one 300×300 depth image (k=1, default σ's);
+  * its throughput (images/s) for batches 1, 2, 4, … up to --max-batch;
+  * the same for a reference pipeline written the way the original is used: the PyTorch
+    GG-CNN of dougsm/ggcnn `models/ggcnn.py` (Conv2d / ConvTranspose2d, padding and
+    output_padding as there; weights copied from ours, so the maps are close but not
+    identical: the PyTorch port pads differently from Keras), `post_process_output`
+    (torch atan2, `skimage.filters.gaussian` σ 2 / 2 / 1) and
+    `skimage.feature.peak_local_max(min_distance=20, threshold_abs=0.2, num_peaks=1)`,
+    one image at a time after the batched network, as the original evaluation loop.
+
+It prints a table with the machine and writes everything to --out as JSON.
+
+    python benchmarks/predict_latency.py --out results/predict_latency_cpu.json          # CPU
+    python benchmarks/predict_latency.py --max-batch 1024 --out predict_latency_gpu.json  # GPU
+
+Without torch installed the JAX part still runs and the reference is reported as skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import gg
+from gg.nets import GGCNN, apply, init, load_keras
+from gg.nets.postprocess import predict_grasp
+
+SHARED_WEIGHTS = Path(__file__).resolve().parents[1].parent / "shared" / "weights"
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def time_calls(fn, *, warmup: int, repeats: int, min_time_s: float = 0.0) -> list[float]:
+    """Seconds per call of fn() (fn must block until its result is ready)."""
+    for _ in range(warmup):
+        fn()
+    times, start = [], time.perf_counter()
+    while len(times) < repeats or (time.perf_counter() - start < min_time_s and len(times) < 100 * repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return times
+
+
+def time_interleaved(fns: dict, *, warmup: int, repeats: int, min_time_s: float = 0.0) -> dict[str, list[float]]:
+    """Like time_calls for several functions, called in turn so that they share the machine's state."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times, start = {name: [] for name in fns}, time.perf_counter()
+    while len(times[next(iter(fns))]) < repeats or (time.perf_counter() - start < min_time_s
+                                                    and len(times[next(iter(fns))]) < 100 * repeats):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t)
+    return times
+
+
+def depth_images(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n 300×300 depth images (metres): the reference-npz scenes if present, else synthetic."""
+    ref = SHARED_WEIGHTS / "ggcnn_rss_reference.npz"
+    if ref.is_file():
+        base = np.load(ref)["depth_m"].astype(np.float32)
+    else:
+        yy, xx = np.mgrid[:300, :300]
+        base = np.stack([0.7 - 0.05 * np.exp(-((yy - 150) ** 2 + (xx - 140) ** 2) / 800.0)]).astype(np.float32)
+    idx = rng.integers(0, len(base), n)
+    return base[idx] + rng.normal(0, 1e-3, (n, 300, 300)).astype(np.float32)
+
+
+def load_params(weights: str | None):
+    path = Path(weights) if weights else SHARED_WEIGHTS / "ggcnn_rss_epoch29.hdf5"
+    if path.is_file():
+        arch, params = load_keras(path)
+        return arch, params, str(path)
+    if weights:
+        raise SystemExit(f"weights file not found: {path}")
+    return GGCNN, init(jax.random.key(0), GGCNN), "random init (key 0)"
+
+
+# --------------------------------------------------------------------------- reference
+
+def make_reference(params):
+    """The original pipeline in PyTorch + scipy/skimage, or None if torch is missing."""
+    try:
+        import torch
+        import torch.nn as nn
+        import torch.nn.functional as F
+        from skimage.feature import peak_local_max
+        from skimage.filters import gaussian
+    except ImportError as e:
+        return None, f"skipped: {e}"
+
+    class GGCNNTorch(nn.Module):
+        # dougsm/ggcnn models/ggcnn.py (PyTorch master), verbatim layer definitions.
+        def __init__(self):
+            super().__init__()
+            self.conv1 = nn.Conv2d(1, 32, 9, stride=3, padding=3)
+            self.conv2 = nn.Conv2d(32, 16, 5, stride=2, padding=2)
+            self.conv3 = nn.Conv2d(16, 8, 3, stride=2, padding=1)
+            self.convt1 = nn.ConvTranspose2d(8, 8, 3, stride=2, padding=1, output_padding=1)
+            self.convt2 = nn.ConvTranspose2d(8, 16, 5, stride=2, padding=2, output_padding=1)
+            self.convt3 = nn.ConvTranspose2d(16, 32, 9, stride=3, padding=3, output_padding=1)
+            self.pos_output = nn.Conv2d(32, 1, kernel_size=2)
+            self.cos_output = nn.Conv2d(32, 1, kernel_size=2)
+            self.sin_output = nn.Conv2d(32, 1, kernel_size=2)
+            self.width_output = nn.Conv2d(32, 1, kernel_size=2)
+
+        def forward(self, x):
+            x = F.relu(self.conv1(x))
+            x = F.relu(self.conv2(x))
+            x = F.relu(self.conv3(x))
+            x = F.relu(self.convt1(x))
+            x = F.relu(self.convt2(x))
+            x = F.relu(self.convt3(x))
+            return self.pos_output(x), self.cos_output(x), self.sin_output(x), self.width_output(x)
+
+    net = GGCNNTorch().eval()
+    mods = [net.conv1, net.conv2, net.conv3, net.convt1, net.convt2, net.convt3]
+    with torch.no_grad():
+        for m, p in zip(mods, params["layers"]):
+            # Keras conv (k,k,in,out) and transposed conv (k,k,out,in) -> torch (out|in, in|out, k, k).
+            m.weight.copy_(torch.from_numpy(np.asarray(p["kernel"]).transpose(3, 2, 0, 1).copy()))
+            m.bias.copy_(torch.from_numpy(np.array(p["bias"])))
+        hk, hb = np.asarray(params["head"]["kernel"]), np.asarray(params["head"]["bias"])
+        for i, m in enumerate([net.pos_output, net.cos_output, net.sin_output, net.width_output]):
+            m.weight.copy_(torch.from_numpy(hk[..., i:i + 1].transpose(3, 2, 0, 1).copy()))
+            m.bias.copy_(torch.from_numpy(hb[i:i + 1].copy()))
+
+    def post_process_output(q_img, cos_img, sin_img, width_img):
+        # dougsm/ggcnn models/common.py
+        q_img = q_img.cpu().numpy().squeeze()
+        ang_img = (torch.atan2(sin_img, cos_img) / 2.0).cpu().numpy().squeeze()
+        width_img = width_img.cpu().numpy().squeeze() * 150.0
+        q_img = gaussian(q_img, 2.0, preserve_range=True)
+        ang_img = gaussian(ang_img, 2.0, preserve_range=True)
+        width_img = gaussian(width_img, 1.0, preserve_range=True)
+        return q_img, ang_img, width_img
+
+    def reference(depth_batch: np.ndarray):
+        grasps = []
+        with torch.no_grad():
+            d = depth_batch - depth_batch.mean(axis=(1, 2), keepdims=True)
+            x = torch.from_numpy(np.clip(d, -1, 1)[:, None].astype(np.float32))
+            pos, cos, sin, width = net(x)
+            for i in range(len(depth_batch)):
+                q, ang, w = post_process_output(pos[i], cos[i], sin[i], width[i])
+                peaks = peak_local_max(q, min_distance=20, threshold_abs=0.2, num_peaks=1)
+                grasps.append([(int(r), int(c), float(ang[r, c]), float(w[r, c])) for r, c in peaks])
+        return grasps
+
+    return reference, f"torch {torch.__version__} on cpu, {torch.get_num_threads()} threads"
+
+
+# --------------------------------------------------------------------------- main
+
+def main(argv=None) -> int:
+    on_cpu = jax.default_backend() == "cpu"
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--max-batch", type=int, default=16 if on_cpu else 1024)
+    ap.add_argument("--repeats", type=int, default=30, help="timed calls per point (at least)")
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--min-time", type=float, default=1.0, help="seconds of timed calls per point (at least)")
+    ap.add_argument("--weights", default=None, help="Keras HDF5 (default: ../shared/weights, else random)")
+    ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--out", default=None, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+
+    arch, params, weights = load_params(args.weights)
+    rng = np.random.default_rng(0)
+    batches = [b for b in (2 ** i for i in range(11)) if b <= args.max_batch]
+    images = depth_images(max(batches), rng)
+    dev = jax.devices()[0]
+    machine = {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "jax_backend": jax.default_backend(),
+               "jax_device": getattr(dev, "device_kind", str(dev)), "jax": jax.__version__,
+               "python": sys.version.split()[0], "gg": getattr(gg, "__version__", "dev")}
+
+    params_dev = jax.device_put(params)
+
+    def jax_fn(x):
+        return lambda: jax.block_until_ready(predict_grasp(arch, params_dev, x))
+
+    one = jax.device_put(jnp.asarray(images[0]))
+    t1 = time_calls(jax_fn(one), warmup=args.warmup, repeats=args.repeats, min_time_s=args.min_time)
+    results = {"machine": machine, "weights": weights, "arch": arch.name,
+               "jax": {"latency_ms": {"median": 1e3 * statistics.median(t1), "min": 1e3 * min(t1), "n": len(t1)},
+                       "throughput": {}}}
+    for b in batches:
+        xb = jax.device_put(jnp.asarray(images[:b]))
+        tb = time_calls(jax_fn(xb), warmup=2, repeats=max(3, args.repeats // max(1, b // 8)),
+                        min_time_s=args.min_time)
+        results["jax"]["throughput"][b] = {"median_s": statistics.median(tb), "images_per_s": b / statistics.median(tb)}
+
+    # Network alone, both transposed-conv forms: gg.nets.apply (lax.conv_transpose, zero-dilated
+    # input on XLA CPU) and postprocess.network (sub-pixel convs, used by predict_grasp).
+    results["jax"]["network_only_ms"] = {}
+    for name, fwd in (("apply_conv_transpose", functools.partial(apply, subpixel=False)), ("subpixel", apply)):
+        f = jax.jit(lambda p, x, fwd=fwd: fwd(arch, p, x))
+        for b in sorted({1, max(batches)}):
+            xb = jax.device_put(jnp.asarray(images[:b, :, :, None]))
+            tb = time_calls(lambda: jax.block_until_ready(f(params_dev, xb)), warmup=2, repeats=max(3, args.repeats // 4),
+                            min_time_s=args.min_time / 2)
+            results["jax"]["network_only_ms"][f"{name}/batch{b}"] = 1e3 * statistics.median(tb)
+
+    ref, ref_info = (None, "skipped: --no-reference") if args.no_reference else make_reference(params)
+    results["reference"] = {"info": ref_info}
+    if ref is not None:
+        import torch
+
+        # The reference gets its best thread count (on a busy machine OpenMP threads can be slower
+        # than one), and its one-image calls alternate with ours so that load changes hit both.
+        by_threads, ours = {}, []
+        for n in sorted({1, torch.get_num_threads()}):
+            torch.set_num_threads(n)
+            timed = time_interleaved({"ref": lambda: ref(images[:1]), "gg": jax_fn(one)}, warmup=args.warmup,
+                                     repeats=args.repeats, min_time_s=args.min_time)
+            by_threads[n] = timed["ref"]
+            ours += timed["gg"]
+        best = min(by_threads, key=lambda n: statistics.median(by_threads[n]))
+        torch.set_num_threads(best)
+        tr = by_threads[best]
+        results["reference"]["info"] = ref_info = f"{ref_info.split(',')[0]}, {best} thread(s) (fastest of {sorted(by_threads)})"
+        results["reference"]["latency_ms_by_threads"] = {n: 1e3 * statistics.median(t) for n, t in by_threads.items()}
+        results["reference"]["latency_ms"] = {"median": 1e3 * statistics.median(tr), "min": 1e3 * min(tr), "n": len(tr)}
+        results["jax"]["latency_ms_interleaved"] = {"median": 1e3 * statistics.median(ours), "n": len(ours)}
+        results["reference"]["throughput"] = {}
+        for b in batches:
+            tb = time_calls(lambda: ref(images[:b]), warmup=1, repeats=max(3, args.repeats // max(1, b // 8)),
+                            min_time_s=args.min_time)
+            results["reference"]["throughput"][b] = {"median_s": statistics.median(tb),
+                                                     "images_per_s": b / statistics.median(tb)}
+        results["speedup_one_image"] = (results["reference"]["latency_ms"]["median"]
+                                        / results["jax"]["latency_ms_interleaved"]["median"])
+
+    print(f"machine: {machine['cpu']} ({machine['cpu_count']} CPUs); JAX {machine['jax']} on "
+          f"{machine['jax_backend']}: {machine['jax_device']}")
+    print(f"weights: {weights}; reference: {ref_info}")
+    lat = results["jax"]["latency_ms"]
+    line = f"one 300x300 image: gg {lat['median']:.2f} ms (median of {lat['n']})"
+    if ref is not None:
+        rl = results["reference"]["latency_ms"]
+        il = results["jax"]["latency_ms_interleaved"]["median"]
+        line += f"; interleaved with the reference: gg {il:.2f} ms, reference {rl['median']:.2f} ms -> " \
+                f"{results['speedup_one_image']:.2f}x"
+    print(line)
+    print("network only (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in results["jax"]["network_only_ms"].items()))
+    print(f"{'batch':>6} {'gg img/s':>12} {'ref img/s':>12} {'ratio':>7}")
+    for b in batches:
+        g = results["jax"]["throughput"][b]["images_per_s"]
+        r = results["reference"].get("throughput", {}).get(b, {}).get("images_per_s")
+        rs, ratio = ("-", "-") if r is None else (f"{r:.1f}", f"{g / r:.2f}")
+        print(f"{b:>6} {g:>12.1f} {rs:>12} {ratio:>7}")
+
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(json.dumps(results, indent=2))
+        os.replace(tmp, out)
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

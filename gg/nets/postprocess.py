@@ -1,0 +1,460 @@
+"""From a depth image to grasps: preprocessing, the network, smoothing and peak picking.
+
+The pipeline of the original GG-CNN (ORIGINAL_CODE.md §2–3, PyTorch master
+`models/common.py:post_process_output` and `skimage.feature.peak_local_max`), in JAX so
+that one `jax.jit` covers it end to end and `jax.vmap` batches it:
+
+1. `preprocess_depth`: fill holes (NaN / inf / ≤ 0), subtract the mean, clip to [-1, 1].
+2. The network, `gg.nets.apply` (strided transposed convs run as sub-pixel convs).
+3. `smooth_maps`: quality σ=2, angle = ½·atan2(sin 2θ, cos 2θ) then σ=2, width×150 px σ=1,
+   with `skimage.filters.gaussian`'s defaults (truncate 4, mode 'nearest').
+4. `peak_local_max`: the top-k local maxima with skimage's exact semantics.
+
+Public entry points, jitted once: `predict_grasp`, `predict_maps`, `find_grasps`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from gg.nets.arch import Arch, apply, check_params, init
+
+network = apply  # TODO(lead): transitional alias while gg/nets/train.py is rewritten
+from gg.types import GGError, GraspMaps, Grasps, Params
+
+WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (ORIGINAL_CODE.md §2.1)
+FILL_SMOOTH_ITERATIONS = 16
+Mode = Literal["nearest", "reflect", "mirror", "constant", "wrap"]
+_PAD_MODE = {"nearest": "edge", "reflect": "symmetric", "mirror": "reflect", "constant": "constant",
+             "wrap": "wrap"}  # scipy.ndimage mode -> numpy/jnp.pad mode
+
+
+class Preprocessed(NamedTuple):
+    """Network input of one image.
+
+    net_input: (H, W) float32, metres, holes filled, mean-subtracted, clipped to [-1, 1].
+    ok: () bool, False when the image had no valid pixel (then net_input is all zeros).
+    """
+
+    net_input: jax.Array
+    ok: jax.Array
+
+
+class SmoothedMaps(NamedTuple):
+    """Post-processed network maps, each (..., H, W) float32 (NaN where the image was invalid).
+
+    quality: smoothed grasp quality.
+    angle: smoothed grasp angle, radians, image frame (see `gg.types.Grasps`).
+    width_px: smoothed gripper opening, pixels.
+    """
+
+    quality: jax.Array
+    angle: jax.Array
+    width_px: jax.Array
+
+
+class Peaks(NamedTuple):
+    """Top-k local maxima of one image, each (k,); slots past the last peak have valid=False."""
+
+    row: jax.Array
+    col: jax.Array
+    value: jax.Array
+    valid: jax.Array
+
+
+# --------------------------------------------------------------------------- preprocessing
+
+def _down2(x: jax.Array) -> jax.Array:
+    h, w = x.shape
+    x = jnp.pad(x, ((0, h % 2), (0, w % 2)))
+    return x.reshape(x.shape[0] // 2, 2, x.shape[1] // 2, 2).sum(axis=(1, 3))
+
+
+def fill_holes(depth_m: jax.Array, hole: jax.Array, *,
+               smooth_iterations: int = FILL_SMOOTH_ITERATIONS) -> jax.Array:
+    """Fill the masked pixels of one depth image, leaving the others untouched.
+
+    Push-pull: valid pixels are averaged down an image pyramid (2×2 sums of value and
+    count) to 1×1, then each hole takes the mean of the valid pixels of the finest
+    pyramid cell around it that has any. This fills holes of any size with fixed shapes
+    and ~4/3·H·W work. A fixed number of Jacobi iterations of the discrete Laplace
+    equation (valid pixels held fixed) then smooths the blocky fill, like the
+    Navier–Stokes `cv2.inpaint` of the original, which is also a diffusion.
+
+    Args:
+      depth_m: (H, W) float32, metres.
+      hole: (H, W) bool, True where depth_m is to be replaced.
+      smooth_iterations: Jacobi iterations after the pyramid fill.
+
+    Returns:
+      (H, W) float32; all zeros if every pixel is a hole.
+    """
+    weight = (~hole).astype(jnp.float32)
+    value = jnp.where(hole, 0.0, depth_m).astype(jnp.float32)
+    levels = []
+    while max(value.shape) > 1:
+        levels.append((value, weight))
+        value, weight = _down2(value), _down2(weight)
+    filled = value / jnp.maximum(weight, 1.0)
+    for v, w in reversed(levels):
+        up = jnp.repeat(jnp.repeat(filled, 2, axis=0), 2, axis=1)[: v.shape[0], : v.shape[1]]
+        filled = jnp.where(w > 0, v / jnp.maximum(w, 1e-30), up)
+
+    def jacobi(_, f):
+        p = jnp.pad(f, 1, mode="edge")
+        avg = 0.25 * (p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:])
+        return jnp.where(hole, avg, f)
+
+    return lax.fori_loop(0, smooth_iterations, jacobi, filled)
+
+
+def invalid_mask(depth_m: jax.Array) -> jax.Array:
+    """(…) bool: True where a depth value is a hole (NaN, ±inf, or ≤ 0 m, as sensors mark them)."""
+    return ~(jnp.isfinite(depth_m) & (depth_m > 0))
+
+
+def _normalise(d: jax.Array, hole: jax.Array) -> Preprocessed:
+    ok = ~jnp.all(hole)
+    return Preprocessed(jnp.where(ok, jnp.clip(d - jnp.mean(d), -1.0, 1.0), 0.0), ok)
+
+
+def preprocess_depth(depth_m: jax.Array, *, smooth_iterations: int = FILL_SMOOTH_ITERATIONS) -> Preprocessed:
+    """Depth image in metres -> network input, as the original: clip(d - mean(d), -1, 1).
+
+    Holes (NaN, inf, ≤ 0) are filled first with `fill_holes` (skipped by a `lax.cond` when
+    there are none); the mean is taken over the filled image. Without holes this equals
+    the reference `net_input` of `ggcnn_rss_reference.npz` to float32 rounding.
+
+    Args:
+      depth_m: (H, W) float, metres, camera z-depth (or range, as Cornell).
+      smooth_iterations: see `fill_holes`.
+
+    Returns:
+      Preprocessed(net_input (H, W) float32, ok () bool).
+    """
+    d = depth_m.astype(jnp.float32)
+    hole = invalid_mask(d)
+    d = lax.cond(jnp.any(hole), lambda d: fill_holes(d, hole, smooth_iterations=smooth_iterations),
+                 lambda d: d, d)
+    return _normalise(d, hole)
+
+
+def _preprocess_batch(depth_m: jax.Array) -> Preprocessed:
+    # One cond for the whole batch: under vmap a per-image cond would run the fill always.
+    d = depth_m.astype(jnp.float32)
+    hole = invalid_mask(d)
+    d = lax.cond(jnp.any(hole), lambda d: jax.vmap(fill_holes)(d, hole), lambda d: d, d)
+    return jax.vmap(_normalise)(d, hole)
+
+
+# --------------------------------------------------------------------------- smoothing
+
+def gaussian_kernel1d(sigma: float, truncate: float = 4.0) -> np.ndarray:
+    """scipy.ndimage's 1-D Gaussian: radius int(truncate·σ + 0.5), normalised to sum 1."""
+    radius = int(truncate * float(sigma) + 0.5)
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    phi = np.exp(-0.5 / (float(sigma) ** 2) * x ** 2)
+    return phi / phi.sum()
+
+
+def gaussian_filter(img: jax.Array, sigma: float, *, mode: Mode = "nearest", truncate: float = 4.0) -> jax.Array:
+    """`scipy.ndimage.gaussian_filter(img, sigma, mode=mode, truncate=truncate)` for (H, W) images.
+
+    Separable, with scipy's kernel and border modes. The default mode 'nearest' is that of
+    `skimage.filters.gaussian`, which the original post-processing calls. σ = 0 returns img.
+
+    Args:
+      img: (H, W) float32.
+      sigma: standard deviation in pixels (Python float; static).
+    """
+    if sigma == 0:
+        return img
+    if sigma < 0:
+        raise GGError(f"Gaussian sigma must be >= 0, got {sigma}")
+    if mode not in _PAD_MODE:
+        raise GGError(f"unknown border mode {mode!r}; use one of {', '.join(_PAD_MODE)}")
+    weights = gaussian_kernel1d(sigma, truncate).astype(np.float32)
+    r = (len(weights) - 1) // 2
+    for axis in (0, 1):
+        n = img.shape[axis]
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r, r)
+        p = jnp.pad(img, pad, mode=_PAD_MODE[mode])
+        img = sum(float(wi) * lax.slice_in_dim(p, i, i + n, axis=axis) for i, wi in enumerate(weights))
+    return img
+
+
+def smooth_maps(maps: GraspMaps, *, sigma_quality: float = 2.0, sigma_angle: float = 2.0,
+                sigma_width: float = 1.0, mode: Mode = "nearest") -> SmoothedMaps:
+    """Raw network maps of one image -> smoothed quality, angle and width in pixels.
+
+    As PyTorch GG-CNN `post_process_output`: angle = ½·atan2(sin 2θ, cos 2θ) is smoothed
+    after the atan2 (no wrap handling, as the original), width = 150·width head.
+
+    Args:
+      maps: GraspMaps with each field (H, W).
+
+    Returns:
+      SmoothedMaps with each field (H, W) float32.
+    """
+    angle = 0.5 * jnp.arctan2(maps.sin2, maps.cos2)
+    return SmoothedMaps(gaussian_filter(maps.quality, sigma_quality, mode=mode),
+                        gaussian_filter(angle, sigma_angle, mode=mode),
+                        gaussian_filter(maps.width * WIDTH_SCALE_PX, sigma_width, mode=mode))
+
+
+# --------------------------------------------------------------------------- peaks
+
+def _max_filter(img: jax.Array, radius: int) -> jax.Array:
+    # Max over the (2r+1)² window clipped to the image. Equal to scipy's maximum_filter with
+    # mode 'nearest' (replicated edge pixels are already inside the clipped window).
+    # Window maxima by doubling: ~log2(2r+1) max ops per axis instead of 2r+1.
+    size = 2 * radius + 1
+    for axis in (0, 1):
+        n = img.shape[axis]
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (radius, radius)
+        p = jnp.pad(img, pad, constant_values=-jnp.inf)
+        m, width = p, 1
+        while 2 * width <= size:
+            m = jnp.maximum(m, jnp.concatenate([lax.slice_in_dim(m, width, None, axis=axis),
+                                                jnp.full_like(lax.slice_in_dim(m, 0, width, axis=axis),
+                                                              -jnp.inf)], axis=axis))
+            width *= 2
+        # m[i] = max p[i : i + width] with size/2 < width <= size: two overlapping pieces.
+        out = jnp.maximum(lax.slice_in_dim(m, 0, n, axis=axis),
+                          lax.slice_in_dim(m, size - width, size - width + n, axis=axis))
+        img = out
+    return img
+
+
+def peak_local_max(img: jax.Array, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                   border: int | None = None) -> Peaks:
+    """`skimage.feature.peak_local_max(img, min_distance, threshold_abs=threshold,
+    exclude_border=border or True, num_peaks=k)` (scikit-image 0.26) with fixed shapes.
+
+    skimage's semantics, reproduced exactly: a candidate is a pixel equal to the max over
+    its (2·min_distance+1)² window (clipped at the border) and strictly above `threshold`;
+    no candidate if every pixel equals its window max (a flat image); candidates in the
+    first/last `border` rows and columns are dropped (border=None means min_distance).
+    Candidates are visited by descending value, ties in row-major order, and a candidate
+    within Chebyshev distance < min_distance of an accepted peak is rejected (this only
+    happens between equal values: a plateau yields one peak). Here each of the k steps
+    takes the argmax of the remaining candidates (first index on ties, as skimage's
+    stable sort) and masks its neighbourhood, which is the same greedy order.
+
+    Args:
+      img: (H, W) float32.
+      k: number of peaks (static).
+      min_distance, border: pixels (static).
+      threshold: absolute threshold.
+
+    Returns:
+      Peaks with fields (k,): row, col int32; value float32; valid bool. Invalid slots
+      hold row = col = 0 and value = 0.
+    """
+    h, w = img.shape
+    border = min_distance if border is None else border
+    if min_distance < 0 or border < 0 or k < 1:
+        raise GGError(f"need min_distance >= 0, border >= 0, k >= 1; got {min_distance}, {border}, {k}")
+    if min_distance == 0:
+        cand = img > threshold
+    else:
+        cand = img == _max_filter(img, min_distance)
+        cand = cand & ~jnp.all(cand) & (img > threshold)
+    rows = jnp.arange(h)[:, None]
+    cols = jnp.arange(w)[None, :]
+    if border:
+        inside = (rows >= border) & (rows < h - border) & (cols >= border) & (cols < w - border)
+        cand = cand & inside
+    vals = jnp.where(cand, img, -jnp.inf)
+
+    def step(vals, _):
+        i = jnp.argmax(vals)
+        v = vals.ravel()[i]
+        r, c = i // w, i % w
+        ok = v > -jnp.inf
+        near = (jnp.abs(rows - r) < min_distance) & (jnp.abs(cols - c) < min_distance)
+        near = near | ((rows == r) & (cols == c))
+        vals = jnp.where(near, -jnp.inf, vals)
+        zero = jnp.zeros((), jnp.int32)
+        return vals, Peaks(jnp.where(ok, r, zero).astype(jnp.int32), jnp.where(ok, c, zero).astype(jnp.int32),
+                           jnp.where(ok, v, 0.0), ok)
+
+    if k == 1:
+        return jax.tree.map(lambda a: a[None], step(vals, None)[1])
+    return lax.scan(step, vals, None, length=k)[1]
+
+
+def grasps_from_maps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                     border: int | None = None) -> Grasps:
+    """Top-k grasps of one image's smoothed maps (fields (H, W)) -> Grasps with fields (k,).
+
+    The angle is wrapped to [-π/2, π/2) (θ and θ ± π are the same grasp).
+    """
+    pk = peak_local_max(maps.quality, k=k, min_distance=min_distance, threshold=threshold, border=border)
+    angle = maps.angle[pk.row, pk.col]
+    angle = jnp.where(angle >= jnp.pi / 2, angle - jnp.pi, angle)
+    return Grasps(pk.row, pk.col, jnp.where(pk.valid, angle, 0.0),
+                  jnp.where(pk.valid, maps.width_px[pk.row, pk.col], 0.0), pk.value, pk.valid)
+
+
+# --------------------------------------------------------------------------- entry points
+
+def _maps_batch(arch: Arch, params: Params, depth_m: jax.Array, sigmas: tuple[float, float, float],
+                mode: Mode) -> tuple[SmoothedMaps, jax.Array]:
+    pre = _preprocess_batch(depth_m)
+    raw = apply(arch, params, pre.net_input[..., None])
+    sm = jax.vmap(functools.partial(smooth_maps, sigma_quality=sigmas[0], sigma_angle=sigmas[1],
+                                    sigma_width=sigmas[2], mode=mode))(raw)
+    nan = jnp.where(pre.ok[:, None, None], 0.0, jnp.nan)
+    return SmoothedMaps(*(m + nan for m in sm)), pre.ok
+
+
+def _unbatch(tree, batched: bool):
+    return tree if batched else jax.tree.map(lambda a: a[0], tree)
+
+
+# Batch and unbatch inside jit: eager indexing outside would cost a dispatch per field.
+@functools.partial(jax.jit, static_argnames=("arch", "batched", "k", "sigmas", "mode", "min_distance",
+                                             "threshold", "border"))
+def _predict_grasp_jit(arch, params, depth_m, *, batched, k, sigmas, mode, min_distance, threshold, border):
+    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode)
+    g = jax.vmap(functools.partial(grasps_from_maps, k=k, min_distance=min_distance, threshold=threshold,
+                                   border=border))(sm)
+    return _unbatch(g, batched), ok
+
+
+@functools.partial(jax.jit, static_argnames=("arch", "batched", "sigmas", "mode"))
+def _predict_maps_jit(arch, params, depth_m, *, batched, sigmas, mode):
+    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode)
+    return _unbatch(sm, batched), ok
+
+
+@functools.partial(jax.jit, static_argnames=("batched", "k", "min_distance", "threshold", "border"))
+def _find_grasps_jit(maps, *, batched, k, min_distance, threshold, border):
+    maps = SmoothedMaps(*(jnp.asarray(m, jnp.float32) if batched else jnp.asarray(m, jnp.float32)[None]
+                          for m in maps))
+    g = jax.vmap(functools.partial(grasps_from_maps, k=k, min_distance=min_distance, threshold=threshold,
+                                   border=border))(maps)
+    return _unbatch(g, batched)
+
+
+@functools.lru_cache(maxsize=64)
+def _param_shapes(arch: Arch) -> tuple:
+    shapes = jax.eval_shape(lambda: init(jax.random.key(0), arch))
+    return tuple((tuple(l.shape) for l in jax.tree_util.tree_leaves(shapes)))
+
+
+@functools.lru_cache(maxsize=64)
+def _out_hw(arch: Arch, h: int, w: int) -> tuple[int, int]:
+    p = jax.eval_shape(lambda: init(jax.random.key(0), arch))
+    return tuple(jax.eval_shape(lambda p, x: apply(arch, p, x), p,
+                                jax.ShapeDtypeStruct((1, h, w, 1), jnp.float32)).quality.shape[1:])
+
+
+def _check_inputs(arch: Arch, params: Params, depth_m) -> tuple[jax.Array, bool]:
+    if not isinstance(arch, Arch):
+        raise GGError(f"arch must be a gg.nets.Arch, got {type(arch).__name__}")
+    try:
+        leaves = jax.tree_util.tree_leaves(params)
+        got = tuple(tuple(np.shape(l)) for l in leaves)
+    except Exception:  # noqa: BLE001 - anything unreadable is the same user error
+        got = None
+    if got != _param_shapes(arch):
+        if isinstance(params, dict) and "layers" in params and "head" in params:
+            check_params(arch, params)  # raises GGError naming the first bad layer
+        raise GGError(f"params do not match the architecture {arch.name or arch}")
+    if not hasattr(depth_m, "shape") or not hasattr(depth_m, "dtype"):
+        depth_m = np.asarray(depth_m)
+    if not jnp.issubdtype(depth_m.dtype, jnp.floating):
+        raise GGError(f"depth must be a float array in metres, got dtype {depth_m.dtype} "
+                      "(divide millimetre images by 1000)")
+    if depth_m.ndim not in (2, 3):
+        raise GGError(f"depth must be (H, W) or (B, H, W), got shape {tuple(depth_m.shape)}")
+    if 0 in depth_m.shape:
+        raise GGError(f"depth image is empty: shape {tuple(depth_m.shape)}")
+    h, w = depth_m.shape[-2:]
+    if _out_hw(arch, h, w) != (h, w):
+        raise GGError(f"a {h}x{w} depth image gives {_out_hw(arch, h, w)} maps with {arch.name or 'this arch'}; "
+                      "use a size the network's strides divide (e.g. 300x300)")
+    return depth_m, depth_m.ndim == 3
+
+
+def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
+    if not batched and not np.asarray(ok)[0]:
+        raise GGError("depth image has no valid pixel (all NaN, inf or <= 0)")
+
+
+def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_quality: float = 2.0,
+                  sigma_angle: float = 2.0, sigma_width: float = 1.0, min_distance: int = 20,
+                  threshold: float = 0.2, border: int | None = None, mode: Mode = "nearest") -> Grasps:
+    """Top-k planar grasps from depth images, as the original GG-CNN pipeline (jitted once).
+
+    preprocess_depth -> network -> smooth_maps -> peak_local_max (see the module docstring).
+    Calls with the same shapes and settings reuse one compilation.
+
+    Args:
+      arch: the architecture (hashable; static).
+      params: its param pytree.
+      depth_m: (H, W) or (B, H, W) float, metres; NaN / inf / ≤ 0 pixels are holes.
+      k: number of grasps per image.
+      sigma_quality, sigma_angle, sigma_width: Gaussian σ in pixels (0 disables).
+      min_distance: peak separation and (unless `border` is given) border exclusion, pixels.
+      threshold: quality threshold (strict), as skimage's threshold_abs.
+      border: border exclusion in pixels; None means min_distance (skimage exclude_border=True).
+      mode: border mode of the Gaussian ('nearest' as skimage.filters.gaussian).
+
+    Returns:
+      Grasps with fields (k,) for one image or (B, k) for a batch; valid=False marks slots
+      past the last peak, and every slot of an image without valid pixels.
+
+    Raises:
+      GGError: bad dtype/shape, params that do not fit arch, or a single image without any
+        valid pixel.
+    """
+    x, batched = _check_inputs(arch, params, depth_m)
+    g, ok = _predict_grasp_jit(arch, params, x, batched=batched, k=int(k), sigmas=(float(sigma_quality), float(sigma_angle),
+                                                                  float(sigma_width)),
+                               mode=mode, min_distance=int(min_distance), threshold=float(threshold),
+                               border=None if border is None else int(border))
+    _raise_if_empty(ok, batched)
+    return g
+
+
+def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 2.0, sigma_angle: float = 2.0,
+                 sigma_width: float = 1.0, mode: Mode = "nearest") -> SmoothedMaps:
+    """The smoothed quality / angle / width maps that `predict_grasp` picks peaks from (jitted once).
+
+    Args: as `predict_grasp`.
+
+    Returns:
+      SmoothedMaps with fields (H, W) or (B, H, W); all NaN for an image without valid pixels.
+      `find_grasps` turns them into the same Grasps as `predict_grasp`.
+    """
+    x, batched = _check_inputs(arch, params, depth_m)
+    sm, ok = _predict_maps_jit(arch, params, x, batched=batched, sigmas=(float(sigma_quality), float(sigma_angle),
+                                                        float(sigma_width)), mode=mode)
+    _raise_if_empty(ok, batched)
+    return sm
+
+
+def find_grasps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
+                border: int | None = None) -> Grasps:
+    """Top-k grasps from smoothed maps with fields (H, W) or (B, H, W) (jitted once).
+
+    Returns:
+      Grasps with fields (k,) or (B, k).
+    """
+    q = maps.quality
+    if q.ndim not in (2, 3) or any(m.shape != q.shape for m in maps):
+        raise GGError(f"maps must share one (H, W) or (B, H, W) shape, got {[tuple(m.shape) for m in maps]}")
+    return _find_grasps_jit(SmoothedMaps(*maps), batched=q.ndim == 3, k=int(k), min_distance=int(min_distance),
+                            threshold=float(threshold), border=None if border is None else int(border))

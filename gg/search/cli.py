@@ -1,0 +1,114 @@
+"""`gg search`: grow a start model by Net2Net operators and beam search on an HDF5 dataset.
+
+    gg search --start ggcnn [--weights ggcnn_rss_epoch29.hdf5] --data D.h5 --out runs/search \
+        --k 3 --depth 5 --epochs 2 --retrain 8 --heuristic iou [--no-lookahead] [--expand-transpose]
+
+Rerunning the same command resumes an interrupted search. Writes `index.json` (the tree),
+one checkpoint per node, `report.md` (the table) and `search.png` (score vs depth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from gg.types import GGError
+
+
+def add_search_args(p: argparse.ArgumentParser) -> None:
+    """The `gg search` arguments (the main CLI registers them)."""
+    p.add_argument("--start", default="ggcnn", help="start architecture (gg.nets.ARCHS name); default ggcnn")
+    p.add_argument("--weights", help="start weights (.msgpack checkpoint or Keras .hdf5); default: random init")
+    p.add_argument("--data", required=True, help="HDF5 dataset (gg.data.h5 format)")
+    p.add_argument("--out", required=True, help="search folder (resumed when it exists)")
+    p.add_argument("--k", type=int, default=3, help="beam size (default 3)")
+    p.add_argument("--depth", type=int, default=5, help="operators from the start model (default 5)")
+    p.add_argument("--epochs", type=int, default=2, help="epochs after each operator, e (default 2)")
+    p.add_argument("--retrain", type=int, default=0, help="epochs for each chosen model, r (default 0)")
+    p.add_argument("--heuristic", choices=("iou", "loss"), default="iou", help="validation IoU or loss")
+    p.add_argument("--lookahead", action=argparse.BooleanOptionalAction, default=True,
+                   help="beam search with lookahead (Listing 4.2; default) or a single pass (4.1)")
+    p.add_argument("--expand-transpose", action="store_true", help="also expand transposed-conv layers")
+    p.add_argument("--factor", type=float, default=2, help="widening factor (default 2)")
+    p.add_argument("--noise", type=float, default=0.0, help="symmetry-breaking noise of widen (default 0)")
+    p.add_argument("--opt-state", choices=("fresh", "map"), default="fresh",
+                   help="children start a fresh RMSProp state (default) or map the parent's")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="image-wise validation split (default 0.2)")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _split(n: int, val_fraction: float, seed: int):
+    import jax
+    import numpy as np
+
+    if not 0 < val_fraction < 1:
+        raise GGError(f"--val-fraction must be in (0, 1), got {val_fraction}")
+    n_val = max(1, int(round(n * val_fraction)))
+    if n - n_val < 1:
+        raise GGError(f"dataset of {n} images is too small for a validation split of {val_fraction}")
+    order = np.asarray(jax.random.permutation(jax.random.fold_in(jax.random.key(seed), 0x5EA7C4), n))
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def run_search_cli(args: argparse.Namespace) -> int:
+    """Run `gg search` from parsed arguments; prints one JSON line per node and a summary."""
+    import jax
+
+    from gg.data.h5 import read_dataset
+    from gg.nets import get_arch, init
+    from gg.nets.train import Data
+    from gg.search.beam import SearchConfig, beam_search, make_trainer
+    from gg.search.report import plot_search, search_table
+
+    if args.weights:
+        from gg.cli import load_weights
+
+        arch, params = load_weights(args.weights, None)
+    else:
+        arch = get_arch(args.start)
+        params = init(jax.random.key(args.seed), arch)
+    ds = read_dataset(args.data)
+    tr, va = _split(ds.depth.shape[0], args.val_fraction, args.seed)
+    train_d = Data(ds.depth[tr], ds.rects[tr], ds.rect_valid[tr])
+    val_d = Data(ds.depth[va], ds.rects[va], ds.rect_valid[va])
+    trainer = make_trainer(train_d, val_d, batch_size=args.batch_size, lr=args.lr,
+                           keep_opt_state=args.opt_state == "map")
+    cfg = SearchConfig(k=args.k, depth=args.depth, epochs=args.epochs, retrain=args.retrain,
+                       lookahead=args.lookahead, expand_transpose=args.expand_transpose, heuristic=args.heuristic,
+                       factor=args.factor, noise=args.noise, opt_state=args.opt_state, seed=args.seed)
+
+    def progress(node):
+        print(json.dumps({"node": node.id, "depth": node.depth, "score": node.score, "params": node.n_params,
+                          "arch": str(node.arch)}), flush=True)
+
+    res = beam_search(arch, params, trainer, args.out, config=cfg, callback=progress)
+    out = Path(args.out)
+    tmp = out / "report.md.tmp"
+    tmp.write_text(f"# Search {out.name}\n\nSettings: `{cfg}`\n\n## Chosen path\n\n"
+                   + search_table(res, chosen_only=True) + "\n## All nodes\n\n" + search_table(res))
+    tmp.replace(out / "report.md")
+    plot_search(res, out / "search.png")
+    best = res.best
+    print(json.dumps({"out": str(out), "path": list(res.path), "best": best.id, "score": best.score,
+                      "arch": str(best.arch), "params": best.n_params, "nodes": len(res.nodes)}))
+    return 0
+
+
+def search_main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry: `python -m gg.search.cli ARGS` (the `gg search` command calls the same)."""
+    p = argparse.ArgumentParser(prog="gg search", description=__doc__.splitlines()[0])
+    add_search_args(p)
+    args = p.parse_args(argv)
+    try:
+        return run_search_cli(args)
+    except GGError as e:
+        print(f"gg search: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(search_main())

@@ -1,0 +1,113 @@
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gg.nets.pose import GripperPose, Intrinsics, grasps_to_poses, intrinsics_from_fov, pixel_to_pose, rotation_matrix
+from gg.types import Grasps
+
+K = Intrinsics(fx=400.0, fy=380.0, cx=149.5, cy=140.0)
+
+
+def _project(p, k=K):
+    # Pinhole, OpenCV: (row, col) = (fy·y/z + cy, fx·x/z + cx).
+    return np.array([k.fy * p[1] / p[2] + k.cy, k.fx * p[0] / p[2] + k.cx])
+
+
+def test_intrinsics_from_fov():
+    # Thesis camera: f = 150 / tan 20° = 412.1 px for 300 px and 40°.
+    k = intrinsics_from_fov(300, 320, 40.0)
+    np.testing.assert_allclose([k.fx, k.fy, k.cx, k.cy], [150 / math.tan(math.radians(20)), 412.1, 159.5, 149.5],
+                               atol=0.05)
+
+
+@pytest.fixture(scope="module")
+def pose_fn():
+    return jax.jit(pixel_to_pose)
+
+
+@pytest.mark.parametrize("row,col,theta", [(140.0, 149.5, 0.0), (37.0, 250.0, 0.7), (260.0, 12.0, -1.2),
+                                           (100.0, 60.0, 1.5707)])
+def test_round_trip(row, col, theta, pose_fn):
+    z, width_px = 0.8, 42.0
+    pose = pose_fn(jnp.float32(z), row, col, theta, width_px, K)
+    p, a, c = (np.asarray(v, np.float64) for v in pose[:3])
+    # The position projects back onto the pixel, at depth z.
+    np.testing.assert_allclose(_project(p), [row, col], atol=1e-3)
+    np.testing.assert_allclose(p[2], z, rtol=1e-6)
+    # Approach is the unit ray through the pixel, pointing into the scene.
+    np.testing.assert_allclose(a, p / np.linalg.norm(p), atol=1e-6)
+    # Closing: unit, orthogonal to approach, and a small step along it moves the projection along
+    # (Δcol, Δrow) ∝ (cos θ, -sin θ).
+    np.testing.assert_allclose([np.linalg.norm(a), np.linalg.norm(c), a @ c], [1, 1, 0], atol=1e-6)
+    d_rc = _project(p + 1e-4 * c) - _project(p)
+    d_img = np.array([d_rc[1], d_rc[0]]) / np.linalg.norm(d_rc)
+    np.testing.assert_allclose(d_img, [math.cos(theta), -math.sin(theta)], atol=1e-4)
+    # Opening: the jaws at ±opening/2 along the closing direction in the plane z = const project
+    # exactly width_px apart (the metric width of the original, Camera.compute_grasp).
+    plane = np.array([math.cos(theta) / K.fx, -math.sin(theta) / K.fy, 0.0])
+    plane /= np.linalg.norm(plane)
+    o = float(pose.opening_m)
+    np.testing.assert_allclose(np.linalg.norm(_project(p + o / 2 * plane) - _project(p - o / 2 * plane)), width_px,
+                               rtol=1e-5)
+
+
+def test_metric_width_square_pixels(pose_fn):
+    # On the optical axis of a square-pixel camera: opening = width_px · z / f.
+    k = intrinsics_from_fov(300, 300, 40.0)
+    pose = pose_fn(jnp.float32(1.5), k.cy, k.cx, 0.3, 60.0, k)
+    np.testing.assert_allclose(pose.opening_m, 60 * 1.5 / k.fx, rtol=1e-6)
+    np.testing.assert_allclose(pose.approach, [0, 0, 1], atol=1e-7)
+    np.testing.assert_allclose(pose.closing, [math.cos(0.3), -math.sin(0.3), 0], atol=1e-6)
+
+
+def test_depth_image_lookup_and_holes(pose_fn):
+    depth = np.full((50, 60), 0.9, np.float32)
+    depth[10, 20] = 0.5
+    depth[30, 40] = np.nan
+    pose = pose_fn(jnp.asarray(depth), 10, 20, 0.0, 10.0, K)
+    np.testing.assert_allclose(pose.position[2], 0.5)
+    assert np.isnan(np.asarray(pose_fn(jnp.asarray(depth), 30, 40, 0.0, 10.0, K).position)).all()
+
+
+def test_extrinsics(pose_fn):
+    # Camera 1.5 m above the origin looking straight down: camera x = world x, camera y = world -y,
+    # camera z = world -z (OpenCV camera, z forward).
+    t = np.eye(4, dtype=np.float32)
+    t[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    t[:3, 3] = [0.1, 0.2, 1.5]
+    cam = pose_fn(jnp.float32(1.5), 60.0, 200.0, 0.4, 30.0, K)
+    world = pose_fn(jnp.float32(1.5), 60.0, 200.0, 0.4, 30.0, K, jnp.asarray(t))
+    np.testing.assert_allclose(world.position, t[:3, :3] @ np.asarray(cam.position) + t[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(world.approach, t[:3, :3] @ np.asarray(cam.approach), atol=1e-6)
+    np.testing.assert_allclose(world.closing, t[:3, :3] @ np.asarray(cam.closing), atol=1e-6)
+    np.testing.assert_allclose(world.opening_m, cam.opening_m)
+    assert world.position[2] == pytest.approx(0.0, abs=1e-6)  # a surface point at z-depth 1.5 is on the floor
+    r = np.asarray(rotation_matrix(world))
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)
+    assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(r[:, 0], world.closing, atol=1e-7)
+    np.testing.assert_allclose(r[:, 2], world.approach, atol=1e-7)
+
+
+def test_vmap_and_grad():
+    depth = jnp.full((40, 40), 0.7)
+    g = Grasps(row=jnp.array([5, 20]), col=jnp.array([7, 30]), angle=jnp.array([0.1, -0.5]),
+               width_px=jnp.array([10.0, 20.0]), quality=jnp.ones(2), valid=jnp.array([True, True]))
+    poses = grasps_to_poses(depth, g, K)
+    assert isinstance(poses, GripperPose)
+    assert poses.position.shape == (2, 3) and poses.opening_m.shape == (2,)
+    one = pixel_to_pose(depth, 20, 30, -0.5, 20.0, K)
+    np.testing.assert_allclose(poses.position[1], one.position, atol=1e-7)
+
+    def f(z, row, col, angle, width):
+        p = pixel_to_pose(z, row, col, angle, width, K)
+        return jnp.sum(p.position) + jnp.sum(p.closing * jnp.arange(3.0)) + p.opening_m
+
+    grads = jax.grad(f, argnums=(0, 1, 2, 3, 4))(0.8, 30.0, 100.0, 0.3, 25.0)
+    assert all(np.isfinite(float(x)) for x in grads)
+    # d x / d col = z / fx at fixed depth (hand-derived from x = (col - cx)·z/fx).
+    dx = jax.grad(lambda c: pixel_to_pose(0.8, 30.0, c, 0.3, 25.0, K).position[0])(100.0)
+    np.testing.assert_allclose(dx, 0.8 / K.fx, rtol=1e-6)
