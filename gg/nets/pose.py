@@ -19,14 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-
-class Intrinsics(NamedTuple):
-    """Pinhole intrinsics in pixels: col = fx·x/z + cx, row = fy·y/z + cy (OpenCV)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+from gg.geometry import Intrinsics, intrinsics_from_fov
 
 
 class GripperPose(NamedTuple):
@@ -42,16 +35,6 @@ class GripperPose(NamedTuple):
     approach: jax.Array
     closing: jax.Array
     opening_m: jax.Array
-
-
-def intrinsics_from_fov(height: int, width: int, fov_y_deg: float) -> Intrinsics:
-    """Square-pixel intrinsics from the vertical field of view.
-
-    f = (height/2) / tan(fov_y/2) (412.1 px for 300 px and 40°, the thesis camera), principal
-    point at the image centre (cx, cy) = ((width-1)/2, (height-1)/2) in pixel-centre coordinates.
-    """
-    f = (height / 2.0) / math.tan(math.radians(fov_y_deg) / 2.0)
-    return Intrinsics(fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
 
 
 def _normalize(v: jax.Array) -> jax.Array:

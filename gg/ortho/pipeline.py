@@ -25,7 +25,7 @@ import numpy as np
 from gg.nets.arch import Arch, check_params, init
 from gg.nets.arch import apply
 from gg.nets.postprocess import grasps_from_maps, smooth_maps
-from gg.ortho.geometry import depth_to_points, rotate_directions, transform_points
+from gg.geometry import depth_to_points, rotate_directions, transform_points
 from gg.ortho.grasp import Jaws, grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
 from gg.ortho.segment import DEFAULT_ROI, object_to_plane, plane_to_camera, segment_object, to_frame
@@ -157,7 +157,7 @@ def ortho_scene(depth_m: jax.Array, intrinsics: Any, key: PRNGKey, *, padding: i
 
     Args:
       depth_m: (H, W) float, z-depth in metres; NaN / inf / <= 0 are missing.
-      intrinsics: pinhole fx, fy, cx, cy in pixels (`gg.nets.pose.Intrinsics` or equivalent).
+      intrinsics: pinhole fx, fy, cx, cy in pixels (`gg.geometry.Intrinsics` or equivalent).
       key: PRNG key for RANSAC.
       padding: synthetic image padding d, pixels (Eq. 4.4; thesis evaluation 80).
       settings: OrthoSettings.
@@ -280,7 +280,7 @@ def _as_intrinsics(intrinsics: Any):
     try:
         vals = tuple(float(getattr(intrinsics, f)) for f in ("fx", "fy", "cx", "cy"))
     except (AttributeError, TypeError, ValueError):
-        raise GGError("intrinsics must have float fields fx, fy, cx, cy (pixels), e.g. gg.nets.pose.Intrinsics; "
+        raise GGError("intrinsics must have float fields fx, fy, cx, cy (pixels), e.g. gg.geometry.Intrinsics; "
                       f"got {type(intrinsics).__name__}") from None
     if not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
         raise GGError(f"intrinsics need finite fx, fy > 0 (pixels), got fx={vals[0]}, fy={vals[1]}")
@@ -364,7 +364,7 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
       params: its params.
       depth_m: (H, W) float, z-depth in metres (OpenCV camera: x right, y down, z forward).
         NaN, inf and values <= 0 are missing pixels.
-      intrinsics: fx, fy, cx, cy in pixels (`gg.nets.pose.Intrinsics`, `gg.sim.camera.Intrinsics`).
+      intrinsics: fx, fy, cx, cy in pixels (`gg.geometry.Intrinsics`).
       extrinsics: (4, 4) camera-to-world transform (p_world = R p_cam + t).
       key: PRNG key for RANSAC; the same key gives the same result.
       view: "entropy" (default, Eq. 4.5) or "mass" selection, or "front" / "side" / "top" forced.

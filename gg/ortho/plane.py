@@ -11,7 +11,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gg.ortho.geometry import normalize
+from gg.geometry import normalize
 from gg.types import PRNGKey
 
 CAMERA_AIM = (0.0, 0.0, 1.0)  # the optical axis in the (OpenCV) camera frame

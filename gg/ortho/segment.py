@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gg.ortho.geometry import make_transform, normalize
+from gg.geometry import make_transform, normalize
 from gg.ortho.plane import CAMERA_AIM, Plane, weighted_pca
 
 # thesis ROI is [-2, 2] x [-2, 2] x [-0.01, 2] m around the inlier centroid; ours is centred on the

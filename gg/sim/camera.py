@@ -28,12 +28,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gg.geometry import Intrinsics, depth_to_points, intrinsics_from_fov, project_points
 from gg.types import GGError
 
 __all__ = [
@@ -41,19 +41,6 @@ __all__ = [
     "scene_targets", "camera_poses", "pixel_rays", "depth_to_points", "project_points",
     "quat_to_mat",
 ]
-
-
-class Intrinsics(NamedTuple):
-    """Pinhole intrinsics in pixels (OpenCV convention: u = fx·x/z + cx is the column).
-
-    Defined here because `gg.nets.pose` did not exist when the simulator's cameras were written;
-    keep the two field-compatible (fx, fy, cx, cy).
-    """
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,8 +110,7 @@ def intrinsics(camera: Camera) -> Intrinsics:
 
     fy = (H / 2) / tan(fov_y / 2): 412.1 px for 300 px and 40°, 686.9 px for 500 px (ORIGINAL_CODE.md §7).
     """
-    f = (camera.height / 2.0) / math.tan(math.radians(camera.fov_y_deg) / 2.0)
-    return Intrinsics(fx=f, fy=f, cx=(camera.width - 1) / 2.0, cy=(camera.height - 1) / 2.0)
+    return intrinsics_from_fov(camera.height, camera.width, camera.fov_y_deg)
 
 
 def _direction(camera: Camera) -> np.ndarray:
@@ -220,59 +206,6 @@ def pixel_rays(camera: Camera) -> jax.Array:
     rows = (jnp.arange(camera.height, dtype=jnp.float32) - k.cy) / k.fy
     x, y = jnp.meshgrid(cols, rows)
     return jnp.stack([x, y, jnp.ones_like(x)], axis=-1)
-
-
-def depth_to_points(depth: jax.Array, intrinsics: Intrinsics, extrinsics: jax.Array | None = None,
-                    *, far: float | None = None) -> tuple[jax.Array, jax.Array]:
-    """Back-project a z-depth image to a point cloud.
-
-    Args:
-      depth: (H, W) z-depth, metres.
-      intrinsics: the camera's pinhole intrinsics, pixels.
-      extrinsics: optional (4, 4) camera-to-world transform; without it the points stay in the
-        camera frame.
-      far: optional; pixels at or beyond it (the renderer's "saw nothing" value) are invalid.
-
-    Returns:
-      points: (H·W, 3) float32 metres, row-major pixel order, camera or world frame; invalid
-        pixels hold 0 (camera frame) or the camera centre (world frame).
-      valid: (H·W,) bool, depth finite, > 0 and (if `far` is given) < far.
-    """
-    depth = jnp.asarray(depth, jnp.float32)
-    h, w = depth.shape
-    fx, fy, cx, cy = intrinsics
-    valid = jnp.isfinite(depth) & (depth > 0)
-    if far is not None:
-        valid = valid & (depth < far)
-    z = jnp.where(valid, depth, 0.0)
-    cols, rows = jnp.meshgrid(jnp.arange(w, dtype=jnp.float32), jnp.arange(h, dtype=jnp.float32))
-    points = jnp.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=-1).reshape(-1, 3)
-    if extrinsics is not None:
-        extrinsics = jnp.asarray(extrinsics, jnp.float32)
-        points = points @ extrinsics[:3, :3].T + extrinsics[:3, 3]
-    return points, valid.reshape(-1)
-
-
-def project_points(points: jax.Array, intrinsics: Intrinsics,
-                   extrinsics: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Project points to the image.
-
-    Args:
-      points: (N, 3) metres, world frame if `extrinsics` (camera-to-world, (4, 4)) is given,
-        else camera frame.
-      intrinsics: pinhole intrinsics, pixels.
-
-    Returns:
-      row, col: (N,) float32 sub-pixel image coordinates (pixel centres at integers).
-      z: (N,) float32 z-depth, metres (<= 0 behind the camera).
-    """
-    points = jnp.asarray(points, jnp.float32)
-    if extrinsics is not None:
-        extrinsics = jnp.asarray(extrinsics, jnp.float32)
-        points = (points - extrinsics[:3, 3]) @ extrinsics[:3, :3]
-    fx, fy, cx, cy = intrinsics
-    z = points[:, 2]
-    return fy * points[:, 1] / z + cy, fx * points[:, 0] / z + cx, z
 
 
 def quat_to_mat(quaternion: jax.Array) -> jax.Array:

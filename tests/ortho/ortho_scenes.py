@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gg.nets.pose import Intrinsics
+from gg.geometry import Intrinsics
 
 
 class Box(NamedTuple):

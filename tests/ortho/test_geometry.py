@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from ortho_scenes import BOX, camera, scene
 
-from gg.ortho import geometry, grasp, plane, segment, views
+from gg import geometry
+from gg.ortho import grasp, plane, segment, views
 from gg.ortho.pipeline import OK, OrthoSettings, ortho_scene
 
 SIZE = 200

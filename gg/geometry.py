@@ -1,0 +1,120 @@
+"""Camera and rigid-body geometry shared by nets, ortho and sim: intrinsics, back-projection,
+projection, and transforms of points and directions (directions are only rotated).
+
+Conventions (OpenCV): camera x right, y down, z forward; pixel (row, col) has its centre at
+integer coordinates; depth images hold z-depth in metres (distance along the optical axis);
+extrinsics are 4×4 camera-to-world transforms, `p_world = R p_cam + t`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Intrinsics(NamedTuple):
+    """Pinhole intrinsics in pixels: col = fx·x/z + cx, row = fy·y/z + cy (OpenCV)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def intrinsics_from_fov(height: int, width: int, fov_y_deg: float) -> Intrinsics:
+    """Square-pixel intrinsics from the vertical field of view.
+
+    f = (height/2) / tan(fov_y/2) (412.1 px for 300 px and 40°, the thesis camera), principal
+    point at the image centre (cx, cy) = ((width-1)/2, (height-1)/2) in pixel-centre coordinates.
+    """
+    f = (height / 2.0) / math.tan(math.radians(fov_y_deg) / 2.0)
+    return Intrinsics(fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0)
+
+
+def depth_to_points(depth: jax.Array, intrinsics: Intrinsics, extrinsics: jax.Array | None = None,
+                    *, far: float | None = None) -> tuple[jax.Array, jax.Array]:
+    """Back-project a z-depth image to a point cloud.
+
+    Args:
+      depth: (H, W) z-depth, metres.
+      intrinsics: the camera's pinhole intrinsics, pixels.
+      extrinsics: optional (4, 4) camera-to-world transform; without it the points stay in the
+        camera frame.
+      far: optional; pixels at or beyond it (the renderer's "saw nothing" value) are invalid.
+
+    Returns:
+      points: (H·W, 3) float32 metres, row-major pixel order, camera or world frame; invalid
+        pixels hold 0 (camera frame) or the camera centre (world frame).
+      valid: (H·W,) bool, depth finite, > 0 and (if `far` is given) < far.
+    """
+    depth = jnp.asarray(depth, jnp.float32)
+    h, w = depth.shape
+    fx, fy, cx, cy = intrinsics
+    valid = jnp.isfinite(depth) & (depth > 0)
+    if far is not None:
+        valid = valid & (depth < far)
+    z = jnp.where(valid, depth, 0.0)
+    cols, rows = jnp.meshgrid(jnp.arange(w, dtype=jnp.float32), jnp.arange(h, dtype=jnp.float32))
+    points = jnp.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=-1).reshape(-1, 3)
+    if extrinsics is not None:
+        extrinsics = jnp.asarray(extrinsics, jnp.float32)
+        points = points @ extrinsics[:3, :3].T + extrinsics[:3, 3]
+    return points, valid.reshape(-1)
+
+
+def project_points(points: jax.Array, intrinsics: Intrinsics,
+                   extrinsics: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Project points to the image.
+
+    Args:
+      points: (N, 3) metres, world frame if `extrinsics` (camera-to-world, (4, 4)) is given,
+        else camera frame.
+      intrinsics: pinhole intrinsics, pixels.
+
+    Returns:
+      row, col: (N,) float32 sub-pixel image coordinates (pixel centres at integers).
+      z: (N,) float32 z-depth, metres (<= 0 behind the camera).
+    """
+    points = jnp.asarray(points, jnp.float32)
+    if extrinsics is not None:
+        extrinsics = jnp.asarray(extrinsics, jnp.float32)
+        points = (points - extrinsics[:3, 3]) @ extrinsics[:3, :3]
+    fx, fy, cx, cy = intrinsics
+    z = points[:, 2]
+    return fy * points[:, 1] / z + cy, fx * points[:, 0] / z + cx, z
+
+
+def make_transform(rotation: jax.Array, translation: jax.Array) -> jax.Array:
+    """(3, 3) rotation and (3,) translation -> (4, 4) homogeneous transform."""
+    top = jnp.concatenate([rotation, translation[:, None]], axis=1)
+    bottom = jnp.array([[0.0, 0.0, 0.0, 1.0]], dtype=top.dtype)
+    return jnp.concatenate([top, bottom], axis=0)
+
+
+def invert_transform(transform: jax.Array) -> jax.Array:
+    """Inverse of a rigid (4, 4) transform (R^T, -R^T t)."""
+    r, t = transform[:3, :3], transform[:3, 3]
+    return make_transform(r.T, -r.T @ t)
+
+
+def transform_points(transform: jax.Array, points: jax.Array) -> jax.Array:
+    """Apply a (4, 4) transform to points (..., 3): rotate, then translate."""
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def rotate_directions(transform: jax.Array, directions: jax.Array) -> jax.Array:
+    """Apply only the rotation of a (4, 4) transform to directions (..., 3).
+
+    Directions (approach, closing axis, normals) are never translated: the original code added the
+    object centroid to them (ORIGINAL_CODE.md §9.2.3), tilting every approach.
+    """
+    return directions @ transform[:3, :3].T
+
+
+def normalize(v: jax.Array, eps: float = 1e-12) -> jax.Array:
+    """v / |v| along the last axis (0 stays 0)."""
+    n = jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
+    return v / jnp.maximum(n, eps)
