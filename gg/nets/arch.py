@@ -128,27 +128,42 @@ def get_arch(name: str) -> Arch:
         raise GGError(f"unknown architecture {name!r}; known: {', '.join(ARCHS)}") from None
 
 
-def _glorot(key: PRNGKey, shape: tuple[int, ...], fan_in: int, fan_out: int) -> jax.Array:
-    limit = math.sqrt(6.0 / (fan_in + fan_out))
-    return jax.random.uniform(key, shape, jnp.float32, -limit, limit)
+def _kernel_shapes(arch: Arch, in_channels: int) -> list[tuple[tuple[int, ...], int, int] | None]:
+    # (kernel shape, fan_in, fan_out) per layer (None: no params), then the head's.
+    shapes, c = [], in_channels
+    for l in arch.layers:
+        if not l.has_params:
+            shapes.append(None)
+            continue
+        shape = (l.kernel, l.kernel, c, l.features) if l.kind == "conv" else (l.kernel, l.kernel, l.features, c)
+        shapes.append((shape, l.kernel * l.kernel * c, l.kernel * l.kernel * l.features))
+        c = l.features
+    hk = arch.head_kernel
+    shapes.append(((hk, hk, c, 4), hk * hk * c, hk * hk))
+    return shapes
 
 
 def init(key: PRNGKey, arch: Arch, in_channels: int = 1) -> Params:
-    """Glorot-uniform kernels and zero biases (the Keras defaults of the original)."""
-    keys = jax.random.split(key, len(arch.layers) + 1)
-    layers, c = [], in_channels
-    for k, l in zip(keys[:-1], arch.layers):
-        if not l.has_params:
-            layers.append({})
+    """Glorot-uniform kernels and zero biases (the Keras defaults of the original).
+
+    All kernels come from one uniform draw (one small compiled op whatever the arch, which
+    keeps creating many search candidates cheap), cut and scaled per layer.
+    """
+    shapes = _kernel_shapes(arch, in_channels)
+    sizes = [math.prod(s[0]) if s else 0 for s in shapes]
+    u = jax.random.uniform(key, (sum(sizes),), jnp.float32, -1.0, 1.0)
+    kernels, offset = [], 0
+    for s, n in zip(shapes, sizes):
+        if s is None:
+            kernels.append(None)
             continue
-        fan_in, fan_out = l.kernel * l.kernel * c, l.kernel * l.kernel * l.features
-        shape = (l.kernel, l.kernel, c, l.features) if l.kind == "conv" else (l.kernel, l.kernel, l.features, c)
-        layers.append({"kernel": _glorot(k, shape, fan_in, fan_out), "bias": jnp.zeros((l.features,), jnp.float32)})
-        c = l.features
-    hk = arch.head_kernel
-    head = {"kernel": _glorot(keys[-1], (hk, hk, c, 4), hk * hk * c, hk * hk),
-            "bias": jnp.zeros((4,), jnp.float32)}
-    return {"layers": layers, "head": head}
+        shape, fan_in, fan_out = s
+        kernels.append(u[offset:offset + n].reshape(shape) * math.sqrt(6.0 / (fan_in + fan_out)))
+        offset += n
+    layers = [{} if k is None else {"kernel": k, "bias": jnp.zeros((k.shape[-1] if l.kind == "conv" else k.shape[2],),
+                                                                      jnp.float32)}
+              for k, l in zip(kernels[:-1], arch.layers)]
+    return {"layers": layers, "head": {"kernel": kernels[-1], "bias": jnp.zeros((4,), jnp.float32)}}
 
 
 def count_params(params: Params) -> int:

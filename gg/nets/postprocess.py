@@ -25,8 +25,6 @@ import numpy as np
 from jax import lax
 
 from gg.nets.arch import Arch, apply, check_params, init
-
-network = apply  # TODO(lead): transitional alias while gg/nets/train.py is rewritten
 from gg.types import GGError, GraspMaps, Grasps, Params
 
 WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (ORIGINAL_CODE.md §2.1)

@@ -1,0 +1,161 @@
+"""Checkpoints: architecture + params (+ optimizer state, config, metadata) in one msgpack file.
+
+The file is `flax.serialization.msgpack_serialize` of the state dict
+
+    {"format": "gg-checkpoint", "version": 1,
+     "arch": <json of Arch.to_dict()>, "params": <state dict of params>,
+     "opt_state": <state dict of the optax state> | None,
+     "config": <json> | None, "meta": <json>}
+
+so it can be read without gg (msgpack + numpy). Net2Net changes shapes, so params are
+always stored together with the architecture that gives them meaning (STYLE.md). The same
+format, without the optimizer state, holds shipped default weights.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from gg.nets.arch import Arch, check_params, init
+from gg.types import GGError, Params
+
+FORMAT = "gg-checkpoint"
+VERSION = 1
+
+
+class Checkpoint(NamedTuple):
+    """What `load_checkpoint` returns.
+
+    arch: the architecture the params belong to.
+    params: param pytree (jax arrays) that fits `arch`.
+    opt_state: the optax state restored against `optimizer.init(params)` when
+        `load_checkpoint(..., optimizer=...)` was given one; otherwise the raw state dict
+        (nested dicts of numpy arrays), or None when the file holds none.
+    config: the dict that produced the checkpoint (e.g. a training config), or None.
+    meta: free-form JSON-able metadata (epoch, history, RNG state, provenance); {} if none.
+    """
+
+    arch: Arch
+    params: Params
+    opt_state: Any
+    config: dict | None
+    meta: dict
+
+
+def _to_json(x: Any) -> str:
+    return json.dumps(x, sort_keys=True, default=_json_default)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, (np.generic, jax.Array)) and np.ndim(x) == 0:
+        return np.asarray(x).item()
+    if isinstance(x, (np.ndarray, jax.Array)):
+        return np.asarray(x).tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"cannot store {type(x).__name__} in checkpoint JSON")
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write `data` to `path` via a temporary file in the same folder and `os.replace`.
+
+    A reader (or a resumed run) sees either the old file or the new one, never half of one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_checkpoint(path: str | Path, *, arch: Arch, params: Params, opt_state: Any = None,
+                    config: dict | None = None, meta: dict | None = None) -> Path:
+    """Write a checkpoint atomically (temporary file + os.replace).
+
+    Args:
+      path: destination file (conventionally `*.msgpack`); parent folders are created.
+      arch: the architecture of `params`.
+      params: param pytree; checked against `arch` before writing.
+      opt_state: optional optax state (any pytree of arrays) to resume training.
+      config: optional JSON-able dict (the settings that produced this checkpoint).
+      meta: optional JSON-able dict (epoch, history, RNG key data, provenance...).
+
+    Returns:
+      The path written.
+    """
+    check_params(arch, params)
+    state = {
+        "format": FORMAT,
+        "version": VERSION,
+        "arch": _to_json(arch.to_dict()),
+        "params": serialization.to_state_dict(jax.device_get(params)),
+        "opt_state": None if opt_state is None else serialization.to_state_dict(jax.device_get(opt_state)),
+        "config": None if config is None else _to_json(config),
+        "meta": _to_json(meta or {}),
+    }
+    path = Path(path)
+    write_bytes_atomic(path, serialization.msgpack_serialize(state))
+    return path
+
+
+def load_checkpoint(path: str | Path, *, optimizer: Any = None) -> Checkpoint:
+    """Read a checkpoint written by `save_checkpoint`.
+
+    Args:
+      path: the `.msgpack` file.
+      optimizer: optional optax GradientTransformation; when given and the file holds an
+        optimizer state, that state is restored against `optimizer.init(params)` (so it
+        has optax's NamedTuple structure again). Without it the raw state dict is returned.
+
+    Returns:
+      Checkpoint(arch, params, opt_state, config, meta).
+
+    Raises:
+      GGError: missing or unreadable file, not a gg checkpoint, params not fitting the
+        stored architecture, or an optimizer state that does not fit `optimizer`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise GGError(f"checkpoint not found: {path}")
+    try:
+        state = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:  # msgpack raises several unrelated types on garbage
+        raise GGError(f"cannot read {path} as a gg checkpoint: {type(e).__name__}: {e}") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise GGError(f"{path} is not a gg checkpoint (no format={FORMAT!r} marker)")
+    if state.get("version", 0) > VERSION:
+        raise GGError(f"{path} has checkpoint version {state['version']}, this gg reads <= {VERSION}")
+    arch = Arch.from_dict(json.loads(state["arch"]))
+    template = jax.eval_shape(lambda: init(jax.random.key(0), arch))
+    try:
+        params = serialization.from_state_dict(template, state["params"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise GGError(f"{path}: params do not match the stored architecture {arch}: {e}") from None
+    params = jax.tree.map(jnp.asarray, params)
+    check_params(arch, params)
+    opt_state = state.get("opt_state")
+    if opt_state is not None and optimizer is not None:
+        try:
+            opt_state = serialization.from_state_dict(optimizer.init(params), opt_state)
+        except (KeyError, ValueError, TypeError) as e:
+            raise GGError(f"{path}: optimizer state does not fit the given optimizer: {e}") from None
+        opt_state = jax.tree.map(jnp.asarray, opt_state)
+    config = None if state.get("config") is None else json.loads(state["config"])
+    meta = json.loads(state.get("meta") or "{}")
+    return Checkpoint(arch, params, opt_state, config, meta)
