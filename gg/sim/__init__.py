@@ -1,5 +1,24 @@
-"""MuJoCo / MJX grasp benchmark: objects, scenes, cameras and depth, gripper trials."""
+"""MuJoCo / MJX grasp benchmark: objects, scenes, cameras and depth, gripper trials, executors."""
 
+from gg.sim.camera import Camera, camera_pose, camera_poses, intrinsics, scene_targets
+from gg.sim.dataset import generate_dataset
+from gg.sim.executors import grasp_from_pose, grasps_from_pixels, hits_table, table_clearance
+from gg.sim.gripper import DEFAULT_GRIPPER, THESIS_GRIPPER, GripperSpec
+from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
+from gg.sim.noise import DepthNoise, add_depth_noise
+from gg.sim.objects import load_objects
+from gg.sim.render import render_depth
+from gg.sim.scenes import load_scenes, make_scenes, save_scenes
+from gg.sim.trials import (STAGE_BOUNCED_OUT, STAGE_COLLISION_APPROACH, STAGE_EMPTY_CLOSE, STAGE_LOST_TRANSIT,
+                           STAGE_NAMES, STAGE_OK, STAGE_SLIPPED_LIFT, Protocol, TrialResults, run_trials,
+                           stage_counts)
 from gg.sim.types import Grasp, Scenes, SimObject
 
-__all__ = ["Grasp", "Scenes", "SimObject"]
+__all__ = [
+    "Camera", "DEFAULT_GRIPPER", "DEFAULT_WORLD", "DepthNoise", "Grasp", "GripperSpec", "Protocol",
+    "STAGE_BOUNCED_OUT", "STAGE_COLLISION_APPROACH", "STAGE_EMPTY_CLOSE", "STAGE_LOST_TRANSIT", "STAGE_NAMES",
+    "STAGE_OK", "STAGE_SLIPPED_LIFT", "Scenes", "SimObject", "THESIS_GRIPPER", "TrialResults", "WorldSpec",
+    "add_depth_noise", "camera_pose", "camera_poses", "generate_dataset", "grasp_from_pose", "grasps_from_pixels",
+    "hits_table", "intrinsics", "load_objects", "load_scenes", "make_scenes", "render_depth", "run_trials",
+    "save_scenes", "scene_targets", "stage_counts", "table_clearance",
+]

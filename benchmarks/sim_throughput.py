@@ -1,0 +1,127 @@
+"""Grasp-trial throughput: full trials per second vs batch size, MJX and MuJoCo C side by side.
+
+    python benchmarks/sim_throughput.py --object box --batches 1,16,256,1024,4096,16384 \
+        --c-max 1024 --out results/sim_throughput_box.json
+    python benchmarks/sim_throughput.py --object test:0 --batches 1,256,4096,16384 --out ...
+
+MJX runs on whatever `jax.devices()` gives; the C backend runs `mujoco.rollout` with
+os.cpu_count() threads on the same machine. Each row is one full `run_trials` call (host set-up,
+the simulation and the summary), timed after a first call that compiles; the compile time is
+reported separately. Also reported: simulated steps per trial, contact slots per world (MJX
+evaluates every slot every step) and the verdicts' success rate (a sanity check that the
+batch did real grasps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import mujoco
+import numpy as np
+
+from gg.sim import Grasp, Scenes, mjcf, objects, scenes, trials
+
+
+def _object(spec: str):
+    if spec == "box":
+        return objects.make_box((0.025, 0.02, 0.03))
+    if spec.startswith("test:"):
+        return objects.load_objects("test", indices=[int(spec[5:])])[0]
+    raise SystemExit(f"--object must be box or test:<i>, got {spec}")
+
+
+def _top_down(sc: Scenes, rng) -> Grasp:
+    """A top-down grasp at each scene's centre of mass (x, y), at the surface (downward ray)."""
+    m = mjcf.build_model(sc.objects[0], with_gripper=False)
+    d = mujoco.MjData(m)
+    pos, rot, width = [], [], []
+    for i in range(len(sc)):
+        d.qpos[:3], d.qpos[3:7] = sc.position[i], sc.quaternion[i]
+        mujoco.mj_forward(m, d)
+        xy = sc.position[i, :2]
+        gid = np.zeros(1, np.int32)
+        dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], 1.0]), np.array([0, 0, -1.0]), None, 1, -1, gid)
+        yaw = rng.uniform(-np.pi / 2, np.pi / 2)
+        x = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        z = np.array([0.0, 0.0, -1.0])
+        rot.append(np.stack([x, np.cross(z, x), z], 1))
+        pos.append([xy[0], xy[1], 1.0 - dist if dist >= 0 else 0.0])
+        width.append(0.08)
+    return Grasp(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
+
+
+def _tile(sc: Scenes, g: Grasp, n: int):
+    idx = np.arange(n) % len(sc)
+    s = Scenes(sc.objects, sc.object_index[idx], sc.position[idx], sc.quaternion[idx], sc.seed[idx], sc.settings)
+    return s, Grasp(g.position[idx], g.rotation[idx], g.width[idx])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--object", default="box")
+    p.add_argument("--batches", default="1,16,256,1024,4096,16384")
+    p.add_argument("--max-batch", type=int, default=16384)
+    p.add_argument("--c-max", type=int, default=1024, help="largest batch for the C backend")
+    p.add_argument("--backends", default="mjx,c")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--out", default="")
+    a = p.parse_args()
+
+    obj = _object(a.object)
+    sc = scenes.make_scenes([obj], 8, jax.random.key(0))
+    g = _top_down(sc, np.random.default_rng(0))
+    batches = [b for b in map(int, a.batches.split(",")) if b <= a.max_batch]
+    world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
+    steps = int(sum(trials.phase_steps(protocol, world.timestep)))
+    from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel
+
+    batch_model = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
+    contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
+    info = dict(
+        object=obj.name, pieces=len(obj.pieces), slots=batch_model.structure.n_slots,
+        structure=str(batch_model.structure), steps_per_trial=steps, sim_seconds=steps * world.timestep,
+        contact_slots_per_world=contact_slots, devices=[str(d) for d in jax.devices()],
+        cpu_count=os.cpu_count(), jax=jax.__version__, mujoco=mujoco.__version__,
+    )
+    rows = []
+    for backend in a.backends.split(","):
+        for b in batches:
+            if backend == "c" and b > a.c_max:
+                continue
+            s, gg_ = _tile(sc, g, b)
+            t0 = time.perf_counter()
+            r = trials.run_trials(s, gg_, jax.random.key(1), backend=backend)
+            first = time.perf_counter() - t0
+            times = []
+            for _ in range(a.repeats):
+                t0 = time.perf_counter()
+                r = trials.run_trials(s, gg_, jax.random.key(1), backend=backend)
+                times.append(time.perf_counter() - t0)
+            t = min(times)
+            row = dict(
+                backend=backend, batch=b, seconds=t, trials_per_s=b / t, steps_per_s=b * steps / t,
+                first_call_s=first, compile_s=max(0.0, first - t) if backend == "mjx" else 0.0,
+                success=float(r.success.mean()),
+                threads=os.cpu_count() if backend == "c" else None,
+            )
+            rows.append(row)
+            print(
+                f"{backend:>4} batch {b:>6}: {row['trials_per_s']:9.1f} trials/s "
+                f"{row['steps_per_s']:11.0f} steps/s  compile {row['compile_s']:6.1f} s  success {row['success']:.2f}",
+                flush=True,
+            )
+    print(json.dumps(info, indent=1))
+    if a.out:
+        os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+        tmp = a.out + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(dict(info=info, rows=rows), f, indent=1)
+        os.replace(tmp, a.out)
+
+
+if __name__ == "__main__":
+    main()

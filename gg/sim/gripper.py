@@ -1,0 +1,108 @@
+"""The two-jaw gripper: geometry, contact and drive constants, in one place.
+
+Frame. The gripper body frame has z = the approach direction (from the gripper towards the
+object) and x = the jaws' closing axis, exactly the columns 2 and 0 of `Grasp.rotation`. Its
+origin is the tool point: the centre of the two fingertip ends. The fingers occupy
+z in [-finger_length, 0], the palm sits behind them, z in [-finger_length - palm_thickness,
+-finger_length]. Each finger slides along x; its joint value q is the distance of its inner
+(pad) face from the centre line, so the opening is 2 q.
+
+Why not the thesis gripper as the default (ORIGINAL_CODE.md §7). The PyBullet gripper has a
+0.32 m palm, 0.05 × 0.01 × 0.02 m jaws and a 0.30 m maximum opening, driven by 1000 N
+position servos, with jaw–object μ ≈ 0.5. Its 30 cm opening and 32 cm palm are large next to
+the ~5–10 cm random_urdfs objects (a 32 cm palm collides with the ground on most side grasps),
+and 1000 N on 0.1 kg objects makes any contact hold: glue rather than friction. The default
+here is a parallel-jaw gripper of the Franka-hand / Robotiq-2F class:
+
+- maximum opening 0.14 m (Robotiq 2F-140 opens 140 mm); palm 0.16 m along the closing axis
+  (opening + two 1 cm fingers), 2 cm wide, 1 cm deep;
+- fingers 5 cm long along the approach, 1 cm thick, pads 2 cm wide (thesis jaw size);
+- jaw–object friction μ = 0.8 (rubber pad on plastic is 0.6–1.0); object–ground μ = 0.5;
+  MuJoCo combines a pair's friction by the maximum, so objects carry 0.5 and pads 0.8;
+- grip force limit 40 N per finger (Franka hand: 70 N continuous, Robotiq 2F-85: 20–235 N),
+  a stiff position servo that saturates at that force, so a grasp holds only when friction
+  at a sensible normal force carries the load;
+- masses 0.4 kg palm, 0.05 kg per finger, gravity-compensated; the base follows a mocap body
+  through a weld constraint (an ideal 6-DoF arm whose tracking yields on contact);
+- finger joint armature 1 kg (the reflected inertia of a finger drive) and stiff pad contacts
+  (solref 8 ms, solimp 0.95/0.99): with light 0.05 kg fingers, a 2000 N/m servo and the
+  elliptic cone + impratio 10 that MJX needs against creep, MuJoCo C went unstable at
+  dt = 4 ms on a plain box grasp (the box was driven 2 cm into the ground and flung); with
+  armature 0.3 it failed one of 8 settings, with 1.0 none (dt 4/5 ms, kp 1000/2000 N/m), and
+  the stiffer pads cut the pad penetration at 40 N from 3 mm to 0.9 mm per side.
+
+`THESIS_GRIPPER` keeps the thesis dimensions, friction and force for comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class GripperSpec:
+    """Geometry (metres), masses (kg), friction and drive limits of the two-jaw gripper.
+
+    max_opening: largest gap between the pads, m.
+    finger_length: pad extent along the approach, m.
+    finger_thickness: finger extent along the closing axis, m.
+    finger_width: pad extent along the third axis (col 1 of the grasp rotation), m.
+    palm_length: palm extent along the closing axis, m (>= max_opening + 2 thickness).
+    palm_width: palm extent along the third axis, m.
+    palm_thickness: palm extent along the approach, m.
+    palm_mass, finger_mass: kg.
+    pad_friction: sliding friction of the finger pads (and palm), dimensionless.
+    grip_force: force limit of each finger's servo, N.
+    finger_kp: finger servo stiffness, N/m (saturates at grip_force).
+    finger_damping: finger joint damping, N s/m.
+    finger_armature: finger joint armature (reflected drive inertia), kg.
+    weld_solref: (timeconst s, dampratio) of the mocap weld that drives the base.
+    pad_solref, pad_solimp: contact softness of the pads and palm (MuJoCo solref / solimp).
+    """
+
+    max_opening: float = 0.14
+    finger_length: float = 0.05
+    finger_thickness: float = 0.01
+    finger_width: float = 0.02
+    palm_length: float = 0.16
+    palm_width: float = 0.02
+    palm_thickness: float = 0.01
+    palm_mass: float = 0.4
+    finger_mass: float = 0.05
+    pad_friction: float = 0.8
+    grip_force: float = 40.0
+    finger_kp: float = 2000.0
+    finger_damping: float = 20.0
+    finger_armature: float = 1.0
+    weld_solref: tuple[float, float] = (0.01, 1.0)
+    pad_solref: tuple[float, float] = (0.008, 1.0)
+    pad_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+
+    @property
+    def max_finger_q(self) -> float:
+        """Largest finger joint value (half the maximum opening), m."""
+        return 0.5 * self.max_opening
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+DEFAULT_GRIPPER = GripperSpec()
+
+# ORIGINAL_CODE.md §7: palm 0.32 × 0.01 × 0.02 m (0.01 along the approach), jaws
+# 0.05 × 0.01 × 0.02 m, 0.30 m opening, 1000 N servos, μ ≈ 0.5, 1 kg links.
+THESIS_GRIPPER = GripperSpec(
+    max_opening=0.30,
+    finger_length=0.05,
+    finger_thickness=0.01,
+    finger_width=0.02,
+    palm_length=0.32,
+    palm_width=0.02,
+    palm_thickness=0.01,
+    palm_mass=1.0,
+    finger_mass=1.0,
+    pad_friction=0.5,
+    grip_force=1000.0,
+    finger_kp=20000.0,
+    finger_damping=200.0,
+)

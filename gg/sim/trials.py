@@ -1,0 +1,568 @@
+"""Grasp trials: open, teleport, approach, close, lift, carry to the bin, release, settle.
+
+Protocol (one trial, fully determined by the scene, the grasp and the seed):
+
+1. The object is at its stored scene pose, at rest. The gripper is teleported to the
+   pre-grasp pose, `approach_distance` (10 cm) back along the approach from the grasp pose,
+   with the fingers open to width + `width_margin` (capped at the gripper's maximum).
+2. Approach (`approach_time`): the mocap target moves along the approach to the grasp pose.
+   The grasp pose puts the tool point (centre of the fingertip ends) `depth` (2 cm) past the
+   grasp surface point along the approach, so 2 cm of the 5 cm pads overlap the object
+   beyond the surface point; the pads then close around the part of the object the
+   network pointed at. The gripper centre line passes through the grasp point (thesis).
+3. Close (`close_time`): the finger servo targets ramp to `close_target` (past closed), so
+   each finger squeezes with up to the grip force limit.
+4. Lift `lift_height` (20 cm) straight up, then carry (`carry_time`) to above the bin centre
+   at `carry_height`, keeping the orientation, on a smoothstep profile.
+5. Release (fingers to fully open) and settle.
+Success: the object's centre of mass ends strictly inside the bin's walls (|x - bx|, |y - by|
+< bin_half) below the wall tops (the thesis's stated definition, not its 1.7 m radius).
+
+Timing: 0.3 + 0.3 + 0.3 + 0.7 + 0.15 + 0.45 = 2.2 s = 550 steps of 4 ms (the MJX prototype's
+6 s trial was the main cost). Trials record, per step, the object's centre of mass, the
+finger opening and the gripper position; `summarize` turns that into the verdict and stage
+with the same code for both backends:
+
+- STAGE_OK: success.
+- STAGE_EMPTY_CLOSE: the fingers closed to < `empty_gap` (nothing between them), and the
+  object did not move more than `approach_tol` during the approach.
+- STAGE_COLLISION_APPROACH: the same empty close, but the approach had pushed the object
+  more than `approach_tol` (the gripper knocked it away).
+- STAGE_SLIPPED_LIFT: something was held but the object rose less than half the lift.
+- STAGE_LOST_TRANSIT: lifted, but at the end of the carry the object was more than
+  `transit_radius` from the tool point (dropped or swung out).
+- STAGE_BOUNCED_OUT: carried to the bin but the centre of mass did not end inside it.
+
+Backends. "mjx": one jitted `jax.vmap` over trials of a `lax.scan` over steps, on whatever
+`jax.devices()` gives; objects are bucketed by piece count (1, 2, 4, 8 slots) and each
+bucket is one padded model structure (gg.sim.mjcf.make_object_batch), so a library costs a
+handful of compiles; compiled functions are cached per structure. "c": MuJoCo C through
+`mujoco.rollout` (threaded, one call per object with its own unpadded model), the same
+controls and the same summary. Both backends get the same control table computed here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from gg.sim import mjcf
+from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
+from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
+from gg.sim.types import Grasp, Scenes
+from gg.types import GGError
+
+STAGE_OK = 0
+STAGE_COLLISION_APPROACH = 1
+STAGE_EMPTY_CLOSE = 2
+STAGE_SLIPPED_LIFT = 3
+STAGE_LOST_TRANSIT = 4
+STAGE_BOUNCED_OUT = 5
+STAGE_NAMES = ("ok", "collision_approach", "empty_close", "slipped_lift", "lost_transit", "bounced_out")
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Trial protocol constants (metres, seconds); see the module docstring."""
+
+    approach_distance: float = 0.10
+    depth: float = 0.02
+    width_margin: float = 0.02
+    approach_time: float = 0.3
+    close_time: float = 0.3
+    lift_time: float = 0.3
+    carry_time: float = 0.7
+    release_time: float = 0.15
+    settle_time: float = 0.45
+    lift_height: float = 0.20
+    carry_height: float = 0.45
+    close_target: float = -0.02
+    close_ramp: float = 0.6  # fraction of close_time over which the finger targets ramp
+    empty_gap: float = 0.003
+    approach_tol: float = 0.03
+    transit_radius: float = 0.15
+    jitter: float = 0.0  # m, std of a seed-driven grasp position jitter (0: none)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+DEFAULT_PROTOCOL = Protocol()
+
+
+def phase_steps(protocol: Protocol, timestep: float) -> tuple[int, ...]:
+    """Step counts of (approach, close, lift, carry, release, settle)."""
+    times = (
+        protocol.approach_time, protocol.close_time, protocol.lift_time,
+        protocol.carry_time, protocol.release_time, protocol.settle_time,
+    )
+    return tuple(max(1, int(round(t / timestep))) for t in times)
+
+
+class TrialResults(NamedTuple):
+    """Per-trial verdicts and trajectory summary, world frame, metres.
+
+    success: (T,) bool. stage: (T,) int, STAGE_* (STAGE_OK iff success).
+    com_start, com_approach, com_close, com_lift, com_carry, com_final: (T, 3) object centre
+        of mass at the start and at the end of approach, close, lift, carry and the trial.
+    max_approach_displacement: (T,) largest |com - com_start| during the approach.
+    finger_gap: (T,) opening between the pads at the end of the close.
+    """
+
+    success: np.ndarray
+    stage: np.ndarray
+    com_start: np.ndarray
+    com_approach: np.ndarray
+    com_close: np.ndarray
+    com_lift: np.ndarray
+    com_carry: np.ndarray
+    com_final: np.ndarray
+    max_approach_displacement: np.ndarray
+    finger_gap: np.ndarray
+
+
+# ----------------------------------------------------------------------------------------
+# Controls (one trial; jnp so that both backends use the very same numbers).
+
+
+def mat_to_quat(r: jax.Array) -> jax.Array:
+    """(3, 3) rotation matrix -> (4,) unit quaternion (w, x, y, z)."""
+    t = jnp.trace(r)
+    cands = jnp.stack([
+        jnp.array([1.0 + t, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]),
+        jnp.array([r[2, 1] - r[1, 2], 1.0 + r[0, 0] - r[1, 1] - r[2, 2], r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]]),
+        jnp.array([r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1.0 - r[0, 0] + r[1, 1] - r[2, 2], r[1, 2] + r[2, 1]]),
+        jnp.array([r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1.0 - r[0, 0] - r[1, 1] + r[2, 2]]),
+    ])
+    diag = jnp.array([t, r[0, 0], r[1, 1], r[2, 2]])
+    q = cands[jnp.argmax(diag)]
+    q = q / jnp.linalg.norm(q)
+    return q * jnp.where(q[0] < 0, -1.0, 1.0)
+
+
+def _smooth(s):
+    s = jnp.clip(s, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def grasp_frame(position, rotation, protocol: Protocol):
+    """(grasp tool point (3,), pre-grasp tool point (3,), quaternion (4,)) of one grasp."""
+    approach = rotation[:, 2]
+    tool = position + protocol.depth * approach
+    pre = tool - protocol.approach_distance * approach
+    return tool, pre, mat_to_quat(rotation)
+
+
+def control_table(
+    position: jax.Array,
+    rotation: jax.Array,
+    width: jax.Array,
+    *,
+    protocol: Protocol,
+    gripper: GripperSpec,
+    world: WorldSpec,
+) -> jax.Array:
+    """Per-step controls of one trial.
+
+    Args:
+        position: (3,) grasp point, m, world. rotation: (3, 3), columns closing / y / approach.
+        width: () opening to grasp with, m.
+
+    Returns:
+        (N, 9) float32: finger_l target, finger_r target (m), mocap position (3, m),
+        mocap quaternion (4, wxyz), for steps 0..N-1 (applied before each step).
+    """
+    n = phase_steps(protocol, world.timestep)
+    ends = np.cumsum(n)
+    total = int(ends[-1])
+    k = jnp.arange(total, dtype=jnp.float32) + 1.0
+    tool, pre, quat = grasp_frame(position, rotation, protocol)
+    q_open = jnp.minimum(0.5 * width + 0.5 * protocol.width_margin, gripper.max_finger_q)
+
+    s_app = _smooth(k / n[0])
+    s_close = jnp.clip((k - ends[0]) / (protocol.close_ramp * n[1]), 0.0, 1.0)
+    s_lift = _smooth((k - ends[1]) / n[2])
+    s_carry = _smooth((k - ends[2]) / n[3])
+    released = k > ends[3]
+
+    lifted = tool + jnp.array([0.0, 0.0, protocol.lift_height])
+    above_bin = jnp.array([world.bin_center[0], world.bin_center[1], jnp.maximum(protocol.carry_height, lifted[2])])
+    pos = pre[None] + s_app[:, None] * (tool - pre)[None]
+    pos = pos + s_lift[:, None] * (lifted - tool)[None]
+    pos = pos + s_carry[:, None] * (above_bin - lifted)[None]
+
+    finger = q_open + s_close * (protocol.close_target - q_open)
+    finger = jnp.where(released, gripper.max_finger_q, finger)
+    quats = jnp.broadcast_to(quat, (total, 4))
+    return jnp.concatenate([finger[:, None], finger[:, None], pos, quats], axis=1).astype(jnp.float32)
+
+
+def initial_qpos(
+    mj_model: mujoco.MjModel, obj_pos: np.ndarray, obj_quat: np.ndarray, controls0: np.ndarray,
+    pre: np.ndarray, quat: np.ndarray, q_open: float,
+) -> np.ndarray:
+    """qpos of a trial's first state: object at its scene pose, gripper teleported."""
+    q = mj_model.qpos0.copy()
+    ga = mj_model.joint("gripper").qposadr[0]
+    oa = mj_model.joint("object").qposadr[0]
+    q[ga:ga + 3], q[ga + 3:ga + 7] = pre, quat
+    q[mj_model.joint("finger_l").qposadr[0]] = q_open
+    q[mj_model.joint("finger_r").qposadr[0]] = q_open
+    q[oa:oa + 3], q[oa + 3:oa + 7] = obj_pos, obj_quat
+    return q
+
+
+def _record_index(mj_model: mujoco.MjModel) -> np.ndarray:
+    """qpos indices recorded per step: object position (3), fingers (2), gripper position (3)."""
+    oa = mj_model.joint("object").qposadr[0]
+    ga = mj_model.joint("gripper").qposadr[0]
+    return np.array(
+        [oa, oa + 1, oa + 2, mj_model.joint("finger_l").qposadr[0], mj_model.joint("finger_r").qposadr[0],
+         ga, ga + 1, ga + 2]
+    )
+
+
+def summarize(record: jax.Array, com_start: jax.Array, tool: jax.Array, *, protocol: Protocol, world: WorldSpec):
+    """Verdict and trajectory summary of one trial from its per-step record.
+
+    Args:
+        record: (N, 8): object COM (3), finger_l, finger_r, gripper position (3) after each step.
+        com_start: (3,) object COM before the trial.
+        tool: (3,) grasp tool point (the gripper position at the end of the approach).
+
+    Returns:
+        dict of TrialResults fields for one trial.
+    """
+    n = phase_steps(protocol, world.timestep)
+    ends = np.cumsum(n) - 1
+    com = record[:, :3]
+    gap = record[:, 3] + record[:, 4]
+    at = lambda i: com[int(ends[i])]  # noqa: E731
+    max_disp = jnp.max(jnp.linalg.norm(com[: n[0]] - com_start, axis=1))
+    final = com[-1]
+    bx, by = world.bin_center
+    success = (
+        (jnp.abs(final[0] - bx) < world.bin_half)
+        & (jnp.abs(final[1] - by) < world.bin_half)
+        & (final[2] < world.wall_height)
+    )
+    gap_close = gap[int(ends[1])]
+    empty = gap_close < protocol.empty_gap
+    rise = at(2)[2] - at(1)[2]
+    slipped = rise < 0.5 * protocol.lift_height
+    grip_pos = record[int(ends[3]), 5:8]
+    lost = jnp.linalg.norm(at(3) - grip_pos) > protocol.transit_radius
+    stage = jnp.where(
+        success, STAGE_OK,
+        jnp.where(
+            empty, jnp.where(max_disp > protocol.approach_tol, STAGE_COLLISION_APPROACH, STAGE_EMPTY_CLOSE),
+            jnp.where(slipped, STAGE_SLIPPED_LIFT, jnp.where(lost, STAGE_LOST_TRANSIT, STAGE_BOUNCED_OUT)),
+        ),
+    )
+    return dict(
+        success=success, stage=stage.astype(jnp.int32), com_start=com_start, com_approach=at(0),
+        com_close=at(1), com_lift=at(2), com_carry=at(3), com_final=final,
+        max_approach_displacement=max_disp, finger_gap=gap_close,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Trial set-up shared by the backends.
+
+
+class _Prepared(NamedTuple):
+    controls: np.ndarray  # (T, N, 9) float32
+    tool: np.ndarray  # (T, 3)
+    pre: np.ndarray  # (T, 3)
+    quat: np.ndarray  # (T, 4)
+    q_open: np.ndarray  # (T,)
+
+
+def _prepare(grasps: Grasp, key, protocol, gripper, world) -> _Prepared:
+    pos = np.asarray(grasps.position, np.float32)
+    rot = np.asarray(grasps.rotation, np.float32)
+    width = np.asarray(grasps.width, np.float32)
+    if protocol.jitter > 0:
+        pos = pos + np.asarray(jax.vmap(lambda i: protocol.jitter * jax.random.normal(jax.random.fold_in(key, i), (3,)))(jnp.arange(len(pos))))
+    fn = _control_fn(protocol, gripper, world)
+    controls, tool, pre, quat = fn(pos, rot, width)
+    q_open = np.minimum(0.5 * width + 0.5 * protocol.width_margin, gripper.max_finger_q)
+    return _Prepared(np.asarray(controls), np.asarray(tool), np.asarray(pre), np.asarray(quat), q_open)
+
+
+_CONTROL_FNS: dict = {}
+
+
+def _control_fn(protocol, gripper, world):
+    k = (protocol, gripper, world)
+    if k not in _CONTROL_FNS:
+
+        def one(p, r, w):
+            tool, pre, quat = grasp_frame(p, r, protocol)
+            c = control_table(p, r, w, protocol=protocol, gripper=gripper, world=world)
+            return c, tool, pre, quat
+
+        _CONTROL_FNS[k] = jax.jit(jax.vmap(one))
+    return _CONTROL_FNS[k]
+
+
+_SUMMARY_FNS: dict = {}
+
+
+def _summarize_batch(record, com_start, tool, protocol, world) -> TrialResults:
+    k = (protocol, world)
+    if k not in _SUMMARY_FNS:
+        _SUMMARY_FNS[k] = jax.jit(jax.vmap(lambda r, c, t: summarize(r, c, t, protocol=protocol, world=world)))
+    out = _SUMMARY_FNS[k](jnp.asarray(record, jnp.float32), jnp.asarray(com_start, jnp.float32), jnp.asarray(tool, jnp.float32))
+    return TrialResults(**{f: np.asarray(out[f]) for f in TrialResults._fields})
+
+
+def _check_inputs(scenes: Scenes, grasps: Grasp):
+    t = len(scenes)
+    pos, rot, width = (np.asarray(x) for x in grasps)
+    if pos.shape != (t, 3) or rot.shape != (t, 3, 3) or width.shape != (t,):
+        raise GGError(
+            f"grasps must be position (T,3), rotation (T,3,3), width (T,) with T = len(scenes) = {t}; "
+            f"got {pos.shape}, {rot.shape}, {width.shape}"
+        )
+    for name, x in (("position", pos), ("rotation", rot), ("width", width)):
+        if not np.isfinite(x).all():
+            raise GGError(f"grasp {name} contains NaN or inf")
+    if (width < 0).any():
+        raise GGError("grasp width must be >= 0 m")
+    err = np.abs(np.einsum("tij,tik->tjk", rot, rot) - np.eye(3)).max() if t else 0.0
+    if err > 1e-3:
+        raise GGError(f"grasp rotation is not orthonormal (max |R^T R - I| = {err:.3g})")
+    if t and np.linalg.det(rot).min() < 0:
+        raise GGError("grasp rotation must be right-handed (det = +1)")
+
+
+# ----------------------------------------------------------------------------------------
+# C backend.
+
+_ROLLOUTS: dict = {}
+
+
+def _rollout_pool(nthread: int):
+    from mujoco import rollout  # pylint: disable=import-outside-toplevel
+
+    if nthread not in _ROLLOUTS:
+        _ROLLOUTS[nthread] = rollout.Rollout(nthread=nthread)
+    return _ROLLOUTS[nthread]
+
+
+def rollout_records_c(mj_model, qpos0: np.ndarray, controls: np.ndarray, nthread: int | None = None) -> np.ndarray:
+    """Runs trials of one object in MuJoCo C and returns their records.
+
+    Args:
+        mj_model: the object's trial model (build_model).
+        qpos0: (B, nq) first states. controls: (B, N, 9) control tables.
+        nthread: rollout threads (default os.cpu_count()).
+
+    Returns:
+        (B, N, 8) records (see summarize).
+    """
+    nthread = nthread or os.cpu_count() or 1
+    b, n = controls.shape[:2]
+    data = mujoco.MjData(mj_model)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    states = np.empty((b, mujoco.mj_stateSize(mj_model, spec)))
+    for i in range(b):
+        mujoco.mj_resetData(mj_model, data)
+        data.qpos[:] = qpos0[i]
+        data.mocap_pos[0] = controls[i, 0, 2:5]  # overwritten by step 0's controls anyway
+        data.mocap_quat[0] = controls[i, 0, 5:9]
+        data.ctrl[:] = controls[i, 0, :2]
+        mujoco.mj_getState(mj_model, data, states[i], spec)
+    cspec = (
+        mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
+    )
+    pool = _rollout_pool(nthread)
+    datas = [mujoco.MjData(mj_model) for _ in range(max(1, nthread))]
+    state, _ = pool.rollout(
+        mj_model, datas, states, controls.astype(np.float64), control_spec=int(cspec), nstep=n
+    )
+    idx = _record_index(mj_model) + 1  # FULLPHYSICS starts with time
+    return state[:, :, idx]
+
+
+# ----------------------------------------------------------------------------------------
+# MJX backend.
+
+_MJX_FNS: dict = {}
+COMPILE_LOG: list = []  # (structure, seconds) of each MJX compile, for benchmarks
+
+
+def _mjx_fn(batch: mjcf.ObjectBatch, key):
+    from mujoco import mjx  # pylint: disable=import-outside-toplevel
+
+    if key in _MJX_FNS:
+        return _MJX_FNS[key]
+    template = batch.model
+    rec_idx = jnp.asarray(_record_index(batch.mj_models[0]))
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    batched_ids = tuple(sorted(batch.batched))
+
+    def model_from(shared, stacked, idx):
+        out = list(leaves)
+        for j, x in zip(batched_ids, stacked):
+            out[j] = x[idx]
+        for j, x in shared.items():
+            out[j] = x
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    def one(shared, stacked, idx, qpos0, controls):
+        m = model_from(shared, stacked, idx)
+        d = mjx.make_data(m)
+        d = d.replace(
+            qpos=qpos0, ctrl=controls[0, :2], mocap_pos=controls[0, None, 2:5], mocap_quat=controls[0, None, 5:9]
+        )
+
+        def body(d, c):
+            d = d.replace(ctrl=c[:2], mocap_pos=c[None, 2:5], mocap_quat=c[None, 5:9])
+            d = mjx.step(m, d)
+            return d, d.qpos[rec_idx]
+
+        _, rec = jax.lax.scan(body, d, controls)
+        return rec
+
+    fn = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0)))
+    _MJX_FNS[key] = (fn, batched_ids)
+    return _MJX_FNS[key]
+
+
+_C_MODELS: dict = {}
+
+
+def _c_model(obj, gripper, world) -> mujoco.MjModel:
+    k = (obj.mesh_hash, obj.mass, gripper, world)
+    if k not in _C_MODELS:
+        _C_MODELS[k] = mjcf.build_model(obj, gripper=gripper, world=world)
+    return _C_MODELS[k]
+
+
+def _bucket(n_pieces: int) -> int:
+    for b in (1, 2, 4, 8):
+        if n_pieces <= b:
+            return b
+    return n_pieces
+
+
+_BATCHES: dict = {}
+
+
+def object_batch(objects, gripper, world, n_slots) -> mjcf.ObjectBatch:
+    """Cached make_object_batch keyed by the objects' mesh hashes."""
+    k = (tuple(o.mesh_hash for o in objects), tuple(o.mass for o in objects), gripper, world, n_slots)
+    if k not in _BATCHES:
+        _BATCHES[k] = mjcf.make_object_batch(objects, gripper=gripper, world=world, n_slots=n_slots)
+    return _BATCHES[k]
+
+
+def mjx_records(
+    batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, controls: np.ndarray, *, key
+) -> np.ndarray:
+    """Runs trials in MJX on one padded structure; returns (T, N, 8) records."""
+    fn_key = (batch.structure, tuple(sorted(batch.batched)), key, controls.shape[1])
+    new = fn_key not in _MJX_FNS
+    fn, ids = _mjx_fn(batch, fn_key)
+    leaves = jax.tree_util.tree_flatten(batch.model)[0]
+    shared = {i: x for i, x in enumerate(leaves) if isinstance(x, jax.Array) and i not in batch.batched}
+    stacked = tuple(batch.batched[i] for i in ids)
+    t0 = time.perf_counter()
+    rec = fn(shared, stacked, jnp.asarray(obj_local, jnp.int32), jnp.asarray(qpos0, jnp.float32), jnp.asarray(controls))
+    rec = np.asarray(jax.block_until_ready(rec))
+    if new:
+        COMPILE_LOG.append((batch.structure, time.perf_counter() - t0))
+    return rec
+
+
+# ----------------------------------------------------------------------------------------
+# Public entry point.
+
+
+def run_trials(
+    scenes: Scenes,
+    grasps: Grasp,
+    key: jax.Array,
+    *,
+    backend: str = "mjx",
+    protocol: Protocol = DEFAULT_PROTOCOL,
+    gripper: GripperSpec = DEFAULT_GRIPPER,
+    world: WorldSpec = DEFAULT_WORLD,
+    nthread: int | None = None,
+    max_batch: int | None = None,
+) -> TrialResults:
+    """Runs grasp i in scene i for every i and returns the verdicts.
+
+    Args:
+        scenes: S scenes (gg.sim.Scenes).
+        grasps: Grasp with position (S, 3) m (the grasp point on the object surface the gripper
+            centre line aims at), rotation (S, 3, 3) (column 2 = approach, column 0 = closing
+            axis), width (S,) m; world frame.
+        key: PRNG key; trial i uses fold_in(key, i) (only if protocol.jitter > 0).
+        backend: "mjx" (JAX, batched) or "c" (MuJoCo C, threaded rollout).
+        protocol, gripper, world: trial constants.
+        nthread: C backend threads (default os.cpu_count()).
+        max_batch: MJX trials per call (default all of a bucket at once).
+
+    Returns:
+        TrialResults with (S,)-leading arrays.
+    """
+    if backend not in ("mjx", "c"):
+        raise GGError(f"backend must be 'mjx' or 'c', got {backend!r}")
+    _check_inputs(scenes, grasps)
+    t = len(scenes)
+    prep = _prepare(grasps, key, protocol, gripper, world)
+    n_steps = prep.controls.shape[1]
+    records = np.zeros((t, n_steps, 8), np.float32)
+    obj_idx = np.asarray(scenes.object_index, np.int64)
+    used = sorted(set(obj_idx.tolist()))
+
+    if backend == "c":
+        for o in used:
+            sel = np.nonzero(obj_idx == o)[0]
+            m = _c_model(scenes.objects[o], gripper, world)
+            q0 = np.stack([
+                initial_qpos(m, scenes.position[i], scenes.quaternion[i], prep.controls[i, 0], prep.pre[i], prep.quat[i], prep.q_open[i])
+                for i in sel
+            ])
+            records[sel] = rollout_records_c(m, q0, prep.controls[sel], nthread)
+    else:
+        buckets: dict[int, list[int]] = {}
+        for o in used:
+            buckets.setdefault(_bucket(len(scenes.objects[o].pieces)), []).append(o)
+        for slots, objs in sorted(buckets.items()):
+            batch = object_batch([scenes.objects[o] for o in objs], gripper, world, slots)
+            local = {o: j for j, o in enumerate(objs)}
+            sel = np.nonzero(np.isin(obj_idx, objs))[0]
+            m0 = batch.mj_models[0]
+            q0 = np.stack([
+                initial_qpos(m0, scenes.position[i], scenes.quaternion[i], prep.controls[i, 0], prep.pre[i], prep.quat[i], prep.q_open[i])
+                for i in sel
+            ])
+            loc = np.array([local[o] for o in obj_idx[sel]])
+            step = max_batch or len(sel)
+            for s in range(0, len(sel), step):
+                part = slice(s, s + step)
+                records[sel[part]] = mjx_records(
+                    batch, loc[part], q0[part], prep.controls[sel[part]], key=(protocol, gripper, world)
+                )
+    com_start = np.asarray(scenes.position, np.float32)
+    return _summarize_batch(records, com_start, prep.tool, protocol, world)
+
+
+def stage_counts(results: TrialResults) -> dict:
+    """{"sim/success": rate, "sim/stage/<name>": count} of a TrialResults."""
+    out = {"sim/success": float(np.mean(results.success)) if len(results.success) else 0.0}
+    for i, name in enumerate(STAGE_NAMES):
+        out[f"sim/stage/{name}"] = int(np.sum(results.stage == i))
+    return out

@@ -1,0 +1,158 @@
+"""Grasp trials: the protocol's verdicts on hand-made cases, C vs MJX on a tiny batch."""
+
+from __future__ import annotations
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from gg.sim import Grasp, Scenes, objects, trials
+from gg.types import GGError
+
+# top-down: approach -z, closing axis +x, column 1 = column 2 x column 0 = -y
+TOP_DOWN = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)
+
+
+def _box_scenes(n):
+    box = objects.make_box((0.025, 0.02, 0.03))  # 5 x 4 x 6 cm, rests at z = 0.03
+    return Scenes([box], np.zeros(n, int), np.tile([0.0, 0.0, 0.03], (n, 1)), np.tile([1.0, 0, 0, 0], (n, 1)), np.arange(n))
+
+
+def _grasps(points, widths):
+    n = len(points)
+    return Grasp(np.asarray(points, np.float32), np.repeat(TOP_DOWN[None], n, 0), np.asarray(widths, np.float32))
+
+
+# trial 0: top-down on the box's top face across its 5 cm side; trial 1: 15 cm beside it
+CASES = _grasps([[0, 0, 0.06], [0.15, 0, 0.06]], [0.05, 0.05])
+
+
+@pytest.fixture(scope="module")
+def c_results():
+    return trials.run_trials(_box_scenes(2), CASES, jax.random.key(0), backend="c")
+
+
+def test_top_down_box_grasp_succeeds(c_results):
+    assert c_results.success[0] and c_results.stage[0] == trials.STAGE_OK
+    # lifted 20 cm (COM from 3 cm to ~23 cm), then ends in the bin at (2, 0)
+    assert c_results.com_lift[0, 2] - c_results.com_close[0, 2] > 0.18
+    assert abs(c_results.com_final[0, 0] - 2.0) < 0.5
+    # the pads stop on the 5 cm box (< 1 mm penetration each side at 40 N)
+    assert 0.048 < c_results.finger_gap[0] <= 0.0501
+
+
+def test_grasp_beside_the_object_is_an_empty_close(c_results):
+    assert not c_results.success[1] and c_results.stage[1] == trials.STAGE_EMPTY_CLOSE
+    assert c_results.finger_gap[1] < 0.003
+    # a scene with no grasp on it stays put
+    np.testing.assert_allclose(c_results.com_final[1], c_results.com_start[1], atol=1e-3)
+
+
+def test_too_narrow_grasp_fails_on_lift():
+    # 2 cm opening + 2 cm margin < 5 cm box: the fingertips land on the top face
+    r = trials.run_trials(_box_scenes(1), _grasps([[0, 0, 0.06]], [0.02]), jax.random.key(0), backend="c")
+    assert not r.success[0] and r.stage[0] == trials.STAGE_SLIPPED_LIFT
+
+
+def test_same_seed_same_verdicts(c_results):
+    again = trials.run_trials(_box_scenes(2), CASES, jax.random.key(0), backend="c")
+    for a, b in zip(c_results, again):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_control_table_waypoints():
+    p, w = trials.DEFAULT_PROTOCOL, trials.DEFAULT_WORLD
+    c = np.asarray(
+        trials.control_table(CASES.position[0], CASES.rotation[0], CASES.width[0], protocol=p,
+                             gripper=trials.DEFAULT_GRIPPER, world=w)
+    )
+    n = trials.phase_steps(p, w.timestep)
+    ends = np.cumsum(n)
+    assert c.shape == (ends[-1], 9)
+    # tool point 2 cm past the surface point along the approach (-z): z = 0.06 - 0.02
+    np.testing.assert_allclose(c[ends[0] - 1, 2:5], [0, 0, 0.04], atol=1e-6)
+    # fingers open to (width + margin) / 2 = (0.05 + 0.02) / 2 during the approach
+    np.testing.assert_allclose(c[: ends[0], :2], 0.035, atol=1e-6)
+    np.testing.assert_allclose(c[ends[2] - 1, 2:5], [0, 0, 0.24], atol=1e-6)  # lifted 20 cm
+    np.testing.assert_allclose(c[-1, 2:5], [2.0, 0.0, 0.45], atol=1e-6)  # above the bin
+    np.testing.assert_allclose(c[-1, :2], trials.DEFAULT_GRIPPER.max_finger_q)  # released
+    np.testing.assert_allclose(c[:, 5:], np.tile([0, 1, 0, 0], (len(c), 1)), atol=1e-6)  # 180° about x
+
+
+def test_mat_to_quat_matches_mujoco():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        m = np.zeros(9)
+        mujoco.mju_quat2Mat(m, q)
+        got = np.asarray(trials.mat_to_quat(m.reshape(3, 3).astype(np.float32)))
+        np.testing.assert_allclose(got, q * np.sign(q[0]), atol=1e-5)
+
+
+def test_bad_grasps():
+    sc = _box_scenes(2)
+    with pytest.raises(GGError, match="len\\(scenes\\)"):
+        trials.run_trials(sc, _grasps([[0, 0, 0.06]], [0.05]), jax.random.key(0), backend="c")
+    bad = CASES._replace(rotation=CASES.rotation * 2.0)
+    with pytest.raises(GGError, match="orthonormal"):
+        trials.run_trials(sc, bad, jax.random.key(0), backend="c")
+    with pytest.raises(GGError, match="NaN"):
+        trials.run_trials(sc, CASES._replace(width=np.array([np.nan, 0.05], np.float32)), jax.random.key(0), backend="c")
+    with pytest.raises(GGError, match="backend"):
+        trials.run_trials(sc, CASES, jax.random.key(0), backend="gpu")
+
+
+@pytest.fixture(scope="module")
+def mjx_results():
+    n_compiles = len(trials.COMPILE_LOG)
+    r = trials.run_trials(_box_scenes(2), CASES, jax.random.key(0), backend="mjx")
+    assert len(trials.COMPILE_LOG) == n_compiles + 1
+    return r
+
+
+@pytest.mark.slow
+def test_mjx_agrees_with_c(mjx_results, c_results):
+    np.testing.assert_array_equal(mjx_results.success, c_results.success)
+    np.testing.assert_array_equal(mjx_results.stage, c_results.stage)
+    # before the drop the two engines track each other to a millimetre
+    np.testing.assert_allclose(mjx_results.com_lift, c_results.com_lift, atol=1e-3)
+    np.testing.assert_allclose(mjx_results.finger_gap, c_results.finger_gap, atol=1e-3)
+
+
+@pytest.mark.slow
+def test_mjx_second_call_does_not_recompile(mjx_results):
+    n_compiles = len(trials.COMPILE_LOG)
+    again = trials.run_trials(_box_scenes(2), CASES, jax.random.key(0), backend="mjx")
+    assert len(trials.COMPILE_LOG) == n_compiles
+    np.testing.assert_array_equal(again.success, mjx_results.success)
+
+
+@pytest.mark.slow
+def test_padded_hulls_collide_exactly_like_the_originals():
+    """gg.sim.mjcf pads hull arrays by repeating rows; MJX's SAT must not see the difference."""
+    import jax.numpy as jnp
+    from mujoco.mjx._src import collision_convex, mesh
+    from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
+
+    from gg.sim import mjcf
+
+    obj = objects.load_objects("test", indices=[0])[0]
+    m = mjcf.build_model(obj)
+    hull = mesh.convex(m, 0)
+    padded = mjcf._pad_convex(hull, mjcf.Structure(1, 40, 70, 16, 100))
+    assert padded.vert.shape == (40, 3) and padded.face.shape == (70, 16, 3)
+    size = jnp.array([0.005, 0.01, 0.025])  # a finger
+    box = mesh.box(GeomInfo(jnp.zeros(3), jnp.eye(3), size[None]))
+    box = box.replace(vert=box.vert[0], face=box.face[0], size=size)
+    collide = jax.jit(collision_convex._convex_convex)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        q = rng.normal(size=4)
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
+        pos, mat = jnp.asarray(rng.normal(size=3) * 0.02), jnp.asarray(mat.reshape(3, 3))
+        info = lambda c: ConvexInfo(pos, mat, jnp.zeros(3), c.vert, c.face, c.face_normal, c.edge, c.edge_face_normal)  # noqa: E731
+        for a, b in zip(collide(info(hull), box), collide(info(padded), box)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
