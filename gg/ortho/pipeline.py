@@ -53,8 +53,11 @@ class OrthoSettings:
     min_object_points: fewer object points -> EMPTY_OBJECT / OUTSIDE_ROI.
     radius: dilation radius, pixels (thesis 3). sigma: image smoothing σ, pixels (thesis 2).
     soft_temperature: None for the hard z-buffer; τ in metres for the differentiable one.
-    table_background: fill the top view's background with the table height instead of the
-        lowest object point (the thesis's fill); see `gg.ortho.views.synthesize_views`.
+    table_background: fill the top view's background with the table height (default) instead
+        of the lowest object point (the thesis's fill, `False`). With the thesis's fill a
+        flat-topped object seen from above gives a constant top image and no grasp at all;
+        the table-height fill is the height map a top-down network was trained on. See
+        `gg.ortho.views.synthesize_views`.
     jaws: gripper jaw geometry for the table collision check.
     sigma_quality, sigma_angle, sigma_width, min_distance, threshold: network post-processing
         (`gg.nets.postprocess`; the defaults are PyTorch GG-CNN's, the thesis used σ_q = 5, no
@@ -73,7 +76,7 @@ class OrthoSettings:
     radius: int = 3
     sigma: float = 2.0
     soft_temperature: float | None = None
-    table_background: bool = False
+    table_background: bool = True
     jaws: Jaws = Jaws()
     sigma_quality: float = 2.0
     sigma_angle: float = 2.0

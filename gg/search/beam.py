@@ -66,8 +66,9 @@ class SearchConfig:
         chosen path after it is chosen (r; 0 = none).
     lookahead: Listing 4.2 (True) or a single beam pass (Listing 4.1).
     expand_transpose: also expand transposed-conv layers (the thesis's narrow run).
-    heuristic: "iou" (validation IoU), "loss" (minus validation loss), or "custom"
-        (`score_fn` / `score_batch_fn`); higher is better.
+    heuristic: "iou" (validation IoU), "loss" (minus validation loss), "sim" (simulated grasp
+        success: `score_batch_fn` from `gg.search.sim_heuristic.make_sim_score_batch_fn`), or
+        "custom" (`score_fn` / `score_batch_fn`); higher is better.
     factor: widening factor. noise: symmetry-breaking noise of `widen` (0 = the thesis).
     opt_state: "fresh" (each child and each retraining starts a new optimizer state, as the
         thesis's recompiled Keras models did) or "map" (children inherit the parent's state
@@ -81,7 +82,7 @@ class SearchConfig:
     retrain: int = 0
     lookahead: bool = True
     expand_transpose: bool = False
-    heuristic: Literal["iou", "loss", "custom"] = "iou"
+    heuristic: Literal["iou", "loss", "sim", "custom"] = "iou"
     factor: float = 2
     noise: float = 0.0
     opt_state: Literal["fresh", "map"] = "fresh"
@@ -237,7 +238,7 @@ class _Search:
     # -- nodes
     def score_of(self, arch: Arch, params: Params, metrics: dict) -> float | None:
         h = self.cfg.heuristic
-        if h == "custom":
+        if h in ("custom", "sim"):
             return None if self.score_fn is None else float(self.score_fn(arch, params))
         name = {"iou": "val/iou", "loss": "val/loss"}[h]
         if name not in metrics:
@@ -287,7 +288,7 @@ class _Search:
         if not pending:
             return
         if self.score_batch_fn is None:
-            raise GGError("heuristic 'custom' needs score_fn or score_batch_fn")
+            raise GGError(f"heuristic {self.cfg.heuristic!r} needs score_fn or score_batch_fn")
         models = [(self.nodes[i].arch, self.load(i)[0]) for i in pending]
         scores = list(self.score_batch_fn(models))
         if len(scores) != len(pending):
@@ -363,9 +364,10 @@ def beam_search(start_arch: Arch, start_params: Params, trainer: Trainer, out_di
       trainer: `Trainer` (see `make_trainer` for the gg.nets.train one).
       out_dir: folder for the search state; rerunning with the same folder resumes.
       config: `SearchConfig`.
-      score_fn: heuristic "custom": (arch, params) -> score, higher is better.
-      score_batch_fn: heuristic "custom": list of (arch, params) -> scores, called once per
-        beam level with every new node of the level (e.g. one batched MJX run of grasp trials).
+      score_fn: heuristic "custom" / "sim": (arch, params) -> score, higher is better.
+      score_batch_fn: heuristic "custom" / "sim": list of (arch, params) -> scores, called once
+        per beam level with every new node of the level (for "sim", one batched MJX run of grasp
+        trials: `gg.search.sim_heuristic.make_sim_score_batch_fn`).
       callback: called with each node once it is scored (progress output).
 
     Returns:
@@ -374,10 +376,10 @@ def beam_search(start_arch: Arch, start_params: Params, trainer: Trainer, out_di
     cfg = config
     if cfg.k < 1 or cfg.depth < 1 or cfg.epochs < 0 or cfg.retrain < 0:
         raise GGError(f"need k >= 1, depth >= 1, epochs >= 0, retrain >= 0; got {cfg}")
-    if cfg.heuristic not in ("iou", "loss", "custom"):
-        raise GGError(f"unknown heuristic {cfg.heuristic!r} (iou, loss, custom)")
-    if cfg.heuristic == "custom" and score_fn is None and score_batch_fn is None:
-        raise GGError("heuristic 'custom' needs score_fn or score_batch_fn")
+    if cfg.heuristic not in ("iou", "loss", "sim", "custom"):
+        raise GGError(f"unknown heuristic {cfg.heuristic!r} (iou, loss, sim, custom)")
+    if cfg.heuristic in ("custom", "sim") and score_fn is None and score_batch_fn is None:
+        raise GGError(f"heuristic {cfg.heuristic!r} needs score_fn or score_batch_fn")
     if cfg.opt_state not in ("fresh", "map"):
         raise GGError(f"opt_state must be 'fresh' or 'map', got {cfg.opt_state!r}")
     if cfg.opt_state == "map" and trainer.optimizer is None:

@@ -3,8 +3,21 @@
     gg search --start ggcnn [--weights ggcnn_rss_epoch29.hdf5] --data D.h5 --out runs/search \
         --k 3 --depth 5 --epochs 2 --retrain 8 --heuristic iou [--no-lookahead] [--expand-transpose]
 
+    gg search ... --heuristic sim [--sim-objects 20 --sim-scenes 5 | --sim-scenes-file S.h5] \
+        [--sim-backend mjx|c]
+
 Rerunning the same command resumes an interrupted search. Writes `index.json` (the tree),
 one checkpoint per node, `report.md` (the table) and `search.png` (score vs depth).
+
+Heuristic "sim" (simulated grasp success, `gg.search.sim_heuristic`): every new node of a beam
+level predicts a top-down grasp on each validation scene's nadir depth image and all of them
+run in one batched `run_trials` call. The validation scenes are held-out TRAIN-split objects
+(the last --sim-objects of random_urdfs' train split, --sim-scenes drops each, generated once
+into `<out>/sim_val_scenes.h5`), or the scenes of --sim-scenes-file; never the test split,
+which is kept for the final evaluation. A --data file whose object names include a validation
+object is refused. The camera is the thesis's nadir camera (1.5 m, 40° field of view) at the
+dataset's image size. The sim settings are stored in `<out>/sim_heuristic.json`; a resume must
+use the same.
 """
 
 from __future__ import annotations
@@ -27,7 +40,14 @@ def add_search_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth", type=int, default=5, help="operators from the start model (default 5)")
     p.add_argument("--epochs", type=int, default=2, help="epochs after each operator, e (default 2)")
     p.add_argument("--retrain", type=int, default=0, help="epochs for each chosen model, r (default 0)")
-    p.add_argument("--heuristic", choices=("iou", "loss"), default="iou", help="validation IoU or loss")
+    p.add_argument("--heuristic", choices=("iou", "loss", "sim"), default="iou",
+                   help="validation IoU, validation loss, or simulated grasp success on held-out scenes")
+    p.add_argument("--sim-objects", type=int, default=20,
+                   help="sim: held-out validation objects, the last N of the train split (default 20)")
+    p.add_argument("--sim-scenes", type=int, default=5, help="sim: scenes per validation object (default 5)")
+    p.add_argument("--sim-scenes-file", help="sim: scenes HDF5 (gg.sim.save_scenes) to validate on instead")
+    p.add_argument("--sim-backend", choices=("mjx", "c"), default="mjx",
+                   help="sim: trial backend, batched MJX (default) or MuJoCo C")
     p.add_argument("--lookahead", action=argparse.BooleanOptionalAction, default=True,
                    help="beam search with lookahead (Listing 4.2; default) or a single pass (4.1)")
     p.add_argument("--expand-transpose", action="store_true", help="also expand transposed-conv layers")
@@ -52,6 +72,43 @@ def _split(n: int, val_fraction: float, seed: int):
         raise GGError(f"dataset of {n} images is too small for a validation split of {val_fraction}")
     order = np.asarray(jax.random.permutation(jax.random.fold_in(jax.random.key(seed), 0x5EA7C4), n))
     return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def _sim_score_batch_fn(args: argparse.Namespace, out: Path, image_shape: tuple[int, int], object_names):
+    """The "sim" heuristic of `gg search`: validation scenes, camera, stored settings (see the docstring)."""
+    import jax
+    import numpy as np
+
+    from gg.checkpoint import write_bytes_atomic
+    from gg.search.sim_heuristic import make_sim_score_batch_fn, validation_objects
+    from gg.sim import Camera, load_scenes, make_scenes
+
+    key = jax.random.fold_in(jax.random.key(args.seed), 0x5C0DE)
+    k_scenes, k_score = jax.random.split(key)
+    if args.sim_scenes_file:
+        scenes = load_scenes(args.sim_scenes_file)
+    else:
+        if args.sim_scenes < 1:
+            raise GGError(f"--sim-scenes must be >= 1, got {args.sim_scenes}")
+        out.mkdir(parents=True, exist_ok=True)
+        scenes = make_scenes(validation_objects(args.sim_objects), args.sim_scenes, k_scenes,
+                             out=str(out / "sim_val_scenes.h5"))
+    if len(scenes) == 0:
+        raise GGError("no validation scenes for --heuristic sim")
+    names = sorted({o.name for o in scenes.objects})
+    overlap = sorted(set(names) & {str(n) for n in object_names})
+    if overlap:
+        raise GGError(f"the training data holds the sim validation objects {overlap[:5]}; "
+                      "validate on other objects (--sim-objects / --sim-scenes-file)")
+    camera = Camera(height=image_shape[0], width=image_shape[1])
+    settings = {"backend": args.sim_backend, "scenes_file": args.sim_scenes_file,
+                "objects": [o.mesh_hash or o.name for o in scenes.objects], "n_scenes": len(scenes),
+                "scene_seeds": np.asarray(scenes.seed).tolist(), "camera": [camera.height, camera.width]}
+    record = out / "sim_heuristic.json"
+    if record.is_file() and json.loads(record.read_text()) != settings:
+        raise GGError(f"{out} holds a search with other sim settings ({record}); use a new --out or the same")
+    write_bytes_atomic(record, json.dumps(settings).encode())
+    return make_sim_score_batch_fn(scenes, camera, k_score, backend=args.sim_backend)
 
 
 def run_search_cli(args: argparse.Namespace) -> int:
@@ -85,8 +142,11 @@ def run_search_cli(args: argparse.Namespace) -> int:
         print(json.dumps({"node": node.id, "depth": node.depth, "score": node.score, "params": node.n_params,
                           "arch": str(node.arch)}), flush=True)
 
-    res = beam_search(arch, params, trainer, args.out, config=cfg, callback=progress)
     out = Path(args.out)
+    score_batch_fn = None
+    if args.heuristic == "sim":
+        score_batch_fn = _sim_score_batch_fn(args, out, tuple(ds.depth.shape[1:]), ds.object_names)
+    res = beam_search(arch, params, trainer, args.out, config=cfg, callback=progress, score_batch_fn=score_batch_fn)
     tmp = out / "report.md.tmp"
     tmp.write_text(f"# Search {out.name}\n\nSettings: `{cfg}`\n\n## Chosen path\n\n"
                    + search_table(res, chosen_only=True) + "\n## All nodes\n\n" + search_table(res))

@@ -1,0 +1,202 @@
+"""Simulated grasp success as the beam-search heuristic (thesis §4.2, §5.2: "simulation performance").
+
+A candidate network is scored by the fraction of validation scenes in which its predicted grasp
+works in the simulator. The validation set is fixed when the scorer is made:
+
+1. The depth image of every scene is rendered once by `camera` (`gg.sim.render_depth`; optional
+   keyed sensor noise, drawn once) and kept.
+2. For each candidate, `gg.nets.postprocess.predict_grasp` gives its top-k pixel grasps on all
+   images (fixed-size batches, so one compilation per architecture: `predict_grasp` is jitted
+   with the `Arch` static, and architectures recur across the beam and across lookahead rounds),
+   and the top-down executor (`gg.sim.grasps_from_pixels`) makes them world-frame grasps.
+3. The grasps of ALL candidates × scenes × k go into ONE `run_trials` call (the scenes repeated
+   per candidate), so a beam level is one batched MJX run rather than one run per child.
+4. A candidate's score is successes / (S · k). A slot without a grasp (no quality peak above the
+   threshold, or a non-finite prediction) is not simulated and counts as a failure: it is never
+   dropped from the denominator.
+
+With k > 1 each of a scene's top-k grasps is an independent trial from the scene's resting pose.
+Predicted widths below 0 (the width head is linear) are clipped to 0 m.
+
+Validation scenes. The test split (random_urdfs folders ending in 0) is for final evaluation
+only. `validation_objects(n)` holds out the last n objects of the train split in sorted folder
+name order (999, 998, ..., 991, 989, ...); datasets the searched networks train on must not
+use them (the CLI checks the dataset's object names). Or bring a scenes file
+(`gg.sim.save_scenes`).
+
+Keys. `key` is split once into a depth-noise key (image s gets `fold_in(k_noise, s)`) and the
+trial key passed to every `run_trials` call. Same key, same scenes, same candidates -> same
+scores. With the default protocol (no grasp jitter) the trial key is unused; with
+`Protocol.jitter > 0` run_trials draws trial i's jitter from `fold_in(key, i)`, i.e. by its
+position in the batch, so a candidate's jitter then depends on its place in the call.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gg.nets.arch import Arch
+from gg.nets.postprocess import predict_grasp
+from gg.sim.camera import Camera, scene_targets
+from gg.sim.executors import MODES, grasps_from_pixels
+from gg.sim.noise import DepthNoise, add_depth_noise
+from gg.sim.objects import load_objects, random_urdfs_paths
+from gg.sim.render import render_depth
+from gg.sim.types import Grasp, Scenes, SimObject
+from gg.types import GGError, Params, PRNGKey
+
+__all__ = ["make_sim_score_batch_fn", "make_sim_score_fn", "repeat_scenes", "validation_objects"]
+
+Model = tuple[Arch, Params]
+
+
+def repeat_scenes(scenes: Scenes, index: np.ndarray) -> Scenes:
+    """The scenes `scenes[index]` (repeats allowed), sharing the object library; no depth images.
+
+    Args:
+      scenes: S scenes.
+      index: (T,) int positions in 0..S-1.
+    """
+    index = np.asarray(index, np.int64)
+    return Scenes(scenes.objects, np.asarray(scenes.object_index)[index], np.asarray(scenes.position)[index],
+                  np.asarray(scenes.quaternion)[index], np.asarray(scenes.seed)[index], dict(scenes.settings))
+
+
+def validation_objects(n_objects: int, **load_kw) -> list[SimObject]:
+    """The held-out validation objects: the last `n_objects` of the sorted random_urdfs train split.
+
+    Args:
+      n_objects: how many (1..900).
+      load_kw: passed to `gg.sim.load_objects` (hull and piece caps).
+
+    Returns:
+      list of SimObject (an unusable mesh, e.g. random_urdfs/168, is skipped with a warning).
+    """
+    n_train = len(random_urdfs_paths("train"))
+    if int(n_objects) != n_objects or not 1 <= n_objects <= n_train:
+        raise GGError(f"number of validation objects must be in 1..{n_train}, got {n_objects!r}")
+    return load_objects("train", indices=range(n_train - int(n_objects), n_train), **load_kw)
+
+
+@functools.partial(jax.jit, static_argnames=("noise", "far"))
+def _noisy_images(key, depth, *, noise, far):
+    keys = jax.vmap(lambda s: jax.random.fold_in(key, s))(jnp.arange(depth.shape[0]))
+    return jax.vmap(lambda k, d: add_depth_noise(k, d, noise, far=far))(keys, depth)
+
+
+def _validation_depth(scenes: Scenes, camera: Camera, noise: DepthNoise | None, key: PRNGKey) -> np.ndarray:
+    depth = np.asarray(render_depth(scenes, camera), np.float32)
+    if noise is None:
+        return depth
+    return np.asarray(_noisy_images(key, depth, noise=noise, far=camera.far), np.float32)
+
+
+def _predict_batched(arch: Arch, params: Params, depth: np.ndarray, batch_size: int, *, k: int,
+                     threshold: float, min_distance: int):
+    # Fixed batch shape (the last batch padded with copies of the last image): one compile per arch.
+    n = depth.shape[0]
+    out = []
+    for start in range(0, n, batch_size):
+        idx = np.minimum(np.arange(start, start + batch_size), n - 1)
+        g = predict_grasp(arch, params, depth[idx], k=k, threshold=threshold, min_distance=min_distance)
+        out.append([np.asarray(x)[: min(batch_size, n - start)] for x in g])
+    return [np.concatenate(f) for f in zip(*out)]  # row, col, angle, width_px, quality, valid; each (S, k)
+
+
+def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, backend: str = "mjx", k: int = 1,
+                            mode: str = "top_down", threshold: float = 0.2, min_distance: int = 20,
+                            noise: DepthNoise | None = None, batch_size: int = 64,
+                            run_trials_fn: Callable | None = None
+                            ) -> Callable[[Sequence[Model]], np.ndarray]:
+    """A batched "simulated grasp success" heuristic for `gg.search.beam_search(score_batch_fn=...)`.
+
+    See the module docstring for the method.
+
+    Args:
+      scenes: S validation scenes (`gg.sim.make_scenes` / `load_scenes`); not the test split.
+      camera: the camera whose images the networks see; a nadir camera (elevation 90°) for
+        mode "top_down". Its image size must be one the candidates' strides divide (300×300).
+      key: PRNG key (see the module docstring).
+      backend: `run_trials` backend, "mjx" (batched JAX) or "c" (MuJoCo C).
+      k: grasps tried per scene (the top-k quality peaks).
+      mode: executor, "top_down" (approach = world -z) or "straight_in" (the optical axis).
+      threshold, min_distance: peak picking of `predict_grasp` (quality threshold; pixels).
+      noise: optional depth sensor noise, drawn once for the fixed validation images.
+      batch_size: images per `predict_grasp` call (bounds device memory for wide nets).
+      run_trials_fn: `fn(scenes, grasps, key, backend=...) -> TrialResults`-like with
+        `.success` (T,) bool, grasp i run in scene i; default `gg.sim.run_trials` (pass a
+        `functools.partial` to set its protocol, gripper or world).
+
+    Returns:
+      `score_batch_fn(models) -> (C,) float64 success rates in [0, 1]`, models a list of C
+      (arch, params); one `run_trials_fn` call per invocation (none when no candidate has a
+      grasp, or C = 0).
+    """
+    n_scenes = len(scenes)
+    if n_scenes == 0:
+        raise GGError("the sim heuristic needs at least one validation scene (got S = 0)")
+    if backend not in ("mjx", "c"):
+        raise GGError(f"sim backend must be 'mjx' or 'c', got {backend!r}")
+    if mode not in MODES:
+        raise GGError(f"executor mode must be one of {MODES}, got {mode!r}")
+    if mode == "top_down" and camera.elevation_deg != 90.0:
+        raise GGError(f"the top-down executor needs a nadir camera (elevation 90), got {camera.elevation_deg}")
+    if int(k) != k or k < 1 or int(batch_size) != batch_size or batch_size < 1:
+        raise GGError(f"need integers k >= 1 and batch_size >= 1, got k={k!r}, batch_size={batch_size!r}")
+    if run_trials_fn is None:
+        from gg.sim.trials import run_trials as run_trials_fn  # pylint: disable=import-outside-toplevel
+    k, batch_size = int(k), int(min(batch_size, n_scenes))
+    k_noise, k_trials = jax.random.split(key)
+    depth = _validation_depth(scenes, camera, noise, k_noise)  # (S, H, W) metres, rendered once
+    depth_k = np.repeat(depth, k, axis=0)  # (S·k, H, W): slot j of scene s at s·k + j
+    targets_k = np.repeat(scene_targets(scenes, camera), k, axis=0)
+    scene_of_slot = np.repeat(np.arange(n_scenes), k)
+
+    def candidate_grasps(arch: Arch, params: Params) -> tuple[Grasp, np.ndarray]:
+        row, col, angle, width_px, _, valid = _predict_batched(arch, params, depth, batch_size, k=k,
+                                                               threshold=float(threshold),
+                                                               min_distance=int(min_distance))
+        row, col, angle, width_px, valid = (x.reshape(-1) for x in (row, col, angle, width_px, valid))
+        valid = valid & np.isfinite(row) & np.isfinite(col) & np.isfinite(angle) & np.isfinite(width_px)
+        clean = lambda x: np.where(valid, x, 0.0).astype(np.float32)  # noqa: E731
+        g = grasps_from_pixels(depth_k, clean(row), clean(col), clean(angle), np.maximum(clean(width_px), 0.0),
+                               camera, targets=targets_k, mode=mode)
+        g = Grasp(*(np.asarray(x) for x in g))
+        valid = valid & np.all(np.isfinite(g.position), 1) & np.all(np.isfinite(g.rotation), (1, 2))
+        valid = valid & np.isfinite(g.width)
+        return g, valid
+
+    def score_batch_fn(models: Sequence[Model]) -> np.ndarray:
+        models = list(models)
+        if not models:
+            return np.zeros((0,), np.float64)
+        grasps, valid = zip(*(candidate_grasps(a, p) for a, p in models))
+        valid = np.stack(valid)  # (C, S·k)
+        success = np.zeros(valid.shape, bool)
+        cand, slot = np.nonzero(valid)
+        if len(cand):
+            run = Grasp(*(np.concatenate([np.asarray(g[f])[valid[c]] for c, g in enumerate(grasps)])
+                          for f in range(3)))
+            results = run_trials_fn(repeat_scenes(scenes, scene_of_slot[slot]), run, k_trials, backend=backend)
+            ok = np.asarray(results.success, bool).reshape(-1)
+            if ok.shape != cand.shape:
+                raise GGError(f"run_trials_fn returned {ok.shape[0]} verdicts for {len(cand)} trials")
+            success[cand, slot] = ok
+        return success.mean(axis=1).astype(np.float64)
+
+    return score_batch_fn
+
+
+def make_sim_score_fn(scenes: Scenes, camera: Camera, key: PRNGKey, **kwargs) -> Callable[[Arch, Params], float]:
+    """The one-candidate form: `score_fn(arch, params) -> success rate` (arguments as the batch form)."""
+    batch_fn = make_sim_score_batch_fn(scenes, camera, key, **kwargs)
+
+    def score_fn(arch: Arch, params: Params) -> float:
+        return float(batch_fn([(arch, params)])[0])
+
+    return score_fn
