@@ -33,6 +33,20 @@ With impratio 1 a held object creeps a few mm over the 1.3 s it is held (MJX_NOT
 in 5 s). condim 3, no margins (MJX rejects margins on mesh pairs). A dummy
 material makes `mjx.ray` usable on the model.
 
+MJX vs MuJoCo C (experiments/sim_agreement.py, 200 top-down trials on 10 test objects of 2-4
+pieces, results/sim_agreement_cpu.md): the verdicts agree on only ~79 %, far from the 97 %
+target, while MuJoCo C agrees with itself on 97-99 % under 1e-6-1e-4 m grasp perturbations
+(and 95-97 % across dt 2 ms or 20 iterations). The cause is MJX-JAX's convex collision, not
+the solver: replaying a disagreeing trial, at the same state MuJoCo C (multiccd) gives each
+pad-hull pair a 4-point face manifold, whereas MJX's `_sat_gaussmap` prefers an edge-edge axis
+whenever its depth is within 1e-6 of the face manifold's shallowest point -- which is the
+normal case for a flat pad lying on a hull face -- and returns one contact point; the same
+happens with jax_enable_x64, so it is not float32. With one point per pad the object pivots
+and slips (MJX: fingers close further, object pressed into the ground, "slipped_lift";
+or swings out, "lost_transit"). Capsule pads (MJX `capsule_convex`, 2 points) did not help
+(79.5 %: MJX then missed pad contacts, "empty_close"). Open: sphere-grid pads (sphere_convex
+is a closest-point test) or a patched SAT tie-break in MJX.
+
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from
 `Model._impl.mesh_convex[mesh_id]`, a `ConvexMesh` of jax arrays (vert (V, 3), face

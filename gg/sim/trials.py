@@ -33,9 +33,12 @@ with the same code for both backends:
   `transit_radius` from the tool point (dropped or swung out).
 - STAGE_BOUNCED_OUT: carried to the bin but the centre of mass did not end inside it.
 
-Backends. "mjx": one jitted `jax.vmap` over trials of a `lax.scan` over steps, on whatever
-`jax.devices()` gives; objects are bucketed by piece count (1, 2, 4, 8 slots) and each
-bucket is one padded model structure (gg.sim.mjcf.make_object_batch), so a library costs a
+Backends. "mjx": one jitted `jax.vmap` over trials of a `lax.scan` over steps, its trial axis
+split over every local device (and host) with `jax.sharding` (gg.parallel's 1-D "batch" mesh,
+NamedSharding on the trial axis, the model replicated; batches that do not divide the device
+count are padded with copies of the last trial, which are cut from the result, so verdicts
+are those of a single-device run; issue 7); objects are bucketed by piece count (1, 2, 4,
+8 slots) and each bucket is one padded model structure (gg.sim.mjcf.make_object_batch), so a library costs a
 handful of compiles; compiled functions are cached per structure. "c": MuJoCo C through
 `mujoco.rollout` (threaded, one call per object with its own unpadded model), the same
 controls and the same summary. Both backends get the same control table computed here.
@@ -46,6 +49,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+import weakref
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -53,7 +57,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from gg import parallel
 from gg.sim import mjcf
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
@@ -398,10 +405,17 @@ def rollout_records_c(mj_model, qpos0: np.ndarray, controls: np.ndarray, nthread
 # MJX backend.
 
 _MJX_FNS: dict = {}
-COMPILE_LOG: list = []  # (structure, seconds) of each MJX compile, for benchmarks
+COMPILE_LOG: list = []  # (structure, seconds) of each MJX compile (new structure or batch shape)
+_COMPILED: set = set()
 
 
-def _mjx_fn(batch: mjcf.ObjectBatch, key):
+def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
+    """The jitted, vmapped trial of one padded structure, its batch axis split over `mesh`.
+
+    The model leaves (shared and per-object stacked) are replicated on every device; the
+    per-trial arrays (object index, first state, controls) and the records are split along
+    the trial axis ("batch" of gg.parallel), so each device simulates its own rows.
+    """
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
     if key in _MJX_FNS:
@@ -434,9 +448,77 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key):
         _, rec = jax.lax.scan(body, d, controls)
         return rec
 
-    fn = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0)))
-    _MJX_FNS[key] = (fn, batched_ids)
+    rep = NamedSharding(mesh, PartitionSpec())
+    row = NamedSharding(mesh, PartitionSpec(parallel.AXIS))
+    fn = jax.jit(
+        jax.vmap(one, in_axes=(None, None, 0, 0, 0)),
+        in_shardings=(rep, rep, row, row, row),
+        out_shardings=row,
+    )
+    _MJX_FNS[key] = (fn, batched_ids, rep, row)
     return _MJX_FNS[key]
+
+
+def _place(x, sharding: NamedSharding) -> jax.Array:
+    """A global array of host value `x` laid out by `sharding` (any number of processes)."""
+    x = np.asarray(x)
+    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+
+_PLACED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _placed_model(batch: mjcf.ObjectBatch, ids, rep: NamedSharding):
+    """(shared leaves, stacked leaves) of `batch`, replicated over `rep`'s devices, cached."""
+    per_batch = _PLACED.setdefault(batch, {})
+    k = tuple(d.id for d in rep.mesh.devices.flat)
+    if k not in per_batch:
+        leaves = jax.tree_util.tree_flatten(batch.model)[0]
+        shared = {i: _place(x, rep) for i, x in enumerate(leaves) if isinstance(x, jax.Array) and i not in batch.batched}
+        stacked = tuple(_place(batch.batched[i], rep) for i in ids)
+        per_batch[k] = (shared, stacked)
+    return per_batch[k]
+
+
+def mjx_records(
+    batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, controls: np.ndarray, *, key,
+    devices: Sequence | None = None, pad_to: int | None = None,
+) -> np.ndarray:
+    """Runs trials in MJX on one padded structure, sharded over `devices`.
+
+    Args:
+        batch: the padded structure (object_batch).
+        obj_local: (T,) int, index of each trial's object within `batch`.
+        qpos0: (T, nq) first states. controls: (T, N, 9) control tables.
+        key: hashable (protocol, gripper, world) of the trials (compile cache key).
+        devices: devices to split the trial axis over (default every device of every
+            process, gg.parallel.batch_mesh); the answer does not depend on them.
+        pad_to: pad the trial axis to at least this many rows (so that chunks of one
+            run share one compiled shape); padding rows repeat the last trial and are cut.
+
+    Returns:
+        (T, N, 8) records (see summarize).
+    """
+    mesh = parallel.batch_mesh(devices)
+    n_dev = mesh.devices.size
+    fn_key = (batch.structure, tuple(sorted(batch.batched)), key, controls.shape[1], tuple(d.id for d in mesh.devices.flat))
+    fn, ids, rep, row = _mjx_fn(batch, fn_key, mesh)
+    shared, stacked = _placed_model(batch, ids, rep)
+    t = len(obj_local)
+    rows = (np.asarray(obj_local, np.int32), np.asarray(qpos0, np.float32), np.asarray(controls, np.float32))
+    if pad_to is not None and pad_to > t:
+        rows = tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
+    rows, _ = parallel.pad_batch(rows, n_dev)
+    new = (fn_key, len(rows[0])) not in _COMPILED
+    _COMPILED.add((fn_key, len(rows[0])))
+    t0 = time.perf_counter()
+    rec = fn(shared, stacked, *(_place(x, row) for x in rows))
+    if jax.process_count() > 1:
+        rec = multihost_utils.process_allgather(rec, tiled=True)
+    rec = np.asarray(jax.block_until_ready(rec))[:t]
+    if new:
+        COMPILE_LOG.append((batch.structure, time.perf_counter() - t0))
+    return rec
 
 
 _C_MODELS: dict = {}
@@ -467,24 +549,6 @@ def object_batch(objects, gripper, world, n_slots) -> mjcf.ObjectBatch:
     return _BATCHES[k]
 
 
-def mjx_records(
-    batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, controls: np.ndarray, *, key
-) -> np.ndarray:
-    """Runs trials in MJX on one padded structure; returns (T, N, 8) records."""
-    fn_key = (batch.structure, tuple(sorted(batch.batched)), key, controls.shape[1])
-    new = fn_key not in _MJX_FNS
-    fn, ids = _mjx_fn(batch, fn_key)
-    leaves = jax.tree_util.tree_flatten(batch.model)[0]
-    shared = {i: x for i, x in enumerate(leaves) if isinstance(x, jax.Array) and i not in batch.batched}
-    stacked = tuple(batch.batched[i] for i in ids)
-    t0 = time.perf_counter()
-    rec = fn(shared, stacked, jnp.asarray(obj_local, jnp.int32), jnp.asarray(qpos0, jnp.float32), jnp.asarray(controls))
-    rec = np.asarray(jax.block_until_ready(rec))
-    if new:
-        COMPILE_LOG.append((batch.structure, time.perf_counter() - t0))
-    return rec
-
-
 # ----------------------------------------------------------------------------------------
 # Public entry point.
 
@@ -500,6 +564,7 @@ def run_trials(
     world: WorldSpec = DEFAULT_WORLD,
     nthread: int | None = None,
     max_batch: int | None = None,
+    devices: Sequence | None = None,
 ) -> TrialResults:
     """Runs grasp i in scene i for every i and returns the verdicts.
 
@@ -513,6 +578,10 @@ def run_trials(
         protocol, gripper, world: trial constants.
         nthread: C backend threads (default os.cpu_count()).
         max_batch: MJX trials per call (default all of a bucket at once).
+        devices: MJX devices to split the trials over (default every device of every
+            process: `jax.devices()`); the verdicts do not depend on them. Multi-host: call
+            gg.parallel.initialize_distributed() first and pass the same inputs on every
+            process; every process gets all results.
 
     Returns:
         TrialResults with (S,)-leading arrays.
@@ -554,7 +623,8 @@ def run_trials(
             for s in range(0, len(sel), step):
                 part = slice(s, s + step)
                 records[sel[part]] = mjx_records(
-                    batch, loc[part], q0[part], prep.controls[sel[part]], key=(protocol, gripper, world)
+                    batch, loc[part], q0[part], prep.controls[sel[part]], key=(protocol, gripper, world),
+                    devices=devices, pad_to=step if len(sel) > step else None,
                 )
     com_start = np.asarray(scenes.position, np.float32)
     return _summarize_batch(records, com_start, prep.tool, protocol, world)

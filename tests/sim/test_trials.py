@@ -104,29 +104,54 @@ def test_bad_grasps():
         trials.run_trials(sc, CASES, jax.random.key(0), backend="gpu")
 
 
+def six_box_trials():
+    """6 top-down trials of the box: grasps that succeed, close empty, slip or are off-centre.
+
+    Shared with test_sharded_trials.py: the same batch shape reuses one MJX compile.
+    """
+    sc = _box_scenes(6)
+    yaw = np.array([0.0, 0.0, 0.0, 0.3, np.pi / 2, -0.2])
+    rz = lambda a: np.array([[np.cos(a), np.sin(a), 0], [-np.sin(a), np.cos(a), 0], [0, 0, 1]])  # noqa: E731
+    rot = np.stack([TOP_DOWN @ rz(a) for a in yaw])
+    pos = np.array([[0, 0, 0.06], [0.15, 0, 0.06], [0, 0, 0.06], [0.01, 0.005, 0.06], [0, 0.01, 0.06], [0.02, 0, 0.06]])
+    width = np.array([0.05, 0.05, 0.02, 0.07, 0.06, 0.08])
+    return sc, Grasp(pos.astype(np.float32), rot.astype(np.float32), width.astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def six_c():
+    return trials.run_trials(*six_box_trials(), jax.random.key(0), backend="c")
+
+
 @pytest.fixture(scope="module")
 def mjx_results():
     n_compiles = len(trials.COMPILE_LOG)
-    r = trials.run_trials(_box_scenes(2), CASES, jax.random.key(0), backend="mjx")
-    assert len(trials.COMPILE_LOG) == n_compiles + 1
+    r = trials.run_trials(*six_box_trials(), jax.random.key(0), backend="mjx")
+    assert len(trials.COMPILE_LOG) <= n_compiles + 1  # one structure, one shape: at most one compile
     return r
 
 
 @pytest.mark.slow
-def test_mjx_agrees_with_c(mjx_results, c_results):
-    np.testing.assert_array_equal(mjx_results.success, c_results.success)
-    np.testing.assert_array_equal(mjx_results.stage, c_results.stage)
-    # before the drop the two engines track each other to a millimetre
-    np.testing.assert_allclose(mjx_results.com_lift, c_results.com_lift, atol=1e-3)
-    np.testing.assert_allclose(mjx_results.finger_gap, c_results.finger_gap, atol=1e-3)
+def test_mjx_agrees_with_c(mjx_results, six_c):
+    assert six_c.success.any() and not six_c.success.all()
+    np.testing.assert_array_equal(mjx_results.success, six_c.success)
+    np.testing.assert_array_equal(mjx_results.stage, six_c.stage)
+    # before the drop the engines track each other to a millimetre on the centred grasps (0-2);
+    # off-centre and yawed grasps (3-5) differ by up to ~3 mm, as MJX's SAT gives a pad fewer
+    # contact points than MuJoCo C (see gg/sim/mjcf.py, "MJX vs MuJoCo C")
+    np.testing.assert_allclose(mjx_results.com_lift[:3], six_c.com_lift[:3], atol=1e-3)
+    np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=5e-3)
+    np.testing.assert_allclose(mjx_results.finger_gap[:3], six_c.finger_gap[:3], atol=1e-3)
+    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=3e-3)
 
 
 @pytest.mark.slow
 def test_mjx_second_call_does_not_recompile(mjx_results):
     n_compiles = len(trials.COMPILE_LOG)
-    again = trials.run_trials(_box_scenes(2), CASES, jax.random.key(0), backend="mjx")
+    again = trials.run_trials(*six_box_trials(), jax.random.key(0), backend="mjx")
     assert len(trials.COMPILE_LOG) == n_compiles
-    np.testing.assert_array_equal(again.success, mjx_results.success)
+    for a, b in zip(again, mjx_results):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.slow

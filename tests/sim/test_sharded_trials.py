@@ -1,0 +1,59 @@
+"""MJX trials sharded over 4 forced CPU devices give the single-device results (issue 7).
+
+The 4-device run happens in a subprocess (XLA_FLAGS must be set before jax starts); it is
+launched first and the 1-device reference is computed here meanwhile, so the two compiles
+overlap. 6 trials do not divide 4 devices: the batch is padded to 8 and the padding cut.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from gg.sim import trials
+from test_trials import six_box_trials  # same batch shape as test_trials: one shared MJX compile
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+SCRIPT = textwrap.dedent(
+    """
+    import os, sys
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    sys.path.insert(0, {tests!r})
+    import jax, numpy as np
+    assert jax.device_count() == 4, jax.devices()
+    from gg.sim import trials
+    from test_trials import six_box_trials
+    sc, g = six_box_trials()
+    r = trials.run_trials(sc, g, jax.random.key(0), backend="mjx")
+    np.savez({out!r}, **r._asdict())
+    print("SHARDED_DONE")
+    """
+)
+
+
+@pytest.mark.slow
+def test_four_devices_match_one_device(tmp_path):
+    out = tmp_path / "four.npz"
+    script = SCRIPT.format(tests=str(Path(__file__).parent), out=str(out))
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    sc, g = six_box_trials()
+    one = trials.run_trials(sc, g, jax.random.key(0), backend="mjx", devices=jax.devices()[:1])
+    stdout, stderr = proc.communicate(timeout=600)
+    assert "SHARDED_DONE" in stdout, stderr[-3000:]
+    four = np.load(out)
+    # a real mix of outcomes, so that equality is not trivially all-failures
+    assert one.success.any() and not one.success.all()
+    for name in trials.TrialResults._fields:
+        np.testing.assert_array_equal(four[name], getattr(one, name), err_msg=name)
