@@ -22,5 +22,5 @@ fi
 if [[ $part == all || $part == sim ]]; then
   timeout 100 python3 benchmarks/render_throughput.py --batch 1 16 64 256 1024 --scene-batch 256 --out $OUT/render_gpu.json 2>&1 | tail -15
   timeout 240 python3 benchmarks/sim_throughput.py --object box --batches 1,256,1024,4096,16384 --c-max 1024 --out $OUT/sim_throughput_box.json 2>&1 | tail -20
-  timeout 240 python3 benchmarks/sim_throughput.py --object test:0 --batches 256,4096,16384 --c-max 1024 --out $OUT/sim_throughput_test0.json 2>&1 | tail -20
+  timeout 240 python3 benchmarks/sim_throughput.py --object test:13 --batches 256,4096,16384 --c-max 1024 --out $OUT/sim_throughput_test13.json 2>&1 | tail -20
 fi

@@ -26,6 +26,7 @@ import numpy as np
 from gg.nets.arch import get_arch, init
 from gg.nets.pose import intrinsics_from_fov
 from gg.ortho import pipeline as P
+from gg.provenance import cpu_model as cpu_name
 
 
 def box_scene(size: int, elevation_deg: float = 60.0, distance: float = 1.5, fov_deg: float = 40.0):
@@ -59,17 +60,6 @@ def timeit(fn, repeats: int, warmup: int = 2) -> list[float]:
         jax.block_until_ready(fn())
         out.append(time.perf_counter() - t)
     return out
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def bench_device(dev, arch, params, depth, k, ext, batches, repeats) -> dict:

@@ -25,7 +25,6 @@ import argparse
 import functools
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -38,18 +37,9 @@ import numpy as np
 import gg
 from gg.nets import GGCNN, apply, init, load_keras
 from gg.nets.postprocess import predict_grasp
+from gg.provenance import cpu_model
 
 SHARED_WEIGHTS = Path(__file__).resolve().parents[1].parent / "shared" / "weights"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def time_calls(fn, *, warmup: int, repeats: int, min_time_s: float = 0.0) -> list[float]:

@@ -21,16 +21,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import time
 
-import jax
 import numpy as np
 
 from gg.sim.camera import Camera
 from gg.sim.render import make_depth_renderer, object_triangles, render_depth
 from gg.sim.types import Scenes, SimObject
+from gg.provenance import machine_info as machine
 
 
 def synthetic_objects(n: int, pieces: int, seed: int = 0) -> list[SimObject]:
@@ -67,20 +66,6 @@ def random_scenes(objects: list[SimObject], n: int, seed: int = 0) -> Scenes:
         v = np.concatenate([p[0] for p in objects[index[s]].pieces]) @ r.T
         pos[s, 2] = -v[:, 2].min()
     return Scenes(objects, index, pos, q, np.arange(n))
-
-
-def machine() -> dict:
-    info = {"host": platform.node(), "cpu": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(), "python": platform.python_version(), "jax": jax.__version__,
-            "devices": [f"{d.platform}:{d.device_kind}" for d in jax.devices()]}
-    try:
-        with open("/proc/cpuinfo") as f:
-            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
-        if names:
-            info["cpu"] = names[0]
-    except OSError:
-        pass
-    return info
 
 
 def main():

@@ -37,12 +37,10 @@ import datetime
 import hashlib
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
 import time
-import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -56,7 +54,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gg.checkpoint import load_checkpoint  # noqa: E402
 from gg.nets import load_keras  # noqa: E402
 from gg.nets.postprocess import predict_grasp  # noqa: E402
-from gg.ortho import NO_GRASP as NO_GRASP_STATUS, OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_6dof_batch  # noqa: E402
+from gg.ortho import OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_6dof_batch  # noqa: E402
 from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses,  # noqa: E402
                     grasp_from_pose, grasps_from_pixels, hits_table, intrinsics, load_objects, load_scenes,
                     make_scenes, render_depth, run_trials, scene_targets)
@@ -65,6 +63,7 @@ from gg.sim import trials as sim_trials  # noqa: E402
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
+from gg.provenance import machine
 
 MODELS = ("ggcnn", "ggcnn_plus")
 MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+"}
@@ -397,21 +396,6 @@ def _load_row(path: Path, fp: str) -> dict | None:
 
 # ---------------------------------------------------------------------------------------------
 # Report
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    gpus = sorted({d.device_kind for d in jax.devices() if d.platform == "gpu"})
-    n_gpu = sum(d.platform == "gpu" for d in jax.devices())
-    gpu = f"; GPU: {n_gpu}× {', '.join(gpus)}" if gpus else "; no GPU"
-    return f"CPU: {cpu} ({os.cpu_count()} cores){gpu}; jax {jax.__version__} ({jax.default_backend()})"
 
 
 def git_commit() -> str:

@@ -26,7 +26,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import time
 
 import jax
@@ -34,6 +33,7 @@ import mujoco
 import numpy as np
 
 from gg.sim import Grasp, mjcf, objects, scenes, trials
+from gg.provenance import cpu_model
 
 # 2-piece (13, 46, 49, 95), 3-piece (17) and 4-piece (8, 14, 22, 25, 34) test objects
 CPU_OBJECTS = "13,46,49,95,17,8,14,22,25,34"
@@ -58,17 +58,6 @@ class Config:
     max_contact_points: int = 32
     max_batch: int = 0  # MJX trials per call, 0 = a whole bucket
     out: str = "results/sim_agreement_cpu"
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def world_of(cfg: Config) -> mjcf.WorldSpec:

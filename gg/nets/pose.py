@@ -13,13 +13,12 @@ Conventions (the same as `gg.sim.camera`):
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from gg.geometry import Intrinsics, intrinsics_from_fov
+from gg.geometry import Intrinsics
 
 
 class GripperPose(NamedTuple):

@@ -16,7 +16,6 @@ Public entry points, jitted once: `predict_grasp`, `predict_maps`, `find_grasps`
 from __future__ import annotations
 
 import functools
-import math
 from typing import Literal, NamedTuple
 
 import jax

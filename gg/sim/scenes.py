@@ -99,7 +99,7 @@ def _settle(
 
 def _generate_object(obj, i, n, key, world, settings, nthread):
     m = mjcf.build_model(obj, world=world, with_gripper=False)
-    out_pos, out_quat, out_seed = [], [], []
+    out_pos = []  # (scene j, position, quaternion, seed) of each settled drop
     attempts = {j: 0 for j in range(n)}
     pending = list(range(n))
     while pending:

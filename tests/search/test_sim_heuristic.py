@@ -12,7 +12,7 @@ from gg.nets.arch import NARROW, Arch, Layer, init
 from gg.search.beam import START, SearchConfig, Trainer, beam_search, load_node
 from gg.search.net2net import expansion_ops
 from gg.search.sim_heuristic import make_sim_score_batch_fn, make_sim_score_fn
-from gg.sim import Camera, make_scenes, objects, trials
+from gg.sim import Camera, make_scenes, objects
 from gg.types import GGError
 
 # Nadir camera 0.5 m above a 4 cm cube, 96 px (NARROW's strides 3·2·2 divide it):

@@ -1,0 +1,35 @@
+"""Where a figure came from: the machine and software that produced it (for results and model cards)."""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+import jax
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (e.g. "AMD EPYC"), else what `platform` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
+
+
+def machine() -> str:
+    """One line naming the CPU, its core count, the GPUs JAX sees (if any) and the JAX version."""
+    gpus = [d for d in jax.devices() if d.platform == "gpu"]
+    kinds = sorted({d.device_kind for d in gpus})
+    gpu = f"; GPU: {len(gpus)}× {', '.join(kinds)}" if gpus else "; no GPU"
+    return f"CPU: {cpu_model()} ({os.cpu_count()} cores){gpu}; jax {jax.__version__} ({jax.default_backend()})"
+
+
+def machine_info() -> dict:
+    """The same as a dict, for JSON results."""
+    return {"host": platform.node(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
+            "python": platform.python_version(), "jax": jax.__version__,
+            "devices": [f"{d.platform}:{d.device_kind}" for d in jax.devices()]}
