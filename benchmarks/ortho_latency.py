@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gg.nets.arch import get_arch, init
-from gg.nets.pose import intrinsics_from_fov
+from gg.geometry import intrinsics_from_fov
 from gg.ortho import pipeline as P
 from gg.provenance import cpu_model as cpu_name
 

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gg.nets.pose import GripperPose, Intrinsics, grasps_to_poses, intrinsics_from_fov, pixel_to_pose, rotation_matrix
+from gg.geometry import Intrinsics, intrinsics_from_fov
+from gg.nets.pose import GripperPose, grasps_to_poses, pixel_to_pose, rotation_matrix
 from gg.types import Grasps
 
 K = Intrinsics(fx=400.0, fy=380.0, cx=149.5, cy=140.0)
