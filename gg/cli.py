@@ -42,6 +42,19 @@ DEPTH_SUFFIXES = (".npy", ".png", ".tif", ".tiff", ".exr")
 MAX_PLAUSIBLE_DEPTH_M = 20.0
 
 
+def _read_exr(path: Path) -> np.ndarray:
+    # One channel: a depth channel by its usual names, else the only channel there is.
+    import OpenEXR
+    with OpenEXR.File(str(path)) as f:
+        channels = f.channels()
+        for name in ("Z", "Y", "R", "depth", "D"):
+            if name in channels:
+                return np.asarray(channels[name].pixels)
+        if len(channels) == 1:
+            return np.asarray(next(iter(channels.values())).pixels)
+    raise GGError(f"{path}: EXR has channels {sorted(channels)}; expected one depth channel (Z, Y, R or depth)")
+
+
 def read_depth(path: str | Path, *, scale: float = 1.0) -> np.ndarray:
     """Read a depth image and convert it to metres.
 
@@ -68,16 +81,18 @@ def read_depth(path: str | Path, *, scale: float = 1.0) -> np.ndarray:
         elif suffix in (".tif", ".tiff"):
             import tifffile
             raw = tifffile.imread(path)
+        elif suffix == ".exr":
+            raw = _read_exr(path)
         else:
             import imageio.v3 as iio
             with warnings.catch_warnings():  # imageio's plugin probing warns about legacy plugins
                 warnings.simplefilter("ignore", DeprecationWarning)
                 raw = iio.imread(path, plugin="pillow") if suffix == ".png" else iio.imread(path)
     except Exception as e:  # readers raise many types (ValueError, OSError, plugin errors)
-        hint = "; reading EXR needs an imageio plugin with EXR support (e.g. imageio-freeimage or opencv)" \
-            if suffix == ".exr" else ""
+        if isinstance(e, GGError):
+            raise
         detail = " ".join(str(e).split())[:200]  # readers' messages span lines
-        raise GGError(f"cannot read depth image {path}: {type(e).__name__}: {detail}{hint}") from None
+        raise GGError(f"cannot read depth image {path}: {type(e).__name__}: {detail}") from None
     raw = np.asarray(raw)
     if raw.ndim == 3 and raw.shape[-1] == 1:
         raw = raw[..., 0]
@@ -150,7 +165,7 @@ def _predict_args(p: argparse.ArgumentParser) -> None:
     units = p.add_mutually_exclusive_group()
     units.add_argument("--scale", type=float, help="metres per stored unit (e.g. 0.001 for millimetres)")
     units.add_argument("--units", choices=("m", "mm"), default="m", help="units of the stored depth (default m)")
-    p.add_argument("--weights", help="gg checkpoint (.msgpack) or Keras GG-CNN (.hdf5); required for now")
+    p.add_argument("--weights", help="gg checkpoint (.msgpack) or Keras GG-CNN (.hdf5); default: the packaged sim-trained weights of --arch (ggcnn_plus)")
     p.add_argument("--arch", help="check the weights against this architecture name (e.g. ggcnn)")
     p.add_argument("--k", type=int, default=1, help="number of grasps (top-k quality peaks, default 1)")
     p.add_argument("--crop", type=int, help="run on the centred SIZE x SIZE crop (e.g. 300 for a 480x640 camera)")
@@ -222,11 +237,12 @@ def _predict(args: argparse.Namespace) -> int:
         raise GGError("give all four intrinsics --fx --fy --cx --cy, or none")
     if args.k < 1:
         raise GGError(f"--k must be >= 1, got {args.k}")
-    if args.weights is None:
-        raise GGError("no default weights are packaged yet: pass --weights FILE (.msgpack checkpoint, "
-                      "or the Keras ggcnn_rss_epoch29.hdf5)")
     depth = read_depth(args.depth, scale=_scale(args))
-    arch, params = load_weights(args.weights, args.arch)
+    if args.weights is None:  # the packaged sim-trained weights (gg/weights/MODEL_CARD.md)
+        from gg.nets.pretrained import load_pretrained
+        arch, params = load_pretrained(args.arch or "ggcnn_plus")
+    else:
+        arch, params = load_weights(args.weights, args.arch)
     top, left, ch, cw = _crop_box(depth.shape, args.crop)
 
     from gg.data.rect import grasps_to_corners
@@ -252,7 +268,8 @@ def _predict(args: argparse.Namespace) -> int:
 def _poses_json(depth: np.ndarray, grasps, intr: list[float]) -> list[dict]:
     import jax
 
-    from gg.nets.pose import Intrinsics, grasps_to_poses
+    from gg.geometry import Intrinsics
+    from gg.nets.pose import grasps_to_poses
     from gg.nets.postprocess import fill_holes, invalid_mask
 
     def poses(d, grasps, intr):
@@ -331,6 +348,20 @@ def _search(args: argparse.Namespace) -> int | None:
 
 register("search", "grow a start model by Net2Net operators and beam search (resumes automatically)",
          _search_args, _search)
+
+
+def _demo_args(p: argparse.ArgumentParser) -> None:
+    from gg.demo import add_demo_args
+    add_demo_args(p)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from gg.demo import run_demo_cli
+    return run_demo_cli(args)
+
+
+register("demo", "grasp an unseen object seen from an off-nadir camera in the simulator (CPU, < 3 min)",
+         _demo_args, _demo)
 
 
 # ----------------------------------------------------------------------------- main

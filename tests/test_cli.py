@@ -121,7 +121,6 @@ def test_bad_inputs_one_line_errors(capsys, tmp_path, images, keras_weights):
     _bad(capsys, ["predict", tmp_path / "rgb.npy", *w, *o], "single channel")
     _bad(capsys, ["predict", tmp_path / "junk.png", *w, *o], "cannot read depth image")
     _bad(capsys, ["predict", images / "depth_mm.png", *w, *o], "looks like millimetres, pass --units mm")
-    _bad(capsys, ["predict", images / "depth.npy", *o], "pass --weights")
     _bad(capsys, ["predict", images / "depth.npy", "--weights", tmp_path / "none.hdf5", *o], "not found")
     _bad(capsys, ["predict", images / "depth.npy", "--weights", tmp_path / "junk.msgpack", *o], "gg checkpoint")
     _bad(capsys, ["predict", images / "depth.npy", *w, "--arch", "narrow", *o], "do not match")
@@ -146,13 +145,26 @@ def test_crop_reports_full_image_pixels(capsys, tmp_path, keras_weights):
     assert 130 <= g["row"] < 190 and 155 <= g["col"] < 185, g
 
 
-def test_exr_without_reader_is_a_clear_error(tmp_path):
-    # No EXR reader is installed here (imageio's .exr writer silently writes a TIFF), so a real
-    # EXR file (magic 76 2f 31 01) must fail with a message that says what is missing.
+def test_exr_depth_round_trip_and_bad_exr(tmp_path):
+    import OpenEXR
+    depth = np.full((30, 40), 0.6, np.float32)
+    depth[10:20, 15:25] = 0.55
     path = tmp_path / "d.exr"
-    path.write_bytes(b"\x76\x2f\x31\x01\x02\x00\x00\x00" + b"\x00" * 64)
-    with pytest.raises(GGError, match="cannot read depth image.*EXR"):
-        cli.read_depth(path)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"Z": depth}) as f:
+        f.write(str(path))
+    np.testing.assert_array_equal(cli.read_depth(path), depth)
+    # Several channels and none of them named like depth: a message naming the channels.
+    many = tmp_path / "rgb.exr"
+    with OpenEXR.File(header, {"G": depth, "B": depth}) as f:
+        f.write(str(many))
+    with pytest.raises(GGError, match="expected one depth channel"):
+        cli.read_depth(many)
+    # Not an EXR at all behind the magic number: a one-line error naming the file.
+    broken = tmp_path / "broken.exr"
+    broken.write_bytes(b"\x76\x2f\x31\x01\x02\x00\x00\x00" + b"\x00" * 64)
+    with pytest.raises(GGError, match="cannot read depth image"):
+        cli.read_depth(broken)
 
 
 def _boxes(rng, n, size=64):
@@ -198,3 +210,8 @@ def test_subprocess_predict_and_error(tmp_path, images, keras_weights):
     assert bad.returncode == 2
     assert bad.stderr.strip().startswith("gg: error:") and len(bad.stderr.strip().splitlines()) == 1
     assert "Traceback" not in bad.stderr and "nope.tiff" in bad.stderr
+
+
+def test_predict_defaults_to_the_packaged_weights(capsys, tmp_path, images):
+    r = _predict(capsys, [images / "depth.npy", "--out", tmp_path / "d.png"])
+    assert r["arch"] == "ggcnn_plus" and r["grasps"], r

@@ -1,0 +1,56 @@
+"""The default weights shipped with gg: GG-CNN and GG-CNN+ trained on sim-validated grasps.
+
+They are package data (`gg/weights/<name>.msgpack`, weights-only gg checkpoints) made by
+`experiments/make_weights.py`; `gg/weights/MODEL_CARD.md` records their data, training and
+simulated success.
+"""
+
+from __future__ import annotations
+
+import functools
+from importlib import resources
+from pathlib import Path
+
+from gg.checkpoint import load_checkpoint
+from gg.nets.arch import Arch
+from gg.types import GGError, Params
+
+PRETRAINED = ("ggcnn", "ggcnn_plus")
+
+
+def pretrained_path(name: str = "ggcnn_plus") -> Path:
+    """The packaged checkpoint file of `name` (it may not exist; `load_pretrained` checks).
+
+    Raises:
+      GGError: `name` is not one of `PRETRAINED`.
+    """
+    if name not in PRETRAINED:
+        raise GGError(f"unknown pretrained model {name!r}; known: {', '.join(PRETRAINED)}")
+    return Path(str(resources.files("gg") / "weights" / f"{name}.msgpack"))
+
+
+@functools.lru_cache(maxsize=len(PRETRAINED))
+def _load(path: str) -> tuple[Arch, Params]:
+    ck = load_checkpoint(path)
+    return ck.arch, ck.params
+
+
+def load_pretrained(name: str = "ggcnn_plus") -> tuple[Arch, Params]:
+    """(arch, params) of a default model shipped with gg.
+
+    Args:
+      name: "ggcnn" or "ggcnn_plus" (GG-CNN+, the thesis's searched network).
+
+    Returns:
+      (arch, params): the architecture value and its param pytree, ready for `gg.predict_grasp`
+      or `gg.ortho.predict_grasp_6dof`. Read once per process (cached); do not mutate.
+
+    Raises:
+      GGError: unknown name, or the weights file is not in this installation (see
+        `experiments/make_weights.py` to make it).
+    """
+    path = pretrained_path(name)
+    if not path.is_file():
+        raise GGError(f"pretrained weights {name!r} are not installed ({path} missing); make them with "
+                      f"`python experiments/make_weights.py --preset cpu` or pass your own weights file")
+    return _load(str(path))

@@ -1,0 +1,62 @@
+"""The packaged default weights: gg.nets.load_pretrained."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from gg.checkpoint import load_checkpoint
+from gg.nets import GGCNN, GGCNN_PLUS, check_params, load_pretrained
+from gg.nets import pretrained
+from gg.nets.postprocess import predict_grasp
+from gg.types import GGError
+
+EXPECTED = {"ggcnn": GGCNN, "ggcnn_plus": GGCNN_PLUS}
+
+
+def _require(name: str):
+    path = pretrained.pretrained_path(name)
+    if not path.is_file():
+        pytest.skip(f"{path} not made yet: run `python experiments/make_weights.py --preset cpu`")
+    return path
+
+
+@pytest.mark.parametrize("name", pretrained.PRETRAINED)
+def test_round_trip(name):
+    path = _require(name)
+    arch, params = load_pretrained(name)
+    want = EXPECTED[name]
+    assert (arch.layers, arch.head_kernel, arch.head_padding) == (want.layers, want.head_kernel, want.head_padding)
+    check_params(arch, params)
+    ck = load_checkpoint(path)
+    assert ck.opt_state is None  # shipped weights carry no optimizer state
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ck.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # provenance the model card is written from
+    assert ck.meta["model"] == name and ck.meta["epochs"] >= 1 and "sim_test" in ck.meta
+    assert path.stat().st_size < 2_000_000  # small package data
+    # a trained network finds a grasp on a box seen from above (1.5 m, 300 px camera)
+    depth = np.full((300, 300), 1.5, np.float32)
+    depth[130:170, 120:180] = 1.45
+    g = predict_grasp(arch, params, depth, k=1)
+    assert bool(g.valid[0]) and np.isfinite(float(g.width_px[0]))
+
+
+def test_model_card_is_packaged():
+    _require("ggcnn_plus")
+    card = pretrained.pretrained_path("ggcnn_plus").with_name("MODEL_CARD.md")
+    text = card.read_text()
+    assert "python experiments/make_weights.py" in text and "Wilson 95 %" in text
+
+
+def test_unknown_name():
+    with pytest.raises(GGError, match="unknown pretrained model 'resnet'"):
+        load_pretrained("resnet")
+
+
+def test_missing_file_names_it(monkeypatch, tmp_path):
+    missing = tmp_path / "ggcnn.msgpack"
+    monkeypatch.setattr(pretrained, "pretrained_path", lambda name="ggcnn_plus": missing)
+    with pytest.raises(GGError, match="not installed"):
+        load_pretrained("ggcnn")
