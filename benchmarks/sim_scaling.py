@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import jax
 import mujoco
 import numpy as np
 
+from gg.checkpoint import write_bytes_atomic
 from gg import parallel
 from gg.sim import scenes, trials
 from sim_throughput import _object, _tile, _top_down  # noqa: E402  (same folder)
@@ -81,11 +81,7 @@ def main():
               flush=True)
     print(json.dumps(info, indent=1))
     if a.out:
-        os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-        tmp = a.out + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(dict(info=info, rows=rows), f, indent=1)
-        os.replace(tmp, a.out)
+        write_bytes_atomic(a.out, json.dumps(dict(info=info, rows=rows), indent=1).encode())
 
 
 if __name__ == "__main__":

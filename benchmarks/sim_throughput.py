@@ -23,6 +23,7 @@ import jax
 import mujoco
 import numpy as np
 
+from gg.checkpoint import write_bytes_atomic
 from gg.sim import Grasp, Scenes, mjcf, objects, scenes, trials
 
 
@@ -116,11 +117,7 @@ def main():
             )
     print(json.dumps(info, indent=1))
     if a.out:
-        os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-        tmp = a.out + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(dict(info=info, rows=rows), f, indent=1)
-        os.replace(tmp, a.out)
+        write_bytes_atomic(a.out, json.dumps(dict(info=info, rows=rows), indent=1).encode())
 
 
 if __name__ == "__main__":
