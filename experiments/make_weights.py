@@ -487,8 +487,6 @@ def stage_export(cfg: Config, command: str, data: dict, train_objects: int, test
                         "shipped_epoch": ck.meta.get("epoch")}
     card = model_card(cfg, command, data, train_objects, test_scenes, models)
     write_bytes_atomic(out / "MODEL_CARD.md", card.encode())
-    for path in [out / "MODEL_CARD.md", *(out / f"{n}.msgpack" for n in models)]:
-        os.chmod(path, 0o644)  # package data: readable by everyone (the atomic writer's temp files are 0600)
     log(f"export: {', '.join(str(out / f'{n}.msgpack') for n in models)} and {out / 'MODEL_CARD.md'}")
     return out
 
