@@ -8,6 +8,7 @@ evaluation dropped such scenes). Same architecture, so both slots share one comp
 
 from __future__ import annotations
 
+import gg.ortho as ortho_status
 import importlib.util
 import json
 import sys
@@ -103,7 +104,7 @@ def test_tiny_table(shared_weights, tmp_path):
         # Wilson 0/2: hi = z²/(n + z²) = 3.8416/5.8416
         assert rows[key]["ci95"][1] == pytest.approx(3.8416 / 5.8416)
     assert rows["ggcnn_plus_straight_in_e60"]["no_grasp_reasons"] == {offnadir.REASON_NO_PEAK: 2}
-    assert rows["ggcnn_plus_ortho_e60"]["no_grasp_reasons"] == {offnadir.STATUS_NAMES[offnadir.NO_GRASP_STATUS]: 2}
+    assert rows["ggcnn_plus_ortho_e60"]["no_grasp_reasons"] == {ortho_status.STATUS_NAMES[ortho_status.NO_GRASP]: 2}
 
     md = out.with_suffix(".md").read_text()
     assert "git commit:" in md and "machine: CPU" in md and "command:" in md
