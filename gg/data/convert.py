@@ -120,8 +120,6 @@ def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300
     """
     folder = Path(folder)
     prefixes = cornell_prefixes(folder)
-    if not prefixes:
-        raise GGError(f"no pcd*cpos.txt files under {folder}")
     if max_rects is None:
         max_rects = max(1, max(len(read_cpos(f"{p}cpos.txt")) for p in prefixes))
     meta = {"source": f"cornell:{folder.resolve()}", "generator": "gg.data.convert_cornell",
@@ -162,8 +160,6 @@ def convert_jacquard(folder: str | Path, out_path: str | Path, *, size: int = 30
     """
     folder = Path(folder)
     prefixes = jacquard_prefixes(folder)
-    if not prefixes:
-        raise GGError(f"no *_grasps.txt files under {folder}")
     if max_rects is None:
         max_rects = max(1, max(len(read_jacquard_grasps(f"{p}_grasps.txt")) for p in prefixes))
     meta = {"source": f"jacquard:{folder.resolve()}", "generator": "gg.data.convert_jacquard",

@@ -215,11 +215,18 @@ def read_cpos(path: str | Path) -> np.ndarray:
 
 
 def cornell_prefixes(folder: str | Path) -> list[Path]:
-    """Sorted `pcdXXXX` prefixes (paths without suffix) of every cpos file under `folder`."""
+    """Sorted `pcdXXXX` prefixes (paths without suffix) of every cpos file under `folder`.
+
+    Raises:
+      GGError: the folder does not exist or holds no pcd*cpos.txt file.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise GGError(f"Cornell folder not found: {folder}")
-    return sorted(Path(str(p)[: -len("cpos.txt")]) for p in folder.rglob("pcd*cpos.txt"))
+    prefixes = sorted(Path(str(p)[: -len("cpos.txt")]) for p in folder.rglob("pcd*cpos.txt"))
+    if not prefixes:
+        raise GGError(f"no pcd*cpos.txt files under {folder}")
+    return prefixes
 
 
 def iter_cornell(folder: str | Path, *, source: Literal["pcd", "tiff"] = "pcd",
@@ -236,10 +243,7 @@ def iter_cornell(folder: str | Path, *, source: Literal["pcd", "tiff"] = "pcd",
       `CornellSample` per image.
     """
     folder = Path(folder)
-    prefixes = cornell_prefixes(folder)
-    if not prefixes:
-        raise GGError(f"no pcd*cpos.txt files under {folder}")
-    for prefix in prefixes:
+    for prefix in cornell_prefixes(folder):
         yield read_cornell_sample(folder, prefix, source=source, depth=depth)
 
 

@@ -92,11 +92,18 @@ def write_jacquard_grasps(path: str | Path, rects: np.ndarray) -> None:
 
 
 def jacquard_prefixes(folder: str | Path) -> list[Path]:
-    """Sorted prefixes (paths without `_grasps.txt`) of every grasp file under `folder`."""
+    """Sorted prefixes (paths without `_grasps.txt`) of every grasp file under `folder`.
+
+    Raises:
+      GGError: the folder does not exist or holds no *_grasps.txt file.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise GGError(f"Jacquard folder not found: {folder}")
-    return sorted(Path(str(p)[: -len(_GRASPS_SUFFIX)]) for p in folder.rglob(f"*{_GRASPS_SUFFIX}"))
+    prefixes = sorted(Path(str(p)[: -len(_GRASPS_SUFFIX)]) for p in folder.rglob(f"*{_GRASPS_SUFFIX}"))
+    if not prefixes:
+        raise GGError(f"no *{_GRASPS_SUFFIX} files under {folder}")
+    return prefixes
 
 
 def iter_jacquard(folder: str | Path) -> Iterator[JacquardSample]:
@@ -110,10 +117,7 @@ def iter_jacquard(folder: str | Path) -> Iterator[JacquardSample]:
       `JacquardSample` per image.
     """
     folder = Path(folder)
-    prefixes = jacquard_prefixes(folder)
-    if not prefixes:
-        raise GGError(f"no *{_GRASPS_SUFFIX} files under {folder}")
-    for prefix in prefixes:
+    for prefix in jacquard_prefixes(folder):
         yield read_jacquard_sample(folder, prefix)
 
 
