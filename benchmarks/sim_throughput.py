@@ -115,9 +115,9 @@ def main():
                 f"{row['steps_per_s']:11.0f} steps/s  compile {row['compile_s']:6.1f} s  success {row['success']:.2f}",
                 flush=True,
             )
+            if a.out:  # after every row, so that a run cut short keeps what it measured
+                write_bytes_atomic(a.out, json.dumps(dict(info=info, rows=rows), indent=1).encode())
     print(json.dumps(info, indent=1))
-    if a.out:
-        write_bytes_atomic(a.out, json.dumps(dict(info=info, rows=rows), indent=1).encode())
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ import jax
 import mujoco
 import numpy as np
 
-from gg.sim import Grasp, mjcf, objects, scenes, trials
+from gg.sim import DEFAULT_GRIPPER, Grasp, GripperSpec, mjcf, objects, scenes, trials
 from gg.provenance import cpu_model
 
 # 2-piece (13, 46, 49, 95), 3-piece (17) and 4-piece (8, 14, 22, 25, 34) test objects
@@ -54,9 +54,13 @@ class Config:
     iterations: int = -1
     ls_iterations: int = -1
     impratio: float = -1.0
-    max_geom_pairs: int = 3  # MJX contact culls (WorldSpec); -1 disables
-    max_contact_points: int = 32
+    max_geom_pairs: int = mjcf.DEFAULT_WORLD.max_geom_pairs  # MJX contact culls (WorldSpec); -1 disables
+    max_contact_points: int = mjcf.DEFAULT_WORLD.max_contact_points
     max_batch: int = 0  # MJX trials per call, 0 = a whole bucket
+    pad_spheres: str = ""  # gripper pads "ROWSxCOLS" ("0x0": flat box pads); "" keeps DEFAULT_GRIPPER's
+    pad_protrusion: float = -1.0  # m; negative keeps DEFAULT_GRIPPER's
+    pad_backstop: int = -1  # 1 / 0; negative keeps DEFAULT_GRIPPER's
+    c_perturb: float = 1e-5  # m, std of the grasp-position noise of the C-vs-C noise-floor run
     out: str = "results/sim_agreement_cpu"
 
 
@@ -70,6 +74,17 @@ def world_of(cfg: Config) -> mjcf.WorldSpec:
         max_geom_pairs=None if cfg.max_geom_pairs < 0 else cfg.max_geom_pairs,
         max_contact_points=None if cfg.max_contact_points < 0 else cfg.max_contact_points,
     )
+
+
+def gripper_of(cfg: Config) -> GripperSpec:
+    over = {}
+    if cfg.pad_spheres:
+        over["pad_spheres"] = tuple(int(v) for v in cfg.pad_spheres.lower().split("x"))
+    if cfg.pad_protrusion >= 0:
+        over["pad_protrusion"] = cfg.pad_protrusion
+    if cfg.pad_backstop >= 0:
+        over["pad_backstop"] = bool(cfg.pad_backstop)
+    return dataclasses.replace(DEFAULT_GRIPPER, **over)
 
 
 def load_test_objects(spec: str) -> list:
@@ -124,9 +139,17 @@ def markdown(out: dict) -> str:
         f"Objects: test split {cfg['objects']} ({out['n_objects']} objects, MJX structures "
         f"{out['slots']} slots), {cfg['scenes_per_object']} scenes each, {cfg['n_trials']} top-down trials.",
         f"Physics: {json.dumps(out['world'])}",
+        f"Gripper: {json.dumps(out['gripper'])}",
         "",
         f"**Verdict agreement: {out['n_agree']}/{cfg['n_trials']} = {100 * out['agreement']:.1f} %** "
         f"(stage agreement {100 * out['stage_agreement']:.1f} %).",
+        "",
+        f"Noise floor: MuJoCo C against itself with the grasp positions moved by N(0, {cfg['c_perturb']:g} m): "
+        f"{100 * out['c_self_agreement']:.1f} % identical verdicts.",
+        "",
+        f"Object centre of mass after the lift, C vs MJX: median {1e3 * out['com_lift_diff_m']['median']:.1f} mm, "
+        f"90th percentile {1e3 * out['com_lift_diff_m']['p90']:.1f} mm. Diverged (unstable) trials: "
+        + ", ".join(f"{b} {n}" for b, n in out["unstable"].items()) + ".",
         "",
         "| backend | success | time (s) |",
         "|---|---|---|",
@@ -152,7 +175,7 @@ def markdown(out: dict) -> str:
 def main(cfg: Config) -> dict:
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
-    world = world_of(cfg)
+    world, gripper = world_of(cfg), gripper_of(cfg)
     objs = load_test_objects(cfg.objects)
     t0 = time.perf_counter()
     sc = scenes.make_scenes(objs, cfg.scenes_per_object, jax.random.fold_in(key, 0), world=world)
@@ -166,6 +189,7 @@ def main(cfg: Config) -> dict:
             jax_devices=f"{jax.device_count()} x {jax.devices()[0].device_kind}",
         ),
         "world": world.to_dict(),
+        "gripper": gripper.to_dict(),
         "n_objects": len(objs),
         "slots": sorted({trials._bucket(len(o.pieces)) for o in objs}),
         "scene_time_s": t_scenes,
@@ -175,13 +199,19 @@ def main(cfg: Config) -> dict:
         n_log = len(trials.COMPILE_LOG)
         t0 = time.perf_counter()
         res[backend] = trials.run_trials(
-            sub, grasps, jax.random.fold_in(key, 1), backend=backend, world=world, max_batch=cfg.max_batch or None
+            sub, grasps, jax.random.fold_in(key, 1), backend=backend, gripper=gripper, world=world,
+            max_batch=cfg.max_batch or None,
         )
         out[f"{backend}/time_s"] = time.perf_counter() - t0
         out[f"{backend}/metrics"] = trials.stage_counts(res[backend])
         if backend == "mjx":
             out["mjx_compiles"] = [(dataclasses.asdict(s), t) for s, t in trials.COMPILE_LOG[n_log:]]
     c, x = res["c"], res["mjx"]
+    # The noise floor: MuJoCo C against itself, grasp positions moved by ~c_perturb metres.
+    nudged = Grasp(grasps.position + rng.normal(0.0, cfg.c_perturb, grasps.position.shape).astype(np.float32),
+                   grasps.rotation, grasps.width)
+    c2 = trials.run_trials(sub, nudged, jax.random.fold_in(key, 1), backend="c", gripper=gripper, world=world)
+    out["c_self_agreement"] = float((c.success == c2.success).mean())
     same = c.success == x.success
     out["n_agree"] = int(same.sum())
     out["agreement"] = float(same.mean())
@@ -189,10 +219,9 @@ def main(cfg: Config) -> dict:
     conf = np.zeros((len(trials.STAGE_NAMES),) * 2, int)
     np.add.at(conf, (c.stage, x.stage), 1)
     out["stage_confusion"] = conf.tolist()
-    out["com_lift_diff_m"] = dict(
-        median=float(np.median(np.linalg.norm(c.com_lift - x.com_lift, axis=1))),
-        p90=float(np.percentile(np.linalg.norm(c.com_lift - x.com_lift, axis=1), 90)),
-    )
+    lift_diff = np.linalg.norm(c.com_lift - x.com_lift, axis=1)  # NaN where a backend diverged
+    out["com_lift_diff_m"] = dict(median=float(np.nanmedian(lift_diff)), p90=float(np.nanpercentile(lift_diff, 90)))
+    out["unstable"] = {b: int(np.sum(r.stage == trials.STAGE_UNSTABLE)) for b, r in res.items()}
     out["disagreements"] = [
         dict(
             trial=int(i), object=sub.objects[sub.object_index[i]].name, scene=int(ids[i]),

@@ -118,3 +118,34 @@ def normalize(v: jax.Array, eps: float = 1e-12) -> jax.Array:
     """v / |v| along the last axis (0 stays 0)."""
     n = jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
     return v / jnp.maximum(n, eps)
+
+
+def gripper_lowest_z(position: jax.Array, rotation: jax.Array, width_m: jax.Array, *, finger_length: float,
+                     finger_thickness: float, finger_width: float, tip_depth: float = 0.0,
+                     palm: tuple[float, float, float] | None = None) -> jax.Array:
+    """Height (along z of the frame the pose is given in) of a two-jaw gripper's lowest point, metres.
+
+    The grasp frame is `gg.sim.Grasp`'s: rotation columns (closing axis, third axis, approach).
+    Each jaw is a box of finger_thickness × finger_width × finger_length along those columns, its
+    inner face width_m / 2 from the centre line and its tip `tip_depth` past `position` along the
+    approach; `palm` = (length, width, thickness) adds the palm box right behind the fingers. The
+    lowest point of a box of centre c and half extents e along unit axes a_i is c_z - Σ |a_i,z| e_i.
+
+    Args:
+      position: (..., 3) grasp point, m. rotation: (..., 3, 3). width_m: (...) opening, m.
+
+    Returns:
+      (...) float32, m.
+    """
+    r = jnp.asarray(rotation, jnp.float32)
+    x_z, y_z, a_z = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
+    tip_z = jnp.asarray(position, jnp.float32)[..., 2] + tip_depth * a_z
+    offset = 0.5 * jnp.asarray(width_m, jnp.float32) + 0.5 * finger_thickness
+    spread = 0.5 * (jnp.abs(x_z) * finger_thickness + jnp.abs(y_z) * finger_width + jnp.abs(a_z) * finger_length)
+    lowest = tip_z - 0.5 * finger_length * a_z - jnp.abs(offset * x_z) - spread
+    if palm is not None:
+        length, width, thickness = palm
+        palm_z = tip_z - (finger_length + 0.5 * thickness) * a_z
+        lowest = jnp.minimum(lowest, palm_z - 0.5 * (jnp.abs(x_z) * length + jnp.abs(y_z) * width
+                                                     + jnp.abs(a_z) * thickness))
+    return lowest

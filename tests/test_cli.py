@@ -14,6 +14,7 @@ import tifffile
 from gg import cli
 from gg.checkpoint import load_checkpoint
 from gg.types import GGError
+from helpers import box_images
 
 REPO = Path(__file__).resolve().parents[1]
 KERAS = "ggcnn_rss_epoch29.hdf5"
@@ -167,23 +168,10 @@ def test_exr_depth_round_trip_and_bad_exr(tmp_path):
         cli.read_depth(broken)
 
 
-def _boxes(rng, n, size=64):
-    """As tests/nets/test_train.py:_scene (same shapes, so compiled training steps are shared)."""
-    depth = np.full((n, size, size), 0.6, np.float32)
-    rects = np.zeros((n, 2, 4, 2), np.float32)
-    valid = np.zeros((n, 2), bool)
-    for i in range(n):
-        r, c = rng.integers(24, 40, size=2)
-        depth[i, r - 4:r + 4, c - 10:c + 10] = 0.55
-        rects[i, 0] = [[r - 8, c - 3], [r + 8, c - 3], [r + 8, c + 3], [r - 8, c + 3]]
-        valid[i, 0] = True
-    return depth, rects, valid
-
-
 def test_train_command_runs_and_resumes(capsys, tmp_path):
     from gg.data.h5 import write_dataset
 
-    data = write_dataset(tmp_path / "d.h5", *_boxes(np.random.default_rng(2), 13), meta={"source": "test"})
+    data = write_dataset(tmp_path / "d.h5", *box_images(np.random.default_rng(2), 13), meta={"source": "test"})
     args = ["train", "--data", data, "--arch", "shallow", "--out", tmp_path / "run"]
     rc, out, err = _run(capsys, [*args, "--epochs", 1])
     assert rc == 0, err

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Literal
 
 import jax
+import jax.numpy as jnp
 import numpy as np
-from scipy import ndimage
 
 from gg.data.cornell import CORNELL_SHAPE, DepthKind, cornell_prefixes, read_cornell_sample, read_cpos
 from gg.data.h5 import DatasetWriter
@@ -29,7 +29,10 @@ _CHUNK = 16  # images per DatasetWriter chunk
 
 
 def fill_holes(depth_m: np.ndarray) -> np.ndarray:
-    """Replaces missing depth (NaN, inf or <= 0) by the nearest valid pixel's value.
+    """Replaces missing depth (NaN, inf or <= 0) the way `predict_grasp` does at inference.
+
+    A NumPy-in, NumPy-out front of `gg.nets.postprocess.fill_holes` (push-pull fill + Laplace
+    smoothing), so that stored training images and network inputs are filled alike.
 
     Args:
       depth_m: (H, W) float depth, metres.
@@ -37,14 +40,17 @@ def fill_holes(depth_m: np.ndarray) -> np.ndarray:
     Returns:
       (H, W) float32 without holes.
     """
+    from gg.nets.postprocess import fill_holes as fill  # pylint: disable=import-outside-toplevel
+
     depth_m = np.asarray(depth_m, np.float32)
+    if depth_m.ndim != 2:
+        raise GGError(f"depth image must be (H, W), got shape {depth_m.shape}")
     holes = ~np.isfinite(depth_m) | (depth_m <= 0)
     if holes.all():
         raise GGError("depth image has no valid pixel")
     if not holes.any():
         return depth_m
-    idx = ndimage.distance_transform_edt(holes, return_distances=False, return_indices=True)
-    return depth_m[idx[0], idx[1]]
+    return np.asarray(fill(jnp.asarray(np.where(holes, 0.0, depth_m)), jnp.asarray(holes)))
 
 
 def crop_cornell(depth_m: np.ndarray, rects: np.ndarray, *, size: int = 300,

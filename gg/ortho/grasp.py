@@ -12,6 +12,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from gg.geometry import gripper_lowest_z
+
 try:  # the simulator's gripper, when present, sets the default jaw size
     from gg.sim.gripper import DEFAULT_GRIPPER as _G
     _FINGER_LENGTH, _FINGER_THICKNESS, _FINGER_WIDTH = _G.finger_length, _G.finger_thickness, _G.finger_width
@@ -79,16 +81,11 @@ def jaw_clearance(position: jax.Array, rotation: jax.Array, width_m: jax.Array, 
     Each jaw is a box of `finger_thickness` × `finger_width` × `finger_length` (closing axis, column
     1, approach), its inner face `width_m / 2` from the centre line, its tip `tip_depth` past the
     grasp point along the approach. The lowest point of a box of centre c and half extents e along
-    unit axes a_i is c_z - Σ |a_i,z| e_i.
+    unit axes a_i is c_z - Σ |a_i,z| e_i (`gg.geometry.gripper_lowest_z`, without the palm).
     """
-    x, y, a = rotation[:, 0], rotation[:, 1], rotation[:, 2]
-    offset = width_m / 2 + jaws.finger_thickness / 2
-    along = jaws.tip_depth - jaws.finger_length / 2
-    spread = jnp.abs(x[2]) * jaws.finger_thickness / 2 + jnp.abs(y[2]) * jaws.finger_width / 2 + \
-        jnp.abs(a[2]) * jaws.finger_length / 2
-    centre_z = position[2] + along * a[2]
-    lowest = jnp.minimum(centre_z + offset * x[2], centre_z - offset * x[2]) - spread
-    return lowest
+    return gripper_lowest_z(position, rotation, width_m, finger_length=jaws.finger_length,
+                            finger_thickness=jaws.finger_thickness, finger_width=jaws.finger_width,
+                            tip_depth=jaws.tip_depth)
 
 
 def clears_table(position: jax.Array, rotation: jax.Array, width_m: jax.Array, jaws: Jaws) -> jax.Array:

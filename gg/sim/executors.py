@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gg.geometry import gripper_lowest_z
 from gg.sim.camera import Camera, camera_pose, intrinsics
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.types import Grasp
@@ -200,20 +201,10 @@ def table_clearance(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip
     Returns:
       (...) float32, metres; negative = the gripper would be in the ground.
     """
-    r = jnp.asarray(grasp.rotation, jnp.float32)
-    p = jnp.asarray(grasp.position, jnp.float32)
-    x_z, y_z, a_z = r[..., 2, 0], r[..., 2, 1], r[..., 2, 2]
     g = gripper
-    tip_z = p[..., 2] + tip_depth * a_z
-    finger_z = tip_z - 0.5 * g.finger_length * a_z
-    offset = 0.5 * jnp.asarray(grasp.width, jnp.float32) + 0.5 * g.finger_thickness
-    finger_spread = 0.5 * (jnp.abs(x_z) * g.finger_thickness + jnp.abs(y_z) * g.finger_width
-                           + jnp.abs(a_z) * g.finger_length)
-    fingers = finger_z - jnp.abs(offset * x_z) - finger_spread
-    palm_z = tip_z - (g.finger_length + 0.5 * g.palm_thickness) * a_z
-    palm = palm_z - 0.5 * (jnp.abs(x_z) * g.palm_length + jnp.abs(y_z) * g.palm_width
-                           + jnp.abs(a_z) * g.palm_thickness)
-    return jnp.minimum(fingers, palm)
+    return gripper_lowest_z(grasp.position, grasp.rotation, grasp.width, finger_length=g.finger_length,
+                            finger_thickness=g.finger_thickness, finger_width=g.finger_width, tip_depth=tip_depth,
+                            palm=(g.palm_length, g.palm_width, g.palm_thickness))
 
 
 def hits_table(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip_depth: float = 0.0,

@@ -31,6 +31,20 @@ here is a parallel-jaw gripper of the Franka-hand / Robotiq-2F class:
   armature 0.3 it failed one of 8 settings, with 1.0 none (dt 4/5 ms, kp 1000/2000 N/m), and
   the stiffer pads cut the pad penetration at 40 N from 3 mm to 0.9 mm per side.
 
+Sphere pads. Each finger's inner face carries a grid of small spheres (default 2 rows from the
+fingertip × 2 across, radius 5 mm, standing 2 mm proud of the face) that are what touches the
+object; the finger box behind them still collides with the object as a backstop for sharp
+features between the spheres, and with the ground. Why: with flat box pads, MuJoCo C
+(multiccd) gives a pad lying on a hull face a 4-point face manifold while MJX's box–convex SAT
+returns a single point in that normal case, so in MJX the held object pivots about the line
+through the two points, and the two engines disagreed on 21 % of grasp verdicts. A
+sphere–convex pair is one closest point in both engines, so both see the same grid of
+contacts: 92 % agreement on the same trials (gg.sim.mjcf's docstring has the measurements).
+2 mm rather than 0.5 mm because a 40 N grip presses the spheres ~1 mm into the object, and a
+pad face that touches too brings the single-point box contact back (88 % at 0.5 mm). The
+grasp width a trial opens to is unchanged; the effective gap between the pads is 4 mm less
+than the joint opening.
+
 `THESIS_GRIPPER` keeps the thesis dimensions, friction and force for comparison.
 """
 
@@ -58,6 +72,11 @@ class GripperSpec:
     finger_armature: finger joint armature (reflected drive inertia), kg.
     weld_solref: (timeconst s, dampratio) of the mocap weld that drives the base.
     pad_solref, pad_solimp: contact softness of the pads and palm (MuJoCo solref / solimp).
+    pad_spheres: (rows along the approach, columns across the width) of sphere pads on each
+        finger's inner face, (0, 0) for flat box pads; see the module docstring.
+    pad_protrusion: how far the spheres stand proud of the finger's inner face, m.
+    pad_backstop: with sphere pads, whether the finger box behind them also collides with the
+        object (it always collides with the ground).
     """
 
     max_opening: float = 0.14
@@ -77,6 +96,27 @@ class GripperSpec:
     weld_solref: tuple[float, float] = (0.01, 1.0)
     pad_solref: tuple[float, float] = (0.008, 1.0)
     pad_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    pad_spheres: tuple[int, int] = (2, 2)
+    pad_protrusion: float = 0.002
+    pad_backstop: bool = True
+
+    def pad_sphere_centres(self) -> tuple[float, "list[tuple[float, float, float]]"]:
+        """(radius, centres) of the left finger's pad spheres in its body frame, m.
+
+        A (rows, cols) grid of touching spheres of radius finger_width / (2 cols): rows from the
+        fingertip back along the finger, columns across its width, each sphere standing
+        `pad_protrusion` proud of the finger's inner face (body x = +finger_thickness / 2). The
+        right finger's are the same with x negated. Empty when pad_spheres has a zero.
+        """
+        rows, cols = self.pad_spheres
+        if rows <= 0 or cols <= 0:
+            return 0.0, []
+        r = 0.5 * self.finger_width / cols
+        if 2 * r * rows > self.finger_length + 1e-12:
+            raise ValueError(f"{rows} rows of {2e3 * r:.1f} mm spheres do not fit a {self.finger_length} m finger")
+        x = 0.5 * self.finger_thickness + self.pad_protrusion - r
+        return r, [(x, -0.5 * self.finger_width + r * (2 * j + 1), -r * (2 * i + 1))
+                   for i in range(rows) for j in range(cols)]
 
     @property
     def max_finger_q(self) -> float:
@@ -105,4 +145,5 @@ THESIS_GRIPPER = GripperSpec(
     grip_force=1000.0,
     finger_kp=20000.0,
     finger_damping=200.0,
+    pad_spheres=(0, 0),
 )

@@ -9,18 +9,21 @@ one mesh geom per convex piece and an explicit inertial (mass, centre of mass at
 origin, inertia of the union of pieces at uniform density).
 
 Contact filtering (contype/conaffinity bits) keeps only the pairs that matter: object–palm,
-object–fingers, object–ground, object–bin walls, and palm/fingers–ground (so a grasp cannot
-drive the jaws through the floor). Gripper–bin and finger–finger pairs do not exist. Each
-object piece therefore has 8 candidate pairs (4 contact slots each) and the gripper 3.
+object–finger pads (spheres, `gg.sim.gripper`), object–finger boxes (a backstop behind the
+pads), object–ground, object–bin walls, and palm/fingers–ground (so a grasp cannot drive the
+jaws through the floor). Gripper–bin and finger–finger pairs do not exist. Each object piece
+therefore has 7 box partners (palm, 2 fingers, 4 walls; 4 contact slots each), 8 pad spheres
+(1 slot each) and the ground.
 
 MJX evaluates every candidate pair's contact slots every step, so two MJX-only culls are on by
-default (MuJoCo C ignores both and uses its own broadphase): `max_geom_pairs = 3` keeps, per
-piece, the 3 nearest of its 7 box partners (palm, 2 fingers, 4 walls) by bounding-sphere
-distance — at most 3 boxes can touch a piece at once (palm + fingers while held, <= 2 walls in
-the bin, where the open gripper is 0.4 m above) — halving the piece's slots from 32 to 16;
-`max_contact_points = 32` keeps the 32 most penetrating contacts of a world for the solver
-(contacts with positive distance carry no force anyway). Both change results only if more
-boxes or contacts than that are really in touch, which the MJX-vs-C agreement run checks.
+default (MuJoCo C ignores both and uses its own broadphase): `max_geom_pairs = 8` keeps, per
+piece and geom-type group, the 8 nearest partners by bounding-sphere distance. It must be at
+least the number of pad spheres, since all 8 of a piece's sphere pairs form one group and an
+off-centre grasp has one pad much nearer than the other (with 12 spheres and a cap of 6, the far
+pad's spheres were culled); for the 7 boxes it is no cull. `max_contact_points = 32` keeps the
+32 most penetrating contacts of a world for the solver (contacts with positive distance carry
+no force anyway). Both change results only if more partners or contacts than that are really in
+touch, which the MJX-vs-C agreement run checks.
 
 Solver defaults: elliptic friction cone, impratio 1, Newton, implicitfast, dt = 4 ms,
 4 iterations, 8 line-search iterations. MJX_NOTES.md recommends impratio 10 against creep of
@@ -34,18 +37,19 @@ in 5 s). condim 3, no margins (MJX rejects margins on mesh pairs). A dummy
 material makes `mjx.ray` usable on the model.
 
 MJX vs MuJoCo C (experiments/sim_agreement.py, 200 top-down trials on 10 test objects of 2-4
-pieces, results/sim_agreement_cpu.md): the verdicts agree on only ~79 %, far from the 97 %
-target, while MuJoCo C agrees with itself on 97-99 % under 1e-6-1e-4 m grasp perturbations
-(and 95-97 % across dt 2 ms or 20 iterations). The cause is MJX-JAX's convex collision, not
-the solver: replaying a disagreeing trial, at the same state MuJoCo C (multiccd) gives each
-pad-hull pair a 4-point face manifold, whereas MJX's `_sat_gaussmap` prefers an edge-edge axis
-whenever its depth is within 1e-6 of the face manifold's shallowest point -- which is the
-normal case for a flat pad lying on a hull face -- and returns one contact point; the same
-happens with jax_enable_x64, so it is not float32. With one point per pad the object pivots
-and slips (MJX: fingers close further, object pressed into the ground, "slipped_lift";
-or swings out, "lost_transit"). Capsule pads (MJX `capsule_convex`, 2 points) did not help
-(79.5 %: MJX then missed pad contacts, "empty_close"). Open: sphere-grid pads (sphere_convex
-is a closest-point test) or a patched SAT tie-break in MJX.
+pieces, results/sim_agreement_cpu.md). With flat box pads the verdicts agreed on only 79 %, and
+MJX lost grasps that C held (success 52 % vs 62 %): at the same state MuJoCo C (multiccd) gives
+each pad-hull pair a 4-point face manifold, whereas MJX's `_sat_gaussmap` prefers an edge-edge
+axis whenever its depth is within 1e-6 of the face manifold's shallowest point -- the normal
+case for a flat pad lying on a hull face -- and returns one contact point (also with
+jax_enable_x64), so in MJX the object pivots about the line through the two points and slips.
+Capsule pads (MJX `capsule_convex`, 2 points) did not help (79.5 %). Sphere-grid pads do: a
+sphere–convex pair is one closest point in both engines. Measured on the same 200 trials: 2x2
+spheres 0.5 mm proud of the finger face 88 %; 2 mm proud 92 % (with or without the finger box
+as a backstop), success C 58 % vs MJX 57 % -- no bias left. The noise floor of this trial set is
+MuJoCo C against itself with the grasp positions nudged by 10 µm: 97 %. Many of these trials
+sit at the friction limit, where the verdict is chaotic; the remaining gap to C's own
+reproducibility is open (float32 vs float64 and MJX's solver are the next suspects).
 
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from
@@ -109,7 +113,7 @@ class WorldSpec:
     wall_height: float = 0.2
     wall_thickness: float = 0.01
     gravity: float = 9.81
-    max_geom_pairs: int | None = 3
+    max_geom_pairs: int | None = 8
     max_contact_points: int | None = 32
 
     def to_dict(self) -> dict:
@@ -193,6 +197,18 @@ def gripper_xml(g: GripperSpec) -> str:
         f'solref="{_fmt(g.pad_solref)}" solimp="{_fmt(g.pad_solimp)}"'
     )
     palm_z = -L - 0.5 * g.palm_thickness
+    r, centres = g.pad_sphere_centres()
+    finger = contact if (not centres or g.pad_backstop) else contact.replace(f'conaffinity="{_OBJ | _GROUND}"',
+                                                                               f'conaffinity="{_GROUND}"')
+    sphere = (
+        f'contype="{_GRIP}" conaffinity="{_OBJ}" friction="{g.pad_friction} 0.005 0.0001" density="0" '
+        f'solref="{_fmt(g.pad_solref)}" solimp="{_fmt(g.pad_solimp)}" material="gripper"'
+    )
+
+    def pads(side: str, sign: float) -> str:
+        return "".join(f'<geom name="pad_{side}{i}" type="sphere" size="{r:.9g}" pos="{_fmt((sign * x, y, z))}" {sphere}/>'
+                       for i, (x, y, z) in enumerate(centres))
+
     return (
         '<body name="gripper" pos="0 0 1" gravcomp="1"><freejoint name="gripper"/>'
         f'<geom name="palm" type="box" size="{0.5 * g.palm_length} {0.5 * g.palm_width} {0.5 * g.palm_thickness}" '
@@ -200,11 +216,11 @@ def gripper_xml(g: GripperSpec) -> str:
         f'<body name="finger_l" pos="{-0.5 * t} 0 0" gravcomp="1">'
         f'<joint name="finger_l" type="slide" axis="-1 0 0" range="0 {g.max_finger_q}" damping="{g.finger_damping}" armature="{g.finger_armature}"/>'
         f'<geom name="finger_l" type="box" size="{0.5 * t} {0.5 * w} {0.5 * L}" pos="0 0 {-0.5 * L}" '
-        f'mass="{g.finger_mass}" {contact} material="gripper"/></body>'
+        f'mass="{g.finger_mass}" {finger} material="gripper"/>{pads("l", 1.0)}</body>'
         f'<body name="finger_r" pos="{0.5 * t} 0 0" gravcomp="1">'
         f'<joint name="finger_r" type="slide" axis="1 0 0" range="0 {g.max_finger_q}" damping="{g.finger_damping}" armature="{g.finger_armature}"/>'
         f'<geom name="finger_r" type="box" size="{0.5 * t} {0.5 * w} {0.5 * L}" pos="0 0 {-0.5 * L}" '
-        f'mass="{g.finger_mass}" {contact} material="gripper"/></body>'
+        f'mass="{g.finger_mass}" {finger} material="gripper"/>{pads("r", -1.0)}</body>'
         "</body>"
     )
 
@@ -244,6 +260,10 @@ def model_xml(
             f'forcerange="{-g.grip_force} {g.grip_force}"/>'
             "</actuator>"
         )
+    n_spheres = 2 * len(gripper.pad_sphere_centres()[1]) if with_gripper else 0
+    if world.max_geom_pairs is not None and world.max_geom_pairs < n_spheres:
+        raise GGError(f"WorldSpec.max_geom_pairs = {world.max_geom_pairs} would cull some of the gripper's "
+                      f"{n_spheres} pad spheres in MJX (one group per object piece); use at least {n_spheres}")
     custom = ""
     if world.max_geom_pairs is not None or world.max_contact_points is not None:
         custom = "<custom>"

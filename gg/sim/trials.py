@@ -32,6 +32,8 @@ with the same code for both backends:
 - STAGE_LOST_TRANSIT: lifted, but at the end of the carry the object was more than
   `transit_radius` from the tool point (dropped or swung out).
 - STAGE_BOUNCED_OUT: carried to the bin but the centre of mass did not end inside it.
+- STAGE_UNSTABLE: the simulation diverged (a non-finite position in the record); a failure
+  of the simulator, not of the grasp, counted apart so that it is never read as one.
 
 Backends. "mjx": one jitted `jax.vmap` over trials of a `lax.scan` over steps, its trial axis
 split over every local device (and host) with `jax.sharding` (gg.parallel's 1-D "batch" mesh,
@@ -73,7 +75,8 @@ STAGE_EMPTY_CLOSE = 2
 STAGE_SLIPPED_LIFT = 3
 STAGE_LOST_TRANSIT = 4
 STAGE_BOUNCED_OUT = 5
-STAGE_NAMES = ("ok", "collision_approach", "empty_close", "slipped_lift", "lost_transit", "bounced_out")
+STAGE_UNSTABLE = 6
+STAGE_NAMES = ("ok", "collision_approach", "empty_close", "slipped_lift", "lost_transit", "bounced_out", "unstable")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,7 +124,8 @@ class TrialResults(NamedTuple):
     com_start, com_approach, com_close, com_lift, com_carry, com_final: (T, 3) object centre
         of mass at the start and at the end of approach, close, lift, carry and the trial.
     max_approach_displacement: (T,) largest |com - com_start| during the approach.
-    finger_gap: (T,) opening between the pads at the end of the close.
+    finger_gap: (T,) finger joint opening at the end of the close (between the finger boxes' inner
+        faces; the pad spheres stand GripperSpec.pad_protrusion proud of each), m.
     """
 
     success: np.ndarray
@@ -267,12 +271,15 @@ def summarize(record: jax.Array, com_start: jax.Array, tool: jax.Array, *, proto
     slipped = rise < 0.5 * protocol.lift_height
     grip_pos = record[int(ends[3]), 5:8]
     lost = jnp.linalg.norm(at(3) - grip_pos) > protocol.transit_radius
+    diverged = ~jnp.all(jnp.isfinite(record))
+    success = success & ~diverged
     stage = jnp.where(
+        diverged, STAGE_UNSTABLE, jnp.where(
         success, STAGE_OK,
         jnp.where(
             empty, jnp.where(max_disp > protocol.approach_tol, STAGE_COLLISION_APPROACH, STAGE_EMPTY_CLOSE),
             jnp.where(slipped, STAGE_SLIPPED_LIFT, jnp.where(lost, STAGE_LOST_TRANSIT, STAGE_BOUNCED_OUT)),
-        ),
+        )),
     )
     return dict(
         success=success, stage=stage.astype(jnp.int32), com_start=com_start, com_approach=at(0),

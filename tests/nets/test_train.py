@@ -12,6 +12,7 @@ from gg.nets import train as T
 from gg.nets.arch import SHALLOW, Arch, init
 from gg.nets.postprocess import predict_grasp
 from gg.types import GGError, GraspMaps
+from helpers import box_images
 
 # Tiny but real: the thesis's "shallow" net (488 params, strided convs and transposed convs as
 # GG-CNN) on 64 px images. tests/test_cli.py trains the same arch on the same shapes, so the
@@ -28,17 +29,7 @@ def _np_params(arch, seed, scale=0.3):
 
 
 def _scene(rng, n):
-    """n depth images (metres) of a 0.6 m table with one 0.05 m-high box, one rectangle across it."""
-    depth = np.full((n, SIZE, SIZE), 0.6, np.float32)
-    rects = np.zeros((n, 2, 4, 2), np.float32)
-    valid = np.zeros((n, 2), bool)
-    for i in range(n):
-        r, c = rng.integers(24, 40, size=2)
-        depth[i, r - 4:r + 4, c - 10:c + 10] = 0.55
-        # Opening along the rows (across the box's short side): corners 0->1 along the opening.
-        rects[i, 0] = [[r - 8, c - 3], [r + 8, c - 3], [r + 8, c + 3], [r - 8, c + 3]]
-        valid[i, 0] = True
-    return T.Data(jnp.asarray(depth), jnp.asarray(rects), jnp.asarray(valid))
+    return T.Data(*map(jnp.asarray, box_images(rng, n, SIZE)))
 
 
 @pytest.fixture(scope="module")

@@ -38,8 +38,10 @@ def test_top_down_box_grasp_succeeds(c_results):
     # lifted 20 cm (COM from 3 cm to ~23 cm), then ends in the bin at (2, 0)
     assert c_results.com_lift[0, 2] - c_results.com_close[0, 2] > 0.18
     assert abs(c_results.com_final[0, 0] - 2.0) < 0.5
-    # the pads stop on the 5 cm box (< 1 mm penetration each side at 40 N)
-    assert 0.048 < c_results.finger_gap[0] <= 0.0501
+    # the pads stop on the 5 cm box (< 1 mm penetration each side at 40 N); finger_gap is the joint
+    # opening, the pad spheres stand pad_protrusion proud of each finger face
+    pads = c_results.finger_gap[0] - 2 * trials.DEFAULT_GRIPPER.pad_protrusion
+    assert 0.048 < pads <= 0.0501
 
 
 def test_grasp_beside_the_object_is_an_empty_close(c_results):
@@ -181,3 +183,42 @@ def test_padded_hulls_collide_exactly_like_the_originals():
         info = lambda c: ConvexInfo(pos, mat, jnp.zeros(3), c.vert, c.face, c.face_normal, c.edge, c.edge_face_normal)  # noqa: E731
         for a, b in zip(collide(info(hull), box), collide(info(padded), box)):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_pad_spheres_stand_proud_of_the_fingers():
+    """Each finger's pad is a grid of spheres whose inner points lie `pad_protrusion` past its face."""
+    from gg.sim import DEFAULT_GRIPPER as g, THESIS_GRIPPER, mjcf
+
+    m = mjcf.build_model(None)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    rows, cols = g.pad_spheres
+    for side, sign in (("l", -1.0), ("r", 1.0)):
+        ids = [i for i in range(m.ngeom) if (m.geom(i).name or "").startswith(f"pad_{side}")]
+        assert len(ids) == rows * cols
+        finger = m.geom(f"finger_{side}").id
+        face = d.geom_xpos[finger][0] - sign * 0.5 * g.finger_thickness  # inner face, x (gripper at identity)
+        inner = d.geom_xpos[ids][:, 0] - sign * m.geom_size[ids, 0]
+        np.testing.assert_allclose(inner, face - sign * g.pad_protrusion, atol=1e-7)
+        assert all(m.geom_type[i] == mujoco.mjtGeom.mjGEOM_SPHERE and m.geom_conaffinity[i] == 1 for i in ids)
+        assert np.all(np.abs(d.geom_xpos[ids][:, 1]) <= 0.5 * g.finger_width - m.geom_size[ids, 0] + 1e-9)
+    # flat box pads on request (the thesis gripper), and a grid that does not fit is refused
+    m = mjcf.build_model(None, gripper=THESIS_GRIPPER)
+    assert not any((m.geom(i).name or "").startswith("pad_") for i in range(m.ngeom))
+    import dataclasses
+    with pytest.raises(ValueError, match="do not fit"):
+        dataclasses.replace(g, pad_spheres=(9, 2)).pad_sphere_centres()
+    # MJX's per-group cull must keep every pad sphere (they form one group per object piece)
+    with pytest.raises(GGError, match="would cull"):
+        mjcf.build_model(None, world=dataclasses.replace(mjcf.DEFAULT_WORLD, max_geom_pairs=3))
+
+
+def test_a_diverged_simulation_is_unstable_not_a_grasp_verdict():
+    protocol, world = trials.DEFAULT_PROTOCOL, trials.DEFAULT_WORLD
+    n = int(sum(trials.phase_steps(protocol, world.timestep)))
+    record = np.zeros((n, 8), np.float32)
+    record[:, :3] = [2.0, 0.0, 0.02]  # ends in the bin ...
+    record[n // 2, 0] = np.nan  # ... after a NaN on the way
+    out = trials.summarize(record, np.zeros(3, np.float32), np.zeros(3, np.float32), protocol=protocol, world=world)
+    assert not bool(out["success"]) and int(out["stage"]) == trials.STAGE_UNSTABLE
+    assert trials.STAGE_NAMES[trials.STAGE_UNSTABLE] == "unstable"
