@@ -22,9 +22,9 @@ Stages (each resumable: rerun the same command after an interruption and it cont
 Presets (`--preset`; any flag given explicitly overrides the preset):
 - "ci": a smoke test (2 objects, 1 scene each, 8 candidates, 1 epoch, 96 px images, small arch);
   writes its weights to `<out>/weights`, never to the package.
-- "cpu": 150 train objects (149 load) × 2 scenes, 32 candidates, 14 epochs, batch 8: about 20 minutes on 2
-  shared CPU cores (measured: dataset 3 min, 9 min per model at 35-65 s per epoch), what made the
-  shipped weights:
+- "cpu": 150 train objects (149 load) × 2 scenes, 32 candidates, 14 epochs, batch 8: 20-30 minutes on 2
+  shared CPU cores (2026-12-15, Intel Xeon, other jobs running: 31 min in all, dataset 2.5 min,
+  35-90 s per epoch; results/make_weights_cpu.log), what made the shipped weights:
 
       python experiments/make_weights.py --preset cpu
 
@@ -80,8 +80,8 @@ class Config:
     plus_init: how GG-CNN+ starts: "net2net" (the thesis's way, §5.2.1: the trained GG-CNN grown by
         deeper(3), deeper(4), wider(3), deeper(3) with `gg.search.net2net`, function-preserving, then
         trained on the same data for `epochs` more epochs) or "scratch" (random init). From scratch
-        it stayed at validation IoU 0 for 14 epochs of the cpu preset (0/100 simulated successes:
-        no quality peak above 0.2), while GG-CNN left its plateau at epoch 6.
+        it stayed at validation IoU 0 for 14 epochs of the 2026-12-12 cpu-preset run (0/100
+        simulated successes: no quality peak above 0.2), while GG-CNN left its plateau at epoch 6.
     backend: trial backend of stages 2 and 4 ("c" or "mjx").
     test_objects, test_scenes_per_object: test-split objects (evenly spaced over the 100) and
         scenes each for the simulated success of stage 4.
@@ -423,8 +423,9 @@ def model_card(cfg: Config, command: str, data: dict, train_objects: int, test_s
     if "ggcnn_plus" in models and cfg.plus_init == "net2net" and not cfg.arch_override:
         lines += ["", "`ggcnn_plus` starts from the shipped `ggcnn` grown to GG-CNN+ by the thesis's Net2Net operators "
                   "deeper(3), deeper(4), wider(3), deeper(3) (§5.2.1; `gg.search.net2net`, exact function, no noise) "
-                  "and is then trained for its own epochs on the same data and split; from random initialisation "
-                  "it stayed at validation IoU 0 for 14 epochs of the cpu preset."]
+                  "and is then trained for its own epochs on the same data and split (in the 2026-12-12 cpu-preset run, "
+                  "with the earlier flat-pad gripper, GG-CNN+ from random initialisation stayed at validation IoU 0 "
+                  "for 14 epochs)."]
     n_test_objects = len(test_scenes.objects)
     from gg.sim import STAGE_NAMES
 

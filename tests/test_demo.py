@@ -93,8 +93,9 @@ def test_demo_ortho_small(tmp_path):
     cfg = demo.DemoConfig(pipeline="ortho", size=240, view_size=120, padding=30, out=str(tmp_path), frames=False)
     r = demo.run_demo(cfg)
     assert r.view in ("front", "side", "top") and set(r.scores) == {"front", "side", "top"}
-    assert r.stage in ("ok", "collision_approach", "empty_close", "slipped_lift", "lost_transit", "bounced_out",
-                       "no_grasp")
+    from gg.sim import STAGE_NAMES
+
+    assert r.stage in (*STAGE_NAMES, "no_grasp")
     assert r.success == (r.stage == "ok")
     if r.has_grasp:
         assert np.all(np.isfinite(r.position)) and abs(np.linalg.norm(r.approach) - 1) < 1e-4

@@ -1,10 +1,10 @@
 """The GG-CNN family: architectures as values, pure init/apply, weight import."""
 
-from gg.nets.arch import (ARCHS, GGCNN, GGCNN2, GGCNN_PLUS, NARROW, SHALLOW, Arch, Layer, apply,
+from gg.nets.arch import (ARCHS, BIG, GGCNN, GGCNN2, GGCNN_PLUS, NARROW, SHALLOW, Arch, Layer, apply,
                           check_params, count_params, get_arch, init)
 from gg.nets.keras_import import load_keras
 from gg.nets.pretrained import load_pretrained
 from gg.types import GraspMaps
 
-__all__ = ["ARCHS", "GGCNN", "GGCNN2", "GGCNN_PLUS", "NARROW", "SHALLOW", "Arch", "GraspMaps", "Layer",
+__all__ = ["ARCHS", "BIG", "GGCNN", "GGCNN2", "GGCNN_PLUS", "NARROW", "SHALLOW", "Arch", "GraspMaps", "Layer",
            "apply", "check_params", "count_params", "get_arch", "init", "load_keras", "load_pretrained"]

@@ -117,7 +117,12 @@ NARROW = Arch((C(8, 9, 3), C(4, 5, 2), C(2, 3, 2), T(2, 3, 2), T(4, 5, 2), T(8, 
 # "Shallow": C5x5x4 C3x3x2 T3x3x2 T5x5x4; the thesis does not give strides, we use 2 throughout.
 SHALLOW = Arch((C(4, 5, 2), C(2, 3, 2), T(2, 3, 2), T(4, 5, 2)), name="shallow")
 
-ARCHS = {a.name: a for a in (GGCNN, GGCNN_PLUS, GGCNN2, NARROW, SHALLOW)}
+# "Big": a GR-ConvNet-size reference (Kumra et al. 2020, ~1.9 M parameters) for comparisons, not
+# GR-ConvNet itself: its encoder and decoder shapes (9×9, two stride-2 4×4 convs to 128 channels,
+# mirrored transposed convs), its five residual blocks as ten plain 3×3 convs, no batch norm.
+BIG = Arch((C(32, 9), C(64, 4, 2), C(128, 4, 2), *(C(128, 3),) * 10, T(64, 4, 2), T(32, 4, 2), T(32, 9)), name="big")
+
+ARCHS = {a.name: a for a in (GGCNN, GGCNN_PLUS, GGCNN2, NARROW, SHALLOW, BIG)}
 
 
 def get_arch(name: str) -> Arch:

@@ -24,8 +24,11 @@ finger opening and the gripper position; `summarize` turns that into the verdict
 with the same code for both backends:
 
 - STAGE_OK: success.
-- STAGE_EMPTY_CLOSE: the fingers closed to < `empty_gap` (nothing between them), and the
-  object did not move more than `approach_tol` during the approach.
+- STAGE_EMPTY_CLOSE: nothing was held -- the fingers closed to < `empty_gap` (nothing between
+  them), or through the close and the lift the object neither rose nor moved sideways by
+  `untouched_tol` (the fingers were stopped by something else, typically the table or the
+  object's top face; pressing it down does not count as holding it) -- and the object did not
+  move more than `approach_tol` during the approach.
 - STAGE_COLLISION_APPROACH: the same empty close, but the approach had pushed the object
   more than `approach_tol` (the gripper knocked it away).
 - STAGE_SLIPPED_LIFT: something was held but the object rose less than half the lift.
@@ -98,6 +101,7 @@ class Protocol:
     close_ramp: float = 0.6  # fraction of close_time over which the finger targets ramp
     empty_gap: float = 0.003
     approach_tol: float = 0.03
+    untouched_tol: float = 0.01
     transit_radius: float = 0.15
     jitter: float = 0.0  # m, std of a seed-driven grasp position jitter (0: none)
 
@@ -266,7 +270,10 @@ def summarize(record: jax.Array, com_start: jax.Array, tool: jax.Array, *, proto
         & (final[2] < world.wall_height)
     )
     gap_close = gap[int(ends[1])]
-    empty = gap_close < protocol.empty_gap
+    moved = com[: int(ends[2]) + 1] - com_start  # through the end of the lift
+    untouched = (jnp.max(jnp.linalg.norm(moved[:, :2], axis=1)) < protocol.untouched_tol) & \
+        (jnp.max(moved[:, 2]) < protocol.untouched_tol)
+    empty = (gap_close < protocol.empty_gap) | untouched
     rise = at(2)[2] - at(1)[2]
     slipped = rise < 0.5 * protocol.lift_height
     grip_pos = record[int(ends[3]), 5:8]

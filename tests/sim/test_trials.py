@@ -51,10 +51,12 @@ def test_grasp_beside_the_object_is_an_empty_close(c_results):
     np.testing.assert_allclose(c_results.com_final[1], c_results.com_start[1], atol=1e-3)
 
 
-def test_too_narrow_grasp_fails_on_lift():
-    # 2 cm opening + 2 cm margin < 5 cm box: the fingertips land on the top face
+def test_too_narrow_grasp_holds_nothing():
+    # 2 cm opening + 2 cm margin < 5 cm box: the fingertips land on the top face and stop there, the
+    # fingers cannot close (gap > empty_gap), but the box never leaves its place: nothing was held
     r = trials.run_trials(_box_scenes(1), _grasps([[0, 0, 0.06]], [0.02]), jax.random.key(0), backend="c")
-    assert not r.success[0] and r.stage[0] == trials.STAGE_SLIPPED_LIFT
+    assert not r.success[0] and r.stage[0] == trials.STAGE_EMPTY_CLOSE
+    assert r.finger_gap[0] > trials.DEFAULT_PROTOCOL.empty_gap
 
 
 def test_same_seed_same_verdicts(c_results):
