@@ -57,6 +57,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gg.checkpoint import load_checkpoint, save_checkpoint, write_bytes_atomic  # noqa: E402
+from gg.provenance import simulator_digest  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
 
@@ -353,7 +354,7 @@ def evaluate_top_down(arch, params, scenes, camera, key, *, backend: str) -> dic
 def stage_eval(cfg: Config, model: str, ckpt: Path, scenes, key) -> dict:
     path = Path(cfg.out) / f"eval_{model}.json"
     want = {"checkpoint_sha256": file_sha256(ckpt), "backend": cfg.backend, "scenes": len(scenes),
-            "key": np.asarray(jax.random.key_data(key)).tolist()}
+            "key": np.asarray(jax.random.key_data(key)).tolist(), "simulator": simulator_digest()}
     stored = read_json(path)
     if stored is not None and stored.get("settings") == want:
         log(f"eval {model}: {stored['metrics']} (stored)")

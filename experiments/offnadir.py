@@ -45,7 +45,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import mujoco
 import numpy as np
 
 # runnable as a script from the repository root
@@ -58,12 +57,10 @@ from gg.ortho import OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_
 from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses,  # noqa: E402
                     grasp_from_pose, grasps_from_pixels, hits_table, intrinsics, load_objects, load_scenes,
                     make_scenes, render_depth, run_trials, scene_targets)
-from gg.sim import mjcf as sim_mjcf  # noqa: E402
-from gg.sim import trials as sim_trials  # noqa: E402
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
-from gg.provenance import machine
+from gg.provenance import machine, simulator_digest
 
 MODELS = ("ggcnn", "ggcnn_plus")
 MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+"}
@@ -382,8 +379,7 @@ def fingerprint(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevat
 
 def sim_digest() -> str:
     """The trial simulator's code and versions: rows made by another simulator are recomputed."""
-    src = "".join(Path(m.__file__).read_text() for m in (sim_mjcf, sim_trials))
-    return _sha(dict(src=hashlib.sha256(src.encode()).hexdigest(), mujoco=mujoco.__version__))
+    return simulator_digest()
 
 
 def _load_row(path: Path, fp: str) -> dict | None:
@@ -417,7 +413,7 @@ def _fmt_pct(x: float) -> str:
 def markdown(rows: list[dict], meta: dict) -> str:
     lines = ["# Off-nadir grasping: straight-in vs orthographic vs top-down", ""]
     lines += [f"- command: `{meta['command']}`", f"- date: {meta['date']} (rows computed {meta['rows_computed'][0]} – {meta['rows_computed'][1]})", f"- git commit: {meta['commit']}",
-              f"- machine: {meta['machine']}", f"- trials backend: {meta['backend']}; simulator code (gg/sim/mjcf.py + trials.py, mujoco) "
+              f"- machine: {meta['machine']}", f"- trials backend: {meta['backend']}; simulator code (gg/sim/gripper.py + mjcf.py + trials.py, mujoco) "
               f"sha256 {meta['sim_digest'][:12]}",
               f"- scenes: {meta['n_scenes']} ({meta['objects']} test-split random_urdfs objects × "
               f"{meta['scenes_per_object']} drops), camera {meta['distance_m']} m from the object, "

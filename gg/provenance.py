@@ -33,3 +33,18 @@ def machine_info() -> dict:
     return {"host": platform.node(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
             "python": platform.python_version(), "jax": jax.__version__,
             "devices": [f"{d.platform}:{d.device_kind}" for d in jax.devices()]}
+
+
+def simulator_digest() -> str:
+    """sha256 of the trial simulator's code (gg.sim gripper, mjcf, trials) and the mujoco version.
+
+    Stored with simulated results so that a rerun recomputes what another simulator made.
+    """
+    import hashlib  # pylint: disable=import-outside-toplevel
+
+    import mujoco  # pylint: disable=import-outside-toplevel
+
+    from gg.sim import gripper, mjcf, trials  # pylint: disable=import-outside-toplevel
+
+    src = "".join(Path(m.__file__).read_text() for m in (gripper, mjcf, trials))
+    return hashlib.sha256((src + mujoco.__version__).encode()).hexdigest()

@@ -1,9 +1,10 @@
 """Convert Cornell and Jacquard folders into gg's HDF5 dataset format, at the networks' 300 × 300.
 
-* Cornell (480 × 640): holes filled with the nearest valid depth (the original uses OpenCV's
-  Navier–Stokes inpainting), then a `size` × `size` crop around the image centre. `crop="gt"` is
-  the original's crop around the mean of the ground-truth corners (clamped to the image), which
-  leaks the labels into the input (dougsm/ggcnn issue #21): use it only to reproduce old numbers.
+* Cornell (480 × 640): holes filled as `predict_grasp` fills them at inference (push-pull +
+  Laplace smoothing, a diffusion like the original's OpenCV Navier–Stokes inpainting), then a
+  `size` × `size` crop around the image centre. `crop="gt"` is the original's crop around the
+  mean of the ground-truth corners (clamped to the image), which leaks the labels into the input
+  (dougsm/ggcnn issue #21): use it only to reproduce old numbers.
 * Jacquard (1024 × 1024): resized to `size` × `size` (bilinear with antialiasing), rectangles
   mapped with the same pixel-centre convention, p' = (p + 0.5) · size / 1024 - 0.5 (the original
   scales corners by size / 1024, 0.35 px off at the far border).
@@ -130,7 +131,7 @@ def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300
         max_rects = max(1, max(len(read_cpos(f"{p}cpos.txt")) for p in prefixes))
     meta = {"source": f"cornell:{folder.resolve()}", "generator": "gg.data.convert_cornell",
             "command": command, "size": size, "crop": crop, "depth_source": source,
-            "depth": "range" if source == "tiff" else depth, "hole_fill": "nearest",
+            "depth": "range" if source == "tiff" else depth, "hole_fill": "gg.nets.postprocess.fill_holes",
             "image_shape": list(CORNELL_SHAPE)}
     writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
     buf = _Buffer(writer)
