@@ -24,9 +24,11 @@ evaluation dropped such scenes, ORIGINAL_CODE.md §9.2 items 4e and 5).
 
 Outputs: `<out>.md` (table with Wilson 95 % intervals and the failure-stage breakdown, headed by
 the command, date, git commit, machine and weights), `<out>.json`, `<out>.png` (success vs
-elevation with the intervals). Work files in `<out>_work/`: `scenes.h5` and one JSON per
-(model, pipeline, elevation) row, written atomically; a rerun skips rows whose fingerprint
-(scenes, camera, weights, settings, trial physics and simulator code) is unchanged.
+elevation with the intervals). Work files in `<out>_work/`: `scenes.h5`, one JSON of predicted
+grasps per (model, pipeline, elevation) row (`pred/`, written as each row is predicted) and one
+of its verdicts (`rows/`, after the batched trials), all written atomically; a rerun skips rows
+and predictions whose fingerprint (scenes, camera, weights, settings, trial physics and
+simulator code) is unchanged, so an interrupted run loses no finished step.
 """
 
 from __future__ import annotations
@@ -142,6 +144,24 @@ def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def _save_prediction(path: Path, fp: str, rg: RowGrasps, times: dict) -> None:
+    """One row's grasps, so that an interrupted run does not predict them again."""
+    _write_atomic(path, json.dumps(dict(
+        fingerprint=fp, times=times, has_grasp=rg.has_grasp.tolist(), reason=list(rg.reason), view=rg.view.tolist(),
+        grasp=[np.asarray(x, np.float32).tolist() for x in rg.grasp])))
+
+
+def _load_prediction(path: Path, fp: str) -> tuple[RowGrasps, dict] | None:
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if d.get("fingerprint") != fp:
+        return None
+    grasp = Grasp(*(np.asarray(x, np.float32) for x in d["grasp"]))
+    return RowGrasps(grasp, np.asarray(d["has_grasp"], bool), d["reason"], np.asarray(d["view"], int)), d["times"]
 
 
 def row_key(model: str, pipeline: str, elevation: float) -> str:
@@ -506,16 +526,23 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     base = jax.random.key(cfg.seed)
 
     # grasps of every pending row, then their trials in as few run_trials calls as possible
-    predicted: dict = {}
-    for e in sorted({e for _, _, e in pending}):
+    predicted: dict = {}  # predictions are stored as they are made (<work>/pred), trials at the end
+    pred_path = {s: work / "pred" / f"{row_key(*s)}.json" for s in pending}
+    for s in pending:
+        if (got := _load_prediction(pred_path[s], fps[s])) is not None:
+            predicted[s] = got
+    if predicted:
+        _log(f"{len(predicted)} rows' grasps loaded from an earlier, interrupted run")
+    to_predict = [s for s in pending if s not in predicted]
+    for e in sorted({e for _, _, e in to_predict}):
         planar, ortho = cameras(cfg, e)
-        need = {p for _, p, e2 in pending if e2 == e}
+        need = {p for _, p, e2 in to_predict if e2 == e}
         t0 = time.perf_counter()
         depth_p = render_depth(sc, planar) if need & {"straight_in", "top_down"} else None
         depth_o = render_depth(sc, ortho) if "ortho" in need else None
         t_render = time.perf_counter() - t0
         _log(f"elevation {e:g}: rendered {len(sc)} scenes in {t_render:.1f} s")
-        for m, p, e2 in pending:
+        for m, p, e2 in to_predict:
             if e2 != e:
                 continue
             t0 = time.perf_counter()
@@ -525,6 +552,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
             else:
                 rg = planar_grasps(models[m], depth_p, planar, scene_targets(sc, planar), mode=p, cfg=cfg)
             predicted[(m, p, e)] = (rg, dict(render_s=t_render, predict_s=time.perf_counter() - t0))
+            _save_prediction(pred_path[(m, p, e)], fps[(m, p, e)], *predicted[(m, p, e)])
             _log(f"{row_key(m, p, e)}: {int(rg.has_grasp.sum())}/{len(sc)} scenes with a grasp "
                  f"({time.perf_counter() - t0:.1f} s)")
 

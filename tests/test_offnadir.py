@@ -139,3 +139,20 @@ def test_tiny_table(shared_weights, tmp_path):
     assert scenes_file.stat().st_mtime_ns == mtime
     assert {r["key"]: r["success"] for r in again["rows"]} == {
         k: r["success"] for k, r in rows.items() if k.startswith("ggcnn_") and not k.startswith("ggcnn_plus")}
+
+    # an interrupted run (predictions stored, trials not): only the trials are run again
+    work = out.with_name("offnadir_work")
+    assert sorted(p.stem for p in (work / "pred").glob("*.json")) == sorted(rows)
+    for f in (work / "rows").glob("*.json"):
+        f.unlink()
+
+    def no_predicting(*a, **k):
+        raise AssertionError("a stored prediction was made again")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(offnadir, "planar_grasps", no_predicting)
+        mp.setattr(offnadir, "ortho_grasps", no_predicting)
+        resumed = offnadir.main(cfg)
+    assert sorted(resumed["computed"]) == sorted(rows)
+    assert {r["key"]: (r["success"], r["stages"]) for r in resumed["rows"]} == {
+        k: (r["success"], r["stages"]) for k, r in rows.items()}

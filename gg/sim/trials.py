@@ -519,7 +519,8 @@ def mjx_records(
     fn, ids, rep, row = _mjx_fn(batch, fn_key, mesh)
     shared, stacked = _placed_model(batch, ids, rep)
     t = len(obj_local)
-    rows = (np.asarray(obj_local, np.int32), np.asarray(qpos0, np.float32), np.asarray(controls, np.float32))
+    real = jax.dtypes.canonicalize_dtype(np.float64)  # float32, or float64 under jax_enable_x64
+    rows = (np.asarray(obj_local, np.int32), np.asarray(qpos0, real), np.asarray(controls, real))
     if pad_to is not None and pad_to > t:
         rows = tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
     rows, _ = parallel.pad_batch(rows, n_dev)
