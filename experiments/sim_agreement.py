@@ -135,7 +135,8 @@ def markdown(out: dict) -> str:
         "# MJX vs MuJoCo C grasp verdicts",
         "",
         f"Machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), jax {out['machine']['jax']}, "
-        f"mujoco {out['machine']['mujoco']}, MJX on {out['machine']['jax_devices']}.",
+        f"mujoco {out['machine']['mujoco']}, MJX on {out['machine']['jax_devices']} "
+        f"({'float64: JAX_ENABLE_X64=1' if out['machine'].get('x64') else 'float32'}).",
         f"Objects: test split {cfg['objects']} ({out['n_objects']} objects, MJX structures "
         f"{out['slots']} slots), {cfg['scenes_per_object']} scenes each, {cfg['n_trials']} top-down trials.",
         f"Physics: {json.dumps(out['world'])}",
@@ -187,6 +188,7 @@ def main(cfg: Config) -> dict:
         "machine": dict(
             cpu=cpu_model(), cores=os.cpu_count(), jax=jax.__version__, mujoco=mujoco.__version__,
             jax_devices=f"{jax.device_count()} x {jax.devices()[0].device_kind}",
+            x64=bool(jax.config.jax_enable_x64),
         ),
         "world": world.to_dict(),
         "gripper": gripper.to_dict(),

@@ -48,8 +48,9 @@ sphere–convex pair is one closest point in both engines. Measured on the same 
 spheres 0.5 mm proud of the finger face 88 %; 2 mm proud 92 % (with or without the finger box
 as a backstop), success C 58 % vs MJX 57 % -- no bias left. The noise floor of this trial set is
 MuJoCo C against itself with the grasp positions nudged by 10 µm: 97 %. Many of these trials
-sit at the friction limit, where the verdict is chaotic; the remaining gap to C's own
-reproducibility is open (float32 vs float64 and MJX's solver are the next suspects).
+sit at the friction limit, where the verdict is chaotic. Precision is not the remaining gap: MJX
+in float64 (JAX_ENABLE_X64=1, results/sim_agreement_cpu_x64.md) agrees on 92.5 %. MJX's solver
+and its contact set (the 32-contact cap, sphere–convex vs C's GJK/EPA) are the open suspects.
 
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from
