@@ -146,6 +146,15 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _load_work_file(path: Path, fp: str) -> dict | None:
+    """A work file (row or prediction) written for fingerprint `fp`, else None (missing, torn or stale)."""
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return d if d.get("fingerprint") == fp else None
+
+
 def _save_prediction(path: Path, fp: str, rg: RowGrasps, times: dict) -> None:
     """One row's grasps, so that an interrupted run does not predict them again."""
     _write_atomic(path, json.dumps(dict(
@@ -154,11 +163,7 @@ def _save_prediction(path: Path, fp: str, rg: RowGrasps, times: dict) -> None:
 
 
 def _load_prediction(path: Path, fp: str) -> tuple[RowGrasps, dict] | None:
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if d.get("fingerprint") != fp:
+    if (d := _load_work_file(path, fp)) is None:
         return None
     grasp = Grasp(*(np.asarray(x, np.float32) for x in d["grasp"]))
     return RowGrasps(grasp, np.asarray(d["has_grasp"], bool), d["reason"], np.asarray(d["view"], int)), d["times"]
@@ -394,20 +399,7 @@ def fingerprint(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevat
         knobs.update(clearance_check=cfg.clearance_check)
     return _sha(dict(scenes=sc_digest, camera=dataclasses.asdict(camera), model=model.digest, pipeline=pipeline,
                      knobs=knobs, backend=cfg.backend, protocol=DEFAULT_PROTOCOL.to_dict(),
-                     gripper=dataclasses.asdict(DEFAULT_GRIPPER), world=DEFAULT_WORLD.to_dict(), sim=sim_digest()))
-
-
-def sim_digest() -> str:
-    """The trial simulator's code and versions: rows made by another simulator are recomputed."""
-    return simulator_digest()
-
-
-def _load_row(path: Path, fp: str) -> dict | None:
-    try:
-        row = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return row if row.get("fingerprint") == fp else None
+                     gripper=dataclasses.asdict(DEFAULT_GRIPPER), world=DEFAULT_WORLD.to_dict(), sim=simulator_digest()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -520,7 +512,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     specs = row_specs(cfg)
     models = {m: load_model(m, getattr(cfg, f"weights_{m}")) for m in cfg.models}
     fps = {(m, p, e): fingerprint(cfg, sc_digest, models[m], p, e) for m, p, e in specs}
-    rows = {s: _load_row(work / "rows" / f"{row_key(*s)}.json", fps[s]) for s in specs}
+    rows = {s: _load_work_file(work / "rows" / f"{row_key(*s)}.json", fps[s]) for s in specs}
     pending = [s for s in specs if rows[s] is None]
     _log(f"{len(sc)} scenes; {len(specs)} rows, {len(specs) - len(pending)} done before, {len(pending)} to run")
     base = jax.random.key(cfg.seed)
@@ -601,7 +593,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
         command=command or "python experiments/offnadir.py " + " ".join(_cli_args(cfg)),
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         rows_computed=[min(r["date"] for r in ordered), max(r["date"] for r in ordered)], commit=git_commit(),
-        machine=machine(), backend=cfg.backend, sim_digest=sim_digest(), n_scenes=len(sc), objects=len(sc.objects),
+        machine=machine(), backend=cfg.backend, sim_digest=simulator_digest(), n_scenes=len(sc), objects=len(sc.objects),
         scenes_per_object=cfg.scenes_per_object, distance_m=cfg.distance_m, fov_y_deg=cfg.fov_y_deg,
         size_planar=cfg.size_planar, size_ortho=cfg.size_ortho,
         weights={m: dict(source=v.source, digest=v.digest) for m, v in models.items()}, notes=notes,

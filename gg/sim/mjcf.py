@@ -193,18 +193,14 @@ def object_xml(obj: SimObject, n_slots: int | None = None) -> tuple[str, str]:
 
 def gripper_xml(g: GripperSpec) -> str:
     L, t, w = g.finger_length, g.finger_thickness, g.finger_width
-    contact = (
-        f'contype="{_GRIP}" conaffinity="{_OBJ | _GROUND}" friction="{g.pad_friction} 0.005 0.0001" '
-        f'solref="{_fmt(g.pad_solref)}" solimp="{_fmt(g.pad_solimp)}"'
-    )
+    def contact(affinity: int) -> str:  # the pads' and palm's contact attributes, colliding with `affinity`
+        return (f'contype="{_GRIP}" conaffinity="{affinity}" friction="{g.pad_friction} 0.005 0.0001" '
+                f'solref="{_fmt(g.pad_solref)}" solimp="{_fmt(g.pad_solimp)}"')
+
     palm_z = -L - 0.5 * g.palm_thickness
     r, centres = g.pad_sphere_centres()
-    finger = contact if (not centres or g.pad_backstop) else contact.replace(f'conaffinity="{_OBJ | _GROUND}"',
-                                                                               f'conaffinity="{_GROUND}"')
-    sphere = (
-        f'contype="{_GRIP}" conaffinity="{_OBJ}" friction="{g.pad_friction} 0.005 0.0001" density="0" '
-        f'solref="{_fmt(g.pad_solref)}" solimp="{_fmt(g.pad_solimp)}" material="gripper"'
-    )
+    finger = contact(_OBJ | _GROUND if (not centres or g.pad_backstop) else _GROUND)
+    sphere = contact(_OBJ) + ' density="0" material="gripper"'
 
     def pads(side: str, sign: float) -> str:
         return "".join(f'<geom name="pad_{side}{i}" type="sphere" size="{r:.9g}" pos="{_fmt((sign * x, y, z))}" {sphere}/>'
@@ -213,7 +209,7 @@ def gripper_xml(g: GripperSpec) -> str:
     return (
         '<body name="gripper" pos="0 0 1" gravcomp="1"><freejoint name="gripper"/>'
         f'<geom name="palm" type="box" size="{0.5 * g.palm_length} {0.5 * g.palm_width} {0.5 * g.palm_thickness}" '
-        f'pos="0 0 {palm_z}" mass="{g.palm_mass}" {contact} material="gripper"/>'
+        f'pos="0 0 {palm_z}" mass="{g.palm_mass}" {contact(_OBJ | _GROUND)} material="gripper"/>'
         f'<body name="finger_l" pos="{-0.5 * t} 0 0" gravcomp="1">'
         f'<joint name="finger_l" type="slide" axis="-1 0 0" range="0 {g.max_finger_q}" damping="{g.finger_damping}" armature="{g.finger_armature}"/>'
         f'<geom name="finger_l" type="box" size="{0.5 * t} {0.5 * w} {0.5 * L}" pos="0 0 {-0.5 * L}" '
