@@ -5,6 +5,7 @@ the fraction of identical verdicts (target >= 97 % on >= 200 trials) and every d
 as JSON and Markdown (`<out>.json`, `<out>.md`) with the machine's CPU model and versions.
 
     python experiments/sim_agreement.py                       # CPU run: results/sim_agreement_cpu.{json,md}
+    python experiments/sim_agreement.py --grasps ggcnn_plus --scenes-per-object 20 --out results/sim_agreement_net_cpu
     python experiments/sim_agreement.py --objects all --n-trials 2000 --out results/sim_agreement_gpu
 
 `--objects` is a comma list of indices into the sorted test split, or "all" (the 100 test
@@ -15,7 +16,14 @@ and 4-piece test objects (two MJX structures, 2 and 4 slots) because an 8-slot s
 Grasps: for each scene, a top-down grasp aimed at the object's centre of mass (x, y) plus
 uniform ±`offset` m, at the surface point found by a downward ray (MuJoCo C `mj_ray`), with a
 uniform yaw and an opening uniform in [`min_width`, `max_width`]; a mix of successes and
-failures of every kind, so that the agreement is not measured on easy cases only.
+failures of every kind, so that the agreement is not measured on easy cases only (the "stress
+set"). `--grasps ggcnn_plus` (or `ggcnn`) takes the benchmark's own grasps instead: the shipped
+model's top-1 grasp on each scene's nadir image, executed top-down (`--scenes-per-object 20` gives
+the 200 scenes).
+The noise floor: the same trials in MuJoCo C with the grasp positions nudged by N(0, sigma) for
+each sigma of `--c-perturb` (`--c-replicas` runs each) measure how chaotic the trial set itself
+is; "robust" trials are those whose C verdict no nudge flipped, and the report gives MJX's
+agreement on them apart (disagreements there are the engines', not the trials' chaos).
 Physics overrides (`--timestep`, `--impratio`, ...) apply to scene generation and to both
 backends; a negative value keeps the WorldSpec default.
 """
@@ -44,6 +52,8 @@ class Config:
     """Settings of one agreement run (see the module docstring for the command)."""
 
     n_trials: int = 200
+    grasps: str = "random"  # "random" (the stress set below) or a shipped model: "ggcnn_plus" | "ggcnn"
+    grasps_per_scene: int = 1  # network grasps: the top-k peaks of each scene's nadir image (k > 1 often adds none)
     objects: str = CPU_OBJECTS
     scenes_per_object: int = 5
     offset: float = 0.02
@@ -60,7 +70,8 @@ class Config:
     pad_spheres: str = ""  # gripper pads "ROWSxCOLS" ("0x0": flat box pads); "" keeps DEFAULT_GRIPPER's
     pad_protrusion: float = -1.0  # m; negative keeps DEFAULT_GRIPPER's
     pad_backstop: int = -1  # 1 / 0; negative keeps DEFAULT_GRIPPER's
-    c_perturb: float = 1e-5  # m, std of the grasp-position noise of the C-vs-C noise-floor run
+    c_perturb: str = "1e-6,1e-5,1e-4,1e-3"  # m, stds of the grasp-position noise of the C-vs-C noise-floor runs
+    c_replicas: int = 5  # nudged C runs per std
     out: str = "results/sim_agreement_cpu"
 
 
@@ -121,6 +132,49 @@ def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
     return ids, g
 
 
+def network_grasps(sc, n, cfg: Config) -> tuple[np.ndarray, Grasp]:
+    """The benchmark's own grasps: a shipped model's top-k top-down grasps on each scene's nadir
+    image (the camera the weights were trained with), executed as in experiments/make_weights.py;
+    the first n of them, scene-major. Returns (scene ids, grasps)."""
+    from gg.demo import PLANAR_FOV_DEG
+    from gg.nets.postprocess import predict_grasp
+    from gg.nets.pretrained import load_pretrained
+    from gg.sim import Camera, grasps_from_pixels, render_depth, scene_targets
+
+    camera = Camera(height=300, width=300, fov_y_deg=PLANAR_FOV_DEG)
+    arch, params = load_pretrained(cfg.grasps)
+    depth = np.asarray(render_depth(sc, camera))
+    g = predict_grasp(arch, params, depth, k=cfg.grasps_per_scene)
+    ids, slot = np.nonzero(np.asarray(g.valid, bool))
+    if len(ids) < n:
+        raise SystemExit(f"{cfg.grasps} predicts {len(ids)} grasps on {len(sc)} scenes, fewer than --n-trials {n}: "
+                         f"raise --grasps-per-scene or --scenes-per-object")
+    ids, slot = ids[:n], slot[:n]
+    pick = lambda a: np.asarray(a)[ids, slot]  # noqa: E731
+    grasps = grasps_from_pixels(depth[ids], pick(g.row), pick(g.col), pick(g.angle), pick(g.width_px), camera,
+                                targets=scene_targets(_subset(sc, ids), camera), mode="top_down")
+    return ids, grasps
+
+
+def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config, *, gripper, world) -> dict:
+    """MuJoCo C against itself: the trials rerun with the grasp positions moved by N(0, sigma)
+    metres, cfg.c_replicas times for each sigma of cfg.c_perturb. Returns {sigma: (T,) int, how
+    many of its reruns flipped each trial's verdict `success` (T,) bool}."""
+    flips = {}
+    for sigma in (float(v) for v in cfg.c_perturb.split(",")):
+        flips[sigma] = np.zeros(len(success), int)
+        for _ in range(cfg.c_replicas):
+            noise = rng.normal(0.0, sigma, grasps.position.shape).astype(np.float32)
+            nudged = Grasp(grasps.position + noise, grasps.rotation, grasps.width)
+            rerun = trials.run_trials(sub, nudged, key, backend="c", gripper=gripper, world=world)
+            flips[sigma] += rerun.success != success
+    return flips
+
+
+def _subset(sc, ids):
+    return scenes.Scenes(sc.objects, sc.object_index[ids], sc.position[ids], sc.quaternion[ids], sc.seed[ids], sc.settings)
+
+
 def _write(path: str, text: str) -> None:
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     tmp = path + ".tmp"
@@ -145,8 +199,11 @@ def markdown(out: dict) -> str:
         f"**Verdict agreement: {out['n_agree']}/{cfg['n_trials']} = {100 * out['agreement']:.1f} %** "
         f"(stage agreement {100 * out['stage_agreement']:.1f} %).",
         "",
-        f"Noise floor: MuJoCo C against itself with the grasp positions moved by N(0, {cfg['c_perturb']:g} m): "
-        f"{100 * out['c_self_agreement']:.1f} % identical verdicts.",
+        f"Noise floor: MuJoCo C against itself with the grasp positions moved by N(0, sigma), "
+        f"{cfg['c_replicas']} runs per sigma, identical verdicts: "
+        + ", ".join(f"{s} m: {100 * a:.1f} %" for s, a in out["c_self_agreement"].items()) + ". "
+        f"Robust trials (no nudge flipped their C verdict): {out['n_robust']}; "
+        f"MJX agrees with C on {100 * out['robust_agreement']:.1f} % of them.",
         "",
         f"Object centre of mass after the lift, C vs MJX: median {1e3 * out['com_lift_diff_m']['median']:.1f} mm, "
         f"90th percentile {1e3 * out['com_lift_diff_m']['p90']:.1f} mm. Diverged (unstable) trials: "
@@ -163,12 +220,13 @@ def markdown(out: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(str(v) for v in out["stage_confusion"][i]) + " |")
     lines += ["", f"Disagreements ({len(out['disagreements'])}):", ""]
     if out["disagreements"]:
-        lines += ["| trial | object | scene | width (m) | C stage | MJX stage | C final COM | MJX final COM |",
-                  "|---|---|---|---|---|---|---|---|"]
+        n_nudges = len(out["c_self_agreement"]) * cfg["c_replicas"]
+        lines += [f"| trial | object | scene | width (m) | C stage | MJX stage | C nudges flipped (of {n_nudges}) | C final COM | MJX final COM |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for d in out["disagreements"]:
             lines.append(
                 f"| {d['trial']} | {d['object']} | {d['scene']} | {d['width']:.3f} | {d['c_stage']} | "
-                f"{d['mjx_stage']} | {d['c_final']} | {d['mjx_final']} |"
+                f"{d['mjx_stage']} | {d['c_flips']} | {d['c_final']} | {d['mjx_final']} |"
             )
     return "\n".join(lines) + "\n"
 
@@ -181,8 +239,11 @@ def main(cfg: Config) -> dict:
     t0 = time.perf_counter()
     sc = scenes.make_scenes(objs, cfg.scenes_per_object, jax.random.fold_in(key, 0), world=world)
     t_scenes = time.perf_counter() - t0
-    ids, grasps = top_down_grasps(sc, cfg.n_trials, rng, cfg)
-    sub = scenes.Scenes(sc.objects, sc.object_index[ids], sc.position[ids], sc.quaternion[ids], sc.seed[ids], sc.settings)
+    if cfg.grasps == "random":
+        ids, grasps = top_down_grasps(sc, cfg.n_trials, rng, cfg)
+    else:
+        ids, grasps = network_grasps(sc, cfg.n_trials, cfg)
+    sub = _subset(sc, ids)
     out = {
         "config": dataclasses.asdict(cfg),
         "machine": dict(
@@ -209,12 +270,13 @@ def main(cfg: Config) -> dict:
         if backend == "mjx":
             out["mjx_compiles"] = [(dataclasses.asdict(s), t) for s, t in trials.COMPILE_LOG[n_log:]]
     c, x = res["c"], res["mjx"]
-    # The noise floor: MuJoCo C against itself, grasp positions moved by ~c_perturb metres.
-    nudged = Grasp(grasps.position + rng.normal(0.0, cfg.c_perturb, grasps.position.shape).astype(np.float32),
-                   grasps.rotation, grasps.width)
-    c2 = trials.run_trials(sub, nudged, jax.random.fold_in(key, 1), backend="c", gripper=gripper, world=world)
-    out["c_self_agreement"] = float((c.success == c2.success).mean())
     same = c.success == x.success
+    flips = c_noise_floor(sub, grasps, c.success, jax.random.fold_in(key, 1), rng, cfg, gripper=gripper, world=world)
+    robust = np.all([f == 0 for f in flips.values()], axis=0)
+    out["c_self_agreement"] = {f"{s:g}": float(1.0 - f.mean() / cfg.c_replicas) for s, f in flips.items()}
+    out["n_robust"] = int(robust.sum())
+    out["robust_agreement"] = float(same[robust].mean()) if robust.any() else float("nan")
+    c_flips = np.sum(list(flips.values()), axis=0)
     out["n_agree"] = int(same.sum())
     out["agreement"] = float(same.mean())
     out["stage_agreement"] = float((c.stage == x.stage).mean())
@@ -231,6 +293,7 @@ def main(cfg: Config) -> dict:
             c_final=c.com_final[i].round(3).tolist(), mjx_final=x.com_final[i].round(3).tolist(),
             c_lift=c.com_lift[i].round(3).tolist(), mjx_lift=x.com_lift[i].round(3).tolist(),
             c_gap=float(c.finger_gap[i]), mjx_gap=float(x.finger_gap[i]), width=float(grasps.width[i]),
+            c_flips=int(c_flips[i]),
         )
         for i in np.nonzero(~same)[0]
     ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import platform
 from pathlib import Path
@@ -35,8 +36,22 @@ def machine_info() -> dict:
             "devices": [f"{d.platform}:{d.device_kind}" for d in jax.devices()]}
 
 
+def code_fingerprint(source: str) -> str:
+    """The code of a Python module without its comments and docstrings (`ast.dump` of the rest),
+    so that editing documentation does not change a digest."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
 def simulator_digest() -> str:
-    """sha256 of the trial simulator's code (gg.sim gripper, mjcf, trials) and the mujoco version.
+    """sha256 of the trial simulator's code (gg.sim gripper, mjcf, trials; docstrings and comments
+    left out) and the mujoco version.
 
     Stored with simulated results so that a rerun recomputes what another simulator made.
     """
@@ -46,5 +61,5 @@ def simulator_digest() -> str:
 
     from gg.sim import gripper, mjcf, trials  # pylint: disable=import-outside-toplevel
 
-    src = "".join(Path(m.__file__).read_text() for m in (gripper, mjcf, trials))
+    src = "".join(code_fingerprint(Path(m.__file__).read_text()) for m in (gripper, mjcf, trials))
     return hashlib.sha256((src + mujoco.__version__).encode()).hexdigest()

@@ -46,11 +46,14 @@ jax_enable_x64), so in MJX the object pivots about the line through the two poin
 Capsule pads (MJX `capsule_convex`, 2 points) did not help (79.5 %). Sphere-grid pads do: a
 sphere–convex pair is one closest point in both engines. Measured on the same 200 trials: 2x2
 spheres 0.5 mm proud of the finger face 88 %; 2 mm proud 92 % (with or without the finger box
-as a backstop), success C 58 % vs MJX 57 % -- no bias left. The noise floor of this trial set is
-MuJoCo C against itself with the grasp positions nudged by 10 µm: 97 %. Many of these trials
-sit at the friction limit, where the verdict is chaotic. Precision is not the remaining gap: MJX
-in float64 (JAX_ENABLE_X64=1, results/sim_agreement_cpu_x64.md) agrees on 92.5 %. MJX's solver
-and its contact set (the 32-contact cap, sphere–convex vs C's GJK/EPA) are the open suspects.
+as a backstop), success C 58 % vs MJX 57 % -- no bias left on that set (on GG-CNN+'s own grasps,
+results/sim_agreement_net_cpu.md: 89.5 %, C 86.5 % vs MJX 82.0 %). The trials are chaotic: MuJoCo
+C against itself with the grasp positions nudged by 10 µm agrees on 96-98 %, by 1 mm on 92-94 %.
+Not the gap (results/sim_agreement_variants/, all within the ±2 % noise of 200 trials): float64,
+20 solver iterations, no contact culls, no finger-box backstop, 4 mm proud pads, MuJoCo C 3.17.
+The gap is the engines' contact sets: stepped once from the same state
+(experiments/sim_divergence.py), pad spheres agree, but MJX's plane-convex and box-convex
+manifolds for object-ground and object-finger-box pairs differ from C's on many steps.
 
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from

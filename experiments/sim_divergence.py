@@ -1,0 +1,159 @@
+"""Where MJX and MuJoCo C part ways: one step of each from the same state, along C's trajectory (issue 3).
+
+    python experiments/sim_divergence.py --trials 22,61,89      # trials of sim_agreement's stress set
+    python experiments/sim_divergence.py --grasps ggcnn_plus --scenes-per-object 20 --trials 0,1,2
+
+A trial run end to end in two engines mixes their differences with the trial's own chaos (see the
+noise floor of experiments/sim_agreement.py). This script removes the chaos: it steps MuJoCo C
+through the trial and, before every C step, copies C's state into MJX (`mjx.put_data`) and takes
+one MJX step from it, so both engines start each step from the same state. It reports
+
+- the one-step error of the object's velocity (max |qvel_mjx - qvel_c| over its 6 dofs, m/s or
+  rad/s) per trial phase, and
+- how often the two engines' contact sets differ at that state, per kind of pair (object-ground,
+  object-finger box, object-pad sphere, object-palm): a different number of active contacts
+  (distance < 0) of that kind.
+
+Same trial set and settings as experiments/sim_agreement.py (its Config fields and flags); the
+trial indices are those of its report. MJX runs one unbatched step at a time: about 1 min per
+trial on 2 CPU cores. Writes `<out>.json` and `<out>.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+
+import jax
+import mujoco
+import numpy as np
+
+from gg.provenance import cpu_model
+from gg.sim import mjcf, scenes, trials
+import sim_agreement as sa  # noqa: E402  (same folder)
+
+KINDS = ("ground", "finger", "pad", "palm")
+
+
+@dataclasses.dataclass
+class Config(sa.Config):
+    """sim_agreement's trial set plus the trials to examine."""
+
+    trials: str = "0,1,2"
+    out: str = "results/sim_divergence_cpu"
+
+
+def _kind(name: str) -> str | None:
+    for k in KINDS:
+        if name.startswith(k):
+            return k
+    return None
+
+
+def contact_counts(names: list[str], pairs, dist) -> dict[str, int]:
+    """Active contacts (dist < 0) of each kind of object pair; pairs: (C, 2) geom ids."""
+    out = dict.fromkeys(KINDS, 0)
+    for (a, b), d in zip(pairs, dist):
+        if d >= 0:
+            continue
+        ka, kb = _kind(names[a]), _kind(names[b])
+        k = ka if names[b].startswith("piece") else kb if names[a].startswith("piece") else None
+        if k is not None:
+            out[k] += 1
+    return out
+
+
+def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np.ndarray) -> dict:
+    """One trial: per-phase one-step velocity errors and contact-set mismatches."""
+    from mujoco import mjx  # pylint: disable=import-outside-toplevel
+
+    mx = mjx.put_model(m)
+    step, forward = jax.jit(mjx.step), jax.jit(mjx.forward)
+    names = [m.geom(i).name for i in range(m.ngeom)]
+    va = m.joint("object").dofadr[0]
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    err = np.zeros(len(controls))
+    mismatch = {k: np.zeros(len(controls), bool) for k in KINDS}
+    for k, c in enumerate(controls):
+        d.ctrl[:], d.mocap_pos[0], d.mocap_quat[0] = c[:2], c[2:5], c[5:9]
+        mujoco.mj_forward(m, d)
+        dx = mjx.put_data(m, d)
+        con = forward(mx, dx)._impl.contact
+        cx = contact_counts(names, np.stack([np.asarray(con.geom1), np.asarray(con.geom2)], 1), np.asarray(con.dist))
+        cc = contact_counts(names, [(d.contact.geom1[j], d.contact.geom2[j]) for j in range(d.ncon)],
+                            d.contact.dist[:d.ncon])
+        for kind in KINDS:
+            mismatch[kind][k] = cx[kind] != cc[kind]
+        qvel_x = np.asarray(step(mx, dx).qvel)[va:va + 6]
+        mujoco.mj_step(m, d)
+        err[k] = np.abs(qvel_x - d.qvel[va:va + 6]).max()
+    starts = np.r_[0, ends[:-1]]
+    return dict(
+        qvel_error_max={p: float(err[a:b].max()) for p, a, b in zip(PHASES, starts, ends)},
+        qvel_error_median={p: float(np.median(err[a:b])) for p, a, b in zip(PHASES, starts, ends)},
+        contact_mismatch={k: float(v.mean()) for k, v in mismatch.items()},
+    )
+
+
+PHASES = ("approach", "close", "lift", "carry", "release", "settle")
+
+
+def markdown(out: dict) -> str:
+    lines = [
+        "# MJX vs MuJoCo C, one step from the same state",
+        "",
+        f"Machine: {out['machine']}. Trial set: experiments/sim_agreement.py with grasps "
+        f"{out['config']['grasps']!r}; trials {out['config']['trials']}.",
+        "",
+        "Largest one-step error of the object's velocity per phase (m/s or rad/s; float32 MJX):",
+        "",
+        "| trial | object | " + " | ".join(PHASES) + " |",
+        "|---" * (len(PHASES) + 2) + "|",
+    ]
+    for t in out["trials"]:
+        lines.append(f"| {t['trial']} | {t['object']} | " + " | ".join(f"{t['qvel_error_max'][p]:.2g}" for p in PHASES) + " |")
+    lines += ["", "Steps at which the engines' active contact counts differ, per kind of object pair:", "",
+              "| trial | " + " | ".join(KINDS) + " |", "|---" * (len(KINDS) + 1) + "|"]
+    for t in out["trials"]:
+        lines.append(f"| {t['trial']} | " + " | ".join(f"{100 * t['contact_mismatch'][k]:.0f} %" for k in KINDS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(cfg: Config) -> dict:
+    rng = np.random.default_rng(cfg.seed)
+    key = jax.random.key(cfg.seed)
+    world, gripper = sa.world_of(cfg), sa.gripper_of(cfg)
+    sc = scenes.make_scenes(sa.load_test_objects(cfg.objects), cfg.scenes_per_object, jax.random.fold_in(key, 0),
+                            world=world)
+    if cfg.grasps == "random":
+        ids, grasps = sa.top_down_grasps(sc, cfg.n_trials, rng, cfg)
+    else:
+        ids, grasps = sa.network_grasps(sc, cfg.n_trials, cfg)
+    protocol = trials.DEFAULT_PROTOCOL
+    prep = trials._prepare(grasps, jax.random.fold_in(key, 1), protocol, gripper, world)
+    ends = np.cumsum(trials.phase_steps(protocol, world.timestep))
+    out = {"config": dataclasses.asdict(cfg), "machine": f"{cpu_model()} ({os.cpu_count()} cores), mujoco "
+           f"{mujoco.__version__}, jax {jax.__version__}", "trials": []}
+    for t in (int(v) for v in cfg.trials.split(",")):
+        i = int(ids[t])
+        obj = sc.objects[int(sc.object_index[i])]
+        m = mjcf.build_model(obj, gripper=gripper, world=world)
+        q0 = trials.initial_qpos(m, sc.position[i], sc.quaternion[i], prep.controls[t, 0], prep.pre[t], prep.quat[t],
+                                 prep.q_open[t])
+        row = dict(trial=t, object=obj.name, **diverge(m, q0, prep.controls[t], ends))
+        print(json.dumps(row), flush=True)
+        out["trials"].append(row)
+    if cfg.out:
+        sa._write(cfg.out + ".json", json.dumps(out, indent=1))
+        sa._write(cfg.out + ".md", markdown(out))
+    return out
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    for f in dataclasses.fields(Config):
+        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+    main(Config(**vars(p.parse_args())))
