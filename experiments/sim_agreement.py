@@ -70,6 +70,8 @@ class Config:
     pad_spheres: str = ""  # gripper pads "ROWSxCOLS" ("0x0": flat box pads); "" keeps DEFAULT_GRIPPER's
     pad_protrusion: float = -1.0  # m; negative keeps DEFAULT_GRIPPER's
     pad_backstop: int = -1  # 1 / 0; negative keeps DEFAULT_GRIPPER's
+    close_time: float = -1.0  # s, trial protocol's close phase; negative keeps DEFAULT_PROTOCOL's
+    close_ramp: float = -1.0  # fraction of the close over which the finger targets ramp; negative keeps it
     c_perturb: str = "1e-6,1e-5,1e-4,1e-3"  # m, stds of the grasp-position noise of the C-vs-C noise-floor runs
     c_replicas: int = 5  # nudged C runs per std
     out: str = "results/sim_agreement_cpu"
@@ -85,6 +87,11 @@ def world_of(cfg: Config) -> mjcf.WorldSpec:
         max_geom_pairs=None if cfg.max_geom_pairs < 0 else cfg.max_geom_pairs,
         max_contact_points=None if cfg.max_contact_points < 0 else cfg.max_contact_points,
     )
+
+
+def protocol_of(cfg: Config) -> trials.Protocol:
+    over = {k: getattr(cfg, k) for k in ("close_time", "close_ramp") if getattr(cfg, k) >= 0}
+    return dataclasses.replace(trials.DEFAULT_PROTOCOL, **over)
 
 
 def gripper_of(cfg: Config) -> GripperSpec:
@@ -156,7 +163,14 @@ def network_grasps(sc, n, cfg: Config) -> tuple[np.ndarray, Grasp]:
     return ids, grasps
 
 
-def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config, *, gripper, world) -> dict:
+def trial_grasps(sc, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
+    """The n_trials (scene ids, grasps) of cfg.grasps: the random stress set or a model's."""
+    if cfg.grasps == "random":
+        return top_down_grasps(sc, cfg.n_trials, rng, cfg)
+    return network_grasps(sc, cfg.n_trials, cfg)
+
+
+def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config, *, protocol, gripper, world) -> dict:
     """MuJoCo C against itself: the trials rerun with the grasp positions moved by N(0, sigma)
     metres, cfg.c_replicas times for each sigma of cfg.c_perturb. Returns {sigma: (T,) int, how
     many of its reruns flipped each trial's verdict `success` (T,) bool}."""
@@ -166,7 +180,7 @@ def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config
         for _ in range(cfg.c_replicas):
             noise = rng.normal(0.0, sigma, grasps.position.shape).astype(np.float32)
             nudged = Grasp(grasps.position + noise, grasps.rotation, grasps.width)
-            rerun = trials.run_trials(sub, nudged, key, backend="c", gripper=gripper, world=world)
+            rerun = trials.run_trials(sub, nudged, key, backend="c", protocol=protocol, gripper=gripper, world=world)
             flips[sigma] += rerun.success != success
     return flips
 
@@ -195,6 +209,7 @@ def markdown(out: dict) -> str:
         f"{out['slots']} slots), {cfg['scenes_per_object']} scenes each, {cfg['n_trials']} top-down trials.",
         f"Physics: {json.dumps(out['world'])}",
         f"Gripper: {json.dumps(out['gripper'])}",
+        f"Protocol: {json.dumps(out['protocol'])}",
         "",
         f"**Verdict agreement: {out['n_agree']}/{cfg['n_trials']} = {100 * out['agreement']:.1f} %** "
         f"(stage agreement {100 * out['stage_agreement']:.1f} %).",
@@ -234,15 +249,12 @@ def markdown(out: dict) -> str:
 def main(cfg: Config) -> dict:
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
-    world, gripper = world_of(cfg), gripper_of(cfg)
+    world, gripper, protocol = world_of(cfg), gripper_of(cfg), protocol_of(cfg)
     objs = load_test_objects(cfg.objects)
     t0 = time.perf_counter()
     sc = scenes.make_scenes(objs, cfg.scenes_per_object, jax.random.fold_in(key, 0), world=world)
     t_scenes = time.perf_counter() - t0
-    if cfg.grasps == "random":
-        ids, grasps = top_down_grasps(sc, cfg.n_trials, rng, cfg)
-    else:
-        ids, grasps = network_grasps(sc, cfg.n_trials, cfg)
+    ids, grasps = trial_grasps(sc, rng, cfg)
     sub = _subset(sc, ids)
     out = {
         "config": dataclasses.asdict(cfg),
@@ -253,6 +265,7 @@ def main(cfg: Config) -> dict:
         ),
         "world": world.to_dict(),
         "gripper": gripper.to_dict(),
+        "protocol": protocol.to_dict(),
         "n_objects": len(objs),
         "slots": sorted({trials._bucket(len(o.pieces)) for o in objs}),
         "scene_time_s": t_scenes,
@@ -262,8 +275,8 @@ def main(cfg: Config) -> dict:
         n_log = len(trials.COMPILE_LOG)
         t0 = time.perf_counter()
         res[backend] = trials.run_trials(
-            sub, grasps, jax.random.fold_in(key, 1), backend=backend, gripper=gripper, world=world,
-            max_batch=cfg.max_batch or None,
+            sub, grasps, jax.random.fold_in(key, 1), backend=backend, protocol=protocol, gripper=gripper,
+            world=world, max_batch=cfg.max_batch or None,
         )
         out[f"{backend}/time_s"] = time.perf_counter() - t0
         out[f"{backend}/metrics"] = trials.stage_counts(res[backend])
@@ -271,7 +284,8 @@ def main(cfg: Config) -> dict:
             out["mjx_compiles"] = [(dataclasses.asdict(s), t) for s, t in trials.COMPILE_LOG[n_log:]]
     c, x = res["c"], res["mjx"]
     same = c.success == x.success
-    flips = c_noise_floor(sub, grasps, c.success, jax.random.fold_in(key, 1), rng, cfg, gripper=gripper, world=world)
+    flips = c_noise_floor(sub, grasps, c.success, jax.random.fold_in(key, 1), rng, cfg, protocol=protocol,
+                          gripper=gripper, world=world)
     robust = np.all([f == 0 for f in flips.values()], axis=0)
     out["c_self_agreement"] = {f"{s:g}": float(1.0 - f.mean() / cfg.c_replicas) for s, f in flips.items()}
     out["n_robust"] = int(robust.sum())

@@ -35,6 +35,7 @@ from gg.sim import mjcf, scenes, trials
 import sim_agreement as sa  # noqa: E402  (same folder)
 
 KINDS = ("ground", "finger", "pad", "palm")
+PHASES = ("approach", "close", "lift", "carry", "release", "settle")
 
 
 @dataclasses.dataclass
@@ -98,9 +99,6 @@ def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np
     )
 
 
-PHASES = ("approach", "close", "lift", "carry", "release", "settle")
-
-
 def markdown(out: dict) -> str:
     lines = [
         "# MJX vs MuJoCo C, one step from the same state",
@@ -128,11 +126,8 @@ def main(cfg: Config) -> dict:
     world, gripper = sa.world_of(cfg), sa.gripper_of(cfg)
     sc = scenes.make_scenes(sa.load_test_objects(cfg.objects), cfg.scenes_per_object, jax.random.fold_in(key, 0),
                             world=world)
-    if cfg.grasps == "random":
-        ids, grasps = sa.top_down_grasps(sc, cfg.n_trials, rng, cfg)
-    else:
-        ids, grasps = sa.network_grasps(sc, cfg.n_trials, cfg)
-    protocol = trials.DEFAULT_PROTOCOL
+    ids, grasps = sa.trial_grasps(sc, rng, cfg)
+    protocol = sa.protocol_of(cfg)
     prep = trials._prepare(grasps, jax.random.fold_in(key, 1), protocol, gripper, world)
     ends = np.cumsum(trials.phase_steps(protocol, world.timestep))
     out = {"config": dataclasses.asdict(cfg), "machine": f"{cpu_model()} ({os.cpu_count()} cores), mujoco "

@@ -49,7 +49,7 @@ def test_c_noise_floor_without_noise_flips_nothing(two_scenes):
     sub = sa._subset(sc, ids)
     key = jax.random.key(1)
     c = trials.run_trials(sub, g, key, backend="c", gripper=sa.gripper_of(cfg), world=sa.world_of(cfg))
-    flips = sa.c_noise_floor(sub, g, c.success, key, np.random.default_rng(1), cfg,
+    flips = sa.c_noise_floor(sub, g, c.success, key, np.random.default_rng(1), cfg, protocol=sa.protocol_of(cfg),
                              gripper=sa.gripper_of(cfg), world=sa.world_of(cfg))
     assert sorted(flips) == [0.0, 0.05]
     assert flips[0.0].tolist() == [0, 0]

@@ -49,8 +49,9 @@ spheres 0.5 mm proud of the finger face 88 %; 2 mm proud 92 % (with or without t
 as a backstop), success C 58 % vs MJX 57 % -- no bias left on that set (on GG-CNN+'s own grasps,
 results/sim_agreement_net_cpu.md: 89.5 %, C 86.5 % vs MJX 82.0 %). The trials are chaotic: MuJoCo
 C against itself with the grasp positions nudged by 10 µm agrees on 96-98 %, by 1 mm on 92-94 %.
-Not the gap (results/sim_agreement_variants/, all within the ±2 % noise of 200 trials): float64,
-20 solver iterations, no contact culls, no finger-box backstop, 4 mm proud pads, MuJoCo C 3.17.
+Not the gap (results/sim_agreement_variants/ and _cpu_x64.md, all within the ±2 % noise of 200
+trials): float64, 20 solver iterations, no contact culls, no finger-box backstop, 4 mm proud pads,
+MuJoCo C 3.17.
 The gap is the engines' contact sets: stepped once from the same state
 (experiments/sim_divergence.py), pad spheres agree, but MJX's plane-convex and box-convex
 manifolds for object-ground and object-finger-box pairs differ from C's on many steps.
