@@ -47,7 +47,8 @@ Capsule pads (MJX `capsule_convex`, 2 points) did not help (79.5 %). Sphere-grid
 sphere–convex pair is one closest point in both engines. Measured on the same 200 trials: 2x2
 spheres 0.5 mm proud of the finger face 88 %; 2 mm proud 92 % (with or without the finger box
 as a backstop), success C 58 % vs MJX 57 % -- no bias left on that set (on GG-CNN+'s own grasps,
-results/sim_agreement_net_cpu.md: 89.5 %, C 86.5 % vs MJX 82.0 %). The trials are chaotic: MuJoCo
+results/sim_agreement_net_cpu.md: 89.5 %, C 86.5 % vs MJX 82.0 %; a 0.8 s close instead of
+0.3 s gives 93 % and a smaller bias, results/sim_agreement_variants/). The trials are chaotic: MuJoCo
 C against itself with the grasp positions nudged by 10 µm agrees on 96-98 %, by 1 mm on 92-94 %.
 Not the gap (results/sim_agreement_variants/ and _cpu_x64.md, all within the ±2 % noise of 200
 trials): float64, 20 solver iterations, no contact culls, no finger-box backstop, 4 mm proud pads,
