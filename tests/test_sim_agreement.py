@@ -14,8 +14,6 @@ import pytest
 from gg.sim import scenes, trials
 
 REPO = Path(__file__).resolve().parents[1]
-
-
 sys.path.insert(0, str(REPO / "experiments"))  # the scripts import each other as top-level modules
 sa = importlib.import_module("sim_agreement")
 sd = importlib.import_module("sim_divergence")
