@@ -57,8 +57,7 @@ def _top_down(sc: Scenes, rng) -> Grasp:
 
 def _tile(sc: Scenes, g: Grasp, n: int):
     idx = np.arange(n) % len(sc)
-    s = Scenes(sc.objects, sc.object_index[idx], sc.position[idx], sc.quaternion[idx], sc.seed[idx], sc.settings)
-    return s, Grasp(g.position[idx], g.rotation[idx], g.width[idx])
+    return sc.take(idx), Grasp(g.position[idx], g.rotation[idx], g.width[idx])
 
 
 def main():

@@ -326,7 +326,6 @@ def evaluate_top_down(arch, params, scenes, camera, key, *, backend: str) -> dic
     """
     from gg.nets.postprocess import predict_grasp
     from gg.sim import STAGE_NAMES, grasps_from_pixels, render_depth, run_trials, scene_targets
-    from gg.sim.dataset import _subset
 
     depth = render_depth(scenes, camera)
     g = predict_grasp(arch, params, depth, k=1)
@@ -338,7 +337,7 @@ def evaluate_top_down(arch, params, scenes, camera, key, *, backend: str) -> dic
     successes = 0
     if valid.any():
         sel = np.flatnonzero(valid)
-        sub = _subset(scenes, sel)
+        sub = scenes.take(sel)
         grasps = grasps_from_pixels(depth[sel], g.row[sel], g.col[sel], g.angle[sel], g.width_px[sel], camera,
                                     targets=scene_targets(sub, camera), mode="top_down")
         res = run_trials(sub, grasps, key, backend=backend)

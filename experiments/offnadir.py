@@ -270,10 +270,6 @@ def scenes_digest(sc: Scenes) -> str:
     return h.hexdigest()
 
 
-def subset(sc: Scenes, idx: np.ndarray) -> Scenes:
-    return Scenes(sc.objects, sc.object_index[idx], sc.position[idx], sc.quaternion[idx], sc.seed[idx], sc.settings)
-
-
 # ---------------------------------------------------------------------------------------------
 # Pipelines: depth -> one world-frame grasp per scene (or none)
 
@@ -564,7 +560,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
                          for f in range(3)))
         t0 = time.perf_counter()
         if len(idx):
-            res = run_trials(subset(sc, idx), grasps, jax.random.fold_in(jax.random.fold_in(base, 2), gi),
+            res = run_trials(sc.take(idx), grasps, jax.random.fold_in(jax.random.fold_in(base, 2), gi),
                              backend=cfg.backend, max_batch=cfg.mjx_max_batch or None)
             success, stage = np.asarray(res.success), np.asarray(res.stage)
         else:

@@ -41,6 +41,7 @@ import mujoco
 import numpy as np
 
 from gg.sim import DEFAULT_GRIPPER, Grasp, GripperSpec, mjcf, objects, scenes, trials
+from gg.checkpoint import write_bytes_atomic
 from gg.provenance import cpu_model
 
 # 2-piece (13, 46, 49, 95), 3-piece (17) and 4-piece (8, 14, 22, 25, 34) test objects
@@ -159,8 +160,14 @@ def network_grasps(sc, n, cfg: Config) -> tuple[np.ndarray, Grasp]:
     ids, slot = ids[:n], slot[:n]
     pick = lambda a: np.asarray(a)[ids, slot]  # noqa: E731
     grasps = grasps_from_pixels(depth[ids], pick(g.row), pick(g.col), pick(g.angle), pick(g.width_px), camera,
-                                targets=scene_targets(_subset(sc, ids), camera), mode="top_down")
+                                targets=scene_targets(sc.take(ids), camera), mode="top_down")
     return ids, grasps
+
+
+def trial_scenes(cfg: Config, key) -> scenes.Scenes:
+    """The scenes the trials of cfg are drawn from (fold_in(key, 0) drops them)."""
+    return scenes.make_scenes(load_test_objects(cfg.objects), cfg.scenes_per_object, jax.random.fold_in(key, 0),
+                              world=world_of(cfg))
 
 
 def trial_grasps(sc, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
@@ -183,18 +190,6 @@ def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config
             rerun = trials.run_trials(sub, nudged, key, backend="c", protocol=protocol, gripper=gripper, world=world)
             flips[sigma] += rerun.success != success
     return flips
-
-
-def _subset(sc, ids):
-    return scenes.Scenes(sc.objects, sc.object_index[ids], sc.position[ids], sc.quaternion[ids], sc.seed[ids], sc.settings)
-
-
-def _write(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def markdown(out: dict) -> str:
@@ -250,12 +245,12 @@ def main(cfg: Config) -> dict:
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
     world, gripper, protocol = world_of(cfg), gripper_of(cfg), protocol_of(cfg)
-    objs = load_test_objects(cfg.objects)
     t0 = time.perf_counter()
-    sc = scenes.make_scenes(objs, cfg.scenes_per_object, jax.random.fold_in(key, 0), world=world)
+    sc = trial_scenes(cfg, key)
     t_scenes = time.perf_counter() - t0
+    objs = sc.objects
     ids, grasps = trial_grasps(sc, rng, cfg)
-    sub = _subset(sc, ids)
+    sub = sc.take(ids)
     out = {
         "config": dataclasses.asdict(cfg),
         "machine": dict(
@@ -312,8 +307,8 @@ def main(cfg: Config) -> dict:
         for i in np.nonzero(~same)[0]
     ]
     if cfg.out:
-        _write(cfg.out + ".json", json.dumps(out, indent=1))
-        _write(cfg.out + ".md", markdown(out))
+        write_bytes_atomic(cfg.out + ".json", json.dumps(out, indent=1).encode())
+        write_bytes_atomic(cfg.out + ".md", markdown(out).encode())
     return out
 
 

@@ -15,7 +15,7 @@ one MJX step from it, so both engines start each step from the same state. It re
   (distance < 0) of that kind.
 
 Same trial set and settings as experiments/sim_agreement.py (its Config fields and flags); the
-trial indices are those of its report. MJX runs one unbatched step at a time: about 1 min per
+trial indices are those of its report. MJX runs one unbatched step at a time: about 20 s per
 trial on 2 CPU cores. Writes `<out>.json` and `<out>.md`.
 """
 
@@ -30,8 +30,9 @@ import jax
 import mujoco
 import numpy as np
 
+from gg.checkpoint import write_bytes_atomic
 from gg.provenance import cpu_model
-from gg.sim import mjcf, scenes, trials
+from gg.sim import mjcf, trials
 import sim_agreement as sa  # noqa: E402  (same folder)
 
 KINDS = ("ground", "finger", "pad", "palm")
@@ -71,7 +72,7 @@ def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
     mx = mjx.put_model(m)
-    step, forward = jax.jit(mjx.step), jax.jit(mjx.forward)
+    step = jax.jit(mjx.step)
     names = [m.geom(i).name for i in range(m.ngeom)]
     va = m.joint("object").dofadr[0]
     d = mujoco.MjData(m)
@@ -80,17 +81,16 @@ def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np
     mismatch = {k: np.zeros(len(controls), bool) for k in KINDS}
     for k, c in enumerate(controls):
         d.ctrl[:], d.mocap_pos[0], d.mocap_quat[0] = c[:2], c[2:5], c[5:9]
-        mujoco.mj_forward(m, d)
-        dx = mjx.put_data(m, d)
-        con = forward(mx, dx)._impl.contact
+        dx = step(mx, mjx.put_data(m, d))
+        mujoco.mj_step(m, d)
+        # both steps keep the contacts of their collision pass, made at the state before the step
+        con = dx._impl.contact
         cx = contact_counts(names, np.stack([np.asarray(con.geom1), np.asarray(con.geom2)], 1), np.asarray(con.dist))
         cc = contact_counts(names, [(d.contact.geom1[j], d.contact.geom2[j]) for j in range(d.ncon)],
                             d.contact.dist[:d.ncon])
         for kind in KINDS:
             mismatch[kind][k] = cx[kind] != cc[kind]
-        qvel_x = np.asarray(step(mx, dx).qvel)[va:va + 6]
-        mujoco.mj_step(m, d)
-        err[k] = np.abs(qvel_x - d.qvel[va:va + 6]).max()
+        err[k] = np.abs(np.asarray(dx.qvel)[va:va + 6] - d.qvel[va:va + 6]).max()
     starts = np.r_[0, ends[:-1]]
     return dict(
         qvel_error_max={p: float(err[a:b].max()) for p, a, b in zip(PHASES, starts, ends)},
@@ -124,8 +124,7 @@ def main(cfg: Config) -> dict:
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
     world, gripper = sa.world_of(cfg), sa.gripper_of(cfg)
-    sc = scenes.make_scenes(sa.load_test_objects(cfg.objects), cfg.scenes_per_object, jax.random.fold_in(key, 0),
-                            world=world)
+    sc = sa.trial_scenes(cfg, key)
     ids, grasps = sa.trial_grasps(sc, rng, cfg)
     protocol = sa.protocol_of(cfg)
     prep = trials._prepare(grasps, jax.random.fold_in(key, 1), protocol, gripper, world)
@@ -142,8 +141,8 @@ def main(cfg: Config) -> dict:
         print(json.dumps(row), flush=True)
         out["trials"].append(row)
     if cfg.out:
-        sa._write(cfg.out + ".json", json.dumps(out, indent=1))
-        sa._write(cfg.out + ".md", markdown(out))
+        write_bytes_atomic(cfg.out + ".json", json.dumps(out, indent=1).encode())
+        write_bytes_atomic(cfg.out + ".md", markdown(out).encode())
     return out
 
 

@@ -56,8 +56,7 @@ def main(cfg: Config) -> dict:
              "trials": []}
     # one grasp per object: on its first scene, a top-down grasp near the centre of mass
     first = np.array([np.nonzero(sc.object_index == o)[0][0] for o in range(len(objs))])
-    sub = scenes.Scenes(sc.objects, sc.object_index[first], sc.position[first], sc.quaternion[first],
-                        sc.seed[first], sc.settings)
+    sub = sc.take(first)
     acfg = AgreementConfig(offset=0.005, min_width=0.06, max_width=0.09)
     _, grasps = top_down_grasps(sub, len(sub), np.random.default_rng(cfg.seed), acfg)
     tkey = jax.random.fold_in(key, 1)

@@ -44,7 +44,7 @@ def test_c_noise_floor_without_noise_flips_nothing(two_scenes):
     cfg, sc = two_scenes
     cfg = dataclasses.replace(cfg, c_perturb="0,0.05", c_replicas=2)
     ids, g = sa.top_down_grasps(sc, 2, np.random.default_rng(0), cfg)
-    sub = sa._subset(sc, ids)
+    sub = sc.take(ids)
     key = jax.random.key(1)
     c = trials.run_trials(sub, g, key, backend="c", gripper=sa.gripper_of(cfg), world=sa.world_of(cfg))
     flips = sa.c_noise_floor(sub, g, c.success, key, np.random.default_rng(1), cfg, protocol=sa.protocol_of(cfg),

@@ -186,12 +186,6 @@ def _execute(depth, poses, row, col, angle, width_px, *, camera):
     return jax.vmap(scene)(depth, poses, row, col, angle, width_px)
 
 
-def _subset(scenes: Scenes, index: np.ndarray) -> Scenes:
-    return Scenes(objects=scenes.objects, object_index=np.asarray(scenes.object_index)[index],
-                  position=np.asarray(scenes.position)[index], quaternion=np.asarray(scenes.quaternion)[index],
-                  seed=np.asarray(scenes.seed)[index], settings=scenes.settings)
-
-
 def _scenes_digest(scenes: Scenes) -> str:
     h = hashlib.sha256()
     for a in (scenes.object_index, scenes.position, scenes.quaternion, scenes.seed):
@@ -278,7 +272,7 @@ def generate_dataset(scenes: Scenes, camera: Camera, out_path: str | Path, key: 
         # The last chunk is padded with copies of the last scene, so every chunk has one shape
         # (one compile); the copies are neither simulated nor stored.
         padded = np.minimum(np.arange(start, start + min(scenes_per_chunk, n_scenes)), n_scenes - 1)
-        chunk = _subset(scenes, padded)
+        chunk = scenes.take(padded)
         depth = render_fn(chunk)
         poses = jnp.asarray(camera_poses(chunk, camera))
         keys = jax.vmap(lambda s: jax.random.fold_in(k_sample, s))(jnp.asarray(padded))
@@ -290,13 +284,13 @@ def generate_dataset(scenes: Scenes, camera: Camera, out_path: str | Path, key: 
         cand = Candidates(*(np.asarray(x)[:n_real] for x in cand))
         executed = Grasp(*(np.asarray(x)[:n_real] for x in executed))
         depth_np = np.asarray(depth)[:n_real]
-        chunk = _subset(scenes, index)
+        chunk = scenes.take(index)
         scene_of, slot = np.nonzero(cand.valid)
         success = np.zeros(cand.valid.shape, bool)
         if len(scene_of):
             grasps = Grasp(*(x[scene_of, slot] for x in executed))
             trial_key = jax.random.fold_in(k_trial, start)
-            results = run_trials_fn(_subset(chunk, scene_of), grasps, trial_key, backend=backend)
+            results = run_trials_fn(chunk.take(scene_of), grasps, trial_key, backend=backend)
             ok = np.asarray(results.success, bool).reshape(-1)
             if ok.shape != scene_of.shape:
                 raise GGError(f"run_trials_fn returned {ok.shape[0]} verdicts for {len(scene_of)} trials")

@@ -60,6 +60,13 @@ class Scenes:
     def __len__(self) -> int:
         return int(len(self.object_index))
 
+    def take(self, index) -> "Scenes":
+        """The scenes at `index` ((K,) ints, repeats allowed), same library and settings."""
+        index = np.asarray(index)
+        return Scenes(self.objects, np.asarray(self.object_index)[index], np.asarray(self.position)[index],
+                      np.asarray(self.quaternion)[index], np.asarray(self.seed)[index], self.settings,
+                      {k: np.asarray(v)[index] for k, v in self.depth.items()})
+
 
 class Grasp(NamedTuple):
     """T 6-DoF grasps in the world frame.

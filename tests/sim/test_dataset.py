@@ -154,7 +154,7 @@ def test_with_mujoco_c_trials(scenes, tmp_path):
         verdicts.append(np.asarray(res.success))
         return res
 
-    sc = dataset._subset(scenes, np.array([0, 1]))
+    sc = scenes.take(np.array([0, 1]))
     summary = dataset.generate_dataset(sc, CAM, tmp_path / "c.h5", jax.random.key(2), n_candidates=24,
                                        scenes_per_chunk=2, backend="c", run_trials_fn=recording)
     assert summary["data/trials"] == sum(len(v) for v in verdicts) > 24
