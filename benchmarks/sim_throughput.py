@@ -15,6 +15,7 @@ batch did real grasps).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -68,14 +69,20 @@ def main():
     p.add_argument("--c-max", type=int, default=1024, help="largest batch for the C backend")
     p.add_argument("--backends", default="mjx,c")
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--timestep", type=float, default=0.0, help="s; 0 keeps the WorldSpec default")
+    p.add_argument("--close-time", type=float, default=0.0, help="s; 0 keeps the Protocol default")
     p.add_argument("--out", default="")
     a = p.parse_args()
 
     obj = _object(a.object)
-    sc = scenes.make_scenes([obj], 8, jax.random.key(0))
+    world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
+    if a.timestep > 0:
+        world = dataclasses.replace(world, timestep=a.timestep)
+    if a.close_time > 0:
+        protocol = dataclasses.replace(protocol, close_time=a.close_time)
+    sc = scenes.make_scenes([obj], 8, jax.random.key(0), world=world)
     g = _top_down(sc, np.random.default_rng(0))
     batches = [b for b in map(int, a.batches.split(",")) if b <= a.max_batch]
-    world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
     steps = int(sum(trials.phase_steps(protocol, world.timestep)))
     from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel
 
@@ -94,12 +101,12 @@ def main():
                 continue
             s, gg_ = _tile(sc, g, b)
             t0 = time.perf_counter()
-            r = trials.run_trials(s, gg_, jax.random.key(1), backend=backend)
+            r = trials.run_trials(s, gg_, jax.random.key(1), backend=backend, protocol=protocol, world=world)
             first = time.perf_counter() - t0
             times = []
             for _ in range(a.repeats):
                 t0 = time.perf_counter()
-                r = trials.run_trials(s, gg_, jax.random.key(1), backend=backend)
+                r = trials.run_trials(s, gg_, jax.random.key(1), backend=backend, protocol=protocol, world=world)
                 times.append(time.perf_counter() - t0)
             t = min(times)
             row = dict(

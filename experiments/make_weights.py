@@ -22,9 +22,9 @@ Stages (each resumable: rerun the same command after an interruption and it cont
 Presets (`--preset`; any flag given explicitly overrides the preset):
 - "ci": a smoke test (2 objects, 1 scene each, 8 candidates, 1 epoch, 96 px images, small arch);
   writes its weights to `<out>/weights`, never to the package.
-- "cpu": 150 train objects (149 load) × 2 scenes, 32 candidates, 14 epochs, batch 8: 20-30 minutes on 2
-  shared CPU cores (2026-12-15, Intel Xeon, other jobs running: 31 min in all, dataset 2.5 min,
-  35-90 s per epoch; results/make_weights_cpu.log), what made the shipped weights:
+- "cpu": 150 train objects (149 load) × 2 scenes, 32 candidates, 14 epochs, batch 8: 30-40 minutes on 2
+  shared CPU cores (2026-12-15, Intel Xeon, other jobs running: 36 min in all, dataset 5 min,
+  60-65 s per epoch; results/make_weights_cpu.log), what made the shipped weights:
 
       python experiments/make_weights.py --preset cpu
 
@@ -204,13 +204,13 @@ def log(msg: str) -> None:
 
 def stage_scenes(cfg: Config, split: str, n_objects: int, n_scenes: int, key, path: Path):
     """Stage 1 (and the test scenes of stage 4): load objects, drop them, store the scenes."""
-    from gg.sim import load_objects, load_scenes, make_scenes
+    from gg.sim import DEFAULT_WORLD, load_objects, load_scenes, make_scenes
 
     total = N_TRAIN_OBJECTS if split == "train" else N_TEST_OBJECTS
     indices = spaced_indices(n_objects, total)
     done = path.with_suffix(".done.json")
     want = {"split": split, "indices": indices, "scenes_per_object": n_scenes,
-            "key": np.asarray(jax.random.key_data(key)).tolist()}
+            "key": np.asarray(jax.random.key_data(key)).tolist(), "world": DEFAULT_WORLD.to_dict()}
     if read_json(done) == want and path.is_file():
         scenes = load_scenes(str(path))
         log(f"scenes ({split}): {len(scenes)} scenes of {len(scenes.objects)} objects (stored)")

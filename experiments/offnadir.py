@@ -245,8 +245,8 @@ def load_model(name: str, path: str) -> Model:
 
 
 def scene_set(cfg: Config, work: Path) -> Scenes:
-    """The test scenes: loaded from `<work>/scenes.h5` when it holds exactly these, else made
-    (make_scenes resumes a partial file itself)."""
+    """The test scenes: loaded from `<work>/scenes.h5` when it holds exactly these, dropped under
+    today's physics, else made (make_scenes resumes a partial file itself)."""
     objs = load_objects("test", max_objects=cfg.objects)
     path = work / "scenes.h5"
     key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
@@ -255,7 +255,8 @@ def scene_set(cfg: Config, work: Path) -> Scenes:
         counts = np.bincount(sc.object_index, minlength=len(sc.objects))
         want = np.asarray(jax.random.key_data(key)).tolist()
         if ([o.mesh_hash for o in sc.objects] == [o.mesh_hash for o in objs]
-                and np.all(counts == cfg.scenes_per_object) and sc.settings.get("key_data") == want):
+                and np.all(counts == cfg.scenes_per_object) and sc.settings.get("key_data") == want
+                and sc.settings.get("world") == json.loads(json.dumps(DEFAULT_WORLD.to_dict()))):
             return sc
     work.mkdir(parents=True, exist_ok=True)
     return make_scenes(objs, cfg.scenes_per_object, key, out=str(path))

@@ -41,6 +41,7 @@ import numpy as np
 
 from gg.data.h5 import DatasetWriter
 from gg.data.rect import Rect, rect_to_corners
+from gg.provenance import simulator_digest
 from gg.sim.camera import Camera, camera_poses, depth_to_points, intrinsics
 from gg.sim.executors import grasp_from_pixel
 from gg.sim.gripper import DEFAULT_GRIPPER
@@ -245,6 +246,7 @@ def generate_dataset(scenes: Scenes, camera: Camera, out_path: str | Path, key: 
         "margin_px": margin_px, "oversample": oversample, "max_width_m": max_width_m, "friction": friction,
         "key": np.asarray(jax.random.key_data(key)).ravel().tolist(), "n_scenes": n_scenes,
         "scenes_sha256": _scenes_digest(scenes), "depth": "z-depth, metres; far where nothing is seen",
+        "simulator": simulator_digest(),
     }
     if out_path.exists():
         with h5py.File(out_path, "r") as f:

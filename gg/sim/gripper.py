@@ -39,7 +39,8 @@ features between the spheres, and with the ground. Why: with flat box pads, MuJo
 returns a single point in that normal case, so in MJX the held object pivots about the line
 through the two points, and the two engines disagreed on 21 % of grasp verdicts. A
 sphere–convex pair is one closest point in both engines, so both see the same grid of
-contacts: 92 % agreement on the same trials (gg.sim.mjcf's docstring has the measurements).
+contacts: 92 % agreement on the same trials at the earlier 4 ms step (gg.sim.mjcf's docstring
+has the measurements).
 2 mm rather than 0.5 mm because a 40 N grip presses the spheres ~1 mm into the object, and a
 pad face that touches too brings the single-point box contact back (88 % at 0.5 mm). The
 grasp width a trial opens to is unchanged; the effective gap between the pads is 4 mm less

@@ -25,37 +25,42 @@ pad's spheres were culled); for the 7 boxes it is no cull. `max_contact_points =
 no force anyway). Both change results only if more partners or contacts than that are really in
 touch, which the MJX-vs-C agreement run checks.
 
-Solver defaults: elliptic friction cone, impratio 1, Newton, implicitfast, dt = 4 ms,
+Solver defaults: elliptic friction cone, impratio 1, Newton, implicitfast, dt = 2 ms,
 4 iterations, 8 line-search iterations. MJX_NOTES.md recommends impratio 10 against creep of
 held objects, but measured here with the 0.1 kg random_urdfs objects it is unstable in *both*
 engines: dropping 6 test objects 4 times each (3 s, MuJoCo C), 0/24 came to rest with
 impratio 10 (dt 4 ms or 2 ms, or 20 iterations), 8/24 with impratio 3, 18/24 with 2 and 24/24
 with 1; a 5 cm box grasp at impratio 10 blew up in MJX (NaN) while impratio 1 agreed with C
 to 0.1 mm. Pyramidal cones (4/24 at impratio 10, 23/24 at 1) and Euler (23/24) were no better.
-With impratio 1 a held object creeps a few mm over the 1.3 s it is held (MJX_NOTES: 14-17 mm
+With impratio 1 a held object creeps a few mm over the ~2 s it is held (MJX_NOTES: 14-17 mm
 in 5 s). condim 3, no margins (MJX rejects margins on mesh pairs). A dummy
 material makes `mjx.ray` usable on the model.
 
-MJX vs MuJoCo C (experiments/sim_agreement.py, 200 top-down trials on 10 test objects of 2-4
-pieces, results/sim_agreement_cpu.md). With flat box pads the verdicts agreed on only 79 %, and
-MJX lost grasps that C held (success 52 % vs 62 %): at the same state MuJoCo C (multiccd) gives
-each pad-hull pair a 4-point face manifold, whereas MJX's `_sat_gaussmap` prefers an edge-edge
-axis whenever its depth is within 1e-6 of the face manifold's shallowest point -- the normal
-case for a flat pad lying on a hull face -- and returns one contact point (also with
-jax_enable_x64), so in MJX the object pivots about the line through the two points and slips.
-Capsule pads (MJX `capsule_convex`, 2 points) did not help (79.5 %). Sphere-grid pads do: a
-sphere–convex pair is one closest point in both engines. Measured on the same 200 trials: 2x2
-spheres 0.5 mm proud of the finger face 88 %; 2 mm proud 92 % (with or without the finger box
-as a backstop), success C 58 % vs MJX 57 % -- no bias left on that set (on GG-CNN+'s own grasps,
-results/sim_agreement_net_cpu.md: 89.5 %, C 86.5 % vs MJX 82.0 %; a 0.8 s close instead of
-0.3 s gives 93 % and a smaller bias, results/sim_agreement_variants/). The trials are chaotic: MuJoCo
-C against itself with the grasp positions nudged by 10 µm agrees on 96-98 %, by 1 mm on 92-94 %.
-Not the gap (results/sim_agreement_variants/ and _cpu_x64.md, all within the ±2 % noise of 200
-trials): float64, 20 solver iterations, no contact culls, no finger-box backstop, 4 mm proud pads,
-MuJoCo C 3.17.
-The gap is the engines' contact sets: stepped once from the same state
-(experiments/sim_divergence.py), pad spheres agree, but MJX's plane-convex and box-convex
-manifolds for object-ground and object-finger-box pairs differ from C's on many steps.
+Why dt = 2 ms (it doubles the steps of a trial): MJX and MuJoCo C must give the same verdicts
+(experiments/sim_agreement.py: 200 top-down trials on 10 test objects of 2-4 pieces; reports in
+results/, variants in results/sim_agreement_variants/). With dt = 4 ms and a 0.3 s close they
+agreed on 92.0 % of a stress set of random grasps and on 89.5 % of GG-CNN+'s own grasps, where
+MJX was pessimistic (success C 86.5 % vs MJX 82.0 %). The trials were chaotic: MuJoCo C against
+itself with the grasp positions nudged by 10 um agreed on 96-98 %. With dt = 2 ms and a 0.8 s
+close (gg.sim.trials.Protocol) the 10 um noise floor rises to 98.5-99.8 % and the engines agree
+on 94.5 % of the stress set and on 97.5 % / 98.0 % of the earlier GG-CNN+ weights' grasps on two
+scene sets, with no bias (C 89.5 % vs MJX 90.0 %, C 88.0 % vs MJX 87.0 %), but only on 90.0 % of
+the grasps of the weights retrained under this protocol (88.0 % at 4 ms), where MJX drops objects
+that C holds (C 69.5 % vs MJX 66.5 %). What was tried at 4 ms and made no difference
+beyond the +-2 % noise of 200 trials: float64, 20 solver iterations, no contact culls, no
+finger-box backstop, 4 mm proud pads, MuJoCo C 3.17 (the version of mujoco-mjx).
+
+Pads. With flat box pads the verdicts agreed on only 79 %, and MJX lost grasps that C held
+(success 52 % vs 62 %): at the same state MuJoCo C (multiccd) gives each pad-hull pair a 4-point
+face manifold, whereas MJX's `_sat_gaussmap` prefers an edge-edge axis whenever its depth is
+within 1e-6 of the face manifold's shallowest point -- the normal case for a flat pad lying on
+a hull face -- and returns one contact point (also with jax_enable_x64), so in MJX the object
+pivots about the line through the two points and slips. Capsule pads (MJX `capsule_convex`, 2
+points) did not help (79.5 %). Sphere-grid pads do: a sphere-convex pair is one closest point in
+both engines (at 4 ms: 2x2 spheres 0.5 mm proud of the finger face 88 %, 2 mm proud 92 %).
+What is left is the engines' other contact sets: stepped once from the same state
+(experiments/sim_divergence.py, at 4 ms), pad spheres agree, but MJX's plane-convex and
+box-convex manifolds for object-ground and object-finger-box pairs differ from C's on many steps.
 
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from
@@ -107,7 +112,7 @@ class WorldSpec:
     keeps its own broadphase); None disables. See the module docstring.
     """
 
-    timestep: float = 0.004
+    timestep: float = 0.002
     iterations: int = 4
     ls_iterations: int = 8
     cone: str = "elliptic"

@@ -18,8 +18,12 @@ Protocol (one trial, fully determined by the scene, the grasp and the seed):
 Success: the object's centre of mass ends strictly inside the bin's walls (|x - bx|, |y - by|
 < bin_half) below the wall tops (the thesis's stated definition, not its 1.7 m radius).
 
-Timing: 0.3 + 0.3 + 0.3 + 0.7 + 0.15 + 0.45 = 2.2 s = 550 steps of 4 ms (the MJX prototype's
-6 s trial was the main cost). Trials record, per step, the object's centre of mass, the
+Timing: 0.3 + 0.8 + 0.3 + 0.7 + 0.15 + 0.45 = 2.7 s = 1350 steps of 2 ms (the MJX prototype's
+6 s trial of 3000 steps was the main cost). The close and the step make MJX and MuJoCo C agree
+more often: with a 0.3 s close at 4 ms (550 steps) the two engines gave the same verdict on 86.5-92 %
+of 200 trials, with this protocol on 90-98 % (gg.sim.mjcf's docstring,
+experiments/sim_agreement.py). A 0.8 s close is also nearer a real parallel gripper's speed
+(14 cm in about a second). Trials record, per step, the object's centre of mass, the
 finger opening and the gripper position; `summarize` turns that into the verdict and stage
 with the same code for both backends:
 
@@ -90,7 +94,7 @@ class Protocol:
     depth: float = 0.02
     width_margin: float = 0.02
     approach_time: float = 0.3
-    close_time: float = 0.3
+    close_time: float = 0.8
     lift_time: float = 0.3
     carry_time: float = 0.7
     release_time: float = 0.15

@@ -34,7 +34,8 @@ def frames():
 
 def test_trial_frames_change_and_match_run_trials(frames):
     assert frames.frames.shape == (4, 48, 64, 3) and frames.frames.dtype == np.uint8
-    assert list(frames.steps) == [0, 183, 367, 550]  # evenly spaced over the 550 steps
+    # evenly spaced over the trial's 1350 steps (2.7 s of 2 ms)
+    assert list(frames.steps) == [0, 450, 900, 1350]
     # consecutive frames differ: the gripper moves, the camera follows
     for a, b in zip(frames.frames[:-1], frames.frames[1:]):
         assert np.abs(a.astype(int) - b.astype(int)).mean() > 1.0

@@ -140,13 +140,13 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     assert six_c.success.any() and not six_c.success.all()
     np.testing.assert_array_equal(mjx_results.success, six_c.success)
     np.testing.assert_array_equal(mjx_results.stage, six_c.stage)
-    # before the drop the engines track each other to a millimetre on the centred grasps (0-2);
-    # off-centre and yawed grasps (3-5) differ by up to ~3 mm, as MJX's SAT gives a pad fewer
-    # contact points than MuJoCo C (see gg/sim/mjcf.py, "MJX vs MuJoCo C")
-    np.testing.assert_allclose(mjx_results.com_lift[:3], six_c.com_lift[:3], atol=1e-3)
-    np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=5e-3)
-    np.testing.assert_allclose(mjx_results.finger_gap[:3], six_c.finger_gap[:3], atol=1e-3)
-    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=3e-3)
+    # before the drop the engines track each other to 0.3 mm (0.15 mm measured), held or not,
+    # except trial 2, whose fingertips land on the box's top face and push it about 1 mm apart
+    # (1.4 mm measured with dt = 2 ms and the 0.8 s close)
+    tracked = np.array([0, 1, 3, 4, 5])
+    np.testing.assert_allclose(mjx_results.com_lift[tracked], six_c.com_lift[tracked], atol=3e-4)
+    np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=3e-3)
+    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=1e-3)
 
 
 @pytest.mark.slow
