@@ -59,8 +59,10 @@ pivots about the line through the two points and slips. Capsule pads (MJX `capsu
 points) did not help (79.5 %). Sphere-grid pads do: a sphere-convex pair is one closest point in
 both engines (at 4 ms: 2x2 spheres 0.5 mm proud of the finger face 88 %, 2 mm proud 92 %).
 What is left is the engines' other contact sets: stepped once from the same state
-(experiments/sim_divergence.py, at 4 ms), pad spheres agree, but MJX's plane-convex and
-box-convex manifolds for object-ground and object-finger-box pairs differ from C's on many steps.
+(experiments/sim_divergence.py; results/sim_divergence_cpu.md at 4 ms,
+results/sim_divergence_net_cpu.md at 2 ms), pad spheres mostly agree, but MJX's plane-convex and
+box-convex manifolds for object-ground and object-finger-box pairs differ from C's on 12-95 % and
+6-69 % of steps.
 
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from

@@ -118,6 +118,17 @@ def test_generate_stores_the_successful_grasps(scenes, tmp_path):
                                  run_trials_fn=_fake_trials())
 
 
+def test_a_changed_simulator_refuses_the_stored_labels(scenes, tmp_path, monkeypatch):
+    # labels made by one simulator are not reused by another (a new step or protocol changes
+    # gg.provenance.simulator_digest): the stored file is refused instead of silently kept
+    out = tmp_path / "sim.h5"
+    kw = dict(n_candidates=24, scenes_per_chunk=2, run_trials_fn=_fake_trials())
+    dataset.generate_dataset(scenes, CAM, out, jax.random.key(0), **kw)
+    monkeypatch.setattr(dataset, "simulator_digest", lambda: "another simulator")
+    with pytest.raises(GGError, match="other settings"):
+        dataset.generate_dataset(scenes, CAM, out, jax.random.key(0), **kw)
+
+
 def test_resume_after_interruption_gives_the_same_file(scenes, tmp_path):
     kw = dict(n_candidates=24, scenes_per_chunk=2)  # as above: the compiled functions are reused
     full = tmp_path / "full.h5"
