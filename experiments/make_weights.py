@@ -204,13 +204,12 @@ def log(msg: str) -> None:
 
 def stage_scenes(cfg: Config, split: str, n_objects: int, n_scenes: int, key, path: Path):
     """Stage 1 (and the test scenes of stage 4): load objects, drop them, store the scenes."""
-    from gg.sim import DEFAULT_WORLD, load_objects, load_scenes, make_scenes
+    from gg.sim import load_objects, load_scenes, make_scenes, scene_settings
 
     total = N_TRAIN_OBJECTS if split == "train" else N_TEST_OBJECTS
     indices = spaced_indices(n_objects, total)
     done = path.with_suffix(".done.json")
-    want = {"split": split, "indices": indices, "scenes_per_object": n_scenes,
-            "key": np.asarray(jax.random.key_data(key)).tolist(), "world": DEFAULT_WORLD.to_dict()}
+    want = {"split": split, "indices": indices, "settings": scene_settings(n_scenes, key)}
     if read_json(done) == want and path.is_file():
         scenes = load_scenes(str(path))
         log(f"scenes ({split}): {len(scenes)} scenes of {len(scenes.objects)} objects (stored)")

@@ -58,7 +58,7 @@ from gg.nets.postprocess import predict_grasp  # noqa: E402
 from gg.ortho import OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_6dof_batch  # noqa: E402
 from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses,  # noqa: E402
                     grasp_from_pose, grasps_from_pixels, hits_table, intrinsics, load_objects, load_scenes,
-                    make_scenes, render_depth, run_trials, scene_targets)
+                    make_scenes, render_depth, run_trials, scene_settings, scene_targets)
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
@@ -253,10 +253,9 @@ def scene_set(cfg: Config, work: Path) -> Scenes:
     if path.exists():
         sc = load_scenes(str(path))
         counts = np.bincount(sc.object_index, minlength=len(sc.objects))
-        want = np.asarray(jax.random.key_data(key)).tolist()
         if ([o.mesh_hash for o in sc.objects] == [o.mesh_hash for o in objs]
-                and np.all(counts == cfg.scenes_per_object) and sc.settings.get("key_data") == want
-                and sc.settings.get("world") == json.loads(json.dumps(DEFAULT_WORLD.to_dict()))):
+                and np.all(counts == cfg.scenes_per_object)
+                and sc.settings == scene_settings(cfg.scenes_per_object, key)):
             return sc
     work.mkdir(parents=True, exist_ok=True)
     return make_scenes(objs, cfg.scenes_per_object, key, out=str(path))

@@ -241,6 +241,20 @@ def markdown(out: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_report(out: dict, stem: str, markdown_fn) -> None:
+    """`<stem>.json` (out) and `<stem>.md` (markdown_fn(out)), each written atomically."""
+    write_bytes_atomic(stem + ".json", json.dumps(out, indent=1).encode())
+    write_bytes_atomic(stem + ".md", markdown_fn(out).encode())
+
+
+def parse_config(cls, doc: str, argv: list[str] | None = None):
+    """A `cls` dataclass from the command line: one `--field-name` flag per field, typed by its default."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    for f in dataclasses.fields(cls):
+        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+    return cls(**vars(p.parse_args(argv)))
+
+
 def main(cfg: Config) -> dict:
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
@@ -307,16 +321,12 @@ def main(cfg: Config) -> dict:
         for i in np.nonzero(~same)[0]
     ]
     if cfg.out:
-        write_bytes_atomic(cfg.out + ".json", json.dumps(out, indent=1).encode())
-        write_bytes_atomic(cfg.out + ".md", markdown(out).encode())
+        write_report(out, cfg.out, markdown)
     return out
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(Config):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    r = main(Config(**vars(p.parse_args())))
+    r = main(parse_config(Config, __doc__))
     print(json.dumps({k: v for k, v in r.items() if k != "disagreements"}, indent=1))
     print(f"agreement {r['agreement']:.3f} on {r['config']['n_trials']} trials; disagreements:")
     for d in r["disagreements"]:

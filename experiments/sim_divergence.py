@@ -21,7 +21,6 @@ trial on 2 CPU cores. Writes `<out>.json` and `<out>.md`.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -30,7 +29,6 @@ import jax
 import mujoco
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
 from gg.provenance import cpu_model
 from gg.sim import mjcf, trials
 import sim_agreement as sa  # noqa: E402  (same folder)
@@ -141,13 +139,9 @@ def main(cfg: Config) -> dict:
         print(json.dumps(row), flush=True)
         out["trials"].append(row)
     if cfg.out:
-        write_bytes_atomic(cfg.out + ".json", json.dumps(out, indent=1).encode())
-        write_bytes_atomic(cfg.out + ".md", markdown(out).encode())
+        sa.write_report(out, cfg.out, markdown)
     return out
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(Config):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    main(Config(**vars(p.parse_args())))
+    main(sa.parse_config(Config, __doc__))

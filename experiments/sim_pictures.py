@@ -15,7 +15,6 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
 
-import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
 
@@ -23,7 +22,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gg.sim import Camera, objects, pictures, render_depth, scenes, trials  # noqa: E402
-from sim_agreement import Config as AgreementConfig, top_down_grasps  # noqa: E402  (same folder)
+from sim_agreement import Config as AgreementConfig, parse_config, top_down_grasps  # noqa: E402  (same folder)
 
 
 @dataclasses.dataclass
@@ -78,7 +77,4 @@ def main(cfg: Config) -> dict:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(Config):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    print(json.dumps(main(Config(**vars(p.parse_args()))), indent=1))
+    print(json.dumps(main(parse_config(Config, __doc__)), indent=1))

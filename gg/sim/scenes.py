@@ -131,6 +131,29 @@ def _generate_object(obj, i, n, key, world, settings, nthread):
     )
 
 
+def scene_settings(
+    n_per_object: int,
+    key: jax.Array,
+    *,
+    world: WorldSpec = DEFAULT_WORLD,
+    max_time: float = 5.0,
+    lin_tol: float = 0.005,
+    ang_tol: float = 0.05,
+    max_radius: float = 0.5,
+    max_attempts: int = 20,
+) -> dict:
+    """What identifies a scene set besides its objects: the `Scenes.settings` that make_scenes
+    stores with these arguments (see make_scenes), in the JSON form they take in the file, so a
+    stored set can be compared with `==`."""
+    settings = dict(
+        drop_height="largest extent (raised so no vertex starts below z=0)",
+        max_time=max_time, lin_tol=lin_tol, ang_tol=ang_tol, max_radius=max_radius,
+        max_attempts=max_attempts, chunk_time=0.4, n_per_object=n_per_object,
+        world=world.to_dict(), key_data=np.asarray(jax.random.key_data(key)).tolist(),
+    )
+    return json.loads(json.dumps(settings))
+
+
 def make_scenes(
     objects: Sequence[SimObject],
     n_per_object: int,
@@ -173,13 +196,8 @@ def make_scenes(
     if not objects:
         raise GGError("make_scenes needs at least one object")
     nthread = nthread or os.cpu_count() or 1
-    settings = dict(
-        drop_height="largest extent (raised so no vertex starts below z=0)",
-        max_time=max_time, lin_tol=lin_tol, ang_tol=ang_tol, max_radius=max_radius,
-        max_attempts=max_attempts, chunk_time=0.4, n_per_object=n_per_object,
-        world=world.to_dict(), key_data=np.asarray(jax.random.key_data(key)).tolist(),
-    )
-    settings = json.loads(json.dumps(settings))  # the form it takes in the file
+    settings = scene_settings(n_per_object, key, world=world, max_time=max_time, lin_tol=lin_tol, ang_tol=ang_tol,
+                              max_radius=max_radius, max_attempts=max_attempts)
     done: dict[str, tuple] = {}
     if out is not None and os.path.exists(out):
         prev = load_scenes(out)
