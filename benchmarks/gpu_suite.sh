@@ -11,7 +11,7 @@ export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Ag
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 W=.gpu/ggcnn_rss_epoch29.hdf5
-part=${1:-all}  # mini | quick | simcore | nets | sim | all
+part=${1:-all}  # mini | quick | colliders | simcore | nets | sim | all
 if [[ $part == mini ]]; then  # about 4.5 minutes: predict_grasp, ortho and search cost only
   # (2026-12-15 on an H100: predict_latency with these flags took ~70 s, search_cost ~70 s)
   timeout 110 python3 benchmarks/predict_latency.py --max-batch 1024 --min-time 0.3 --repeats 10 --no-reference --weights $W --out $OUT/predict_gpu.json 2>&1 | tail -20
@@ -23,6 +23,11 @@ if [[ $part == quick ]]; then  # the headline figures of issues 2-5 in about 5.5
   timeout 50 python3 benchmarks/ortho_latency.py --weights $W --batch 1 8 64 --repeats 20 --out $OUT/ortho_gpu.json 2>&1 | tail -12
   timeout 110 python3 benchmarks/search_cost.py --measure-depth 1 --out $OUT/search_gpu.json 2>&1 | tail -12
   timeout 90 python3 benchmarks/sim_throughput.py --object box --batches 256,4096 --c-max 256 --repeats 1 --out $OUT/sim_throughput_box.json 2>&1 | tail -12
+fi
+if [[ $part == colliders ]]; then  # gg.sim.colliders vs MJX's own, and 4 vs 20 solver iterations, side by side (box)
+  timeout 150 python3 benchmarks/sim_throughput.py --object box --batches 4096,16384 --c-max 256 --repeats 1 --out $OUT/sim_throughput_box.json 2>&1 | tail -6
+  GG_STOCK_MJX_COLLIDERS=1 timeout 120 python3 benchmarks/sim_throughput.py --object box --batches 4096,16384 --backends mjx --repeats 1 --out $OUT/sim_throughput_box_stock.json 2>&1 | tail -4
+  timeout 200 python3 benchmarks/sim_throughput.py --object box --batches 4096,16384 --c-max 256 --repeats 1 --iterations 20 --out $OUT/sim_throughput_box_it20.json 2>&1 | tail -6
 fi
 if [[ $part == simcore ]]; then  # issue 3's GPU figures, 161 s on an H100 (2026-12-15): MJX trials/s and the JAX renderer
   timeout 260 python3 benchmarks/sim_throughput.py --object box --batches 256,4096,16384 --c-max 256 --repeats 1 --out $OUT/sim_throughput_box.json 2>&1 | tail -12

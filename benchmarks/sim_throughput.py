@@ -9,7 +9,8 @@ os.cpu_count() threads on the same machine. Each row is one full `run_trials` ca
 the simulation and the summary), timed after a first call that compiles; the compile time is
 reported separately. Also reported: simulated steps per trial, contact slots per world (MJX
 evaluates every slot every step) and the verdicts' success rate (a sanity check that the
-batch did real grasps).
+batch did real grasps). `GG_STOCK_MJX_COLLIDERS=1 python benchmarks/sim_throughput.py ...` runs
+MJX with its own mesh colliders instead of gg.sim.colliders' (the baseline of what they cost).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import mujoco
 import numpy as np
 
 from gg.checkpoint import write_bytes_atomic
-from gg.sim import Grasp, Scenes, mjcf, objects, scenes, trials
+from gg.sim import Grasp, Scenes, colliders, mjcf, objects, scenes, trials
 
 
 def _object(spec: str):
@@ -71,6 +72,7 @@ def main():
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--timestep", type=float, default=0.0, help="s; 0 keeps the WorldSpec default")
     p.add_argument("--close-time", type=float, default=0.0, help="s; 0 keeps the Protocol default")
+    p.add_argument("--iterations", type=int, default=0, help="solver iterations; 0 keeps the WorldSpec default")
     p.add_argument("--out", default="")
     a = p.parse_args()
 
@@ -78,6 +80,8 @@ def main():
     world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
     if a.timestep > 0:
         world = dataclasses.replace(world, timestep=a.timestep)
+    if a.iterations > 0:
+        world = dataclasses.replace(world, iterations=a.iterations)
     if a.close_time > 0:
         protocol = dataclasses.replace(protocol, close_time=a.close_time)
     sc = scenes.make_scenes([obj], 8, jax.random.key(0), world=world)
@@ -89,10 +93,11 @@ def main():
     batch_model = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
     contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
     info = dict(
-        object=obj.name, pieces=len(obj.pieces), slots=batch_model.structure.n_slots,
+        object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, slots=batch_model.structure.n_slots,
         structure=str(batch_model.structure), steps_per_trial=steps, sim_seconds=steps * world.timestep,
         contact_slots_per_world=contact_slots, devices=[str(d) for d in jax.devices()],
         cpu_count=os.cpu_count(), jax=jax.__version__, mujoco=mujoco.__version__,
+        mjx_colliders="stock" if colliders.using_stock() else "gg.sim.colliders",
     )
     rows = []
     for backend in a.backends.split(","):

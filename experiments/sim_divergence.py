@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from gg.provenance import cpu_model
-from gg.sim import mjcf, trials
+from gg.sim import colliders, mjcf, trials
 import sim_agreement as sa  # noqa: E402  (same folder)
 
 KINDS = ("ground", "finger", "pad", "palm")
@@ -69,7 +69,8 @@ def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np
     """One trial: per-phase one-step velocity errors and contact-set mismatches."""
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
-    mx = mjx.put_model(m)
+    colliders.install()
+    mx = colliders.put_model(m)  # as gg.sim.mjcf.make_object_batch builds the trials' models
     step = jax.jit(mjx.step)
     names = [m.geom(i).name for i in range(m.ngeom)]
     va = m.joint("object").dofadr[0]

@@ -58,11 +58,16 @@ a hull face -- and returns one contact point (also with jax_enable_x64), so in M
 pivots about the line through the two points and slips. Capsule pads (MJX `capsule_convex`, 2
 points) did not help (79.5 %). Sphere-grid pads do: a sphere-convex pair is one closest point in
 both engines (at 4 ms: 2x2 spheres 0.5 mm proud of the finger face 88 %, 2 mm proud 92 %).
-What is left is the engines' other contact sets: stepped once from the same state
-(experiments/sim_divergence.py; results/sim_divergence_cpu.md at 4 ms,
-results/sim_divergence_net_cpu.md at 2 ms), pad spheres mostly agree, but MJX's plane-convex and
-box-convex manifolds for object-ground and object-finger-box pairs differ from C's on 12-95 % and
-6-69 % of steps.
+MJX's other mesh contacts were not C's either: stepped once from the same state
+(experiments/sim_divergence.py) its sphere–mesh, plane–mesh and box–mesh colliders, and the hull
+faces `put_model` builds, differed from C's (gg.sim.colliders' docstring has the cases). The
+trials' MJX models therefore use gg.sim.colliders' replacements, checked against MuJoCo C in
+tests/sim/test_colliders.py. With them one step from C's state gives C's contact set and,
+where the solver converges, C's velocities; what is left is the solver: at 4 iterations the
+Newton solver has not converged on some contact states, and the two engines stop at different
+points (a sliding ground contact came out at 2.37 N normal force in C and 0.98 N in MJX; with
+20 iterations both give 0.98 N). The agreement figures are in README.md and
+results/sim_agreement_variants/README.md.
 
 Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from
@@ -91,6 +96,7 @@ import jax
 import mujoco
 import numpy as np
 
+from gg.sim import colliders
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.types import SimObject
 from gg.types import GGError
@@ -428,14 +434,12 @@ def make_object_batch(
     Returns:
         ObjectBatch.
     """
-    from mujoco import mjx  # pylint: disable=import-outside-toplevel
-
     if not objects:
         raise GGError("make_object_batch needs at least one object")
     p = n_slots or max(len(o.pieces) for o in objects)
     mj_padded = [build_model(o, gripper=gripper, world=world, n_slots=p) for o in objects]
     with jax.default_device(jax.devices("cpu")[0]):
-        mxs = [mjx.put_model(m) for m in mj_padded]
+        mxs = [colliders.put_model(m) for m in mj_padded]
     sizes = np.array([_convex_sizes(mx) for mx in mxs]).max(0)
     s = Structure(p, *map(int, sizes))
     padded = []

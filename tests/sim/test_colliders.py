@@ -1,0 +1,211 @@
+"""gg.sim.colliders: the sphere–mesh and box–mesh contacts that replace MJX's, checked against MuJoCo C."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from gg.sim import colliders
+
+RADIUS = 0.005  # m, a pad sphere
+
+
+@pytest.fixture(scope="module")
+def hull_model():
+    """A random 24-point hull (about 6 x 4 x 3 cm) and a free 5 mm sphere."""
+    pts = np.random.default_rng(0).normal(size=(24, 3)) * [0.03, 0.02, 0.015]
+    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, pts.ravel()))}"/></asset>
+    <worldbody><geom name="hull" type="mesh" mesh="h"/>
+    <body name="s" pos="0 0 0.1"><freejoint/><geom name="ball" type="sphere" size="{RADIUS}"/></body>
+    </worldbody></mujoco>"""
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+def _near_vertices(m, n, rng):
+    """(n, 3) sphere centres, world frame: a random hull vertex plus up to 6 mm in a random direction
+    (the vertex and edge regions where MJX's own sphere_convex went wrong)."""
+    from mujoco.mjx._src import mesh
+
+    vert = np.asarray(mesh.convex(m, 0).vert)
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, m.geom_quat[0])
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return vert[rng.integers(len(vert), size=n)] @ mat.reshape(3, 3).T + m.geom_pos[0] + u * rng.uniform(0, 0.006, (n, 1))
+
+
+def test_sphere_distance_matches_mujoco_c(hull_model):
+    from mujoco.mjx._src import mesh
+
+    m, d = hull_model, mujoco.MjData(hull_model)
+    hull = colliders.c_hull(m, 0)
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, m.geom_quat[0])
+    mat = mat.reshape(3, 3)
+    contact = jax.jit(lambda c: colliders.sphere_convex_contact(c, RADIUS, hull))
+    rng = np.random.default_rng(1)
+    n_touch = 0
+    for centre in _near_vertices(m, 400, rng):
+        d.qpos[:3], d.qpos[3:] = centre, [1, 0, 0, 0]
+        mujoco.mj_forward(m, d)
+        fromto = np.zeros(6)
+        want = mujoco.mj_geomDistance(m, d, 1, 0, 0.1, fromto)  # GJK / EPA, signed
+        dist, pos, n = (np.asarray(x) for x in contact(jnp.asarray(mat.T @ (centre - m.geom_pos[0]))))
+        # 0.1 mm: EPA's own error when the centre sits right at the hull surface (depth ~ radius)
+        assert abs(float(dist) - want) < 1e-4, (centre, float(dist), want)
+        if want < 0:
+            n_touch += 1
+            c = d.contact[0]  # MuJoCo C's contact: geom1 is the sphere (lower geom type), frame[:3] points from it to the hull
+            assert d.ncon == 1 and abs(c.dist - want) < 1e-9
+            if want > -0.8 * RADIUS:  # the normal is ill-defined once the centre nears the surface
+                np.testing.assert_allclose(mat @ n, c.frame[:3], atol=2e-2)
+                np.testing.assert_allclose(mat @ pos + m.geom_pos[0], c.pos, atol=2e-4)
+    assert 100 < n_touch < 400  # both sides of contact were sampled
+
+
+def test_installed_sphere_mesh_contact_matches_c(hull_model):
+    from mujoco import mjx
+
+    colliders.install()
+    m = hull_model
+    mx, fwd = colliders.put_model(m), jax.jit(mjx.forward)
+    d = mujoco.MjData(m)
+    for centre in _near_vertices(m, 6, np.random.default_rng(2)):
+        d.qpos[:3], d.qpos[3:] = centre, [1, 0, 0, 0]
+        mujoco.mj_forward(m, d)
+        con = fwd(mx, mjx.put_data(m, d))._impl.contact
+        want = d.contact[0].dist if d.ncon else None
+        got = float(np.asarray(con.dist)[0])
+        if want is None:
+            assert got > 0
+        else:
+            assert abs(got - want) < 1e-4
+
+
+def test_repeated_contact_points_count_once():
+    pos = jnp.array([[0.0, 0, 0], [0, 0, 0], [0, 0, 5e-7], [0.01, 0, 0]])
+    dist = jnp.array([-1e-3, -1e-3, -1e-3, -2e-4])
+    np.testing.assert_allclose(np.asarray(colliders.dedupe_contacts(dist, pos)), [-1e-3, 1, 1, -2e-4])
+    # an inactive first copy (dist > 0) leaves the next one active
+    dist = jnp.array([1.0, -1e-3, 1.0, 1.0])
+    np.testing.assert_allclose(np.asarray(colliders.dedupe_contacts(dist, pos)), [1, -1e-3, 1, 1])
+
+
+def test_installed_box_mesh_contacts_match_c(hull_model):
+    """A finger-sized box pressed 0-3 mm into the random hull from 150 random directions and
+    orientations: MJX with gg's box collider finds MuJoCo C's depth (to 0.2 mm) and normal (to
+    ~8 degrees) on all but a few (measured: 0 and 1 of 150). The contact count matched C's on 99
+    of 150: C's multiccd often adds a second point where the clipped manifold has one. MJX's own
+    convex_convex missed the normal on 34 of 300 such placements and filled all 4 slots with
+    copies of one point, so its counts matched almost never."""
+    from mujoco import mjx
+
+    colliders.install()
+    pts = np.random.default_rng(0).normal(size=(24, 3)) * [0.03, 0.02, 0.015]
+    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, pts.ravel()))}"/></asset><worldbody>
+    <geom type="mesh" mesh="h"/><body><freejoint/><geom type="box" size="0.005 0.01 0.025"/></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d, mx, fwd = mujoco.MjData(m), colliders.put_model(m), jax.jit(mjx.forward)
+    rng = np.random.default_rng(3)
+    bad_depth = bad_normal = same_count = 0
+    for _ in range(150):
+        q, u = rng.normal(size=4), rng.normal(size=3)
+        d.qpos[3:], u = q / np.linalg.norm(q), u / np.linalg.norm(u)
+        lo, hi = 0.0, 0.1  # bisect the distance along u at which the box first touches the hull
+        for _ in range(30):
+            d.qpos[:3] = u * 0.5 * (lo + hi)
+            mujoco.mj_forward(m, d)
+            lo, hi = (0.5 * (lo + hi), hi) if d.ncon else (lo, 0.5 * (lo + hi))
+        d.qpos[:3] = u * (lo - rng.uniform(0.0, 0.003))
+        mujoco.mj_forward(m, d)
+        assert d.ncon
+        want = min(d.contact[j].dist for j in range(d.ncon))
+        con = fwd(mx, mjx.put_data(m, d))._impl.contact
+        dist, frame = np.asarray(con.dist), np.asarray(con.frame)
+        bad_depth += abs(dist.min() - want) > 2e-4
+        bad_normal += abs(frame[np.argmin(dist), 0] @ d.contact[0].frame[:3]) < 0.99
+        same_count += int((dist < 0).sum()) == d.ncon
+    assert bad_depth <= 2 and bad_normal <= 4 and same_count >= 90, (bad_depth, bad_normal, same_count)
+
+
+def test_install_replaces_the_mesh_colliders():
+    from mujoco.mjx._src import collision_driver
+    from mujoco.mjx._src.types import GeomType
+
+    colliders.install()
+    colliders.install()  # idempotent
+    table = collision_driver._COLLISION_FUNC
+    for types, ncon in (((GeomType.SPHERE, GeomType.MESH), 1), ((GeomType.BOX, GeomType.MESH), 4),
+                        ((GeomType.PLANE, GeomType.MESH), 4)):
+        assert table[types] is colliders._INSTALLED[types] and table[types].ncon == ncon
+
+
+OCTAGONAL_PRISM = np.array([[0.03 * np.cos(a), 0.03 * np.sin(a), z] for z in (-0.01, 0.01)
+                            for a in np.arange(8) * np.pi / 4])  # 8-vertex faces: C prunes them to 4 points
+
+
+@pytest.mark.parametrize("shape", ["random", "octagon"])
+def test_installed_plane_mesh_contacts_match_c(shape):
+    """Random orientations of a hull pressed 0-8 mm into the ground: MJX (with gg's plane
+    collider) and MuJoCo C give the same contact depths: on all 200 for the random hull (MJX's own
+    plane_convex, which keeps only vertices within 1 mm of the deepest, differed on 50), and on
+    191 of 200 for the octagonal prism (stock MJX 106), whose 8-vertex faces C prunes to 4 points
+    in a way gg's walk does not always reproduce."""
+    from mujoco import mjx
+    from mujoco.mjx._src import mesh
+
+    colliders.install()
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(24, 3)) * [0.03, 0.02, 0.015] if shape == "random" else OCTAGONAL_PRISM
+    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, pts.ravel()))}"/></asset><worldbody>
+    <geom name="ground" type="plane" size="1 1 .1"/><body><freejoint/><geom type="mesh" mesh="h"/></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d, vert = mujoco.MjData(m), np.asarray(mesh.convex(m, 0).vert)
+    mx, fwd = colliders.put_model(m), jax.jit(mjx.forward)
+    n_multi = n_bad = 0
+    for _ in range(200):
+        q = rng.normal(size=4)
+        d.qpos[:3], d.qpos[3:] = 0.0, q / np.linalg.norm(q)
+        mujoco.mj_forward(m, d)
+        lowest = (d.geom_xpos[1] + vert @ d.geom_xmat[1].reshape(3, 3).T)[:, 2].min()
+        d.qpos[2] = -lowest - rng.uniform(0, 0.008)
+        mujoco.mj_forward(m, d)
+        want = np.sort([d.contact[j].dist for j in range(d.ncon)])
+        got = np.asarray(fwd(mx, mjx.put_data(m, d))._impl.contact.dist)
+        got = np.sort(got[got < 0])
+        n_bad += not (len(got) == len(want) and np.allclose(got, want, atol=1e-5))
+        n_multi += len(want) > 1
+    assert n_bad <= (0 if shape == "random" else 10), n_bad
+    assert n_multi > 50  # most placements have more than the deepest contact
+
+
+def test_c_hull_faces_are_mujoco_c_polygons():
+    """random_urdfs/420's piece 1: MJX's own face merge leaves a face 13 mm off its plane; the
+    hull arrays from MuJoCo C's polygons are planar, and every face holds only hull vertices."""
+    from mujoco.mjx._src import mesh
+
+    from gg.sim import mjcf, objects
+
+    obj = objects.load_objects("test", indices=[42])[0]
+    assert obj.name == "random_urdfs/420"
+    m = mjcf.build_model(obj)
+    data_id = m.geom_dataid[m.geom("piece1").id]
+
+    def off_plane(c):  # largest distance of a face's vertices from its plane, m
+        return max(np.abs((f - f[0]) @ n).max() for f, n in zip(np.asarray(c.face), np.asarray(c.face_normal)))
+
+    assert off_plane(mesh.convex(m, data_id)) > 5e-3
+    hull = colliders.c_hull(m, data_id)
+    assert off_plane(hull) < 1e-4
+    assert hull.face.shape[0] == m.mesh_polynum[data_id]
+    vert = np.asarray(hull.vert)
+    for f in np.asarray(hull.face):
+        assert np.min(np.linalg.norm(f[:, None] - vert[None], axis=-1), axis=1).max() < 1e-9
+    # the outward normals: every vertex lies on or below every face plane
+    heights = (vert[None] - np.asarray(hull.face)[:, :1]) @ np.asarray(hull.face_normal)[:, :, None]
+    assert heights.max() < 1e-4
