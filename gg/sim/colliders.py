@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 _DUP_TOL = 1e-6  # m: contact points closer than this are one point
+_TIE = 1e-6  # m: depths closer than this are a tie between separating axes
 
 
 def _closest_on_segments(p: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
@@ -149,14 +150,18 @@ def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: ja
     pb, ph = box_vert @ axes.T, hv @ axes.T  # (8, A), (N, A)
     o_pos, o_neg = pb.max(0) - ph.min(0), ph.max(0) - pb.min(0)  # overlap with the hull along +axis / -axis
     overlap = jnp.where(valid, jnp.minimum(o_pos, o_neg), jnp.inf)
-    k = jnp.argmin(overlap)
+    # parallel faces give the same depth on a box axis, a hull face and the edge crosses in that
+    # plane: prefer box faces, then hull faces, so that float rounding cannot flip the choice
+    # (or fall to an edge axis and a single point)
+    bias = jnp.concatenate([jnp.zeros(3), jnp.full(nf, _TIE), jnp.full(cross.shape[0], 2 * _TIE)])
+    k = jnp.argmin(overlap + bias)
     depth = overlap[k]
     n = jnp.where(o_pos[k] <= o_neg[k], 1.0, -1.0) * axes[k]
 
     nv = max(box_face.shape[1], hull.face.shape[1])
     bf, hf = _pad_faces(box_face, nv), _pad_faces(hull.face, nv)
     ib, ih = jnp.argmax(box_normal @ n), jnp.argmin(hull.face_normal @ n)
-    box_ref = box_normal[ib] @ n >= -(hull.face_normal[ih] @ n)
+    box_ref = box_normal[ib] @ n >= -(hull.face_normal[ih] @ n) - 1e-4  # parallel faces: the box face
     dist, pos, _ = collision_convex._create_contact_manifold(  # pylint: disable=protected-access
         jnp.where(box_ref, bf[ib], hf[ih]), jnp.where(box_ref, hf[ih], bf[ib]),
         jnp.where(box_ref, box_normal[ib], hull.face_normal[ih]), jnp.where(box_ref, hull.face_normal[ih], box_normal[ib]),
