@@ -69,7 +69,6 @@ def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np
     """One trial: per-phase one-step velocity errors and contact-set mismatches."""
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
-    colliders.install()
     mx = colliders.put_model(m)  # as gg.sim.mjcf.make_object_batch builds the trials' models
     step = jax.jit(mjx.step)
     names = [m.geom(i).name for i in range(m.ngeom)]

@@ -31,8 +31,8 @@ method; trials of experiments/sim_agreement.py's GG-CNN+ set, mujoco-mjx 3.17.0 
 
 `install()` puts the three colliders into MJX's collision table (`mujoco.mjx._src.collision_driver`, a
 private module: tests/sim/test_colliders.py checks each against MuJoCo C, so that an MJX change
-that breaks them fails loudly). It must run before the first MJX step is traced; gg.sim.trials
-calls it, and gg.sim.mjcf builds the trials' MJX models with `put_model`. Setting the
+that breaks them fails loudly). It must run before the first MJX step is traced; `put_model`,
+with which gg.sim.mjcf builds the trials' MJX models, calls it. Setting the
 environment variable GG_STOCK_MJX_COLLIDERS=1 leaves MJX's own colliders and hull faces in place
 (benchmarks/sim_throughput.py measures what the replacements cost that way).
 """
@@ -311,12 +311,14 @@ def c_hull(m, data_id: int):
 
 
 def put_model(m):
-    """`mjx.put_model(m)` with every mesh's hull arrays from MuJoCo C's polygons (`c_hull`)."""
+    """`mjx.put_model(m)` with every mesh's hull arrays from MuJoCo C's polygons (`c_hull`), and
+    gg's colliders installed (`install`), which read those arrays."""
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
     mx = mjx.put_model(m)
     if using_stock():
         return mx
+    install()
     hulls = tuple(c_hull(m, i) for i in range(m.nmesh))
     return mx.tree_replace({"_impl.mesh_convex": hulls})
 

@@ -70,7 +70,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from gg import parallel
-from gg.sim import colliders, mjcf
+from gg.sim import mjcf
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
 from gg.sim.types import Grasp, Scenes
@@ -438,7 +438,6 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
 
     if key in _MJX_FNS:
         return _MJX_FNS[key]
-    colliders.install()
     template = batch.model
     rec_idx = jnp.asarray(_record_index(batch.mj_models[0]))
     leaves, treedef = jax.tree_util.tree_flatten(template)

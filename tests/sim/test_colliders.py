@@ -13,15 +13,21 @@ from gg.sim import colliders
 RADIUS = 0.005  # m, a pad sphere
 
 
+RANDOM_HULL = np.random.default_rng(0).normal(size=(24, 3)) * [0.03, 0.02, 0.015]  # about 6 x 4 x 3 cm, m
+
+
+def _mesh_model(vertices: np.ndarray, worldbody: str) -> mujoco.MjModel:
+    """A model with the convex mesh "h" of `vertices` (N, 3) m, and `worldbody` (MJCF) using it."""
+    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, vertices.ravel()))}"/></asset>
+    <worldbody>{worldbody}</worldbody></mujoco>"""
+    return mujoco.MjModel.from_xml_string(xml)
+
+
 @pytest.fixture(scope="module")
 def hull_model():
-    """A random 24-point hull (about 6 x 4 x 3 cm) and a free 5 mm sphere."""
-    pts = np.random.default_rng(0).normal(size=(24, 3)) * [0.03, 0.02, 0.015]
-    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, pts.ravel()))}"/></asset>
-    <worldbody><geom name="hull" type="mesh" mesh="h"/>
-    <body name="s" pos="0 0 0.1"><freejoint/><geom name="ball" type="sphere" size="{RADIUS}"/></body>
-    </worldbody></mujoco>"""
-    return mujoco.MjModel.from_xml_string(xml)
+    """The random hull, fixed, and a free 5 mm sphere."""
+    return _mesh_model(RANDOM_HULL, f"""<geom name="hull" type="mesh" mesh="h"/>
+    <body name="s" pos="0 0 0.1"><freejoint/><geom name="ball" type="sphere" size="{RADIUS}"/></body>""")
 
 
 def _near_vertices(m, n, rng):
@@ -69,7 +75,6 @@ def test_sphere_distance_matches_mujoco_c(hull_model):
 def test_installed_sphere_mesh_contact_matches_c(hull_model):
     from mujoco import mjx
 
-    colliders.install()
     m = hull_model
     mx, fwd = colliders.put_model(m), jax.jit(mjx.forward)
     d = mujoco.MjData(m)
@@ -103,12 +108,7 @@ def test_installed_box_mesh_contacts_match_c(hull_model):
     copies of one point, so its counts matched almost never."""
     from mujoco import mjx
 
-    colliders.install()
-    pts = np.random.default_rng(0).normal(size=(24, 3)) * [0.03, 0.02, 0.015]
-    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, pts.ravel()))}"/></asset><worldbody>
-    <geom type="mesh" mesh="h"/><body><freejoint/><geom type="box" size="0.005 0.01 0.025"/></body>
-    </worldbody></mujoco>"""
-    m = mujoco.MjModel.from_xml_string(xml)
+    m = _mesh_model(RANDOM_HULL, '<geom type="mesh" mesh="h"/><body><freejoint/><geom type="box" size="0.005 0.01 0.025"/></body>')
     d, mx, fwd = mujoco.MjData(m), colliders.put_model(m), jax.jit(mjx.forward)
     rng = np.random.default_rng(3)
     bad_depth = bad_normal = same_count = 0
@@ -158,13 +158,9 @@ def test_installed_plane_mesh_contacts_match_c(shape):
     from mujoco import mjx
     from mujoco.mjx._src import mesh
 
-    colliders.install()
     rng = np.random.default_rng(0)
-    pts = rng.normal(size=(24, 3)) * [0.03, 0.02, 0.015] if shape == "random" else OCTAGONAL_PRISM
-    xml = f"""<mujoco><asset><mesh name="h" vertex="{' '.join(map(str, pts.ravel()))}"/></asset><worldbody>
-    <geom name="ground" type="plane" size="1 1 .1"/><body><freejoint/><geom type="mesh" mesh="h"/></body>
-    </worldbody></mujoco>"""
-    m = mujoco.MjModel.from_xml_string(xml)
+    pts = rng.normal(size=(24, 3)) * [0.03, 0.02, 0.015] if shape == "random" else OCTAGONAL_PRISM  # RANDOM_HULL
+    m = _mesh_model(pts, '<geom name="ground" type="plane" size="1 1 .1"/><body><freejoint/><geom type="mesh" mesh="h"/></body>')
     d, vert = mujoco.MjData(m), np.asarray(mesh.convex(m, 0).vert)
     mx, fwd = colliders.put_model(m), jax.jit(mjx.forward)
     n_multi = n_bad = 0
