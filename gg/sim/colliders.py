@@ -25,9 +25,15 @@ method; trials of experiments/sim_agreement.py's GG-CNN+ set, mujoco-mjx 3.17.0 
   clipped face manifold's shallowest point rather than the face axis's depth, and falls back to
   an edge axis whenever the clipping finds no point: a finger 1.8 mm into a hull came back 4.1
   mm along a normal 16° off (34 of 300 random placements off in normal); and a single-point
-  manifold fills all 4 slots with copies of one point, four springs where C has one.
-  `box_convex_contacts` takes the exact least-overlap axis over box faces, hull faces and edge
-  pairs, MJX's own polygon clipping for face contacts, and counts repeated points once.
+  manifold fills all 4 slots with copies of one point, four springs where C has one. C itself
+  runs EPA and then MultiCCD (`mjc_multicontact`), which looks for a box face and a hull polygon
+  at the supporting features that face each other within ~5.1° and then clips the polygon by
+  the face, along the *polygon's* normal. A finger pressing a slightly tilted facet is that case,
+  and it carries much of a grasp's force: in a held GG-CNN+ grasp (trial 56, random_urdfs/490;
+  a scratch probe) C had 3 finger-box points at 0.6-1.1 mm, 8-15 N each, where an exact axis (an
+  edge cross 2.4° from the facet) gave one point, so the object could pivot in MJX. `box_convex_contacts`
+  takes the exact least-overlap axis over box faces, hull faces and edge pairs, its supporting
+  features, and then C's MultiCCD steps (face-face, then edge-in-face, else one point).
 
 `install()` puts the three colliders into MJX's collision table (`mujoco.mjx._src.collision_driver`, a
 private module: tests/sim/test_colliders.py checks each against MuJoCo C, so that an MJX change
@@ -118,72 +124,268 @@ def _pad_faces(face: jax.Array, n: int) -> jax.Array:
 _BOX_EDGES = np.array([[(i, i | b) for i in range(8) if not i & b] for b in (4, 2, 1)])  # (3, 4, 2)
 
 
-def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: jax.Array, hull):
-    """Box–hull contacts by an exact separating-axis test, in the hull's frame.
+def _corner(sx: int, sy: int, sz: int) -> int:
+    return 4 * (sx > 0) + 2 * (sy > 0) + (sz > 0)
 
-    The axis of least overlap over the box's face normals, the hull's face normals and every
-    cross product of a box edge direction with a hull edge is the contact normal and depth
-    (what MuJoCo C's EPA finds for two polytopes). A face axis takes the manifold of the
-    reference face (of the two shapes' faces most opposed along the normal, the one more
-    parallel to it) clipped against the other (MJX's own clipping); an edge axis gives one
-    point, midway between the closest points of the box edge and the hull edge.
+
+# MuJoCo C's box faces (boxFace in engine_collision_gjk.c): +x, -x, +y, -y, +z, -z, each's corners
+# clockwise about its outward normal, as MJX corner indices
+_C_BOX_FACE = np.array([[_corner(*c) for c in f] for f in (
+    ((1, 1, 1), (1, 1, -1), (1, -1, -1), (1, -1, 1)), ((-1, 1, -1), (-1, 1, 1), (-1, -1, 1), (-1, -1, -1)),
+    ((-1, 1, -1), (1, 1, -1), (1, 1, 1), (-1, 1, 1)), ((-1, -1, 1), (1, -1, 1), (1, -1, -1), (-1, -1, -1)),
+    ((-1, 1, 1), (1, 1, 1), (1, -1, 1), (-1, -1, 1)), ((1, 1, -1), (-1, 1, -1), (-1, -1, -1), (1, -1, -1)))])
+_C_BOX_SIGN = np.array([1.0, -1.0] * 3)  # face f is on the sign _C_BOX_SIGN[f] side of axis f // 2
+_AXIS_BIT = np.array([4, 2, 1])
+# MultiCCD's tolerances in MuJoCo C (engine_collision_gjk.h): faces facing each other within
+# ~5.1 degrees (cosine), an edge lying in a face within ~5.1 degrees (sine)
+_FACE_TOL = 0.996
+_EDGE_TOL = 0.0888
+_IN_TOL = 1e-7  # m: a point this far outside a clipping side plane is still inside it
+
+
+def _compact(pts: jax.Array, keep: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
+    """The kept rows of pts (K, 3), in order, in a (cap, 3) array, and how many there are."""
+    at = jnp.where(keep, jnp.cumsum(keep) - 1, cap)
+    out = jnp.zeros((cap, 3), pts.dtype).at[at].set(pts, mode="drop")
+    return out, jnp.minimum(jnp.sum(keep), cap)
+
+
+def _clip_polygon(clip: jax.Array, n_clip: jax.Array, normal: jax.Array, subj: jax.Array, n_subj: jax.Array):
+    """MuJoCo C's polygonClip (Sutherland-Hodgman): the polygon subj[:n_subj] clipped by the side
+    planes of clip[:n_clip] (clockwise about `normal`, as C's faces are). Returns (cap, 3), count."""
+    cap = subj.shape[0]
+    poly, m = subj, n_subj
+    for e in range(clip.shape[0]):
+        a, b = clip[e], clip[(e + 1) % clip.shape[0]]
+        b = jnp.where(e + 1 < n_clip, b, clip[0])
+        pn = jnp.cross(b - a, normal)
+        pn = pn / jnp.maximum(jnp.linalg.norm(pn), 1e-12)
+        i = jnp.arange(cap)
+        p, q = poly, poly[jnp.where(i + 1 < m, i + 1, 0)]
+        in1, in2 = (p - a) @ pn > -_IN_TOL, (q - a) @ pn > -_IN_TOL
+        valid = i < m
+        tmp = (q - p) @ pn
+        t = (pn @ a - p @ pn) / jnp.where(jnp.abs(tmp) > 1e-12, tmp, 1.0)
+        cut = valid & (in1 != in2) & (jnp.abs(tmp) > 1e-12) & (t >= 0.0) & (t <= 1.0)
+        pts = jnp.stack([p + t[:, None] * (q - p), q], axis=1).reshape(-1, 3)
+        keep = jnp.stack([cut, valid & in2], axis=1).reshape(-1)
+        new, m_new = _compact(pts, keep, cap)
+        live = e < n_clip
+        poly, m = jnp.where(live, new, poly), jnp.where(live, m_new, m)
+    return poly, m
+
+
+def _area4(h, a, b, c, d):
+    return 0.5 * jnp.linalg.norm(jnp.cross(h[a] - h[c], h[b] - h[d]))
+
+
+def _multiccd_hull4(h: jax.Array, n: jax.Array) -> jax.Array:
+    """(4,) indices of a large-area quadrilateral in the polygon h[:n] (n > 4): MuJoCo C's hull4 walk
+    of MultiCCD (engine_collision_gjk.c)."""
+
+    def walk(st, which):
+        def body(s):
+            (a, q, m), _ = s
+            nxt = q.at[which].set((q[which] + 1) % n)
+            m_next = _area4(h, a, nxt[0], nxt[1], nxt[2])
+            grow = m_next > m
+            return (a, jnp.where(grow, nxt, q), jnp.where(grow, m_next, m)), grow
+
+        return jax.lax.while_loop(lambda s: s[1], body, (st, True))[0]
+
+    def d_body(s):  # advance d, and after each step c then b, while the area grows
+        (a, q, m, res), _ = s
+        nxt = q.at[2].set((q[2] + 1) % n)
+        m_next = _area4(h, a, nxt[0], nxt[1], nxt[2])
+        grow = m_next > m
+        st = jax.lax.cond(grow, lambda z: walk(walk(z, 1), 0), lambda z: z, (a, jnp.where(grow, nxt, q), jnp.where(grow, m_next, m)))
+        return (st[0], st[1], st[2], jnp.where(grow, jnp.concatenate([a[None], st[1]]), res)), grow
+
+    def a_body(a, s):
+        q, m, res = s
+        st = jax.lax.while_loop(lambda z: z[1], d_body, ((a, q, m, res), True))[0]
+        _, q, m, res = st
+        b, c, d = q
+        bump_b = b == a
+        b = jnp.where(bump_b, (b + 1) % n, b)
+        bump_c = bump_b & (c == b)
+        c = jnp.where(bump_c, (c + 1) % n, c)
+        d = jnp.where(bump_c & (d == c), (d + 1) % n, d)
+        return jnp.stack([b, c, d]), m, res
+
+    def run(_):
+        q0, res0 = jnp.array([1, 2, 3]), jnp.array([0, 1, 2, 3])
+        return jax.lax.fori_loop(0, n, a_body, (q0, _area4(h, 0, 1, 2, 3), res0))[2]
+
+    return jax.lax.cond(n > 4, run, lambda _: jnp.array([0, 1, 2, 3]), None)
+
+
+def _clip_contacts(clip, n_clip, normal, subj, n_subj, wit_dir, edge: bool):
+    """MuJoCo C's polygonClip end to end: clip, keep the points behind the clipping face, pick at
+    most 4 (hull4; the two furthest apart for an edge) and put each midway between the faces.
+
+    Returns dist (4,) (1 where unused), pos (4, 3).
+    """
+    poly, m = _clip_polygon(clip, n_clip, normal, subj, n_subj)
+    behind = ((poly - clip[0]) @ normal <= 0.0) & (jnp.arange(poly.shape[0]) < m)
+    poly, m = _compact(poly, behind, poly.shape[0])
+    i, j = jnp.triu_indices(poly.shape[0], 1)
+    d2 = jnp.where((j < m), jnp.sum((poly[j] - poly[i]) ** 2, axis=1), -1.0)
+    far = jnp.argmax(d2)
+    pick_edge = jnp.array([i[far], j[far], 0, 0])
+    sel = jnp.where(m > 4, _multiccd_hull4(poly, m), jnp.where(edge & (m > 2), pick_edge, jnp.arange(4)))
+    count = jnp.where(m > 4, 4, jnp.where(edge & (m > 2), 2, jnp.minimum(m, 4)))
+    v = poly[sel]
+    w1 = v - ((v - clip[0]) @ normal)[:, None] * normal  # on the clipping face (witnessOnFace)
+    dist = (w1 - v) @ wit_dir
+    ok = jnp.arange(4) < count
+    return jnp.where(ok, dist, 1.0), w1 - 0.5 * dist[:, None] * wit_dir
+
+
+def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: jax.Array, hull):
+    """Box–hull contacts as MuJoCo C makes them (EPA, then MultiCCD), in the hull's frame.
+
+    The normal and depth: the axis of least overlap over the box's face normals, the hull's face
+    normals and every cross product of a box edge direction with a hull edge (what C's EPA
+    converges to for two polytopes). Its supporting features (a box face, edge or corner; a hull
+    polygon, edge or vertex) then go through C's MultiCCD (`mjc_multicontact`): a box face and a
+    hull polygon next to those features that face each other within ~5.1 degrees give a face-face
+    manifold (the polygon clipped by the box face, normal the polygon's); failing that, a box edge
+    lying in such a polygon, or a hull edge lying in such a box face (within ~5.1 degrees), gives
+    that edge clipped by the face; otherwise one contact midway between the supports.
 
     Args:
-        box_vert: (8, 3) box corners in MJX's order, m. box_face: (6, 4, 3) ccw faces.
-        box_normal: (6, 3) outward face normals.
-        hull: MJX hull arrays: vert (N, 3), face (F, V, 3), face_normal (F, 3), edge (E, 2).
+        box_vert: (8, 3) box corners in MJX's order, m. box_face: (6, 4, 3) MJX's faces (unused,
+            kept for the collider's signature). box_normal: (6, 3) MJX's outward face normals (unused).
+        hull: MJX hull arrays: vert (N, 3), face (F, V, 3) ccw, face_normal (F, 3), edge (E, 2).
 
     Returns:
         dist: (4,) m, 1 in unused slots. pos: (4, 3) midway between the surfaces.
         n: (3,) unit normal from the box towards the hull.
     """
-    from mujoco.mjx._src import collision_convex, math as mjx_math  # pylint: disable=import-outside-toplevel
+    del box_face, box_normal
+    from mujoco.mjx._src import math as mjx_math  # pylint: disable=import-outside-toplevel
 
-    hv, he, nf = hull.vert, hull.edge, hull.face_normal.shape[0]
+    hv, he, hf, hn = hull.vert, hull.edge, hull.face, hull.face_normal
+    nf, nvf = hn.shape[0], hf.shape[1]
     dirs = box_vert[jnp.array([4, 2, 1])] - box_vert[0]
     dirs = dirs / jnp.linalg.norm(dirs, axis=1, keepdims=True)
     hdir = hv[he[:, 1]] - hv[he[:, 0]]
     cross = jnp.cross(dirs[:, None], hdir[None]).reshape(-1, 3)  # (3E, 3): box direction major
     size = jnp.linalg.norm(cross, axis=1)
-    axes = jnp.concatenate([dirs, hull.face_normal, cross / jnp.maximum(size, 1e-12)[:, None]])
+    axes = jnp.concatenate([dirs, hn, cross / jnp.maximum(size, 1e-12)[:, None]])
     valid = jnp.concatenate([jnp.ones(3 + nf, bool), size > 1e-6 * jnp.tile(jnp.linalg.norm(hdir, axis=1), 3)])
     pb, ph = box_vert @ axes.T, hv @ axes.T  # (8, A), (N, A)
     o_pos, o_neg = pb.max(0) - ph.min(0), ph.max(0) - pb.min(0)  # overlap with the hull along +axis / -axis
     overlap = jnp.where(valid, jnp.minimum(o_pos, o_neg), jnp.inf)
     # parallel faces give the same depth on a box axis, a hull face and the edge crosses in that
     # plane: prefer box faces, then hull faces, so that float rounding cannot flip the choice
-    # (or fall to an edge axis and a single point)
     bias = jnp.concatenate([jnp.zeros(3), jnp.full(nf, _TIE), jnp.full(cross.shape[0], 2 * _TIE)])
     k = jnp.argmin(overlap + bias)
     depth = overlap[k]
     n = jnp.where(o_pos[k] <= o_neg[k], 1.0, -1.0) * axes[k]
+    on_box, on_hull, on_edge = k < 3, (k >= 3) & (k < 3 + nf), k >= 3 + nf
 
-    nv = max(box_face.shape[1], hull.face.shape[1])
-    bf, hf = _pad_faces(box_face, nv), _pad_faces(hull.face, nv)
-    ib, ih = jnp.argmax(box_normal @ n), jnp.argmin(hull.face_normal @ n)
-    box_ref = box_normal[ib] @ n >= -(hull.face_normal[ih] @ n) - 1e-4  # parallel faces: the box face
-    dist, pos, _ = collision_convex._create_contact_manifold(  # pylint: disable=protected-access
-        jnp.where(box_ref, bf[ib], hf[ih]), jnp.where(box_ref, hf[ih], bf[ib]),
-        jnp.where(box_ref, box_normal[ib], hull.face_normal[ih]), jnp.where(box_ref, hull.face_normal[ih], box_normal[ib]),
-        -n)
-    # the manifold's points lie on the reference face; MuJoCo's contact point is midway
-    pos = pos + 0.5 * jnp.where(box_ref, 1.0, -1.0) * dist[:, None] * n
-    dist = dedupe_contacts(dist, pos)
-    # a clipping that found no point (faces barely overlapping): one contact between the supports
-    support = 0.5 * (box_vert[jnp.argmax(box_vert @ n)] + hv[jnp.argmin(hv @ n)])
-    empty = jnp.all(dist > 0)
-    dist = jnp.where(empty, jnp.array([-depth, 1.0, 1.0, 1.0]), dist)
-    pos = jnp.where(empty, jnp.tile(support, (4, 1)), pos)
+    # the supporting features, as EPA ends on them: up to 3 corner / vertex indices and a dimension
+    # (1 corner, 2 edge, 3 face)
+    sign = box_vert @ n
+    corner = jnp.argmax(sign)
+    ax = jnp.clip(k, 0, 2)
+    fb = 2 * ax + jnp.where(dirs[ax] @ n > 0, 0, 1)  # C's box face index of a box axis
+    j = jnp.clip(k - 3 - nf, 0, cross.shape[0] - 1)
+    be = jnp.asarray(_BOX_EDGES)[j // he.shape[0]]  # (4, 2) edges along the axis' box direction
+    be = be[jnp.argmax(box_vert[be].sum(1) @ n)]
+    box_sup = jnp.where(on_box, jnp.asarray(_C_BOX_FACE)[fb, :3], jnp.where(on_edge, be[jnp.array([0, 1, 1])], corner))
+    box_dim = jnp.where(on_box, 3, jnp.where(on_edge, 2, 1))
+    # the hull's supporting vertex, and the next lowest distinct one (its edge on an edge axis);
+    # padded hulls repeat vertices
+    h_low = hv @ n
+    v0 = jnp.argmin(h_low)
+    v1 = jnp.argmin(jnp.where(jnp.any(jnp.abs(hv - hv[v0]) > 1e-9, axis=1), h_low, jnp.inf))
+    low = jnp.stack([v0, v1])
+    fk = jnp.clip(k - 3, 0, nf - 1)
+    pidx = jnp.argmax(jnp.all(jnp.abs(hf[fk][:, None] - hv[None]) < 1e-9, axis=-1), axis=-1)  # polygon fk's vertices
+    hull_sup = jnp.where(on_hull, pidx[jnp.array([0, 1, 2])], jnp.where(on_edge, low[jnp.array([0, 1, 1])], low[0]))
+    hull_dim = jnp.where(on_hull, 3, jnp.where(on_edge, 2, 1))
+    at = jnp.all(jnp.abs(hf[:, :, None] - hv[hull_sup][None, None]) < 1e-9, axis=-1)  # (F, V, 3): slot is support vertex
 
-    j = jnp.clip(k - 3 - nf, 0, 3 * he.shape[0] - 1)
-    bi, hi = j // he.shape[0], j % he.shape[0]
-    box_edges = box_vert[jnp.asarray(_BOX_EDGES)[bi]]  # (4, 2, 3) box edges along direction bi
-    b0, b1 = box_edges[jnp.argmax(box_edges.sum(1) @ n)]  # the one furthest towards the hull
-    p_box, p_hull = mjx_math.closest_segment_to_segment_points(b0, b1, hv[he[hi, 0]], hv[he[hi, 1]])
-    on_edge = k >= 3 + nf
-    dist = jnp.where(on_edge, jnp.array([-depth, 1.0, 1.0, 1.0]), dist)
-    pos = jnp.where(on_edge, jnp.tile(0.5 * (p_box + p_hull), (4, 1)), pos)
-    return jnp.where(depth < 0, jnp.ones(4), dist), pos, n
+    # candidate face normals next to the features (boxNormals / meshNormals)
+    bit = jnp.asarray(_AXIS_BIT)[jnp.arange(6) // 2]
+    face_side = jnp.asarray(_C_BOX_SIGN)
+    corner_side = jnp.where((box_sup[:, None] & bit[None]) > 0, 1.0, -1.0)  # (3, 6)
+    box_cand = jnp.all(corner_side == face_side[None], axis=0)  # (6,) faces holding every support corner
+    c_dir = dirs[jnp.arange(6) // 2] * face_side[:, None]  # (6, 3) C face normals
+    poly_has = jnp.any(at, axis=1)  # (F, 3): polygon has support vertex
+    hull_cand = jnp.where(on_hull, jnp.arange(nf) == fk, jnp.all(poly_has, axis=1))  # (F,)
+
+    # face-face (alignedFaces): facing the contact, and most opposed within _FACE_TOL
+    ok_b = box_cand & (c_dir @ n > _EDGE_TOL)
+    ok_h = hull_cand & (hn @ n < -_EDGE_TOL)
+    score = jnp.where(ok_b[:, None] & ok_h[None], c_dir @ hn.T, jnp.inf)  # (6, F)
+    best = jnp.argmin(score)
+    ffb, ffh = best // nf, best % nf
+    face_face = score.reshape(-1)[best] < -_FACE_TOL
+
+    cap = nvf + 4
+
+    def c_poly(f):  # hull polygon f clockwise (C's order: our ccw row reversed), padded to cap
+        first = jnp.argmax(jnp.all(jnp.abs(hf[f][:, None] - hf[f][None]) < 1e-12, axis=-1), axis=-1)
+        nreal = jnp.sum(first == jnp.arange(nvf))  # short rows repeat their last vertex
+        s_ = jnp.arange(cap)
+        return hf[f][jnp.where(s_ < nreal, nreal - 1 - s_, 0)], nreal
+
+    def box_poly(f):
+        return box_vert[jnp.asarray(_C_BOX_FACE)[f]]
+
+    # edge-face (alignedFaceEdge): first face facing the contact with an edge in it within _EDGE_TOL
+    def first_match(faces_ok, face_n, edges):  # faces (K,), (K, 3); edges (L, 3) unit (0 rows unused)
+        hit = faces_ok[:, None] & (jnp.abs(face_n @ edges.T) < _EDGE_TOL) & (jnp.linalg.norm(edges, axis=1) > 0)[None]
+        flat = jnp.argmax(hit.reshape(-1))
+        return jnp.any(hit), flat // edges.shape[0], flat % edges.shape[0]
+
+    def unit(v):
+        return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+    # box edges at its support: the edge itself, or the 3 at a corner
+    b0 = box_vert[box_sup[0]]
+    nbr = jnp.where(box_dim == 2, jnp.array([box_sup[1], box_sup[1], box_sup[1]]), box_sup[0] ^ jnp.asarray(_AXIS_BIT))
+    b_end = box_vert[nbr]
+    b_edges = unit(b_end - b0) * jnp.where((box_dim == 2) & (jnp.arange(3) > 0), 0.0, 1.0)[:, None]
+    cond_a = (box_dim < 3) & jnp.any(hull_cand) & ((box_dim <= hull_dim) | ~jnp.any(box_cand))
+    hit_a, fa, ea = first_match(hull_cand & (hn @ n < 0), hn, b_edges)
+    # hull edges at its support: the edge itself, or one per polygon at the vertex (to the vertex before it)
+    h0 = hv[hull_sup[0]]
+    slot = jnp.argmax(at[:, :, 0], axis=1)  # (F,) where the vertex sits in each polygon
+    prev = hf[jnp.arange(nf), jnp.where(slot > 0, slot - 1, nvf - 1)]  # the vertex before it (C's polyvert order)
+    h_end = jnp.where(hull_dim == 2, jnp.broadcast_to(hv[hull_sup[1]], (nf, 3)), prev)
+    h_on = jnp.where(hull_dim == 2, jnp.arange(nf) == 0, poly_has[:, 0])
+    h_edges = unit(h_end - h0) * h_on[:, None]
+    cond_b = ~cond_a & (hull_dim < 3)
+    hit_b, fbb, eb = first_match(box_cand & (c_dir @ n > 0), c_dir, h_edges)
+
+    # the three clippings (C's polygonClip arguments), one chosen
+    poly_ff, n_ff = c_poly(ffh)
+    d_ff, p_ff = _clip_contacts(box_poly(ffb), 4, c_dir[ffb], poly_ff, n_ff, hn[ffh], False)
+    poly_a, n_a = c_poly(fa)
+    edge_a = jnp.zeros((8, 3)).at[0].set(b0).at[1].set(b_end[ea])
+    d_a, p_a = _clip_contacts(poly_a[:nvf], n_a, hn[fa], edge_a, 2, -hn[fa], True)
+    edge_b = jnp.zeros((8, 3)).at[0].set(h0).at[1].set(h_end[eb])
+    d_b, p_b = _clip_contacts(box_poly(fbb), 4, c_dir[fbb], edge_b, 2, -c_dir[fbb], True)
+
+    # one contact between the supports (what EPA alone gives)
+    p_box, p_hull = mjx_math.closest_segment_to_segment_points(box_vert[be[0]], box_vert[be[1]], hv[low[0]], hv[low[1]])
+    single = jnp.where(on_box, hv[low[0]] + 0.5 * depth * n, jnp.where(on_hull, box_vert[corner] - 0.5 * depth * n,
+                                                                      0.5 * (p_box + p_hull)))
+    d_1 = jnp.where(jnp.arange(4) == 0, -depth, 1.0)
+    p_1 = jnp.tile(single, (4, 1))
+
+    use_ff = face_face & jnp.any(d_ff <= 0.0)
+    use_a = ~face_face & cond_a & hit_a & jnp.any(d_a <= 0.0)
+    use_b = ~face_face & cond_b & hit_b & jnp.any(d_b <= 0.0)
+    dist = jnp.where(use_ff, d_ff, jnp.where(use_a, d_a, jnp.where(use_b, d_b, d_1)))
+    pos = jnp.where(use_ff, p_ff, jnp.where(use_a, p_a, jnp.where(use_b, p_b, p_1)))
+    normal = jnp.where(use_ff, -hn[ffh], jnp.where(use_a, -hn[fa], jnp.where(use_b, c_dir[fbb], n)))
+    return jnp.where(depth < 0, jnp.ones(4), dist), pos, normal
 
 
 def _box_convex(box, hull):

@@ -62,10 +62,14 @@ MJX's other mesh contacts were not C's either: stepped once from the same state
 (experiments/sim_divergence.py) its sphere–mesh, plane–mesh and box–mesh colliders, and the hull
 faces `put_model` builds, differed from C's (gg.sim.colliders' docstring has the cases). The
 trials' MJX models therefore use gg.sim.colliders' replacements, checked against MuJoCo C in
-tests/sim/test_colliders.py. With them one step from C's state gives C's contact set and,
-where the solver converges, C's velocities; what is left is the solver: at 4 iterations the
-Newton solver has not converged on some contact states, and the two engines stop at different
-points (a sliding ground contact came out at 2.37 N normal force in C and 0.98 N in MJX; with
+tests/sim/test_colliders.py. The one that mattered most was the finger boxes: a finger
+pressing a slightly tilted facet gets 2-4 points from C's MultiCCD (face-face within ~5.1°)
+and carries most of the grip force there, where an exact separating axis gave MJX one point
+and let the object pivot; with C's MultiCCD steps in `box_convex_contacts` the engines agree on
+97.5 % of GG-CNN+'s grasps and on every robust trial of both sets. What is left of the
+difference is the trials' own chaos and the solver: at 4 iterations the Newton solver has not
+converged on some contact states, and the two engines stop at different points (a sliding
+ground contact came out at 2.37 N normal force in C and 0.98 N in MJX; with
 20 iterations both give 0.98 N). The agreement figures are in README.md and
 results/sim_agreement_variants/README.md.
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -99,37 +101,87 @@ def test_repeated_contact_points_count_once():
     np.testing.assert_allclose(np.asarray(colliders.dedupe_contacts(dist, pos)), [1, -1e-3, 1, 1])
 
 
-def test_installed_box_mesh_contacts_match_c(hull_model):
-    """A finger-sized box pressed 0-3 mm into the random hull from 150 random directions and
-    orientations: MJX with gg's box collider finds MuJoCo C's depth (to 0.2 mm) and normal (to
-    ~8 degrees) on all but a few (measured: 0 and 1 of 150). The contact count matched C's on 99
-    of 150: C's multiccd often adds a second point where the clipped manifold has one. MJX's own
-    convex_convex missed the normal on 34 of 300 such placements and filled all 4 slots with
-    copies of one point, so its counts matched almost never."""
+def _box_pose(kind: str, normals: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """(quaternion, unit direction to press along) of the box: random, or with its -x face within
+    4 degrees of parallel to a random hull polygon (normals: the hull's polygon normals)."""
+    if kind == "random":
+        q, u = rng.normal(size=4), rng.normal(size=3)
+        return q / np.linalg.norm(q), u / np.linalg.norm(u)
+    nh = normals[rng.integers(len(normals))]
+    axis = np.cross(nh, rng.normal(size=3))
+    quat, mat = np.zeros(4), np.zeros(9)
+    mujoco.mju_axisAngle2Quat(quat, axis / np.linalg.norm(axis), np.deg2rad(rng.uniform(0, 4)))
+    mujoco.mju_quat2Mat(mat, quat)
+    x = mat.reshape(3, 3) @ nh  # the box's -x face looks back at the polygon
+    y = np.cross(x, rng.normal(size=3))
+    y /= np.linalg.norm(y)
+    mujoco.mju_mat2Quat(quat, np.stack([x, y, np.cross(x, y)], 1).ravel())
+    return quat, nh
+
+
+@pytest.mark.parametrize("kind,min_same", [("random", 130), ("parallel", 115)])
+def test_installed_box_mesh_contacts_match_c(kind, min_same):
+    """A finger-sized box pressed 0.5-2 mm into the random hull, 150 times, from random poses or
+    with a face nearly parallel (0-4 degrees) to a hull polygon, as a finger meets an object.
+    MJX with gg's box collider finds MuJoCo C's depth (to 0.2 mm) and normal (to ~8 degrees)
+    every time, and C's very contact points (to 0.2 mm) on most (measured: 138 random and 124
+    near-parallel of 150). The rest are near-parallel edges where C's EPA ends on other supporting
+    features than the exact separating axis, and MultiCCD finds an edge lying in a face (2 points)
+    where gg finds one. Before gg followed C's MultiCCD (exact axis, then MJX's clipping of the
+    most opposed faces, or one point on an edge axis) the points matched on 104 of these random
+    poses and on about 84 of 150 near-parallel ones (other draws); MJX's own convex_convex missed
+    the normal on 34 of 300 random poses and filled all 4 slots with copies of one point."""
     from mujoco import mjx
 
     m = _mesh_model(RANDOM_HULL, '<geom type="mesh" mesh="h"/><body><freejoint/><geom type="box" size="0.005 0.01 0.025"/></body>')
     d, mx, fwd = mujoco.MjData(m), colliders.put_model(m), jax.jit(mjx.forward)
+    normals = m.mesh_polynormal[:m.mesh_polynum[0]]
     rng = np.random.default_rng(3)
-    bad_depth = bad_normal = same_count = 0
+    bad_depth = bad_normal = same = 0
     for _ in range(150):
-        q, u = rng.normal(size=4), rng.normal(size=3)
-        d.qpos[3:], u = q / np.linalg.norm(q), u / np.linalg.norm(u)
+        d.qpos[3:], u = _box_pose(kind, normals, rng)
         lo, hi = 0.0, 0.1  # bisect the distance along u at which the box first touches the hull
         for _ in range(30):
             d.qpos[:3] = u * 0.5 * (lo + hi)
             mujoco.mj_forward(m, d)
             lo, hi = (0.5 * (lo + hi), hi) if d.ncon else (lo, 0.5 * (lo + hi))
-        d.qpos[:3] = u * (lo - rng.uniform(0.0, 0.003))
+        d.qpos[:3] = u * (lo - rng.uniform(0.0005, 0.002))
         mujoco.mj_forward(m, d)
         assert d.ncon
         want = min(d.contact[j].dist for j in range(d.ncon))
         con = fwd(mx, mjx.put_data(m, d))._impl.contact
-        dist, frame = np.asarray(con.dist), np.asarray(con.frame)
+        dist, frame, pos = np.asarray(con.dist), np.asarray(con.frame), np.asarray(con.pos)
         bad_depth += abs(dist.min() - want) > 2e-4
         bad_normal += abs(frame[np.argmin(dist), 0] @ d.contact[0].frame[:3]) < 0.99
-        same_count += int((dist < 0).sum()) == d.ncon
-    assert bad_depth <= 2 and bad_normal <= 4 and same_count >= 90, (bad_depth, bad_normal, same_count)
+        if int((dist < 0).sum()) == d.ncon:
+            c_pos = np.array([d.contact[j].pos for j in range(d.ncon)])
+            same += np.linalg.norm(c_pos[:, None] - pos[dist < 0][None], axis=-1).min(1).max() < 2e-4
+    assert bad_depth == 0 and bad_normal <= 1 and same >= min_same, (bad_depth, bad_normal, same)
+
+
+def test_box_contacts_ignore_hull_padding():
+    """gg.sim.mjcf pads every hull of a batch to one shape by repeating rows (vertices, faces, face
+    slots, edges); the box collider must give the same contacts on the padded arrays."""
+    from gg.sim import mjcf
+
+    m = _mesh_model(RANDOM_HULL, '<geom type="mesh" mesh="h"/>')
+    hull = colliders.c_hull(m, 0)
+    padded = mjcf._pad_convex(hull, mjcf.Structure(1, hull.vert.shape[0] + 9, hull.face.shape[0] + 7,
+                                                    hull.face.shape[1] + 5, hull.edge.shape[0] + 11))
+    corners = np.array(list(itertools.product((-1, 1), repeat=3))) * [0.005, 0.01, 0.025]
+    collide = jax.jit(colliders.box_convex_contacts)
+    rng = np.random.default_rng(1)
+    touching = 0
+    for _ in range(300):
+        q, mat = rng.normal(size=4), np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
+        mat = mat.reshape(3, 3)
+        vert = jnp.asarray(corners @ mat.T + rng.normal(size=3) * 0.02, jnp.float32)
+        want, got = collide(vert, None, None, hull), collide(vert, None, None, padded)
+        touching += bool((want[0] < 0).any())
+        for a, b in zip(want, got):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-7)
+    assert touching >= 100
 
 
 def test_install_replaces_the_mesh_colliders():
