@@ -11,7 +11,7 @@ export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Ag
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 W=.gpu/ggcnn_rss_epoch29.hdf5
-part=${1:-all}  # mini | quick | colliders | simcore | nets | sim | all
+part=${1:-all}  # mini | quick | colliders | simcore | agree1 | agree2 | speed | nets | sim | all
 if [[ $part == mini ]]; then  # about 4.5 minutes: predict_grasp, ortho and search cost only
   # (2026-12-15 on an H100: predict_latency with these flags took ~70 s, search_cost ~70 s)
   timeout 110 python3 benchmarks/predict_latency.py --max-batch 1024 --min-time 0.3 --repeats 10 --no-reference --weights $W --out $OUT/predict_gpu.json 2>&1 | tail -20
@@ -44,4 +44,24 @@ if [[ $part == all || $part == sim ]]; then
   timeout 100 python3 benchmarks/render_throughput.py --batch 1 16 64 256 1024 --scene-batch 256 --out $OUT/render_gpu.json 2>&1 | tail -15
   timeout 240 python3 benchmarks/sim_throughput.py --object box --batches 1,256,1024,4096,16384 --c-max 1024 --out $OUT/sim_throughput_box.json 2>&1 | tail -20
   timeout 240 python3 benchmarks/sim_throughput.py --object test:13 --batches 256,4096,16384 --c-max 1024 --out $OUT/sim_throughput_test13.json 2>&1 | tail -20
+fi
+if [[ $part == agree1 || $part == agree2 ]]; then  # MJX on the GPU vs MuJoCo C on the host's cores (stress set, 200 trials)
+  A=(python3 experiments/sim_agreement.py --c-perturb 1e-5,1e-3 --c-replicas 2)
+  F="^agreement|Traceback|Error"
+  if [[ $part == agree1 ]]; then  # TF32 dots (JAX's GPU default) vs full float32
+    timeout 240 "${A[@]}" --out $OUT/agree_stress_gpu_tf32 2>&1 | grep -E "$F"
+    JAX_DEFAULT_MATMUL_PRECISION=highest timeout 240 "${A[@]}" --out $OUT/agree_stress_gpu 2>&1 | grep -E "$F"
+  else  # 20 solver iterations, stress set and GG-CNN+ grasps
+    JAX_DEFAULT_MATMUL_PRECISION=highest timeout 240 "${A[@]}" --iterations 20 --out $OUT/agree_stress_gpu_it20 2>&1 | grep -E "$F"
+    JAX_DEFAULT_MATMUL_PRECISION=highest timeout 240 "${A[@]}" --grasps ggcnn_plus --scenes-per-object 20 --iterations 20 --out $OUT/agree_net_gpu_it20 2>&1 | grep -E "$F"
+  fi
+fi
+if [[ $part == speed ]]; then  # box, 16,384 trials: precision, contact cap and friction cone side by side
+  T=(python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1)
+  timeout 100 "${T[@]}" --out $OUT/speed_tf32.json 2>&1 | grep batch
+  export JAX_DEFAULT_MATMUL_PRECISION=highest
+  timeout 100 "${T[@]}" --out $OUT/speed_f32.json 2>&1 | grep batch
+  timeout 100 "${T[@]}" --max-contact-points 16 --out $OUT/speed_f32_mcp16.json 2>&1 | grep batch
+  timeout 100 "${T[@]}" --cone pyramidal --out $OUT/speed_f32_pyr.json 2>&1 | grep batch
+  timeout 100 "${T[@]}" --cone pyramidal --max-contact-points 16 --out $OUT/speed_f32_pyr_mcp16.json 2>&1 | grep batch
 fi

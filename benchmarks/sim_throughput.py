@@ -73,6 +73,8 @@ def main():
     p.add_argument("--timestep", type=float, default=0.0, help="s; 0 keeps the WorldSpec default")
     p.add_argument("--close-time", type=float, default=0.0, help="s; 0 keeps the Protocol default")
     p.add_argument("--iterations", type=int, default=0, help="solver iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--max-contact-points", type=int, default=0, help="MJX contact cap; 0 keeps the WorldSpec default")
+    p.add_argument("--cone", default="", help="elliptic | pyramidal; empty keeps the WorldSpec default")
     p.add_argument("--out", default="")
     a = p.parse_args()
 
@@ -82,6 +84,10 @@ def main():
         world = dataclasses.replace(world, timestep=a.timestep)
     if a.iterations > 0:
         world = dataclasses.replace(world, iterations=a.iterations)
+    if a.max_contact_points > 0:
+        world = dataclasses.replace(world, max_contact_points=a.max_contact_points)
+    if a.cone:
+        world = dataclasses.replace(world, cone=a.cone)
     if a.close_time > 0:
         protocol = dataclasses.replace(protocol, close_time=a.close_time)
     sc = scenes.make_scenes([obj], 8, jax.random.key(0), world=world)
@@ -93,7 +99,8 @@ def main():
     batch_model = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
     contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
     info = dict(
-        object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, slots=batch_model.structure.n_slots,
+        object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, cone=world.cone,
+        max_contact_points=world.max_contact_points, matmul_precision=str(jax.config.jax_default_matmul_precision), slots=batch_model.structure.n_slots,
         structure=str(batch_model.structure), steps_per_trial=steps, sim_seconds=steps * world.timestep,
         contact_slots_per_world=contact_slots, devices=[str(d) for d in jax.devices()],
         cpu_count=os.cpu_count(), jax=jax.__version__, mujoco=mujoco.__version__,

@@ -65,6 +65,7 @@ class Config:
     iterations: int = -1
     ls_iterations: int = -1
     impratio: float = -1.0
+    cone: str = ""  # "elliptic" | "pyramidal"; "" keeps the WorldSpec default
     max_geom_pairs: int = mjcf.DEFAULT_WORLD.max_geom_pairs  # MJX contact culls (WorldSpec); -1 disables
     max_contact_points: int = mjcf.DEFAULT_WORLD.max_contact_points
     max_batch: int = 0  # MJX trials per call, 0 = a whole bucket
@@ -83,6 +84,8 @@ def world_of(cfg: Config) -> mjcf.WorldSpec:
     over = {
         k: getattr(cfg, k) for k in ("timestep", "iterations", "ls_iterations", "impratio") if getattr(cfg, k) >= 0
     }
+    if cfg.cone:
+        over["cone"] = cfg.cone
     return dataclasses.replace(
         w, **over,
         max_geom_pairs=None if cfg.max_geom_pairs < 0 else cfg.max_geom_pairs,
@@ -199,7 +202,8 @@ def markdown(out: dict) -> str:
         "",
         f"Machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), jax {out['machine']['jax']}, "
         f"mujoco {out['machine']['mujoco']}, MJX on {out['machine']['jax_devices']} "
-        f"({'float64: JAX_ENABLE_X64=1' if out['machine'].get('x64') else 'float32'}).",
+        f"({'float64: JAX_ENABLE_X64=1' if out['machine'].get('x64') else 'float32'}, "
+        f"matmul precision {out['machine'].get('matmul_precision', 'None')}).",
         f"Objects: test split {cfg['objects']} ({out['n_objects']} objects, MJX structures "
         f"{out['slots']} slots), {cfg['scenes_per_object']} scenes each, {cfg['n_trials']} top-down trials.",
         f"Physics: {json.dumps(out['world'])}",
@@ -271,6 +275,7 @@ def main(cfg: Config) -> dict:
             cpu=cpu_model(), cores=os.cpu_count(), jax=jax.__version__, mujoco=mujoco.__version__,
             jax_devices=f"{jax.device_count()} x {jax.devices()[0].device_kind}",
             x64=bool(jax.config.jax_enable_x64),
+            matmul_precision=str(jax.config.jax_default_matmul_precision),
         ),
         "world": world.to_dict(),
         "gripper": gripper.to_dict(),
