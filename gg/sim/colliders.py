@@ -51,7 +51,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-_DUP_TOL = 1e-6  # m: contact points closer than this are one point
 _TIE = 1e-6  # m: depths closer than this are a tie between separating axes
 
 
@@ -107,17 +106,6 @@ def _sphere_convex(sphere, convex):
     centre = convex.mat.T @ (sphere.pos - convex.pos)
     dist, pos, n = sphere_convex_contact(centre, sphere.size[0], convex)
     return dist, convex.mat @ pos + convex.pos, mjx_math.make_frame(convex.mat @ n)
-
-
-def dedupe_contacts(dist: jax.Array, pos: jax.Array) -> jax.Array:
-    """dist (K,) with every contact that repeats an earlier one's point (pos (K, 3), m) set to 1 (inactive)."""
-    close = jnp.sum((pos[:, None] - pos[None]) ** 2, axis=-1) < _DUP_TOL**2
-    earlier = jnp.tril(close, k=-1) & (dist[None] < 0.0)
-    return jnp.where(jnp.any(earlier, axis=1), jnp.ones_like(dist), dist)
-
-
-def _pad_faces(face: jax.Array, n: int) -> jax.Array:
-    return jnp.pad(face, ((0, 0), (0, n - face.shape[1]), (0, 0)), mode="edge") if face.shape[1] < n else face
 
 
 # MJX's box corners are product((-1, 1), repeat=3) * size: bit 4 is x, 2 is y, 1 is z

@@ -92,15 +92,6 @@ def test_installed_sphere_mesh_contact_matches_c(hull_model):
             assert abs(got - want) < 1e-4
 
 
-def test_repeated_contact_points_count_once():
-    pos = jnp.array([[0.0, 0, 0], [0, 0, 0], [0, 0, 5e-7], [0.01, 0, 0]])
-    dist = jnp.array([-1e-3, -1e-3, -1e-3, -2e-4])
-    np.testing.assert_allclose(np.asarray(colliders.dedupe_contacts(dist, pos)), [-1e-3, 1, 1, -2e-4])
-    # an inactive first copy (dist > 0) leaves the next one active
-    dist = jnp.array([1.0, -1e-3, 1.0, 1.0])
-    np.testing.assert_allclose(np.asarray(colliders.dedupe_contacts(dist, pos)), [1, -1e-3, 1, 1])
-
-
 def _box_pose(kind: str, normals: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
     """(quaternion, unit direction to press along) of the box: random, or with its -x face within
     4 degrees of parallel to a random hull polygon (normals: the hull's polygon normals)."""
