@@ -131,6 +131,18 @@ _EDGE_TOL = 0.0888
 _IN_TOL = 1e-7  # m: a point this far outside a clipping side plane is still inside it
 
 
+def _same_point(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Whether points a (..., 3) and b (..., 3) are the same (broadcast), m: hull arrays refer to
+    vertices by their coordinates."""
+    return jnp.all(jnp.abs(a - b) < 1e-9, axis=-1)
+
+
+def _n_real(poly: jax.Array) -> jax.Array:
+    """How many vertices the polygon row poly (V, 3) has: short rows repeat their last vertex."""
+    same = jnp.all(jnp.abs(poly[:, None] - poly[None]) < 1e-12, axis=-1)
+    return jnp.sum(jnp.argmax(same, axis=-1) == jnp.arange(poly.shape[0]))
+
+
 def _compact(pts: jax.Array, keep: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
     """The kept rows of pts (K, 3), in order, in a (cap, 3) array, and how many there are."""
     at = jnp.where(keep, jnp.cumsum(keep) - 1, cap)
@@ -230,7 +242,7 @@ def _clip_contacts(clip, n_clip, normal, subj, n_subj, wit_dir, edge: bool):
     return jnp.where(ok, dist, 1.0), w1 - 0.5 * dist[:, None] * wit_dir
 
 
-def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: jax.Array, hull):
+def box_convex_contacts(box_vert: jax.Array, hull):
     """Box–hull contacts as MuJoCo C makes them (EPA, then MultiCCD), in the hull's frame.
 
     The normal and depth: the axis of least overlap over the box's face normals, the hull's face
@@ -243,15 +255,13 @@ def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: ja
     that edge clipped by the face; otherwise one contact midway between the supports.
 
     Args:
-        box_vert: (8, 3) box corners in MJX's order, m. box_face: (6, 4, 3) MJX's faces (unused,
-            kept for the collider's signature). box_normal: (6, 3) MJX's outward face normals (unused).
+        box_vert: (8, 3) box corners in MJX's order, m (the faces and normals follow from them).
         hull: MJX hull arrays: vert (N, 3), face (F, V, 3) ccw, face_normal (F, 3), edge (E, 2).
 
     Returns:
         dist: (4,) m, 1 in unused slots. pos: (4, 3) midway between the surfaces.
         n: (3,) unit normal from the box towards the hull.
     """
-    del box_face, box_normal
     from mujoco.mjx._src import math as mjx_math  # pylint: disable=import-outside-toplevel
 
     hv, he, hf, hn = hull.vert, hull.edge, hull.face, hull.face_normal
@@ -292,10 +302,10 @@ def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: ja
     v1 = jnp.argmin(jnp.where(jnp.any(jnp.abs(hv - hv[v0]) > 1e-9, axis=1), h_low, jnp.inf))
     low = jnp.stack([v0, v1])
     fk = jnp.clip(k - 3, 0, nf - 1)
-    pidx = jnp.argmax(jnp.all(jnp.abs(hf[fk][:, None] - hv[None]) < 1e-9, axis=-1), axis=-1)  # polygon fk's vertices
+    pidx = jnp.argmax(_same_point(hf[fk][:, None], hv[None]), axis=-1)  # polygon fk's vertices
     hull_sup = jnp.where(on_hull, pidx[jnp.array([0, 1, 2])], jnp.where(on_edge, low[jnp.array([0, 1, 1])], low[0]))
     hull_dim = jnp.where(on_hull, 3, jnp.where(on_edge, 2, 1))
-    at = jnp.all(jnp.abs(hf[:, :, None] - hv[hull_sup][None, None]) < 1e-9, axis=-1)  # (F, V, 3): slot is support vertex
+    at = _same_point(hf[:, :, None], hv[hull_sup][None, None])  # (F, V, 3): slot is support vertex
 
     # candidate face normals next to the features (boxNormals / meshNormals)
     bit = jnp.asarray(_AXIS_BIT)[jnp.arange(6) // 2]
@@ -317,8 +327,7 @@ def box_convex_contacts(box_vert: jax.Array, box_face: jax.Array, box_normal: ja
     cap = nvf + 4
 
     def c_poly(f):  # hull polygon f clockwise (C's order: our ccw row reversed), padded to cap
-        first = jnp.argmax(jnp.all(jnp.abs(hf[f][:, None] - hf[f][None]) < 1e-12, axis=-1), axis=-1)
-        nreal = jnp.sum(first == jnp.arange(nvf))  # short rows repeat their last vertex
+        nreal = _n_real(hf[f])
         s_ = jnp.arange(cap)
         return hf[f][jnp.where(s_ < nreal, nreal - 1 - s_, 0)], nreal
 
@@ -381,7 +390,7 @@ def _box_convex(box, hull):
 
     rot = hull.mat.T @ box.mat
     shift = hull.mat.T @ (box.pos - hull.pos)
-    dist, pos, n = box_convex_contacts(shift + box.vert @ rot.T, shift + box.face @ rot.T, box.face_normal @ rot.T, hull)
+    dist, pos, n = box_convex_contacts(shift + box.vert @ rot.T, hull)
     return dist, hull.pos + pos @ hull.mat.T, jnp.stack([mjx_math.make_frame(hull.mat @ n)] * 4)
 
 
@@ -390,8 +399,7 @@ def _hull4(p: jax.Array, n: jax.Array, a: jax.Array) -> jax.Array:
     largest quadrilateral through p[a], found by MuJoCo C's own walk (hull4f in mjc_PlaneConvex)."""
 
     def area(b, c, d):  # quad (a, a+b, a+c, a+d), offsets mod n
-        q = lambda j: p[(a + j) % n]  # noqa: E731
-        return 0.5 * jnp.linalg.norm(jnp.cross(q(c) - q(0), q(d) - q(b)))
+        return _area4(p, a, (a + b) % n, (a + c) % n, (a + d) % n)
 
     def walk(state, which):  # advance corner `which` while the area grows
         def body(st):
@@ -439,12 +447,12 @@ def plane_convex_contacts(height: jax.Array, vert: jax.Array, face: jax.Array, f
     """
     k = jnp.argmin(height)
     v0 = vert[k]
-    at_v0 = jnp.all(jnp.abs(face - v0) < 1e-9, axis=-1)  # (F, V)
+    at_v0 = _same_point(face, v0)  # (F, V)
     fi = jnp.argmin(jnp.where(jnp.any(at_v0, axis=1), face_normal @ up, jnp.inf))
     poly = face[fi]
     # the polygon's own vertices as indices into vert; its n real ones come first, then repeats
     idx = jnp.argmin(jnp.sum((poly[:, None] - vert[None]) ** 2, axis=-1), axis=1)  # (V,)
-    n = jnp.sum(jnp.sum(jnp.tril(idx[:, None] == idx[None], k=-1), axis=1) == 0)
+    n = _n_real(poly)
     a = jnp.argmax(idx == k)
     sel = _hull4(vert[idx], n, a)
     ok = jnp.arange(1, 4) < n  # a triangle has 2 more points, not 3

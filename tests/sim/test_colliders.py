@@ -115,12 +115,12 @@ def test_installed_box_mesh_contacts_match_c(kind, min_same):
     """A finger-sized box pressed 0.5-2 mm into the random hull, 150 times, from random poses or
     with a face nearly parallel (0-4 degrees) to a hull polygon, as a finger meets an object.
     MJX with gg's box collider finds MuJoCo C's depth (to 0.2 mm) and normal (to ~8 degrees)
-    every time, and C's very contact points (to 0.2 mm) on most (measured: 138 random and 124
+    every time, and C's very contact points (to 0.2 mm) on most (measured: 138 random and 125
     near-parallel of 150). The rest are near-parallel edges where C's EPA ends on other supporting
     features than the exact separating axis, and MultiCCD finds an edge lying in a face (2 points)
     where gg finds one. Before gg followed C's MultiCCD (exact axis, then MJX's clipping of the
-    most opposed faces, or one point on an edge axis) the points matched on 104 of these random
-    poses and on about 84 of 150 near-parallel ones (other draws); MJX's own convex_convex missed
+    most opposed faces, or one point on an edge axis) the points matched on 104 of the random
+    poses and 92 of the near-parallel ones, missing one normal in each; MJX's own convex_convex missed
     the normal on 34 of 300 random poses and filled all 4 slots with copies of one point."""
     from mujoco import mjx
 
@@ -168,7 +168,7 @@ def test_box_contacts_ignore_hull_padding():
         mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
         mat = mat.reshape(3, 3)
         vert = jnp.asarray(corners @ mat.T + rng.normal(size=3) * 0.02, jnp.float32)
-        want, got = collide(vert, None, None, hull), collide(vert, None, None, padded)
+        want, got = collide(vert, hull), collide(vert, padded)
         touching += bool((want[0] < 0).any())
         for a, b in zip(want, got):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-7)
