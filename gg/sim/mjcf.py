@@ -64,7 +64,7 @@ faces `put_model` builds, differed from C's (gg.sim.colliders' docstring has the
 trials' MJX models therefore use gg.sim.colliders' replacements, checked against MuJoCo C in
 tests/sim/test_colliders.py. The one that mattered most was the finger boxes: a finger
 pressing a slightly tilted facet gets 2-4 points from C's MultiCCD (face-face within ~5.1°)
-and carries most of the grip force there, where an exact separating axis gave MJX one point
+and carries much of the grip force there, where an exact separating axis gave MJX one point
 and let the object pivot; with C's MultiCCD steps in `box_convex_contacts` the engines agree on
 97.5 % of GG-CNN+'s grasps and on every robust trial of both sets. What is left of the
 difference is the trials' own chaos and the solver: at 4 iterations the Newton solver has not

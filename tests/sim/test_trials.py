@@ -140,15 +140,15 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     assert six_c.success.any() and not six_c.success.all()
     np.testing.assert_array_equal(mjx_results.success, six_c.success)
     np.testing.assert_array_equal(mjx_results.stage, six_c.stage)
-    # before the drop the engines track each other to 0.5 mm, held or not (0.42 mm measured on
-    # trial 4 with gg.sim.colliders, 0.15 mm with MJX's own; the untouched box of trial 1 creeps
-    # 0.18 mm in MJX), except trial 2, whose fingertips land on the box's top face and push it
-    # about 1 mm apart (1.4 mm measured with dt = 2 ms and the 0.8 s close)
+    # before the drop the engines track each other to 0.5 mm, held or not (measured with the
+    # MultiCCD box collider: 0.42 mm on trial 5; 0.15 mm with MJX's own colliders; the untouched
+    # box of trial 1 creeps 0.18 mm in MJX), except trial 2, whose fingertips land on the box's
+    # top face and push it about 1 mm apart (2.0 mm measured with dt = 2 ms and the 0.8 s close)
     tracked = np.array([0, 1, 3, 4, 5])
     np.testing.assert_allclose(mjx_results.com_lift[tracked], six_c.com_lift[tracked], atol=5e-4)
     np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=3e-3)
     np.testing.assert_allclose(mjx_results.finger_gap[tracked], six_c.finger_gap[tracked], atol=1e-3)
-    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=2e-3)  # trial 2: 1.27 mm measured
+    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=2e-3)  # trial 2: 0.02 mm measured (1.27 before MultiCCD)
 
 
 @pytest.mark.slow
