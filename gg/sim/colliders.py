@@ -274,14 +274,17 @@ def box_convex_contacts(box_vert: jax.Array, hull):
     axes = jnp.concatenate([dirs, hn, cross / jnp.maximum(size, 1e-12)[:, None]])
     valid = jnp.concatenate([jnp.ones(3 + nf, bool), size > 1e-6 * jnp.tile(jnp.linalg.norm(hdir, axis=1), 3)])
     pb, ph = box_vert @ axes.T, hv @ axes.T  # (8, A), (N, A)
-    o_pos, o_neg = pb.max(0) - ph.min(0), ph.max(0) - pb.min(0)  # overlap with the hull along +axis / -axis
-    overlap = jnp.where(valid, jnp.minimum(o_pos, o_neg), jnp.inf)
+    overlap = jnp.minimum(pb.max(0) - ph.min(0), ph.max(0) - pb.min(0))  # with the hull along +axis / -axis
     # parallel faces give the same depth on a box axis, a hull face and the edge crosses in that
     # plane: prefer box faces, then hull faces, so that float rounding cannot flip the choice
     bias = jnp.concatenate([jnp.zeros(3), jnp.full(nf, _TIE), jnp.full(cross.shape[0], 2 * _TIE)])
-    k = jnp.argmin(overlap + bias)
-    depth = overlap[k]
-    n = jnp.where(o_pos[k] <= o_neg[k], 1.0, -1.0) * axes[k]
+    k = jnp.argmin(jnp.where(valid, overlap, jnp.inf) + bias)
+    # the chosen axis projected again: reading the depth and side out of `overlap` makes XLA write
+    # out every (N, A) projection, which took 40 % of this function's time (vmapped, CPU)
+    pbk, phk = box_vert @ axes[k], hv @ axes[k]
+    o_pos, o_neg = pbk.max() - phk.min(), phk.max() - pbk.min()
+    depth = jnp.minimum(o_pos, o_neg)
+    n = jnp.where(o_pos <= o_neg, 1.0, -1.0) * axes[k]
     on_box, on_hull, on_edge = k < 3, (k >= 3) & (k < 3 + nf), k >= 3 + nf
 
     # the supporting features, as EPA ends on them: up to 3 corner / vertex indices and a dimension
@@ -360,14 +363,21 @@ def box_convex_contacts(box_vert: jax.Array, hull):
     cond_b = ~cond_a & (hull_dim < 3)
     hit_b, fbb, eb = first_match(box_cand & (c_dir @ n > 0), c_dir, h_edges)
 
-    # the three clippings (C's polygonClip arguments), one chosen
+    # which of the three MultiCCD cases holds is known before any clipping, so one polygonClip runs
+    # on the chosen case's arguments: clip polygon, its normal, subject polygon, witness direction
+    use_a = ~face_face & cond_a & hit_a
+    use_b = ~face_face & cond_b & hit_b
+    n_clip = max(nvf, 4)
     poly_ff, n_ff = c_poly(ffh)
-    d_ff, p_ff = _clip_contacts(box_poly(ffb), 4, c_dir[ffb], poly_ff, n_ff, hn[ffh], False)
     poly_a, n_a = c_poly(fa)
-    edge_a = jnp.zeros((8, 3)).at[0].set(b0).at[1].set(b_end[ea])
-    d_a, p_a = _clip_contacts(poly_a[:nvf], n_a, hn[fa], edge_a, 2, -hn[fa], True)
-    edge_b = jnp.zeros((8, 3)).at[0].set(h0).at[1].set(h_end[eb])
-    d_b, p_b = _clip_contacts(box_poly(fbb), 4, c_dir[fbb], edge_b, 2, -c_dir[fbb], True)
+    face_b = jnp.where(face_face, ffb, fbb)
+    clip = jnp.where(use_a, poly_a[:n_clip], jnp.pad(box_poly(face_b), ((0, n_clip - 4), (0, 0))))  # cap > n_clip
+    edge_a = jnp.zeros((cap, 3)).at[0].set(b0).at[1].set(b_end[ea])
+    edge_b = jnp.zeros((cap, 3)).at[0].set(h0).at[1].set(h_end[eb])
+    subj = jnp.where(face_face, poly_ff, jnp.where(use_a, edge_a, edge_b))
+    clip_n = jnp.where(use_a, hn[fa], c_dir[face_b])
+    wit = jnp.where(face_face, hn[ffh], -clip_n)
+    d_c, p_c = _clip_contacts(clip, jnp.where(use_a, n_a, 4), clip_n, subj, jnp.where(face_face, n_ff, 2), wit, ~face_face)
 
     # one contact between the supports (what EPA alone gives)
     p_box, p_hull = mjx_math.closest_segment_to_segment_points(box_vert[be[0]], box_vert[be[1]], hv[low[0]], hv[low[1]])
@@ -376,12 +386,9 @@ def box_convex_contacts(box_vert: jax.Array, hull):
     d_1 = jnp.where(jnp.arange(4) == 0, -depth, 1.0)
     p_1 = jnp.tile(single, (4, 1))
 
-    use_ff = face_face & jnp.any(d_ff <= 0.0)
-    use_a = ~face_face & cond_a & hit_a & jnp.any(d_a <= 0.0)
-    use_b = ~face_face & cond_b & hit_b & jnp.any(d_b <= 0.0)
-    dist = jnp.where(use_ff, d_ff, jnp.where(use_a, d_a, jnp.where(use_b, d_b, d_1)))
-    pos = jnp.where(use_ff, p_ff, jnp.where(use_a, p_a, jnp.where(use_b, p_b, p_1)))
-    normal = jnp.where(use_ff, -hn[ffh], jnp.where(use_a, -hn[fa], jnp.where(use_b, c_dir[fbb], n)))
+    clipped = (face_face | use_a | use_b) & jnp.any(d_c <= 0.0)
+    dist, pos = jnp.where(clipped, d_c, d_1), jnp.where(clipped, p_c, p_1)
+    normal = jnp.where(clipped, jnp.where(face_face, -hn[ffh], jnp.where(use_a, -hn[fa], c_dir[fbb])), n)
     return jnp.where(depth < 0, jnp.ones(4), dist), pos, normal
 
 
