@@ -133,7 +133,7 @@ def main(cfg: Config) -> dict:
         i = int(ids[t])
         obj = sc.objects[int(sc.object_index[i])]
         m = mjcf.build_model(obj, gripper=gripper, world=world)
-        q0 = trials.initial_qpos(m, sc.position[i], sc.quaternion[i], prep.controls[t, 0], prep.pre[t], prep.quat[t],
+        q0 = trials.initial_qpos(m, sc.position[i], sc.quaternion[i], prep.pre[t], prep.quat[t],
                                  prep.q_open[t])
         row = dict(trial=t, object=obj.name, **diverge(m, q0, prep.controls[t], ends))
         print(json.dumps(row), flush=True)

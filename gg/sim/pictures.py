@@ -183,7 +183,7 @@ def trial_frames(
     m = mjcf.build_model(scenes.objects[int(scenes.object_index[index])], gripper=gripper, world=world)
     d = mujoco.MjData(m)
     d.qpos[:] = trials.initial_qpos(
-        m, scenes.position[index], scenes.quaternion[index], controls[0], prep.pre[index], prep.quat[index],
+        m, scenes.position[index], scenes.quaternion[index], prep.pre[index], prep.quat[index],
         prep.q_open[index],
     )
     d.mocap_pos[0], d.mocap_quat[0], d.ctrl[:] = controls[0, 2:5], controls[0, 5:9], controls[0, :2]

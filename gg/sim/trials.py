@@ -49,8 +49,9 @@ count are padded with copies of the last trial, which are cut from the result, s
 are those of a single-device run; issue 7); objects are bucketed by piece count (1, 2, 4,
 8 slots) and each bucket is one padded model structure (gg.sim.mjcf.make_object_batch), so a library costs a
 handful of compiles; compiled functions are cached per structure. "c": MuJoCo C through
-`mujoco.rollout` (threaded, one call per object with its own unpadded model), the same
-controls and the same summary. Both backends get the same control table computed here.
+`mujoco.rollout` (threaded, one call per object with its own unpadded model). Both backends
+use the same `control_table` and `summarize`; the MJX trial runs them on the device, inside its
+jitted function, so that only verdicts and summaries cross to the host.
 """
 
 from __future__ import annotations
@@ -225,17 +226,26 @@ def control_table(
 
 
 def initial_qpos(
-    mj_model: mujoco.MjModel, obj_pos: np.ndarray, obj_quat: np.ndarray, controls0: np.ndarray,
-    pre: np.ndarray, quat: np.ndarray, q_open: float,
+    mj_model: mujoco.MjModel, obj_pos: np.ndarray, obj_quat: np.ndarray, pre: np.ndarray, quat: np.ndarray,
+    q_open: np.ndarray,
 ) -> np.ndarray:
-    """qpos of a trial's first state: object at its scene pose, gripper teleported."""
-    q = mj_model.qpos0.copy()
+    """qpos of a trial's first state: object at its scene pose, gripper teleported.
+
+    Args:
+        obj_pos: (..., 3) m and obj_quat (..., 4) wxyz, the object's scene pose, world frame.
+        pre: (..., 3) m and quat (..., 4), the pre-grasp gripper pose. q_open: (...) m, finger opening.
+
+    Returns:
+        (..., nq) qpos, one row per leading index.
+    """
+    lead = np.shape(q_open)
+    q = np.tile(mj_model.qpos0, lead + (1,))
     ga = mj_model.joint("gripper").qposadr[0]
     oa = mj_model.joint("object").qposadr[0]
-    q[ga:ga + 3], q[ga + 3:ga + 7] = pre, quat
-    q[mj_model.joint("finger_l").qposadr[0]] = q_open
-    q[mj_model.joint("finger_r").qposadr[0]] = q_open
-    q[oa:oa + 3], q[oa + 3:oa + 7] = obj_pos, obj_quat
+    q[..., ga:ga + 3], q[..., ga + 3:ga + 7] = pre, quat
+    q[..., mj_model.joint("finger_l").qposadr[0]] = q_open
+    q[..., mj_model.joint("finger_r").qposadr[0]] = q_open
+    q[..., oa:oa + 3], q[..., oa + 3:oa + 7] = obj_pos, obj_quat
     return q
 
 
@@ -304,35 +314,38 @@ def summarize(record: jax.Array, com_start: jax.Array, tool: jax.Array, *, proto
 
 
 class _Prepared(NamedTuple):
-    controls: np.ndarray  # (T, N, 9) float32
+    position: np.ndarray  # (T, 3) float32, the grasp points after any jitter
+    rotation: np.ndarray  # (T, 3, 3)
+    width: np.ndarray  # (T,)
+    controls: np.ndarray | None  # (T, N, 9) float32 (None: left to the MJX trial function)
     tool: np.ndarray  # (T, 3)
     pre: np.ndarray  # (T, 3)
     quat: np.ndarray  # (T, 4)
     q_open: np.ndarray  # (T,)
 
 
-def _prepare(grasps: Grasp, key, protocol, gripper, world) -> _Prepared:
+def _prepare(grasps: Grasp, key, protocol, gripper, world, *, controls: bool = True) -> _Prepared:
     pos = np.asarray(grasps.position, np.float32)
     rot = np.asarray(grasps.rotation, np.float32)
     width = np.asarray(grasps.width, np.float32)
     if protocol.jitter > 0:
         pos = pos + np.asarray(jax.vmap(lambda i: protocol.jitter * jax.random.normal(jax.random.fold_in(key, i), (3,)))(jnp.arange(len(pos))))
-    fn = _control_fn(protocol, gripper, world)
-    controls, tool, pre, quat = fn(pos, rot, width)
+    table, tool, pre, quat = _control_fn(protocol, gripper, world, controls)(pos, rot, width)
     q_open = np.minimum(0.5 * width + 0.5 * protocol.width_margin, gripper.max_finger_q)
-    return _Prepared(np.asarray(controls), np.asarray(tool), np.asarray(pre), np.asarray(quat), q_open)
+    table = np.asarray(table) if controls else None
+    return _Prepared(pos, rot, width, table, np.asarray(tool), np.asarray(pre), np.asarray(quat), q_open)
 
 
 _CONTROL_FNS: dict = {}
 
 
-def _control_fn(protocol, gripper, world):
-    k = (protocol, gripper, world)
+def _control_fn(protocol, gripper, world, with_table: bool):
+    k = (protocol, gripper, world, with_table)
     if k not in _CONTROL_FNS:
 
         def one(p, r, w):
             tool, pre, quat = grasp_frame(p, r, protocol)
-            c = control_table(p, r, w, protocol=protocol, gripper=gripper, world=world)
+            c = control_table(p, r, w, protocol=protocol, gripper=gripper, world=world) if with_table else None
             return c, tool, pre, quat
 
         _CONTROL_FNS[k] = jax.jit(jax.vmap(one))
@@ -430,14 +443,19 @@ _COMPILED: set = set()
 def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
     """The jitted, vmapped trial of one padded structure, its batch axis split over `mesh`.
 
-    The model leaves (shared and per-object stacked) are replicated on every device; the
-    per-trial arrays (object index, first state, controls) and the records are split along
-    the trial axis ("batch" of gg.parallel), so each device simulates its own rows.
+    One trial, all on the device: its control table from the grasp, the `lax.scan` over steps
+    recording (N, 8) per step, and `summarize`; only the verdicts and summaries come back (at
+    16,384 trials the control tables and the records are 0.8 and 0.7 GB, each of which went to
+    the host and back when they were made outside). The model leaves (shared and per-object stacked) are replicated on
+    every device; the per-trial arrays (object index, first state, grasp, start COM) and the
+    results are split along the trial axis ("batch" of gg.parallel), so each device simulates
+    its own rows. key: (protocol, gripper, world, ...) of the trials, and the compile-cache key.
     """
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
     if key in _MJX_FNS:
         return _MJX_FNS[key]
+    protocol, gripper, world = key[0]
     template = batch.model
     rec_idx = jnp.asarray(_record_index(batch.mj_models[0]))
     leaves, treedef = jax.tree_util.tree_flatten(template)
@@ -451,8 +469,9 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
             out[j] = x
         return jax.tree_util.tree_unflatten(treedef, out)
 
-    def one(shared, stacked, idx, qpos0, controls):
+    def one(shared, stacked, idx, qpos0, pos, rot, width, com_start):
         m = model_from(shared, stacked, idx)
+        controls = control_table(pos, rot, width, protocol=protocol, gripper=gripper, world=world).astype(qpos0.dtype)
         d = mjx.make_data(m)
         d = d.replace(
             qpos=qpos0, ctrl=controls[0, :2], mocap_pos=controls[0, None, 2:5], mocap_quat=controls[0, None, 5:9]
@@ -464,13 +483,14 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
             return d, d.qpos[rec_idx]
 
         _, rec = jax.lax.scan(body, d, controls)
-        return rec
+        tool = grasp_frame(pos, rot, protocol)[0]
+        return summarize(rec.astype(jnp.float32), com_start, tool, protocol=protocol, world=world)
 
     rep = NamedSharding(mesh, PartitionSpec())
     row = NamedSharding(mesh, PartitionSpec(parallel.AXIS))
     fn = jax.jit(
-        jax.vmap(one, in_axes=(None, None, 0, 0, 0)),
-        in_shardings=(rep, rep, row, row, row),
+        jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0)),
+        in_shardings=(rep, rep, row, row, row, row, row, row),
         out_shardings=row,
     )
     _MJX_FNS[key] = (fn, batched_ids, rep, row)
@@ -498,16 +518,17 @@ def _placed_model(batch: mjcf.ObjectBatch, ids, rep: NamedSharding):
     return per_batch[k]
 
 
-def mjx_records(
-    batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, controls: np.ndarray, *, key,
-    devices: Sequence | None = None, pad_to: int | None = None,
-) -> np.ndarray:
+def mjx_results(
+    batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, grasps: Grasp, com_start: np.ndarray, *,
+    key, devices: Sequence | None = None, pad_to: int | None = None,
+) -> dict:
     """Runs trials in MJX on one padded structure, sharded over `devices`.
 
     Args:
         batch: the padded structure (object_batch).
         obj_local: (T,) int, index of each trial's object within `batch`.
-        qpos0: (T, nq) first states. controls: (T, N, 9) control tables.
+        qpos0: (T, nq) first states. grasps: the trials' grasps (after any jitter), world frame.
+        com_start: (T, 3) object COM before each trial, m.
         key: hashable (protocol, gripper, world) of the trials (compile cache key).
         devices: devices to split the trial axis over (default every device of every
             process, gg.parallel.batch_mesh); the answer does not depend on them.
@@ -515,29 +536,32 @@ def mjx_records(
             run share one compiled shape); padding rows repeat the last trial and are cut.
 
     Returns:
-        (T, N, 8) records (see summarize).
+        dict of TrialResults fields, (T,)-leading numpy arrays.
     """
     mesh = parallel.batch_mesh(devices)
     n_dev = mesh.devices.size
-    fn_key = (batch.structure, tuple(sorted(batch.batched)), key, controls.shape[1], tuple(d.id for d in mesh.devices.flat))
+    fn_key = (key, batch.structure, tuple(sorted(batch.batched)), tuple(d.id for d in mesh.devices.flat))
     fn, ids, rep, row = _mjx_fn(batch, fn_key, mesh)
     shared, stacked = _placed_model(batch, ids, rep)
     t = len(obj_local)
     real = jax.dtypes.canonicalize_dtype(np.float64)  # float32, or float64 under jax_enable_x64
-    rows = (np.asarray(obj_local, np.int32), np.asarray(qpos0, real), np.asarray(controls, real))
+    rows = (
+        np.asarray(obj_local, np.int32), np.asarray(qpos0, real), *(np.asarray(x, np.float32) for x in grasps),
+        np.asarray(com_start, np.float32),
+    )
     if pad_to is not None and pad_to > t:
         rows = tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
     rows, _ = parallel.pad_batch(rows, n_dev)
     new = (fn_key, len(rows[0])) not in _COMPILED
     _COMPILED.add((fn_key, len(rows[0])))
     t0 = time.perf_counter()
-    rec = fn(shared, stacked, *(_place(x, row) for x in rows))
+    out = fn(shared, stacked, *(_place(x, row) for x in rows))
     if jax.process_count() > 1:
-        rec = multihost_utils.process_allgather(rec, tiled=True)
-    rec = np.asarray(jax.block_until_ready(rec))[:t]
+        out = multihost_utils.process_allgather(out, tiled=True)
+    out = {f: np.asarray(x)[:t] for f, x in jax.block_until_ready(out).items()}
     if new:
         COMPILE_LOG.append((batch.structure, time.perf_counter() - t0))
-    return rec
+    return out
 
 
 _C_MODELS: dict = {}
@@ -609,44 +633,45 @@ def run_trials(
         raise GGError(f"backend must be 'mjx' or 'c', got {backend!r}")
     _check_inputs(scenes, grasps)
     t = len(scenes)
-    prep = _prepare(grasps, key, protocol, gripper, world)
-    n_steps = prep.controls.shape[1]
-    records = np.zeros((t, n_steps, 8), np.float32)
+    prep = _prepare(grasps, key, protocol, gripper, world, controls=backend == "c")
     obj_idx = np.asarray(scenes.object_index, np.int64)
     used = sorted(set(obj_idx.tolist()))
+    com_start = np.asarray(scenes.position, np.float32)
+
+    def first_states(m, sel):
+        return initial_qpos(m, scenes.position[sel], scenes.quaternion[sel], prep.pre[sel], prep.quat[sel], prep.q_open[sel])
 
     if backend == "c":
+        records = np.zeros((t, prep.controls.shape[1], 8), np.float32)
         for o in used:
             sel = np.nonzero(obj_idx == o)[0]
             m = _c_model(scenes.objects[o], gripper, world)
-            q0 = np.stack([
-                initial_qpos(m, scenes.position[i], scenes.quaternion[i], prep.controls[i, 0], prep.pre[i], prep.quat[i], prep.q_open[i])
-                for i in sel
-            ])
-            records[sel] = rollout_records_c(m, q0, prep.controls[sel], nthread)
-    else:
-        buckets: dict[int, list[int]] = {}
-        for o in used:
-            buckets.setdefault(_bucket(len(scenes.objects[o].pieces)), []).append(o)
-        for slots, objs in sorted(buckets.items()):
-            batch = object_batch([scenes.objects[o] for o in objs], gripper, world, slots)
-            local = {o: j for j, o in enumerate(objs)}
-            sel = np.nonzero(np.isin(obj_idx, objs))[0]
-            m0 = batch.mj_models[0]
-            q0 = np.stack([
-                initial_qpos(m0, scenes.position[i], scenes.quaternion[i], prep.controls[i, 0], prep.pre[i], prep.quat[i], prep.q_open[i])
-                for i in sel
-            ])
-            loc = np.array([local[o] for o in obj_idx[sel]])
-            step = max_batch or len(sel)
-            for s in range(0, len(sel), step):
-                part = slice(s, s + step)
-                records[sel[part]] = mjx_records(
-                    batch, loc[part], q0[part], prep.controls[sel[part]], key=(protocol, gripper, world),
-                    devices=devices, pad_to=step if len(sel) > step else None,
-                )
-    com_start = np.asarray(scenes.position, np.float32)
-    return _summarize_batch(records, com_start, prep.tool, protocol, world)
+            records[sel] = rollout_records_c(m, first_states(m, sel), prep.controls[sel], nthread)
+        return _summarize_batch(records, com_start, prep.tool, protocol, world)
+
+    out: dict[str, np.ndarray] = {}
+    buckets: dict[int, list[int]] = {}
+    for o in used:
+        buckets.setdefault(_bucket(len(scenes.objects[o].pieces)), []).append(o)
+    for slots, objs in sorted(buckets.items()):
+        batch = object_batch([scenes.objects[o] for o in objs], gripper, world, slots)
+        local = {o: j for j, o in enumerate(objs)}
+        sel = np.nonzero(np.isin(obj_idx, objs))[0]
+        q0 = first_states(batch.mj_models[0], sel)
+        loc = np.array([local[o] for o in obj_idx[sel]])
+        step = max_batch or len(sel)
+        for s in range(0, len(sel), step):
+            part = sel[s:s + step]
+            res = mjx_results(
+                batch, loc[s:s + step], q0[s:s + step], Grasp(prep.position[part], prep.rotation[part], prep.width[part]),
+                com_start[part], key=(protocol, gripper, world), devices=devices, pad_to=step if len(sel) > step else None,
+            )
+            for f, x in res.items():
+                out.setdefault(f, np.zeros((t,) + x.shape[1:], x.dtype))[part] = x
+    if not out:  # no trials
+        return _summarize_batch(np.zeros((0, int(sum(phase_steps(protocol, world.timestep))), 8), np.float32),
+                                com_start, prep.tool, protocol, world)
+    return TrialResults(**{f: out[f] for f in TrialResults._fields})
 
 
 def stage_counts(results: TrialResults) -> dict:

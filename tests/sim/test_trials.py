@@ -84,6 +84,18 @@ def test_control_table_waypoints():
     np.testing.assert_allclose(c[:, 5:], np.tile([0, 1, 0, 0], (len(c), 1)), atol=1e-6)  # 180° about x
 
 
+def test_initial_qpos_batched_equals_one_at_a_time():
+    m = trials._c_model(objects.make_box((0.025, 0.02, 0.03)), trials.DEFAULT_GRIPPER, trials.DEFAULT_WORLD)
+    rng = np.random.default_rng(0)
+    pos, quat, pre, gq = (rng.normal(size=(5, k)) for k in (3, 4, 3, 4))
+    q_open = rng.uniform(0, 0.07, 5)
+    batched = trials.initial_qpos(m, pos, quat, pre, gq, q_open)
+    assert batched.shape == (5, m.nq)
+    for i in range(5):
+        np.testing.assert_array_equal(batched[i], trials.initial_qpos(m, pos[i], quat[i], pre[i], gq[i], q_open[i]))
+    assert not np.array_equal(batched[0], batched[1])
+
+
 def test_mat_to_quat_matches_mujoco():
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -149,6 +161,11 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=3e-3)
     np.testing.assert_allclose(mjx_results.finger_gap[tracked], six_c.finger_gap[tracked], atol=1e-3)
     np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=2e-3)  # trial 2: 0.02 mm measured (1.27 before MultiCCD)
+    # the MJX summary is computed on the device, C's on the host: the same fields either way
+    np.testing.assert_array_equal(mjx_results.com_start, six_c.com_start)
+    # (measured: 0.07 mm on the approach, at most 0.42 mm at the end of the carry; the drop after it is chaotic)
+    np.testing.assert_allclose(mjx_results.max_approach_displacement, six_c.max_approach_displacement, atol=5e-4)
+    np.testing.assert_allclose(mjx_results.com_carry[tracked], six_c.com_carry[tracked], atol=1e-3)
 
 
 @pytest.mark.slow
