@@ -11,7 +11,7 @@ export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Ag
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 W=.gpu/ggcnn_rss_epoch29.hdf5
-part=${1:-all}  # mini | quick | colliders | simcore | agree1 | agree2 | speed | nets | sim | all
+part=${1:-all}  # mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | nets | sim | all
 if [[ $part == mini ]]; then  # about 4.5 minutes: predict_grasp, ortho and search cost only
   # (2026-12-15 on an H100: predict_latency with these flags took ~70 s, search_cost ~70 s)
   timeout 110 python3 benchmarks/predict_latency.py --max-batch 1024 --min-time 0.3 --repeats 10 --no-reference --weights $W --out $OUT/predict_gpu.json 2>&1 | tail -20
@@ -56,12 +56,23 @@ if [[ $part == agree1 || $part == agree2 ]]; then  # MJX on the GPU vs MuJoCo C 
     JAX_DEFAULT_MATMUL_PRECISION=highest timeout 240 "${A[@]}" --grasps ggcnn_plus --scenes-per-object 20 --iterations 20 --out $OUT/agree_net_gpu_it20 2>&1 | grep -E "$F"
   fi
 fi
-if [[ $part == speed ]]; then  # box, 16,384 trials: precision, contact cap and friction cone side by side
-  T=(python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1)
-  timeout 100 "${T[@]}" --out $OUT/speed_tf32.json 2>&1 | grep batch
+if [[ $part == headline ]]; then  # the one figure of issue 3's target, about 90 s: box, 16,384 trials, defaults
+  timeout 120 python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1 --out $OUT/speed_box16k.json 2>&1 | grep batch
+fi
+if [[ $part == speed ]]; then  # box and test:13, 16,384 trials: the defaults, and the contact cap and friction cone as speed levers
+  # (2026-12-15 on an H100 at 3ce7405, box 16384: TF32 699 / full float32 694 trials/s, so precision is not a speed lever;
+  # float32 with --max-contact-points 16: 1030, --cone pyramidal: 782, both: 1240)
+  T=(python3 benchmarks/sim_throughput.py --batches 16384 --backends mjx --repeats 1)
+  timeout 120 "${T[@]}" --object box --batches 4096,16384 --out $OUT/speed_box.json 2>&1 | grep batch
+  timeout 90 "${T[@]}" --object box --max-contact-points 16 --out $OUT/speed_box_mcp16.json 2>&1 | grep batch
+  timeout 90 "${T[@]}" --object box --cone pyramidal --max-contact-points 16 --out $OUT/speed_box_pyr_mcp16.json 2>&1 | grep batch
+  timeout 90 "${T[@]}" --object box --timestep 0.004 --close-time 0.3 --out $OUT/speed_box_dt4.json 2>&1 | grep batch
+  timeout 150 "${T[@]}" --object test:13 --out $OUT/speed_test13.json 2>&1 | grep batch
+fi
+if [[ $part == profile ]]; then  # where a box step's time goes (16,384 worlds, full float32): ours vs MJX's colliders, and the contact cap
+  P=(python3 benchmarks/sim_step_profile.py --object box --batch 16384 --steps 20)
   export JAX_DEFAULT_MATMUL_PRECISION=highest
-  timeout 100 "${T[@]}" --out $OUT/speed_f32.json 2>&1 | grep batch
-  timeout 100 "${T[@]}" --max-contact-points 16 --out $OUT/speed_f32_mcp16.json 2>&1 | grep batch
-  timeout 100 "${T[@]}" --cone pyramidal --out $OUT/speed_f32_pyr.json 2>&1 | grep batch
-  timeout 100 "${T[@]}" --cone pyramidal --max-contact-points 16 --out $OUT/speed_f32_pyr_mcp16.json 2>&1 | grep batch
+  timeout 200 "${P[@]}" --out $OUT/profile_f32.json 2>&1 | grep -E "ms/step|Error"
+  GG_STOCK_MJX_COLLIDERS=1 timeout 170 "${P[@]}" --out $OUT/profile_f32_stock.json 2>&1 | grep -E "ms/step|Error"
+  timeout 170 "${P[@]}" --max-contact-points 16 --out $OUT/profile_f32_mcp16.json 2>&1 | grep -E "ms/step|Error"
 fi
