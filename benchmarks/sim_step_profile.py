@@ -67,7 +67,7 @@ def _stages():
 
 
 def held_state(obj, world, after_steps: int):
-    """(mj_model, mj_data) of one top-down box trial stepped `after_steps` steps in MuJoCo C."""
+    """(object batch, mj_model, mj_data) of one top-down trial of `obj` stepped `after_steps` steps in MuJoCo C."""
     batch = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
     mjm = batch.mj_models[0]
     sc = scenes.make_scenes([obj], 1, jax.random.key(0), world=world)

@@ -446,10 +446,11 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
     One trial, all on the device: its control table from the grasp, the `lax.scan` over steps
     recording (N, 8) per step, and `summarize`; only the verdicts and summaries come back (at
     16,384 trials the control tables and the records are 0.8 and 0.7 GB, each of which went to
-    the host and back when they were made outside). The model leaves (shared and per-object stacked) are replicated on
-    every device; the per-trial arrays (object index, first state, grasp, start COM) and the
-    results are split along the trial axis ("batch" of gg.parallel), so each device simulates
-    its own rows. key: (protocol, gripper, world, ...) of the trials, and the compile-cache key.
+    the host and back when they were made outside). The model leaves (shared and per-object
+    stacked) are replicated on every device; the per-trial arrays (object index, first state,
+    grasp, start COM) and the results are split along the trial axis ("batch" of gg.parallel),
+    so each device simulates its own rows. key: (protocol, gripper, world, ...) of the trials,
+    and the compile-cache key.
     """
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
