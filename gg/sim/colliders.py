@@ -220,9 +220,10 @@ def _multiccd_hull4(h: jax.Array, n: jax.Array) -> jax.Array:
     return jax.lax.cond(n > 4, run, lambda _: jnp.array([0, 1, 2, 3]), None)
 
 
-def _clip_contacts(clip, n_clip, normal, subj, n_subj, wit_dir, edge: bool):
+def _clip_contacts(clip, n_clip, normal, subj, n_subj, wit_dir, edge: jax.Array):
     """MuJoCo C's polygonClip end to end: clip, keep the points behind the clipping face, pick at
-    most 4 (hull4; the two furthest apart for an edge) and put each midway between the faces.
+    most 4 (hull4; the two furthest apart when `edge`, a bool, says subj is an edge) and put each
+    midway between the faces.
 
     Returns dist (4,) (1 where unused), pos (4, 3).
     """
@@ -367,17 +368,16 @@ def box_convex_contacts(box_vert: jax.Array, hull):
     # on the chosen case's arguments: clip polygon, its normal, subject polygon, witness direction
     use_a = ~face_face & cond_a & hit_a
     use_b = ~face_face & cond_b & hit_b
-    n_clip = max(nvf, 4)
-    poly_ff, n_ff = c_poly(ffh)
-    poly_a, n_a = c_poly(fa)
+    clip_rows = max(nvf, 4)
+    poly, n_poly = c_poly(jnp.where(use_a, fa, ffh))  # the hull polygon of the face-face or the A case
     face_b = jnp.where(face_face, ffb, fbb)
-    clip = jnp.where(use_a, poly_a[:n_clip], jnp.pad(box_poly(face_b), ((0, n_clip - 4), (0, 0))))  # cap > n_clip
+    clip = jnp.where(use_a, poly[:clip_rows], jnp.pad(box_poly(face_b), ((0, clip_rows - 4), (0, 0))))  # cap > clip_rows
     edge_a = jnp.zeros((cap, 3)).at[0].set(b0).at[1].set(b_end[ea])
     edge_b = jnp.zeros((cap, 3)).at[0].set(h0).at[1].set(h_end[eb])
-    subj = jnp.where(face_face, poly_ff, jnp.where(use_a, edge_a, edge_b))
+    subj = jnp.where(face_face, poly, jnp.where(use_a, edge_a, edge_b))
     clip_n = jnp.where(use_a, hn[fa], c_dir[face_b])
     wit = jnp.where(face_face, hn[ffh], -clip_n)
-    d_c, p_c = _clip_contacts(clip, jnp.where(use_a, n_a, 4), clip_n, subj, jnp.where(face_face, n_ff, 2), wit, ~face_face)
+    d_c, p_c = _clip_contacts(clip, jnp.where(use_a, n_poly, 4), clip_n, subj, jnp.where(face_face, n_poly, 2), wit, ~face_face)
 
     # one contact between the supports (what EPA alone gives)
     p_box, p_hull = mjx_math.closest_segment_to_segment_points(box_vert[be[0]], box_vert[be[1]], hv[low[0]], hv[low[1]])
