@@ -16,7 +16,8 @@ previous one's output, so XLA cannot hoist the work out of the loop):
     step        + the integrator (the whole mjx.step)
 
 A stage's own cost is its time minus the previous stage's. `--max-contact-points`, `--cone` and
-`--iterations` change the world as in sim_throughput.py; `JAX_DEFAULT_MATMUL_PRECISION=highest`
+`--iterations` change the world as in sim_throughput.py (`--ls-iterations` and `--solver` too);
+`--stages forward,step` times only those (an own cost is then against the previous stage timed); `JAX_DEFAULT_MATMUL_PRECISION=highest`
 turns TF32 dots off on GPUs (the info block records which precision ran).
 """
 
@@ -90,15 +91,19 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--after", type=float, default=1.3, help="s of the trial to step in C first (1.3: the lift)")
     p.add_argument("--iterations", type=int, default=0)
+    p.add_argument("--ls-iterations", type=int, default=0)
+    p.add_argument("--solver", default="", help="Newton | CG; empty keeps the WorldSpec default")
     p.add_argument("--max-contact-points", type=int, default=0)
     p.add_argument("--cone", default="")
+    p.add_argument("--stages", default="", help="comma list of stages to time (default: all); own costs need the previous one")
     p.add_argument("--out", default="")
     a = p.parse_args()
     if a.batch < 1 or a.steps < 1:
         raise SystemExit("--batch and --steps must be positive")
 
     world = mjcf.DEFAULT_WORLD
-    for field, value in (("iterations", a.iterations), ("max_contact_points", a.max_contact_points), ("cone", a.cone)):
+    for field, value in (("iterations", a.iterations), ("ls_iterations", a.ls_iterations), ("solver", a.solver),
+                         ("max_contact_points", a.max_contact_points), ("cone", a.cone)):
         if value:
             world = dataclasses.replace(world, **{field: value})
     obj = sim_throughput._object(a.object)
@@ -114,13 +119,19 @@ def main():
     dxb = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (a.batch,) + x.shape) if isinstance(x, jax.Array) else x, dx)
     info = dict(
         object=obj.name, batch=a.batch, steps=a.steps, after_s=a.after, c_contacts=int(d.ncon),
-        iterations=world.iterations, cone=world.cone, max_contact_points=world.max_contact_points,
+        iterations=world.iterations, ls_iterations=world.ls_iterations, solver=world.solver, cone=world.cone, max_contact_points=world.max_contact_points,
         matmul_precision=str(jax.config.jax_default_matmul_precision), devices=[str(x) for x in jax.devices()],
         mjx_colliders="stock" if colliders.using_stock() else "gg.sim.colliders", jax=jax.__version__,
         mujoco=mujoco.__version__,
     )
+    stages = _stages()
+    wanted = a.stages.split(",") if a.stages else list(stages)
+    if unknown := set(wanted) - set(stages):
+        raise SystemExit(f"unknown stages {sorted(unknown)}; choose from {list(stages)}")
     rows, prev = [], 0.0
-    for name, fn in _stages().items():
+    for name, fn in stages.items():
+        if name not in wanted:
+            continue
         def run(mm, dd, fn=fn):
             body = lambda c, _: (jax.vmap(lambda z: fn(mm, z))(c), None)  # noqa: E731
             return jax.lax.scan(body, dd, None, length=a.steps)[0]

@@ -73,6 +73,8 @@ def main():
     p.add_argument("--timestep", type=float, default=0.0, help="s; 0 keeps the WorldSpec default")
     p.add_argument("--close-time", type=float, default=0.0, help="s; 0 keeps the Protocol default")
     p.add_argument("--iterations", type=int, default=0, help="solver iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--ls-iterations", type=int, default=0, help="line-search iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--solver", default="", help="Newton | CG; empty keeps the WorldSpec default")
     p.add_argument("--max-contact-points", type=int, default=0, help="MJX contact cap; 0 keeps the WorldSpec default")
     p.add_argument("--cone", default="", help="elliptic | pyramidal; empty keeps the WorldSpec default")
     p.add_argument("--out", default="")
@@ -82,12 +84,10 @@ def main():
     world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
     if a.timestep > 0:
         world = dataclasses.replace(world, timestep=a.timestep)
-    if a.iterations > 0:
-        world = dataclasses.replace(world, iterations=a.iterations)
-    if a.max_contact_points > 0:
-        world = dataclasses.replace(world, max_contact_points=a.max_contact_points)
-    if a.cone:
-        world = dataclasses.replace(world, cone=a.cone)
+    for field, value in (("iterations", a.iterations), ("ls_iterations", a.ls_iterations), ("solver", a.solver),
+                         ("max_contact_points", a.max_contact_points), ("cone", a.cone)):
+        if value:
+            world = dataclasses.replace(world, **{field: value})
     if a.close_time > 0:
         protocol = dataclasses.replace(protocol, close_time=a.close_time)
     sc = scenes.make_scenes([obj], 8, jax.random.key(0), world=world)
@@ -99,7 +99,8 @@ def main():
     batch_model = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
     contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
     info = dict(
-        object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, cone=world.cone,
+        object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, ls_iterations=world.ls_iterations,
+        solver=world.solver, cone=world.cone,
         max_contact_points=world.max_contact_points, matmul_precision=str(jax.config.jax_default_matmul_precision), slots=batch_model.structure.n_slots,
         structure=str(batch_model.structure), steps_per_trial=steps, sim_seconds=steps * world.timestep,
         contact_slots_per_world=contact_slots, devices=[str(d) for d in jax.devices()],
@@ -123,7 +124,7 @@ def main():
             t = min(times)
             row = dict(
                 backend=backend, batch=b, seconds=t, trials_per_s=b / t, steps_per_s=b * steps / t,
-                first_call_s=first, compile_s=max(0.0, first - t) if backend == "mjx" else 0.0,
+                first_call_s=first, compile_s=max(0.0, first - t) if backend != "c" else 0.0,
                 success=float(r.success.mean()),
                 threads=os.cpu_count() if backend == "c" else None,
             )

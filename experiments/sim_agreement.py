@@ -24,6 +24,8 @@ The noise floor: the same trials in MuJoCo C with the grasp positions nudged by 
 each sigma of `--c-perturb` (`--c-replicas` runs each) measure how chaotic the trial set itself
 is; "robust" trials are those whose C verdict no nudge flipped, and the report gives MJX's
 agreement on them apart (disagreements there are the engines', not the trials' chaos).
+`--mjx-impl warp` compares MJX's Warp implementation (run_trials backend "warp", MuJoCo Warp's
+own collision detection; needs `mujoco-mjx[warp]`) with C instead of its JAX implementation.
 Physics overrides (`--timestep`, `--impratio`, ...) apply to scene generation and to both
 backends; a negative value keeps the WorldSpec default.
 """
@@ -69,6 +71,7 @@ class Config:
     max_geom_pairs: int = mjcf.DEFAULT_WORLD.max_geom_pairs  # MJX contact culls (WorldSpec); -1 disables
     max_contact_points: int = mjcf.DEFAULT_WORLD.max_contact_points
     max_batch: int = 0  # MJX trials per call, 0 = a whole bucket
+    mjx_impl: str = "jax"  # MJX's implementation: "jax" (run_trials backend "mjx") or "warp" (backend "warp")
     pad_spheres: str = ""  # gripper pads "ROWSxCOLS" ("0x0": flat box pads); "" keeps DEFAULT_GRIPPER's
     pad_protrusion: float = -1.0  # m; negative keeps DEFAULT_GRIPPER's
     pad_backstop: int = -1  # 1 / 0; negative keeps DEFAULT_GRIPPER's
@@ -201,7 +204,7 @@ def markdown(out: dict) -> str:
         "# MJX vs MuJoCo C grasp verdicts",
         "",
         f"Machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), jax {out['machine']['jax']}, "
-        f"mujoco {out['machine']['mujoco']}, MJX on {out['machine']['jax_devices']} "
+        f"mujoco {out['machine']['mujoco']}, MJX ({cfg.get('mjx_impl', 'jax')} implementation) on {out['machine']['jax_devices']} "
         f"({'float64: JAX_ENABLE_X64=1' if out['machine'].get('x64') else 'float32'}, "
         f"matmul precision {out['machine'].get('matmul_precision', 'None')}).",
         f"Objects: test split {cfg['objects']} ({out['n_objects']} objects, MJX structures "
@@ -284,18 +287,22 @@ def main(cfg: Config) -> dict:
         "slots": sorted({trials._bucket(len(o.pieces)) for o in objs}),
         "scene_time_s": t_scenes,
     }
+    if cfg.mjx_impl not in ("jax", "warp"):
+        raise SystemExit(f"--mjx-impl must be jax or warp, got {cfg.mjx_impl!r}")
     res = {}
     for backend in ("c", "mjx"):
         n_log = len(trials.COMPILE_LOG)
         t0 = time.perf_counter()
         res[backend] = trials.run_trials(
-            sub, grasps, jax.random.fold_in(key, 1), backend=backend, protocol=protocol, gripper=gripper,
-            world=world, max_batch=cfg.max_batch or None,
+            sub, grasps, jax.random.fold_in(key, 1), backend="warp" if backend == "mjx" and cfg.mjx_impl == "warp" else backend,
+            protocol=protocol, gripper=gripper, world=world, max_batch=cfg.max_batch or None,
         )
         out[f"{backend}/time_s"] = time.perf_counter() - t0
         out[f"{backend}/metrics"] = trials.stage_counts(res[backend])
         if backend == "mjx":
-            out["mjx_compiles"] = [(dataclasses.asdict(s), t) for s, t in trials.COMPILE_LOG[n_log:]]
+            out["mjx_compiles"] = [
+                (dataclasses.asdict(s) if dataclasses.is_dataclass(s) else list(s), t) for s, t in trials.COMPILE_LOG[n_log:]
+            ]
     c, x = res["c"], res["mjx"]
     same = c.success == x.success
     flips = c_noise_floor(sub, grasps, c.success, jax.random.fold_in(key, 1), rng, cfg, protocol=protocol,

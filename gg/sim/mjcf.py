@@ -122,6 +122,8 @@ class WorldSpec:
     wall_thickness: m. gravity: m/s², along -z.
     max_geom_pairs, max_contact_points: MJX-only contact culling (MuJoCo C ignores them and
     keeps its own broadphase); None disables. See the module docstring.
+    warp_contacts: contact buffer per world of MJX's Warp implementation (run_trials
+    backend "warp", which does not cull); None: 32 + 8 per object piece.
     """
 
     timestep: float = 0.002
@@ -138,6 +140,7 @@ class WorldSpec:
     gravity: float = 9.81
     max_geom_pairs: int | None = 8
     max_contact_points: int | None = 32
+    warp_contacts: int | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -48,7 +48,10 @@ NamedSharding on the trial axis, the model replicated; batches that do not divid
 count are padded with copies of the last trial, which are cut from the result, so verdicts
 are those of a single-device run; issue 7); objects are bucketed by piece count (1, 2, 4,
 8 slots) and each bucket is one padded model structure (gg.sim.mjcf.make_object_batch), so a library costs a
-handful of compiles; compiled functions are cached per structure. "c": MuJoCo C through
+handful of compiles; compiled functions are cached per structure. "warp": the same jitted vmap
+over MJX's Warp implementation (`mujoco-mjx[warp]`, written for NVIDIA GPUs, also runs on CPU),
+one object's own model per compile, on the default device, with MuJoCo Warp's collision
+detection (not gg.sim.colliders, so WorldSpec's MJX contact culls do not apply). "c": MuJoCo C through
 `mujoco.rollout` (threaded, one call per object with its own unpadded model). Both backends
 use the same `control_table` and `summarize`; the MJX trial runs them on the device, inside its
 jitted function, so that only verdicts and summaries cross to the host.
@@ -440,6 +443,30 @@ COMPILE_LOG: list = []  # (structure, seconds) of each MJX compile (new structur
 _COMPILED: set = set()
 
 
+def _trial(m, d, rec_idx, qpos0, pos, rot, width, com_start, protocol, gripper, world):
+    """(summary dict, OR of the per-step Warp overflow flags or 0) of one trial in MJX model `m` from data `d`.
+
+    Builds the trial's control table, scans `mjx.step` over it recording `qpos[rec_idx]`, and
+    summarizes; the same for both MJX implementations (JAX and Warp).
+    """
+    from mujoco import mjx  # pylint: disable=import-outside-toplevel
+
+    controls = control_table(pos, rot, width, protocol=protocol, gripper=gripper, world=world).astype(qpos0.dtype)
+    d = d.replace(qpos=qpos0, ctrl=controls[0, :2], mocap_pos=controls[0, None, 2:5], mocap_quat=controls[0, None, 5:9])
+    warp = hasattr(d._impl, "overflow")
+
+    def body(carry, c):
+        d, overflow = carry
+        d = mjx.step(m, d.replace(ctrl=c[:2], mocap_pos=c[None, 2:5], mocap_quat=c[None, 5:9]))
+        if warp:
+            overflow = overflow | jnp.max(d._impl.overflow)
+        return (d, overflow), d.qpos[rec_idx]
+
+    (_, overflow), rec = jax.lax.scan(body, (d, jnp.int32(0)), controls)
+    tool = grasp_frame(pos, rot, protocol)[0]
+    return summarize(rec.astype(jnp.float32), com_start, tool, protocol=protocol, world=world), overflow
+
+
 def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
     """The jitted, vmapped trial of one padded structure, its batch axis split over `mesh`.
 
@@ -472,20 +499,7 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
 
     def one(shared, stacked, idx, qpos0, pos, rot, width, com_start):
         m = model_from(shared, stacked, idx)
-        controls = control_table(pos, rot, width, protocol=protocol, gripper=gripper, world=world).astype(qpos0.dtype)
-        d = mjx.make_data(m)
-        d = d.replace(
-            qpos=qpos0, ctrl=controls[0, :2], mocap_pos=controls[0, None, 2:5], mocap_quat=controls[0, None, 5:9]
-        )
-
-        def body(d, c):
-            d = d.replace(ctrl=c[:2], mocap_pos=c[None, 2:5], mocap_quat=c[None, 5:9])
-            d = mjx.step(m, d)
-            return d, d.qpos[rec_idx]
-
-        _, rec = jax.lax.scan(body, d, controls)
-        tool = grasp_frame(pos, rot, protocol)[0]
-        return summarize(rec.astype(jnp.float32), com_start, tool, protocol=protocol, world=world)
+        return _trial(m, mjx.make_data(m), rec_idx, qpos0, pos, rot, width, com_start, protocol, gripper, world)[0]
 
     rep = NamedSharding(mesh, PartitionSpec())
     row = NamedSharding(mesh, PartitionSpec(parallel.AXIS))
@@ -565,6 +579,105 @@ def mjx_results(
     return out
 
 
+# MJX's Warp implementation ("warp" backend).
+
+# MuJoCo Warp overflow bits that mean lost contacts or constraints (mujoco_warp OverflowType:
+# NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD, NVMAX, EPA_HORIZON); the solver's iteration
+# caps (ITERATIONS, LS_ITERATIONS) are the protocol's settings, not overflows.
+_WARP_LOST = (1 << 0) | (1 << 1) | (1 << 2) | (1 << 3) | (1 << 4) | (1 << 7) | (1 << 8)
+_WARP_FNS: dict = {}
+
+
+def warp_contacts_per_world(n_pieces: int, world: WorldSpec) -> int:
+    """Contact buffer of one Warp world: world.warp_contacts, else 8 per object piece (ground,
+    bin) and 32 for the fingers (a held box in MuJoCo C has 8 pad-sphere and up to 8 finger-box
+    contacts; this is twice that)."""
+    return world.warp_contacts or 32 + 8 * n_pieces
+
+
+def _warp_fn(obj, gripper, world, protocol):
+    """(jitted vmapped trial, host model) of one object in MJX's Warp implementation, cached.
+
+    The model is the object's own (unpadded, as for MuJoCo C) and shared by every trial, so
+    one compile serves one object. MuJoCo Warp runs its own collision detection (not
+    gg.sim.colliders, and without WorldSpec's MJX contact culls); its buffers are sized by
+    warp_contacts_per_world, and a run in which a step overflowed them raises.
+    """
+    from mujoco import mjx  # pylint: disable=import-outside-toplevel
+
+    k = (obj.mesh_hash, obj.mass, gripper, world, protocol)
+    if k in _WARP_FNS:
+        return _WARP_FNS[k]
+    mjm = _c_model(obj, gripper, world)
+    try:
+        m = mjx.put_model(mjm, impl="warp")
+    except Exception as e:  # MJX raises a bare error when warp-lang is missing or has another version
+        raise GGError(
+            "backend='warp' needs MJX's Warp implementation: pip install 'mujoco-mjx[warp]' "
+            f"(warp-lang {_warp_version()}); MJX said: {e}"
+        ) from e
+    m = m.tree_replace({"opt._impl.warn_overflow": _WARP_LOST})
+    per_world = warp_contacts_per_world(len(obj.pieces), world)
+    rec_idx = jnp.asarray(_record_index(mjm))
+
+    def fn(qpos0, pos, rot, width, com_start):
+        d0 = mjx.make_data(mjm, impl="warp", naconmax=per_world * len(qpos0), njmax=3 * per_world + 16)
+
+        def one(q, p, r, w, c):
+            return _trial(m, d0, rec_idx, q, p, r, w, c, protocol, gripper, world)
+
+        return jax.vmap(one)(qpos0, pos, rot, width, com_start)
+
+    _WARP_FNS[k] = (jax.jit(fn), mjm)
+    return _WARP_FNS[k]
+
+
+def _warp_version() -> str:
+    from importlib import metadata  # pylint: disable=import-outside-toplevel
+
+    req = [r for r in metadata.requires("mujoco-mjx") or [] if r.startswith("warp-lang")]
+    return req[0].split(";")[0].removeprefix("warp-lang") if req else "as mujoco-mjx requires"
+
+
+def warp_results(
+    obj, qpos0: np.ndarray, grasps: Grasp, com_start: np.ndarray, *, gripper, world, protocol, pad_to: int | None = None
+) -> dict:
+    """Runs trials of one object in MJX's Warp implementation on the default device.
+
+    Args:
+        obj: the SimObject of every trial.
+        qpos0: (T, nq) first states of the object's own model. grasps: the trials' grasps
+            (after any jitter), world frame. com_start: (T, 3) object COM before each trial, m.
+        gripper, world, protocol: trial constants.
+        pad_to: pad the trial axis to at least this many rows (one compiled shape for every
+            chunk of a run); padding rows repeat the last trial and are cut.
+
+    Returns:
+        dict of TrialResults fields, (T,)-leading numpy arrays.
+    """
+    fn, _ = _warp_fn(obj, gripper, world, protocol)
+    t = len(qpos0)
+    rows = tuple(np.asarray(x, np.float32) for x in (qpos0, *grasps, com_start))
+    if pad_to is not None and pad_to > t:
+        rows = tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
+    t0 = time.perf_counter()
+    new = (fn, len(rows[0])) not in _COMPILED
+    _COMPILED.add((fn, len(rows[0])))
+    out, overflow = fn(*(jnp.asarray(x) for x in rows))
+    lost = np.asarray(overflow)[:t] & _WARP_LOST
+    if lost.any():
+        raise GGError(
+            f"MuJoCo Warp dropped contacts or constraints (overflow bits {int(np.bitwise_or.reduce(lost)):#x}) "
+            f"in {int(np.count_nonzero(lost))} of {len(lost)} trials of {obj.name}: its buffer of "
+            f"{warp_contacts_per_world(len(obj.pieces), world)} contacts per world was too small; "
+            "raise WorldSpec(warp_contacts=...)"
+        )
+    out = {f: np.asarray(x)[:t] for f, x in jax.block_until_ready(out).items()}
+    if new:
+        COMPILE_LOG.append((("warp", obj.name), time.perf_counter() - t0))
+    return out
+
+
 _C_MODELS: dict = {}
 
 
@@ -618,7 +731,9 @@ def run_trials(
             centre line aims at), rotation (S, 3, 3) (column 2 = approach, column 0 = closing
             axis), width (S,) m; world frame.
         key: PRNG key; trial i uses fold_in(key, i) (only if protocol.jitter > 0).
-        backend: "mjx" (JAX, batched) or "c" (MuJoCo C, threaded rollout).
+        backend: "mjx" (MJX's JAX implementation, batched), "warp" (MJX's Warp implementation,
+            batched, one compile per object; needs `mujoco-mjx[warp]`, NVIDIA GPUs; also runs,
+            slowly, on CPU) or "c" (MuJoCo C, threaded rollout).
         protocol, gripper, world: trial constants.
         nthread: C backend threads (default os.cpu_count()).
         max_batch: MJX trials per call (default all of a bucket at once).
@@ -630,8 +745,10 @@ def run_trials(
     Returns:
         TrialResults with (S,)-leading arrays.
     """
-    if backend not in ("mjx", "c"):
-        raise GGError(f"backend must be 'mjx' or 'c', got {backend!r}")
+    if backend not in ("mjx", "warp", "c"):
+        raise GGError(f"backend must be 'mjx', 'warp' or 'c', got {backend!r}")
+    if backend == "warp" and devices is not None and len(devices) > 1:
+        raise GGError(f"backend='warp' runs on one device, got {len(devices)}; use backend='mjx' to split trials over devices")
     _check_inputs(scenes, grasps)
     t = len(scenes)
     prep = _prepare(grasps, key, protocol, gripper, world, controls=backend == "c")
@@ -651,8 +768,22 @@ def run_trials(
         return _summarize_batch(records, com_start, prep.tool, protocol, world)
 
     out: dict[str, np.ndarray] = {}
+    if backend == "warp":
+        for o in used:
+            sel = np.nonzero(obj_idx == o)[0]
+            m = _c_model(scenes.objects[o], gripper, world)
+            step = max_batch or len(sel)
+            for s in range(0, len(sel), step):
+                part = sel[s:s + step]
+                res = warp_results(
+                    scenes.objects[o], first_states(m, part),
+                    Grasp(prep.position[part], prep.rotation[part], prep.width[part]), com_start[part],
+                    gripper=gripper, world=world, protocol=protocol, pad_to=step if len(sel) > step else None,
+                )
+                for f, x in res.items():
+                    out.setdefault(f, np.zeros((t,) + x.shape[1:], x.dtype))[part] = x
     buckets: dict[int, list[int]] = {}
-    for o in used:
+    for o in used if backend == "mjx" else ():
         buckets.setdefault(_bucket(len(scenes.objects[o].pieces)), []).append(o)
     for slots, objs in sorted(buckets.items()):
         batch = object_batch([scenes.objects[o] for o in objs], gripper, world, slots)

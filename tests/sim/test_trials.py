@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import mujoco
 import numpy as np
 import pytest
 
-from gg.sim import Grasp, Scenes, objects, trials
+from gg.sim import Grasp, Scenes, mjcf, objects, trials
 from gg.types import GGError
 
 # top-down: approach -z, closing axis +x, column 1 = column 2 x column 0 = -y
@@ -168,13 +170,42 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     np.testing.assert_allclose(mjx_results.com_carry[tracked], six_c.com_carry[tracked], atol=1e-3)
 
 
+@pytest.fixture(scope="module")
+def warp_results():
+    pytest.importorskip("warp", reason="backend='warp' needs MJX's Warp implementation: pip install 'mujoco-mjx[warp]'")
+    return trials.run_trials(*six_box_trials(), jax.random.key(0), backend="warp")
+
+
 @pytest.mark.slow
-def test_mjx_second_call_does_not_recompile(mjx_results):
+def test_warp_agrees_with_c(warp_results, six_c):
+    np.testing.assert_array_equal(warp_results.success, six_c.success)
+    np.testing.assert_array_equal(warp_results.stage, six_c.stage)
+    # MuJoCo Warp follows C much more closely than MJX's JAX implementation (measured on CPU: the held
+    # box of trial 0, the untouched one of trial 1 and the pushed one of trial 2 to 1e-7 m, against
+    # 0.4 / 0.2 / 2 mm in MJX-JAX; trials 3-5, closing on the box off-centre, to 0.83 mm)
+    np.testing.assert_allclose(warp_results.com_lift[:3], six_c.com_lift[:3], atol=1e-5)
+    np.testing.assert_allclose(warp_results.com_lift, six_c.com_lift, atol=1.5e-3)
+    np.testing.assert_allclose(warp_results.finger_gap, six_c.finger_gap, atol=1e-4)  # 4e-6 m measured
+    np.testing.assert_array_equal(warp_results.com_start, six_c.com_start)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["mjx", "warp"])
+def test_second_call_does_not_recompile(backend, request):
+    first = request.getfixturevalue(f"{backend}_results")
     n_compiles = len(trials.COMPILE_LOG)
-    again = trials.run_trials(*six_box_trials(), jax.random.key(0), backend="mjx")
+    again = trials.run_trials(*six_box_trials(), jax.random.key(0), backend=backend)
     assert len(trials.COMPILE_LOG) == n_compiles
-    for a, b in zip(again, mjx_results):
+    for a, b in zip(again, first):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_warp_contact_overflow_is_an_error_not_lost_contacts(warp_results):
+    tiny = dataclasses.replace(mjcf.DEFAULT_WORLD, warp_contacts=1)  # the held box needs 16
+    with pytest.raises(GGError, match="warp_contacts"):
+        trials.run_trials(_box_scenes(1), _grasps([[0, 0, 0.06]], [0.05]), jax.random.key(0),
+                          backend="warp", world=tiny)
 
 
 @pytest.mark.slow
