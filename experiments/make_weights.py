@@ -147,8 +147,9 @@ def make_config(preset: str, **overrides) -> Config:
         raise GGError(f"unknown preset {preset!r}; known: {', '.join(PRESETS)}")
     kw = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
     cfg = Config(preset=preset, **kw)
-    if cfg.backend not in ("c", "mjx"):
-        raise GGError(f"--backend must be 'c' or 'mjx', got {cfg.backend!r}")
+    from gg.sim import check_backend  # pylint: disable=import-outside-toplevel
+
+    check_backend(cfg.backend, "--backend")
     for name in ("objects", "scenes_per_object", "candidates", "epochs", "batch_size", "test_objects",
                  "test_scenes_per_object"):
         if getattr(cfg, name) < 1:
@@ -523,7 +524,7 @@ def parse_args(argv: list[str] | None = None) -> Config:
     p.add_argument("--candidates", type=int, help="simulated candidate grasps per training image")
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int)
-    p.add_argument("--backend", choices=("c", "mjx"), help="trial backend (c: MuJoCo C on the CPU, mjx: JAX)")
+    p.add_argument("--backend", help="trial backend (c: MuJoCo C on the CPU, mjx: MJX in JAX, warp: MJX's Warp implementation)")
     p.add_argument("--test-objects", type=int, help="test-split objects (of 100) for the simulated success")
     p.add_argument("--test-scenes-per-object", type=int)
     p.add_argument("--seed", type=int)

@@ -56,7 +56,7 @@ from gg.checkpoint import load_checkpoint  # noqa: E402
 from gg.nets import load_keras  # noqa: E402
 from gg.nets.postprocess import predict_grasp  # noqa: E402
 from gg.ortho import OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_6dof_batch  # noqa: E402
-from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses,  # noqa: E402
+from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses, check_backend,  # noqa: E402
                     grasp_from_pose, grasps_from_pixels, hits_table, intrinsics, load_objects, load_scenes,
                     make_scenes, render_depth, run_trials, scene_settings, scene_targets)
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
@@ -195,8 +195,8 @@ def check_config(cfg: Config) -> Config:
     elevations = tuple(float(e) for e in cfg.elevations)
     if not elevations or any(not 0.0 < e <= 90.0 for e in elevations):
         raise GGError(f"elevations must be in (0, 90] degrees, got {cfg.elevations}")
-    if cfg.backend not in ("auto", "c", "mjx"):
-        raise GGError(f"backend must be 'auto', 'c' or 'mjx', got {cfg.backend!r}")
+    if cfg.backend != "auto":
+        check_backend(cfg.backend)
     if cfg.objects < 1 or cfg.scenes_per_object < 1:
         raise GGError("objects and scenes_per_object must be >= 1")
     backend = cfg.backend

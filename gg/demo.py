@@ -121,8 +121,9 @@ def check_config(cfg: DemoConfig) -> DemoConfig:
         raise GGError(f"object must be a test-split position 0..99, got {cfg.object}")
     if not 0.0 < cfg.elevation_deg <= 90.0:
         raise GGError(f"elevation must be in (0, 90] degrees, got {cfg.elevation_deg}")
-    if cfg.backend not in ("c", "mjx"):
-        raise GGError(f"backend must be 'c' or 'mjx', got {cfg.backend!r}")
+    from gg.sim import check_backend  # pylint: disable=import-outside-toplevel
+
+    check_backend(cfg.backend)
     if cfg.image_size() < 32 or cfg.image_size() % 12 and cfg.pipeline != "ortho":
         raise GGError(f"image size must be >= 32 and, for the planar pipelines, a multiple of 12 "
                       f"(the networks' stride); got {cfg.image_size()}")
@@ -396,7 +397,7 @@ def add_demo_args(p) -> None:
     p.add_argument("--pipeline", choices=PIPELINES, default=d.pipeline, help="default ortho")
     p.add_argument("--seed", type=int, default=d.seed, help="scene, RANSAC and trial seed")
     p.add_argument("--out", default=d.out, help=f"output folder (default {d.out})")
-    p.add_argument("--backend", choices=("c", "mjx"), default=d.backend, help="trial backend (default c)")
+    p.add_argument("--backend", default=d.backend, help="trial backend: c (MuJoCo C, default), mjx (MJX in JAX) or warp (MJX's Warp implementation)")
     p.add_argument("--size", type=int, help="camera image side, px (default 500 ortho, 300 otherwise)")
     p.add_argument("--no-frames", action="store_true", help="skip the trial frame strip")
 

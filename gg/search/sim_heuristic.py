@@ -47,6 +47,7 @@ from gg.sim.executors import MODES, grasps_from_pixels
 from gg.sim.noise import DepthNoise, add_depth_noise
 from gg.sim.objects import load_objects, random_urdfs_paths
 from gg.sim.render import render_depth
+from gg.sim.trials import check_backend
 from gg.sim.types import Grasp, Scenes, SimObject
 from gg.types import GGError, Params, PRNGKey
 
@@ -140,8 +141,7 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
     n_scenes = len(scenes)
     if n_scenes == 0:
         raise GGError("the sim heuristic needs at least one validation scene (got S = 0)")
-    if backend not in ("mjx", "c"):
-        raise GGError(f"sim backend must be 'mjx' or 'c', got {backend!r}")
+    check_backend(backend, "sim backend")
     if mode not in MODES:
         raise GGError(f"executor mode must be one of {MODES}, got {mode!r}")
     if mode == "top_down" and camera.elevation_deg != 90.0:

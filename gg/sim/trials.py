@@ -88,6 +88,14 @@ STAGE_LOST_TRANSIT = 4
 STAGE_BOUNCED_OUT = 5
 STAGE_UNSTABLE = 6
 STAGE_NAMES = ("ok", "collision_approach", "empty_close", "slipped_lift", "lost_transit", "bounced_out", "unstable")
+BACKENDS = ("mjx", "warp", "c")  # run_trials' backends (see the module docstring)
+
+
+def check_backend(backend: str, what: str = "backend") -> str:
+    """`backend` if it is one of BACKENDS, else a GGError naming `what` (a flag or argument name)."""
+    if backend not in BACKENDS:
+        raise GGError(f"{what} must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
+    return backend
 
 
 @dataclasses.dataclass(frozen=True)
@@ -745,8 +753,7 @@ def run_trials(
     Returns:
         TrialResults with (S,)-leading arrays.
     """
-    if backend not in ("mjx", "warp", "c"):
-        raise GGError(f"backend must be 'mjx', 'warp' or 'c', got {backend!r}")
+    check_backend(backend)
     if backend == "warp" and devices is not None and len(devices) > 1:
         raise GGError(f"backend='warp' runs on one device, got {len(devices)}; use backend='mjx' to split trials over devices")
     _check_inputs(scenes, grasps)
