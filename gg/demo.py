@@ -328,6 +328,10 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
 
     t = time.perf_counter()
     if grasp is not None:
+        if cfg.backend == "warp":  # Warp logs every kernel module it loads; the demo prints its own lines
+            import warp  # pylint: disable=import-outside-toplevel
+
+            warp.config.log_level = warp.LOG_WARNING
         res = run_trials(scenes, grasp, k_trial, backend=cfg.backend)
         success, stage = bool(res.success[0]), STAGE_NAMES[int(res.stage[0])]
     else:
