@@ -95,6 +95,6 @@ if [[ $part == solver ]]; then  # the solver's knobs (16,384 box worlds in the l
   timeout 100 python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1 --ls-iterations 4 --out $OUT/speed_box_ls4.json 2>&1 | grep batch
 fi
 if [[ $part == warp ]]; then  # MJX's Warp implementation, box (its JAX baseline: `headline`, on the same held machine)
-  timeout 400 python3 benchmarks/sim_throughput.py --object box --repeats 1 --batches 1024,16384 --backends warp \
+  timeout 400 python3 benchmarks/sim_throughput.py --object box --repeats 1 --batches 16384 --backends warp \
     --out $OUT/speed_box_warp.json 2>&1 | grep -E "batch|Error|rror:"
 fi
