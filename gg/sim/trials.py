@@ -604,7 +604,7 @@ def warp_contacts_per_world(n_pieces: int, world: WorldSpec) -> int:
 
 
 def _warp_fn(obj, gripper, world, protocol):
-    """(jitted vmapped trial, host model) of one object in MJX's Warp implementation, cached.
+    """The jitted vmapped trial of one object in MJX's Warp implementation, cached.
 
     The model is the object's own (unpadded, as for MuJoCo C) and shared by every trial, so
     one compile serves one object. MuJoCo Warp runs its own collision detection (not
@@ -629,6 +629,7 @@ def _warp_fn(obj, gripper, world, protocol):
     rec_idx = jnp.asarray(_record_index(mjm))
 
     def fn(qpos0, pos, rot, width, com_start):
+        # constraint rows: 3 per elliptic condim-3 contact, and 16 for the weld and the finger limits
         d0 = mjx.make_data(mjm, impl="warp", naconmax=per_world * len(qpos0), njmax=3 * per_world + 16)
 
         def one(q, p, r, w, c):
@@ -636,7 +637,7 @@ def _warp_fn(obj, gripper, world, protocol):
 
         return jax.vmap(one)(qpos0, pos, rot, width, com_start)
 
-    _WARP_FNS[k] = (jax.jit(fn), mjm)
+    _WARP_FNS[k] = jax.jit(fn)
     return _WARP_FNS[k]
 
 
@@ -663,7 +664,7 @@ def warp_results(
     Returns:
         dict of TrialResults fields, (T,)-leading numpy arrays.
     """
-    fn, _ = _warp_fn(obj, gripper, world, protocol)
+    fn = _warp_fn(obj, gripper, world, protocol)
     t = len(qpos0)
     rows = tuple(np.asarray(x, np.float32) for x in (qpos0, *grasps, com_start))
     if pad_to is not None and pad_to > t:
