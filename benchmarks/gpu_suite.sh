@@ -87,12 +87,11 @@ if [[ $part == profile ]]; then  # where a box step's time goes (16,384 worlds, 
   GG_STOCK_MJX_COLLIDERS=1 timeout 170 "${P[@]}" --out $OUT/profile_f32_stock.json 2>&1 | grep -E "ms/step|Error"
   timeout 170 "${P[@]}" --max-contact-points 16 --out $OUT/profile_f32_mcp16.json 2>&1 | grep -E "ms/step|Error"
 fi
-if [[ $part == solver ]]; then  # the solver's knobs (16,384 box worlds in the lift): line-search and Newton iterations
+if [[ $part == solver ]]; then  # the solver's knobs' cost (16,384 box worlds in the lift); ls 4 makes C chaotic (ls4.md)
   P=(python3 benchmarks/sim_step_profile.py --object box --batch 16384 --steps 20 --stages dynamics,forward)
   for v in "" "--ls-iterations 4" "--iterations 2" "--ls-iterations 4 --iterations 2"; do  # (ls 2: C scenes never rest)
     n=${v//[- ]/}; timeout 100 "${P[@]}" $v --out $OUT/solver_${n:-defaults}.json 2>&1 | grep -E "ms/step|Error"
   done
-  timeout 100 python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1 --ls-iterations 4 --out $OUT/speed_box_ls4.json 2>&1 | grep batch
 fi
 if [[ $part == warp ]]; then  # MJX's Warp implementation, box (its JAX baseline: `headline`, on the same held machine)
   timeout 400 python3 benchmarks/sim_throughput.py --object box --repeats 1 --batches 16384 --backends warp \

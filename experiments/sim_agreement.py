@@ -263,6 +263,8 @@ def parse_config(cls, doc: str, argv: list[str] | None = None):
 
 
 def main(cfg: Config) -> dict:
+    if cfg.mjx_impl not in ("jax", "warp"):
+        raise SystemExit(f"--mjx-impl must be jax or warp, got {cfg.mjx_impl!r}")
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
     world, gripper, protocol = world_of(cfg), gripper_of(cfg), protocol_of(cfg)
@@ -287,8 +289,6 @@ def main(cfg: Config) -> dict:
         "slots": sorted({trials._bucket(len(o.pieces)) for o in objs}),
         "scene_time_s": t_scenes,
     }
-    if cfg.mjx_impl not in ("jax", "warp"):
-        raise SystemExit(f"--mjx-impl must be jax or warp, got {cfg.mjx_impl!r}")
     res = {}
     for backend in ("c", "mjx"):
         n_log = len(trials.COMPILE_LOG)
