@@ -180,9 +180,9 @@ def warp_results():
 def test_warp_agrees_with_c(warp_results, six_c):
     np.testing.assert_array_equal(warp_results.success, six_c.success)
     np.testing.assert_array_equal(warp_results.stage, six_c.stage)
-    # MuJoCo Warp follows C much more closely than MJX's JAX implementation (measured on CPU: the held
-    # box of trial 0, the untouched one of trial 1 and the pushed one of trial 2 to 1e-7 m, against
-    # 0.4 / 0.2 / 2 mm in MJX-JAX; trials 3-5, closing on the box off-centre, to 0.83 mm)
+    # measured on CPU: the held box of trial 0, the untouched one of trial 1 and the pushed one of
+    # trial 2 end the lift within 1e-7 m of C (MJX-JAX: 0.14 / 0.18 / 2.0 mm); trials 3-5, closing on
+    # the box off-centre, within 0.83 / 0.08 / 0.37 mm (MJX-JAX: 0.10 / 0.13 / 0.42 mm)
     np.testing.assert_allclose(warp_results.com_lift[:3], six_c.com_lift[:3], atol=1e-5)
     np.testing.assert_allclose(warp_results.com_lift, six_c.com_lift, atol=1.5e-3)
     np.testing.assert_allclose(warp_results.finger_gap, six_c.finger_gap, atol=1e-4)  # 4e-6 m measured
