@@ -451,17 +451,16 @@ COMPILE_LOG: list = []  # (structure, seconds) of each MJX compile (new structur
 _COMPILED: set = set()
 
 
-def _trial(m, d, rec_idx, qpos0, pos, rot, width, com_start, protocol, gripper, world):
-    """(summary dict, OR of the per-step Warp overflow flags or 0) of one trial in MJX model `m` from data `d`.
+def _trial(m, d, rec_idx, qpos0, pos, rot, width, com_start, protocol, gripper, world, *, warp: bool):
+    """(summary dict, OR of the per-step Warp overflow flags, 0 unless `warp`) of one trial in MJX model `m` from data `d`.
 
     Builds the trial's control table, scans `mjx.step` over it recording `qpos[rec_idx]`, and
-    summarizes; the same for both MJX implementations (JAX and Warp).
+    summarizes; the same for both MJX implementations (JAX, and Warp when `warp`).
     """
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
     controls = control_table(pos, rot, width, protocol=protocol, gripper=gripper, world=world).astype(qpos0.dtype)
     d = d.replace(qpos=qpos0, ctrl=controls[0, :2], mocap_pos=controls[0, None, 2:5], mocap_quat=controls[0, None, 5:9])
-    warp = hasattr(d._impl, "overflow")
 
     def body(carry, c):
         d, overflow = carry
@@ -507,7 +506,7 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
 
     def one(shared, stacked, idx, qpos0, pos, rot, width, com_start):
         m = model_from(shared, stacked, idx)
-        return _trial(m, mjx.make_data(m), rec_idx, qpos0, pos, rot, width, com_start, protocol, gripper, world)[0]
+        return _trial(m, mjx.make_data(m), rec_idx, qpos0, pos, rot, width, com_start, protocol, gripper, world, warp=False)[0]
 
     rep = NamedSharding(mesh, PartitionSpec())
     row = NamedSharding(mesh, PartitionSpec(parallel.AXIS))
@@ -518,6 +517,14 @@ def _mjx_fn(batch: mjcf.ObjectBatch, key, mesh: Mesh):
     )
     _MJX_FNS[key] = (fn, batched_ids, rep, row)
     return _MJX_FNS[key]
+
+
+def _pad_rows(rows: tuple, pad_to: int | None) -> tuple:
+    """`rows` (arrays with one leading trial axis) padded to `pad_to` rows by repeating the last one."""
+    t = len(rows[0])
+    if pad_to is None or pad_to <= t:
+        return rows
+    return tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
 
 
 def _place(x, sharding: NamedSharding) -> jax.Array:
@@ -572,9 +579,7 @@ def mjx_results(
         np.asarray(obj_local, np.int32), np.asarray(qpos0, real), *(np.asarray(x, np.float32) for x in grasps),
         np.asarray(com_start, np.float32),
     )
-    if pad_to is not None and pad_to > t:
-        rows = tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
-    rows, _ = parallel.pad_batch(rows, n_dev)
+    rows, _ = parallel.pad_batch(_pad_rows(rows, pad_to), n_dev)
     new = (fn_key, len(rows[0])) not in _COMPILED
     _COMPILED.add((fn_key, len(rows[0])))
     t0 = time.perf_counter()
@@ -633,7 +638,7 @@ def _warp_fn(obj, gripper, world, protocol):
         d0 = mjx.make_data(mjm, impl="warp", naconmax=per_world * len(qpos0), njmax=3 * per_world + 16)
 
         def one(q, p, r, w, c):
-            return _trial(m, d0, rec_idx, q, p, r, w, c, protocol, gripper, world)
+            return _trial(m, d0, rec_idx, q, p, r, w, c, protocol, gripper, world, warp=True)
 
         return jax.vmap(one)(qpos0, pos, rot, width, com_start)
 
@@ -666,9 +671,7 @@ def warp_results(
     """
     fn = _warp_fn(obj, gripper, world, protocol)
     t = len(qpos0)
-    rows = tuple(np.asarray(x, np.float32) for x in (qpos0, *grasps, com_start))
-    if pad_to is not None and pad_to > t:
-        rows = tuple(np.concatenate([x, np.repeat(x[-1:], pad_to - t, axis=0)]) for x in rows)
+    rows = _pad_rows(tuple(np.asarray(x, np.float32) for x in (qpos0, *grasps, com_start)), pad_to)
     t0 = time.perf_counter()
     new = (fn, len(rows[0])) not in _COMPILED
     _COMPILED.add((fn, len(rows[0])))
@@ -776,38 +779,34 @@ def run_trials(
         return _summarize_batch(records, com_start, prep.tool, protocol, world)
 
     out: dict[str, np.ndarray] = {}
-    if backend == "warp":
-        for o in used:
-            sel = np.nonzero(obj_idx == o)[0]
-            m = _c_model(scenes.objects[o], gripper, world)
-            step = max_batch or len(sel)
-            for s in range(0, len(sel), step):
-                part = sel[s:s + step]
-                res = warp_results(
-                    scenes.objects[o], first_states(m, part),
-                    Grasp(prep.position[part], prep.rotation[part], prep.width[part]), com_start[part],
-                    gripper=gripper, world=world, protocol=protocol, pad_to=step if len(sel) > step else None,
-                )
-                for f, x in res.items():
-                    out.setdefault(f, np.zeros((t,) + x.shape[1:], x.dtype))[part] = x
-    buckets: dict[int, list[int]] = {}
-    for o in used if backend == "mjx" else ():
-        buckets.setdefault(_bucket(len(scenes.objects[o].pieces)), []).append(o)
-    for slots, objs in sorted(buckets.items()):
-        batch = object_batch([scenes.objects[o] for o in objs], gripper, world, slots)
-        local = {o: j for j, o in enumerate(objs)}
-        sel = np.nonzero(np.isin(obj_idx, objs))[0]
-        q0 = first_states(batch.mj_models[0], sel)
-        loc = np.array([local[o] for o in obj_idx[sel]])
+
+    def chunked(sel, run_fn):  # run_fn(trial rows, their grasps, pad_to) over sel in max_batch chunks, into `out`
         step = max_batch or len(sel)
         for s in range(0, len(sel), step):
             part = sel[s:s + step]
-            res = mjx_results(
-                batch, loc[s:s + step], q0[s:s + step], Grasp(prep.position[part], prep.rotation[part], prep.width[part]),
-                com_start[part], key=(protocol, gripper, world), devices=devices, pad_to=step if len(sel) > step else None,
-            )
+            res = run_fn(part, Grasp(prep.position[part], prep.rotation[part], prep.width[part]),
+                         step if len(sel) > step else None)
             for f, x in res.items():
                 out.setdefault(f, np.zeros((t,) + x.shape[1:], x.dtype))[part] = x
+
+    if backend == "warp":
+        for o in used:
+            m = _c_model(scenes.objects[o], gripper, world)
+            chunked(np.nonzero(obj_idx == o)[0], lambda part, g, pad: warp_results(
+                scenes.objects[o], first_states(m, part), g, com_start[part],
+                gripper=gripper, world=world, protocol=protocol, pad_to=pad,
+            ))
+    else:
+        buckets: dict[int, list[int]] = {}
+        for o in used:
+            buckets.setdefault(_bucket(len(scenes.objects[o].pieces)), []).append(o)
+        for slots, objs in sorted(buckets.items()):
+            batch = object_batch([scenes.objects[o] for o in objs], gripper, world, slots)
+            local = {o: j for j, o in enumerate(objs)}
+            chunked(np.nonzero(np.isin(obj_idx, objs))[0], lambda part, g, pad: mjx_results(
+                batch, np.array([local[o] for o in obj_idx[part]]), first_states(batch.mj_models[0], part), g, com_start[part],
+                key=(protocol, gripper, world), devices=devices, pad_to=pad,
+            ))
     if not out:  # no trials
         return _summarize_batch(np.zeros((0, int(sum(phase_steps(protocol, world.timestep))), 8), np.float32),
                                 com_start, prep.tool, protocol, world)
