@@ -18,6 +18,9 @@ fi
 if [[ -f /tmp/wp/a && -f .wpb/b && ! -f /tmp/site/warp/bin/warp.so ]]; then
   tar -xJf .wpb/warp-py.tar.xz -C /tmp/site && mkdir -p /tmp/site/warp/bin && cat /tmp/wp/a .wpb/b | xz -d >/tmp/site/warp/bin/warp.so || exit 1
 fi
+# .wpb/kc.tar.xz, if there: MuJoCo Warp's box-trial kernels compiled ahead of time on a CPU host (sm_75 PTX and
+# sm_90 CUBIN, benchmarks/warp_aot.py), so that the GPU does not wait minutes for NVRTC; a kernel it lacks compiles
+[[ -f .wpb/kc.tar.xz ]] && mkdir -p ~/.cache/warp/1.18.0 && tar -xJf .wpb/kc.tar.xz -C ~/.cache/warp/1.18.0
 export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Agg
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
@@ -95,5 +98,6 @@ if [[ $part == solver ]]; then  # the solver's knobs' cost (16,384 box worlds in
 fi
 if [[ $part == warp ]]; then  # MJX's Warp implementation, box (its JAX baseline: `headline`, on the same held machine)
   timeout 400 python3 benchmarks/sim_throughput.py --object box --repeats 1 --batches 16384 --backends warp \
-    --out $OUT/speed_box_warp.json 2>&1 | grep -E "batch|Error|rror:"
+    --out $OUT/speed_box_warp.json >/tmp/warp.log 2>&1; grep -E "batch|Error|rror:" /tmp/warp.log
+  echo "warp modules: $(grep -c '(cached)' /tmp/warp.log) cached, $(grep -c '(compiled)' /tmp/warp.log) compiled"
 fi
