@@ -25,7 +25,7 @@ export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Ag
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 W=.gpu/ggcnn_rss_epoch29.hdf5
-part=${1:-all}  # stage (the set-up lines only) | mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | solver | warp | nets | sim | all
+part=${1:-all}  # stage (the set-up lines only) | mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | solver | warp | sidebyside | nets | sim | all
 if [[ $part == mini ]]; then  # about 4.5 minutes: predict_grasp, ortho and search cost only
   # (2026-12-15 on an H100: predict_latency with these flags took ~70 s, search_cost ~70 s)
   timeout 110 python3 benchmarks/predict_latency.py --max-batch 1024 --min-time 0.3 --repeats 10 --no-reference --weights $W --out $OUT/predict_gpu.json 2>&1 | tail -20
@@ -95,6 +95,19 @@ if [[ $part == solver ]]; then  # the solver's knobs' cost (16,384 box worlds in
   for v in "" "--ls-iterations 4" "--iterations 2" "--ls-iterations 4 --iterations 2"; do  # (ls 2: C scenes never rest)
     n=${v//[- ]/}; timeout 100 "${P[@]}" $v --out $OUT/solver_${n:-defaults}.json 2>&1 | grep -E "ms/step|Error"
   done
+fi
+if [[ $part == sidebyside ]]; then  # after `stage` (call 1), carrying .wpb and .gpu: about 8 minutes, most wanted first
+  # (2026-12-15 on an H200, results/gpu_h200: warp box 4,909, JAX 1,134; random_urdfs/130 warp 3,329, JAX 429)
+  bash "$0" warp; bash "$0" headline
+  timeout 170 python3 benchmarks/sim_throughput.py --object test:13 --batches 16384 --backends warp,mjx --repeats 1 \
+    --out $OUT/speed_test13_warp_mjx.json 2>&1 | grep -E "batch|Error|rror:"
+  R=(python3 benchmarks/sim_repeatability.py --object test:13 --batch 2048)
+  timeout 90 "${R[@]}" --backends warp,mjx --out $OUT/repeat_test13.json 2>&1 | grep -E "backend|Error|rror:"
+  # JAX's candidate for bitwise repeats on the GPU (deterministic scatters), and what it costs
+  export XLA_FLAGS=--xla_gpu_deterministic_ops=true
+  timeout 70 "${R[@]}" --backends mjx --out $OUT/repeat_test13_det.json 2>&1 | grep -E "backend|Error|rror:"
+  timeout 100 python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1 \
+    --out $OUT/speed_box16k_det.json 2>&1 | grep -E "batch|Error|rror:"
 fi
 if [[ $part == warp ]]; then  # MJX's Warp implementation, box (its JAX baseline: `headline`, on the same held machine)
   timeout 400 python3 benchmarks/sim_throughput.py --object box --repeats 1 --batches 16384 --backends warp \

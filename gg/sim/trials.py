@@ -1,6 +1,7 @@
 """Grasp trials: open, teleport, approach, close, lift, carry to the bin, release, settle.
 
-Protocol (one trial, fully determined by the scene, the grasp and the seed):
+Protocol (one trial, fully determined by the scene, the grasp and the seed; bit for bit on CPU,
+not on a GPU: see run_trials):
 
 1. The object is at its stored scene pose, at rest. The gripper is teleported to the
    pre-grasp pose, `approach_distance` (10 cm) back along the approach from the grasp pose,
@@ -755,7 +756,11 @@ def run_trials(
             process; every process gets all results.
 
     Returns:
-        TrialResults with (S,)-leading arrays.
+        TrialResults with (S,)-leading arrays. MuJoCo C, and MJX on CPU, repeat bit for bit. On
+        a GPU neither MJX implementation does: atomic adds (XLA's scatters, MuJoCo Warp's
+        contact counters) reorder float sums, and identical calls differed on 0.1 % (Warp)
+        and 0.6 % (JAX) of the verdicts of a 2,048-trial test-object batch on an H200
+        (benchmarks/sim_repeatability.py, README).
     """
     check_backend(backend)
     if backend == "warp" and devices is not None and len(devices) > 1:
