@@ -25,7 +25,7 @@ export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Ag
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 W=.gpu/ggcnn_rss_epoch29.hdf5
-part=${1:-all}  # stage (the set-up lines only) | mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | solver | warp | sidebyside | nets | sim | all
+part=${1:-all}  # stage (the set-up lines only) | mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | solver | warp | sidebyside | agreewarp | nets | sim | all
 if [[ $part == mini ]]; then  # about 4.5 minutes: predict_grasp, ortho and search cost only
   # (2026-12-15 on an H100: predict_latency with these flags took ~70 s, search_cost ~70 s)
   timeout 110 python3 benchmarks/predict_latency.py --max-batch 1024 --min-time 0.3 --repeats 10 --no-reference --weights $W --out $OUT/predict_gpu.json 2>&1 | tail -20
@@ -69,6 +69,11 @@ if [[ $part == agree1 || $part == agree2 ]]; then  # MJX on the GPU vs MuJoCo C 
     JAX_DEFAULT_MATMUL_PRECISION=highest timeout 240 "${A[@]}" --iterations 20 --out $OUT/agree_stress_gpu_it20 2>&1 | grep -E "$F"
     JAX_DEFAULT_MATMUL_PRECISION=highest timeout 240 "${A[@]}" --grasps ggcnn_plus --scenes-per-object 20 --iterations 20 --out $OUT/agree_net_gpu_it20 2>&1 | grep -E "$F"
   fi
+fi
+if [[ $part == agreewarp ]]; then  # MJX's Warp implementation on the GPU vs MuJoCo C on the host (after `stage`, carrying .wpb and .gpu; the 3rd call)
+  A=(python3 experiments/sim_agreement.py --mjx-impl warp --c-perturb 1e-5,1e-3 --c-replicas 2)
+  timeout 280 "${A[@]}" --out $OUT/agree_stress_gpu_warp 2>&1 | grep -E "^agreement|Traceback|Error"
+  timeout 280 "${A[@]}" --grasps ggcnn_plus --scenes-per-object 20 --out $OUT/agree_net_gpu_warp 2>&1 | grep -E "^agreement|Traceback|Error"
 fi
 if [[ $part == headline ]]; then  # the one figure of issue 3's target, about 90 s: box, 16,384 trials, defaults
   timeout 150 python3 benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1 --out $OUT/speed_box16k.json 2>&1 | grep -E "batch|Error"
