@@ -21,8 +21,8 @@ import jax
 import numpy as np
 
 from gg.checkpoint import write_bytes_atomic
-from gg.sim import scenes, trials
-from sim_throughput import _object, _tile, _top_down  # benchmarks/ is on sys.path when this script runs
+from gg.sim import trials
+from sim_throughput import _object, _tile, top_down_set  # benchmarks/ is on sys.path when this script runs
 
 
 def main():
@@ -34,8 +34,7 @@ def main():
     p.add_argument("--out", default="")
     a = p.parse_args()
     backends = [trials.check_backend(b) for b in a.backends.split(",")]
-    sc = scenes.make_scenes([_object(a.object)], 8, jax.random.key(0))
-    s, g = _tile(sc, _top_down(sc, np.random.default_rng(0)), a.batch)
+    s, g = _tile(*top_down_set(_object(a.object)), a.batch)
     offset = np.random.default_rng(1).normal(0, a.jitter, g.position.shape).astype(np.float32)
     g = g._replace(position=g.position + offset)
     rows, first = [], None

@@ -24,7 +24,6 @@ turns TF32 dots off on GPUs (the info block records which precision ran).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -39,7 +38,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import sim_throughput  # noqa: E402  (the same object and grasp as the throughput benchmark)
 
 from gg.checkpoint import write_bytes_atomic  # noqa: E402
-from gg.sim import colliders, mjcf, scenes, trials  # noqa: E402
+from gg.sim import colliders, trials  # noqa: E402
 
 
 def _stages():
@@ -71,8 +70,7 @@ def held_state(obj, world, after_steps: int):
     """(object batch, mj_model, mj_data) of one top-down trial of `obj` stepped `after_steps` steps in MuJoCo C."""
     batch = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
     mjm = batch.mj_models[0]
-    sc = scenes.make_scenes([obj], 1, jax.random.key(0), world=world)
-    g = sim_throughput._top_down(sc, np.random.default_rng(0))
+    sc, g = sim_throughput.top_down_set(obj, 1, world)
     prep = trials._prepare(g, jax.random.key(1), trials.DEFAULT_PROTOCOL, trials.DEFAULT_GRIPPER, world)
     c = prep.controls[0]
     d = mujoco.MjData(mjm)
@@ -90,22 +88,14 @@ def main():
     p.add_argument("--steps", type=int, default=20, help="scanned repeats per timing")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--after", type=float, default=1.3, help="s of the trial to step in C first (1.3: the lift)")
-    p.add_argument("--iterations", type=int, default=0)
-    p.add_argument("--ls-iterations", type=int, default=0)
-    p.add_argument("--solver", default="", help="Newton | CG; empty keeps the WorldSpec default")
-    p.add_argument("--max-contact-points", type=int, default=0)
-    p.add_argument("--cone", default="")
+    sim_throughput.add_world_args(p)
     p.add_argument("--stages", default="", help="comma list of stages to time (default: all); own costs need the previous one")
     p.add_argument("--out", default="")
     a = p.parse_args()
     if a.batch < 1 or a.steps < 1:
         raise SystemExit("--batch and --steps must be positive")
 
-    world = mjcf.DEFAULT_WORLD
-    for field, value in (("iterations", a.iterations), ("ls_iterations", a.ls_iterations), ("solver", a.solver),
-                         ("max_contact_points", a.max_contact_points), ("cone", a.cone)):
-        if value:
-            world = dataclasses.replace(world, **{field: value})
+    world = sim_throughput.world_from_args(a)
     obj = sim_throughput._object(a.object)
     batch, mjm, d = held_state(obj, world, int(round(a.after / world.timestep)))
     from mujoco import mjx  # pylint: disable=import-outside-toplevel

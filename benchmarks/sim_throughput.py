@@ -57,9 +57,35 @@ def _top_down(sc: Scenes, rng) -> Grasp:
     return Grasp(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
 
 
+def top_down_set(obj, n_scenes: int = 8, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> tuple[Scenes, Grasp]:
+    """`n_scenes` resting scenes of `obj` (key 0) with a top-down grasp each (rng 0): every benchmark's trial set."""
+    sc = scenes.make_scenes([obj], n_scenes, jax.random.key(0), world=world)
+    return sc, _top_down(sc, np.random.default_rng(0))
+
+
 def _tile(sc: Scenes, g: Grasp, n: int):
     idx = np.arange(n) % len(sc)
     return sc.take(idx), Grasp(g.position[idx], g.rotation[idx], g.width[idx])
+
+
+WORLD_FLAGS = ("iterations", "ls_iterations", "solver", "max_contact_points", "cone")  # WorldSpec fields set by flags
+
+
+def add_world_args(p: argparse.ArgumentParser) -> None:
+    """The WORLD_FLAGS options (0 or empty keeps the WorldSpec default)."""
+    p.add_argument("--iterations", type=int, default=0, help="solver iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--ls-iterations", type=int, default=0, help="line-search iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--solver", default="", help="Newton | CG; empty keeps the WorldSpec default")
+    p.add_argument("--max-contact-points", type=int, default=0, help="MJX contact cap; 0 keeps the WorldSpec default")
+    p.add_argument("--cone", default="", help="elliptic | pyramidal; empty keeps the WorldSpec default")
+
+
+def world_from_args(a, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> mjcf.WorldSpec:
+    """`world` with the WORLD_FLAGS that `a` (parsed add_world_args options) sets."""
+    for field in WORLD_FLAGS:
+        if value := getattr(a, field):
+            world = dataclasses.replace(world, **{field: value})
+    return world
 
 
 def main():
@@ -72,11 +98,7 @@ def main():
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--timestep", type=float, default=0.0, help="s; 0 keeps the WorldSpec default")
     p.add_argument("--close-time", type=float, default=0.0, help="s; 0 keeps the Protocol default")
-    p.add_argument("--iterations", type=int, default=0, help="solver iterations; 0 keeps the WorldSpec default")
-    p.add_argument("--ls-iterations", type=int, default=0, help="line-search iterations; 0 keeps the WorldSpec default")
-    p.add_argument("--solver", default="", help="Newton | CG; empty keeps the WorldSpec default")
-    p.add_argument("--max-contact-points", type=int, default=0, help="MJX contact cap; 0 keeps the WorldSpec default")
-    p.add_argument("--cone", default="", help="elliptic | pyramidal; empty keeps the WorldSpec default")
+    add_world_args(p)
     p.add_argument("--out", default="")
     a = p.parse_args()
 
@@ -84,14 +106,10 @@ def main():
     world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
     if a.timestep > 0:
         world = dataclasses.replace(world, timestep=a.timestep)
-    for field, value in (("iterations", a.iterations), ("ls_iterations", a.ls_iterations), ("solver", a.solver),
-                         ("max_contact_points", a.max_contact_points), ("cone", a.cone)):
-        if value:
-            world = dataclasses.replace(world, **{field: value})
+    world = world_from_args(a, world)
     if a.close_time > 0:
         protocol = dataclasses.replace(protocol, close_time=a.close_time)
-    sc = scenes.make_scenes([obj], 8, jax.random.key(0), world=world)
-    g = _top_down(sc, np.random.default_rng(0))
+    sc, g = top_down_set(obj, world=world)
     batches = [b for b in map(int, a.batches.split(",")) if b <= a.max_batch]
     steps = int(sum(trials.phase_steps(protocol, world.timestep)))
     from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel

@@ -21,10 +21,9 @@ import tempfile
 import time
 
 import jax
-import numpy as np
 
-from gg.sim import scenes, trials
-from sim_throughput import _object, _top_down  # benchmarks/ is on sys.path when this script runs
+from gg.sim import trials
+from sim_throughput import _object, top_down_set  # benchmarks/ is on sys.path when this script runs
 
 
 def main():
@@ -34,8 +33,7 @@ def main():
     import warp as wp  # pylint: disable=import-outside-toplevel
     from warp._src import context  # pylint: disable=import-outside-toplevel
 
-    sc = scenes.make_scenes([_object("box")], 2, jax.random.key(0))
-    trials.run_trials(sc, _top_down(sc, np.random.default_rng(0)), jax.random.key(1), backend="warp")
+    trials.run_trials(*top_down_set(_object("box"), 2), jax.random.key(1), backend="warp")
     modules = [m for m in context.user_modules.values() if m.kernels]
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
