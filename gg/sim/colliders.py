@@ -51,6 +51,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gg.types import GGError
+
 _TIE = 1e-6  # m: depths closer than this are a tie between separating axes
 
 
@@ -518,14 +520,30 @@ def c_hull(m, data_id: int):
 def put_model(m):
     """`mjx.put_model(m)` with every mesh's hull arrays from MuJoCo C's polygons (`c_hull`), and
     gg's colliders installed (`install`), which read those arrays."""
-    from mujoco import mjx  # pylint: disable=import-outside-toplevel
-
-    mx = mjx.put_model(m)
+    mx = mjx_put_model(m)
     if using_stock():
         return mx
     install()
     hulls = tuple(c_hull(m, i) for i in range(m.nmesh))
     return mx.tree_replace({"_impl.mesh_convex": hulls})
+
+
+def mjx_put_model(m, **kwargs):
+    """`mjx.put_model(m, **kwargs)`, with a clear error when the installed MJX cannot read this
+    MuJoCo's model (mujoco-mjx 3.17.0 reads fields that MuJoCo 4.1.0 no longer has, e.g.
+    `geom_solmix`, and fails with a bare AttributeError)."""
+    import mujoco  # pylint: disable=import-outside-toplevel
+    from importlib import metadata  # pylint: disable=import-outside-toplevel
+    from mujoco import mjx  # pylint: disable=import-outside-toplevel
+
+    try:
+        return mjx.put_model(m, **kwargs)
+    except AttributeError as e:
+        raise GGError(
+            f"mujoco-mjx {metadata.version('mujoco-mjx')} cannot read a MuJoCo {mujoco.__version__} model "
+            f"({e}); install a matching pair, e.g. pip install 'mujoco<4.1' 'mujoco-mjx<4' "
+            "(gg is tested with mujoco 4.0.1 and mujoco-mjx 3.17.0)"
+        ) from e
 
 
 def using_stock() -> bool:

@@ -75,7 +75,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from gg import parallel
-from gg.sim import mjcf
+from gg.sim import colliders, mjcf
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
 from gg.sim.types import Grasp, Scenes
@@ -624,7 +624,9 @@ def _warp_fn(obj, gripper, world, protocol):
         return _WARP_FNS[k]
     mjm = _c_model(obj, gripper, world)
     try:
-        m = mjx.put_model(mjm, impl="warp")
+        m = colliders.mjx_put_model(mjm, impl="warp")
+    except GGError:
+        raise
     except Exception as e:  # MJX raises a bare error when warp-lang is missing or has another version
         raise GGError(
             "backend='warp' needs MJX's Warp implementation: pip install 'mujoco-mjx[warp]' "

@@ -248,3 +248,17 @@ def test_c_hull_faces_are_mujoco_c_polygons():
     # the outward normals: every vertex lies on or below every face plane
     heights = (vert[None] - np.asarray(hull.face)[:, :1]) @ np.asarray(hull.face_normal)[:, :, None]
     assert heights.max() < 1e-4
+
+
+def test_mjx_put_model_names_a_mujoco_mjx_mismatch(hull_model, monkeypatch):
+    """An MJX that reads a field this MuJoCo lacks (mujoco-mjx 3.17.0 on MuJoCo 4.1.0) gets a GGError naming both versions."""
+    from mujoco import mjx
+
+    from gg.types import GGError
+
+    def put_model(m, **kwargs):
+        raise AttributeError("'mujoco._structs.MjModel' object has no attribute 'geom_solmix'")
+
+    monkeypatch.setattr(mjx, "put_model", put_model)
+    with pytest.raises(GGError, match=rf"mujoco-mjx .* cannot read a MuJoCo {mujoco.__version__} model .*geom_solmix"):
+        colliders.put_model(hull_model)
