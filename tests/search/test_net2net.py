@@ -170,8 +170,8 @@ def test_noise_changes_the_function_by_its_scale(nets):
 
 def test_replicas_diverge_only_with_noise():
     # Without noise a copy and its donor get identical gradients, hence identical RMSProp updates:
-    # they stay copies forever (the thesis code's widening). With noise their updates differ, the
-    # gap grows with training, and more so for more noise.
+    # they stay copies forever, up to float rounding (the thesis code's widening). With noise their
+    # updates differ, the gap grows with training, and more so for more noise.
     arch, params = NARROW, _random_params(NARROW, 0)
     x = jnp.asarray(np.random.default_rng(2).normal(size=(2, 24, 24, 1)), jnp.float32)
     target = jnp.asarray(np.random.default_rng(5).normal(size=(2, 24, 24, 4)), jnp.float32)
@@ -187,7 +187,9 @@ def test_replicas_diverge_only_with_noise():
         return gaps, float(jnp.abs(delta).max())
 
     (g0, moved), (g1, _), (g2, _) = update_gaps(0.0), update_gaps(1e-2), update_gaps(1e-1)
-    assert g0 == [0.0, 0.0] and moved > 1e-2  # trained, yet the copies did not move apart
+    # trained, yet the copies did not move apart: at most a few float32 ulps of the ~0.1 weights
+    # (2**-27 = 7.5e-9 seen with XLA CPU's reordered sums), 1e-4 of the 1e-2 noise's gap (2.6e-4)
+    assert max(g0) <= 3e-8 and moved > 1e-2
     assert 1e-5 < g1[0] < g1[1] and g2[0] < g2[1]  # the gap grows with training
     assert g1[0] < g2[0]
 
