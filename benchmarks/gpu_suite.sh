@@ -106,6 +106,9 @@ if [[ $part == sidebyside ]]; then  # after `stage` (call 1), carrying .wpb and 
   bash "$0" warp; bash "$0" headline
   timeout 170 python3 benchmarks/sim_throughput.py --object test:13 --batches 16384 --backends warp,mjx --repeats 1 \
     --out $OUT/speed_test13_warp_mjx.json 2>&1 | grep -E "batch|Error|rror:"
+  bash "$0" repeat
+fi
+if [[ $part == repeat ]]; then  # run-to-run repeatability of Warp and JAX, then JAX with deterministic scatters (after `stage`, carrying .wpb and .gpu)
   R=(python3 benchmarks/sim_repeatability.py --object test:13 --batch 2048)
   timeout 90 "${R[@]}" --backends warp,mjx --out $OUT/repeat_test13.json 2>&1 | grep -E "backend|Error|rror:"
   # JAX's candidate for bitwise repeats on the GPU (deterministic scatters), and what it costs
