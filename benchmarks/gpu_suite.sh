@@ -25,7 +25,7 @@ export PYTHONPATH=/tmp/site:$PWD/.gpu/site:$PWD PYTHONUNBUFFERED=1 MPLBACKEND=Ag
 nvidia-smi -L; lscpu | grep "Model name"
 python3 -c "import jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 W=.gpu/ggcnn_rss_epoch29.hdf5
-part=${1:-all}  # stage (the set-up lines only) | mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | solver | warp | sidebyside | agreewarp | nets | sim | all
+part=${1:-all}  # stage (the set-up lines only) | mini | quick | colliders | simcore | agree1 | agree2 | headline | speed | profile | solver | warp | sidebyside | repeat | agreewarp | nets | sim | all
 if [[ $part == mini ]]; then  # about 4.5 minutes: predict_grasp, ortho and search cost only
   # (2026-12-15 on an H100: predict_latency with these flags took ~70 s, search_cost ~70 s)
   timeout 110 python3 benchmarks/predict_latency.py --max-batch 1024 --min-time 0.3 --repeats 10 --no-reference --weights $W --out $OUT/predict_gpu.json 2>&1 | tail -20
