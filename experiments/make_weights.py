@@ -251,23 +251,11 @@ def stage_dataset(cfg: Config, scenes, key, path: Path) -> dict:
     return summary
 
 
-# GG-CNN -> GG-CNN+ (thesis §5.2.1, 1-based layers): deeper(3), deeper(4), wider(3), deeper(3).
-PLUS_OPS = (("deepen", 2), ("deepen", 3), ("widen", 2), ("deepen", 2))
-
-
 def grow_plus(arch, params, key):
-    """GG-CNN+ from GG-CNN by the thesis's Net2Net operators (exact function, noise 0 as the thesis)."""
-    from gg.nets import GGCNN_PLUS
-    from gg.search.net2net import deepen, widen
+    """GG-CNN+ from GG-CNN by the thesis's Net2Net operators (`gg.search.net2net.grow_ggcnn_plus`)."""
+    from gg.search.net2net import grow_ggcnn_plus
 
-    for i, (op, layer) in enumerate(PLUS_OPS):
-        if op == "deepen":
-            arch, params = deepen(arch, params, layer)
-        else:
-            arch, params = widen(arch, params, layer, jax.random.fold_in(key, i))
-    if (arch.layers, arch.head_kernel) != (GGCNN_PLUS.layers, GGCNN_PLUS.head_kernel):
-        raise GGError(f"Net2Net growth of {PLUS_OPS} gave {arch}, not GG-CNN+")
-    return GGCNN_PLUS, params
+    return grow_ggcnn_plus(arch, params, key)
 
 
 def _seed_run(tc, arch, params, init_meta: dict) -> None:
@@ -291,6 +279,7 @@ def stage_train(cfg: Config, data_path: Path, model: str, shipped: dict):
     `shipped` maps the models trained so far to their shipped checkpoints (GG-CNN+ grows from GG-CNN's).
     """
     from gg.nets.train import BEST, LAST, TrainConfig, train
+    from gg.search.net2net import PLUS_OPS
 
     net2net = model == "ggcnn_plus" and cfg.plus_init == "net2net" and not cfg.arch_override
     if net2net and "ggcnn" not in shipped:

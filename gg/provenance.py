@@ -49,9 +49,18 @@ def code_fingerprint(source: str) -> str:
     return ast.dump(tree)
 
 
+SIMULATOR_MODULES = ("gripper", "mjcf", "trials", "colliders")  # gg.sim modules that change a trial's physics
+
+
+def simulator_files() -> list[Path]:
+    """Paths of `SIMULATOR_MODULES`, read as files (importing them is not needed)."""
+    sim = Path(__file__).resolve().parent / "sim"
+    return [sim / f"{m}.py" for m in SIMULATOR_MODULES]
+
+
 def simulator_digest() -> str:
-    """sha256 of the trial simulator's code (gg.sim gripper, mjcf, trials; docstrings and comments
-    left out) and the mujoco version.
+    """sha256 of the trial simulator's code (every gg.sim module that changes a trial's physics:
+    gripper, mjcf, trials, colliders; docstrings and comments left out) and the mujoco version.
 
     Stored with simulated results so that a rerun recomputes what another simulator made.
     """
@@ -59,7 +68,5 @@ def simulator_digest() -> str:
 
     import mujoco  # pylint: disable=import-outside-toplevel
 
-    from gg.sim import gripper, mjcf, trials  # pylint: disable=import-outside-toplevel
-
-    src = "".join(code_fingerprint(Path(m.__file__).read_text()) for m in (gripper, mjcf, trials))
+    src = "".join(code_fingerprint(Path(p).read_text()) for p in simulator_files())
     return hashlib.sha256((src + mujoco.__version__).encode()).hexdigest()

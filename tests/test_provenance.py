@@ -23,5 +23,25 @@ def test_fingerprint_changes_with_code():
     assert code_fingerprint(CODE.replace('"""Doubles x."""', 'y = "Doubles x."')) != code_fingerprint(CODE)
 
 
-def test_simulator_digest_is_stable():
-    assert simulator_digest() == simulator_digest() and len(simulator_digest()) == 64
+def test_simulator_digest_covers_every_physics_module(tmp_path, monkeypatch):
+    # A code change in any module that changes a trial's physics (colliders included) must change
+    # the digest; a docstring edit must not.
+    from gg import provenance
+
+    files = provenance.simulator_files()
+    assert {p.name for p in files} == {"gripper.py", "mjcf.py", "trials.py", "colliders.py"}
+    copies = []
+    for p in files:
+        copies.append(tmp_path / p.name)
+        copies[-1].write_text(p.read_text())
+    monkeypatch.setattr(provenance, "simulator_files", lambda: copies)
+    base = provenance.simulator_digest()
+    assert len(base) == 64 and base == simulator_digest()  # the copies digest like the package
+    for c in copies:
+        original = c.read_text()
+        c.write_text(original + "\n_PROBE = 1\n")
+        assert provenance.simulator_digest() != base, c.name
+        c.write_text('"""Edited docstring."""\n' + original.split('"""', 2)[2] if original.startswith('"""') else original)
+        if original.startswith('"""'):
+            assert provenance.simulator_digest() == base, c.name
+        c.write_text(original)

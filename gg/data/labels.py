@@ -86,3 +86,43 @@ def make_training_batch(depth: jax.Array, rects: jax.Array, rect_valid: jax.Arra
     x = jax.vmap(net_input)(depth)[..., None]
     targets = jax.vmap(lambda r, v: label_maps(r, v, shape=shape, int_center=int_center))(rects, rect_valid)
     return x, targets
+
+
+def verdict_label_maps(rects: jax.Array, rect_valid: jax.Array, success: jax.Array, *,
+                       shape: tuple[int, int]) -> GraspMaps:
+    """Label maps of one image from simulated candidates and their verdicts.
+
+    Each candidate covers the central third of its rectangle along the opening axis (the
+    region `label_maps` fills). The quality target of a pixel is the success rate of the
+    candidates covering it (0 where none does), so the quality head learns the probability
+    that a grasp centred there works: failures are negatives on the object, not background,
+    and overlapping successes and failures give intermediate values that rank grasps. Angle
+    and width come from the covering candidates, successful ones drawn last (they win).
+
+    Args:
+      rects: (R, 4, 2) float corners, [row, col] pixels.
+      rect_valid: (R,) bool, candidates that were simulated.
+      success: (R,) bool, their trial verdicts.
+      shape: static (H, W).
+
+    Returns:
+      `GraspMaps` of (H, W) float32: quality in [0, 1], cos2, sin2, width / 150 px.
+    """
+    rects = jnp.asarray(rects, jnp.float32)
+    rect_valid = jnp.asarray(rect_valid, bool)
+    success = jnp.asarray(success, bool) & rect_valid
+    params = corners_to_rect(rects)
+    regions = compact_corners(rects)
+    order = jnp.argsort(success, stable=True)  # failures first, so successes overwrite them
+
+    def draw(carry, i):
+        n, ok, angle, width = carry
+        inside = polygon_mask(regions[i], shape) & rect_valid[i]
+        return (n + inside, ok + (inside & success[i]), jnp.where(inside, params.angle[i], angle),
+                jnp.where(inside, params.length[i], width)), None
+
+    zeros = jnp.zeros(shape, jnp.float32)
+    (n, ok, angle, width), _ = lax.scan(draw, (zeros, zeros, zeros, zeros), order)
+    quality = jnp.where(n > 0, ok / jnp.maximum(n, 1.0), 0.0)
+    return GraspMaps(quality=quality, cos2=jnp.cos(2 * angle), sin2=jnp.sin(2 * angle),
+                     width=jnp.clip(width, 0.0, MAX_WIDTH_PX) / MAX_WIDTH_PX)

@@ -359,3 +359,29 @@ def map_opt_state(arch: Arch, opt_state: Any, op: Op, key: PRNGKey | None = None
         return state
 
     return walk(opt_state, False)
+
+
+# GG-CNN -> GG-CNN+ (thesis §5.2.1, 1-based layers): deeper(3), deeper(4), wider(3), deeper(3).
+PLUS_OPS = (("deepen", 2), ("deepen", 3), ("widen", 2), ("deepen", 2))
+
+
+def grow_ggcnn_plus(arch: Arch, params: Params, key: PRNGKey) -> tuple[Arch, Params]:
+    """GG-CNN+ from a GG-CNN by the thesis's four Net2Net operators (`PLUS_OPS`; exact function, no noise).
+
+    Args:
+      arch, params: a GG-CNN (`gg.nets.GGCNN`) and its params.
+      key: PRNG key of the widening's unit choice (operator i uses `fold_in(key, i)`).
+
+    Returns:
+      (`gg.nets.GGCNN_PLUS`, params) computing the same function as the input.
+    """
+    from gg.nets import GGCNN_PLUS  # pylint: disable=import-outside-toplevel
+
+    for i, (op, layer) in enumerate(PLUS_OPS):
+        if op == "deepen":
+            arch, params = deepen(arch, params, layer)
+        else:
+            arch, params = widen(arch, params, layer, jax.random.fold_in(key, i))
+    if (arch.layers, arch.head_kernel) != (GGCNN_PLUS.layers, GGCNN_PLUS.head_kernel):
+        raise GGError(f"Net2Net growth of {PLUS_OPS} gave {arch}, not GG-CNN+ (was the input a GG-CNN?)")
+    return GGCNN_PLUS, params

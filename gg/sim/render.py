@@ -189,7 +189,7 @@ def _render_batch(triangles, mask, object_index, position, quaternion, cam_to_wo
 # Host side: windows, validation, the public entry point.
 
 def _windows(table: TriangleTable, object_index: np.ndarray, position: np.ndarray, quaternion: np.ndarray,
-             poses: np.ndarray, camera: Camera) -> tuple[tuple[int, int], np.ndarray]:
+             poses: np.ndarray, camera: Camera, window_depth_m: float | None = None) -> tuple[tuple[int, int], np.ndarray]:
     """Window size (static) and per-scene origins covering each object's projected bounding box."""
     h, w = camera.shape
     k = intrinsics(camera)
@@ -215,9 +215,10 @@ def _windows(table: TriangleTable, object_index: np.ndarray, position: np.ndarra
     # the library's largest bounding sphere at the nearest scene's depth (2 f r / (z - r)); for a
     # camera aimed at each object (target="object") that bound does not change between calls.
     depth = np.einsum("si,sij->sj", position - poses[:, :3, 3], poses[:, :3, :3])[:, 2]
+    nearest = float(depth.min()) if window_depth_m is None else min(float(window_depth_m), float(depth.min()))
     r = float(table.radius.max())
-    if depth.min() > 2 * r:
-        bound = 2 * k.fx * r / (depth.min() - r) + 3
+    if nearest > 2 * r:
+        bound = 2 * k.fx * r / (nearest - r) + 3
         size = np.maximum(size, np.ceil(bound))
     wh, ww = (int(min(math.ceil(s / _WINDOW_MULTIPLE) * _WINDOW_MULTIPLE, n)) for s, n in zip(size, (h, w)))
     # Centre the window on each object's box, inside the image.
@@ -256,17 +257,26 @@ def make_depth_renderer(objects: list[SimObject], camera: Camera, *, chunk: int 
         scene_batch × window pixels × chunk.
 
     Returns:
-      `render_fn(scenes) -> (S, H, W) jax.Array` float32 z-depth, metres.
+      `render_fn(scenes, poses=None, window_depth_m=None) -> (S, H, W) jax.Array` float32 z-depth,
+      metres. `poses` (S, 4, 4) camera-to-world transforms replace the camera's own placement
+      (per-scene viewpoints; the intrinsics stay the camera's); `window_depth_m`, the nearest
+      object depth the caller will pass, fixes the render window's size across calls (one compile).
     """
     table = object_triangles(objects)
     triangles, mask = jnp.asarray(table.triangles), jnp.asarray(table.mask)
 
-    def render_fn(scenes: Scenes) -> jax.Array:
+    def render_fn(scenes: Scenes, poses: np.ndarray | None = None, window_depth_m: float | None = None) -> jax.Array:
         index, position, quaternion = _check_scenes(scenes)
         if len(scenes.objects) != len(objects):
             raise GGError(f"scenes index {len(scenes.objects)} objects, the renderer was made for {len(objects)}")
-        poses = camera_poses(scenes, camera)
-        window, origin = _windows(table, index, position, quaternion, poses.astype(np.float64), camera)
+        if poses is None:
+            poses = camera_poses(scenes, camera)
+        poses = np.asarray(poses, np.float32)
+        if poses.shape != (len(scenes), 4, 4) or not np.all(np.isfinite(poses)):
+            raise GGError(f"poses must be finite (S, 4, 4) = ({len(scenes)}, 4, 4) camera-to-world transforms, "
+                          f"got shape {poses.shape}")
+        window, origin = _windows(table, index, position, quaternion, poses.astype(np.float64), camera,
+                                  window_depth_m)
         return _render_batch(triangles, mask, jnp.asarray(index, jnp.int32), jnp.asarray(position, jnp.float32),
                              jnp.asarray(quaternion, jnp.float32), jnp.asarray(poses), jnp.asarray(origin),
                              camera=camera, window=window, chunk=chunk, scene_batch=scene_batch)

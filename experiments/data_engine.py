@@ -1,0 +1,53 @@
+"""The sim-validated grasp dataset (issue 18): every train-split object, randomised cameras, verdicts kept.
+
+    python experiments/data_engine.py --preset full                # CPU, MuJoCo C, every core, resumable
+    python experiments/data_engine.py --preset full --backend mjx  # the same records' GPU path
+
+The engine is `gg.sim.datagen.run_engine`; this script only picks the preset and the folder.
+Rerun the same command after an interruption (kill -9 included): finished chunks are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+
+from gg.sim.datagen import EngineConfig, run_engine
+from gg.types import GGError
+
+PRESETS = {
+    # 900 train-split objects (899 load: object 168 is empty) × 5 scenes × 64 candidates.
+    "full": dict(),
+    # A smoke run (CI): 4 objects, 1 scene each, 8 candidates, small images.
+    "ci": dict(objects=4, scenes_per_object=1, candidates=8, block=2, image_size=96, fov_y_deg=60.0),
+}
+FOLDERS = {"full": "data/simgrasp", "ci": "runs/simgrasp_ci"}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=tuple(PRESETS), default="full")
+    p.add_argument("--out", help="dataset folder (default: data/simgrasp for full)")
+    p.add_argument("--backend", choices=("c", "mjx", "warp"), help="trial backend (default c)")
+    p.add_argument("--max-chunks", type=int, help="stop after this many new chunks")
+    a = p.parse_args(argv)
+    kw = dict(PRESETS[a.preset])
+    if a.backend:
+        kw["backend"] = a.backend
+    try:
+        cfg = EngineConfig(**kw)
+        t0 = time.perf_counter()
+        res = run_engine(cfg, a.out or FOLDERS[a.preset], max_chunks=a.max_chunks,
+                         log=lambda m: print(f"[{time.strftime('%H:%M:%S')}] {m}", flush=True))
+    except GGError as e:
+        print(f"data_engine: error: {e}", file=sys.stderr)
+        return 2
+    print(f"[{time.strftime('%H:%M:%S')}] {res} config={dataclasses.asdict(cfg)} "
+          f"wall={time.perf_counter() - t0:.0f}s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,332 @@
+"""The headline table (issue 18): top-down success on unseen objects, 1,000 trials a cell.
+
+    python experiments/headline.py --preset full     # 100 test objects × 10 scenes, MuJoCo C
+    python experiments/headline.py --preset ci       # a smoke run
+
+Rows: the published RSS 2018 weights, the shipped GG-CNN and GG-CNN+, the antipodal sampler's
+best candidate under an analytic score (`gg.sim.baselines`), and a random antipodal candidate.
+Columns: a nadir camera at the thesis's 1.5 m (objects ~25 px) and a close one at 0.5 m
+(~75 px), both 300 px, 40°. Every scene counts: a scene without a grasp is a failure.
+The learned rows also simulate their 2nd–5th peaks, for the calibration of the quality
+(success rate per predicted-quality bin) and the top-1 against the mean of the top-5.
+
+Cells are stored per chunk of scenes in `<out>/cells/`, fingerprinted by the weights, the
+scenes and the simulator, so a rerun (after kill -9 too) redoes nothing finished and a changed
+input recomputes its cells. Writes `<out>/headline.json`, `headline.md` and
+`calibration.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gg.checkpoint import write_bytes_atomic
+from gg.types import GGError
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The headline run. Command: `python experiments/headline.py --preset full`."""
+
+    objects: int = 100
+    scenes_per_object: int = 10
+    cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
+    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus", "analytic", "random")
+    peaks: int = 5
+    candidates: int = 64
+    chunk: int = 250
+    seed: int = 0
+    backend: str = "c"
+    out: str = "results/headline"
+    weights_dir: str = ""  # "" = the packaged weights (gg.nets.load_pretrained)
+
+
+PRESETS = {
+    "full": dict(),
+    "ci": dict(objects=3, scenes_per_object=1, models=("ggcnn", "analytic", "random"), peaks=2, chunk=2,
+               out="runs/headline_ci"),
+}
+LABELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
+          "analytic": "antipodal + analytic score", "random": "random antipodal candidate"}
+LEARNED = ("rss", "ggcnn", "ggcnn_plus")
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def load_model(name: str, weights_dir: str):
+    from gg.nets import load_keras
+    from gg.checkpoint import load_checkpoint
+    from gg.nets.pretrained import load_pretrained
+
+    if name == "rss":
+        path = SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
+        if not path.is_file():
+            raise GGError(f"the RSS weights are not at {path}; put ../shared/weights next to the repo "
+                          "or leave 'rss' out of the models")
+        return load_keras(path)
+    if weights_dir:
+        ck = load_checkpoint(Path(weights_dir) / f"{name}.msgpack")
+        return ck.arch, ck.params
+    return load_pretrained(name)
+
+
+def params_digest(params) -> str:
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(params):
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return h.hexdigest()[:16]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=tuple(PRESETS), default="full")
+    p.add_argument("--weights-dir", help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack instead of the packaged ones")
+    p.add_argument("--out")
+    a = p.parse_args(argv)
+    kw = dict(PRESETS[a.preset])
+    if a.weights_dir:
+        kw["weights_dir"] = a.weights_dir
+    if a.out:
+        kw["out"] = a.out
+    cfg = Config(**kw)
+    try:
+        run(cfg, "python experiments/headline.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+    except GGError as e:
+        print(f"headline: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def run(cfg: Config, command: str) -> dict:
+    from gg.pipelines import planar_grasps, sim_success
+    from gg.provenance import simulator_digest
+    from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
+    from gg.sim.camera import Camera
+    from gg.sim.datagen import read_scenes, settle_scenes, spaced_indices, view_poses, write_scenes
+    from gg.sim.objects import load_objects, random_urdfs_paths
+    from gg.sim.render import make_depth_renderer
+    from gg.sim.scenes import scene_settings
+    from gg.sim.types import Grasp
+    from gg.stats import wilson_interval
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    objects = load_objects("test", indices=spaced_indices(cfg.objects, len(random_urdfs_paths("test"))))
+    k_scenes = jax.random.fold_in(jax.random.key(cfg.seed), 1000)
+    want = scene_settings(cfg.scenes_per_object, k_scenes)
+    scenes = read_scenes(out, objects, want)
+    if scenes is None:
+        scenes = settle_scenes(objects, cfg.scenes_per_object, k_scenes, want, log=log)
+        write_scenes(out, scenes)
+    n = len(scenes)
+    log(f"{n} test scenes of {len(set(scenes.object_index.tolist()))} objects ready ({time.perf_counter() - t0:.0f} s)")
+    sim_digest = simulator_digest()
+    scenes_digest = hashlib.sha256(np.ascontiguousarray(scenes.position).tobytes()
+                                   + np.ascontiguousarray(scenes.quaternion).tobytes()).hexdigest()[:16]
+    nets = {m: load_model(m, cfg.weights_dir) for m in cfg.models if m in LEARNED}
+    cells, calib = {}, {}
+    for cam_name, distance in cfg.cameras:
+        camera = Camera(distance_m=distance)
+        views = np.tile(np.array([[distance, 90.0, 90.0]], np.float32), (n, 1))
+        poses = np.asarray(view_poses(np.asarray(scenes.position, np.float32), views))
+        render_fn = make_depth_renderer(scenes.objects, camera)
+        depth = np.concatenate([np.asarray(render_fn(scenes.take(np.arange(s, min(s + 50, n))), poses[s:s + 50],
+                                                     window_depth_m=distance)) for s in range(0, n, 50)])
+        log(f"{cam_name}: rendered {n} images")
+        for model in cfg.models:
+            ident = {"model": model, "camera": [cam_name, distance], "scenes": scenes_digest, "simulator": sim_digest,
+                     "backend": cfg.backend, "seed": cfg.seed, "candidates": cfg.candidates,
+                     "peaks": cfg.peaks if model in LEARNED and model != "rss" else 1}
+            if model in nets:
+                ident["params"] = params_digest(nets[model][1])
+            k_peaks = ident["peaks"]
+            rows = []  # per chunk: {"success": (m, k), "stage": (m, k), "found", "quality"}
+            for c0 in range(0, n, cfg.chunk):
+                idx = np.arange(c0, min(c0 + cfg.chunk, n))
+                path = out / "cells" / f"{cam_name}_{model}_{c0:05d}.json"
+                cell_id = hashlib.sha256(json.dumps({**ident, "rows": [int(idx[0]), int(idx[-1])]},
+                                                    sort_keys=True).encode()).hexdigest()
+                if path.is_file():
+                    stored = json.loads(path.read_text())
+                    if stored.get("id") == cell_id:
+                        rows.append(stored)
+                        continue
+                    log(f"{path}: made with other weights, scenes or simulator; recomputing")
+                key = jax.random.fold_in(jax.random.key(cfg.seed), c0)
+                if model in nets:
+                    arch, params = nets[model]
+                    res = planar_grasps(arch, params, depth[idx], poses[idx], camera, k=k_peaks)
+                    grasp, found, quality = res.grasp, res.found, np.asarray(res.pixels.quality, float)
+                else:
+                    cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1),
+                                                   n=cfg.candidates)
+                    pick = analytic_choice if model == "analytic" else random_choice
+                    grasp, found, quality = pick(depth[idx], poses[idx], camera, cand)
+                succ = np.zeros((len(idx), k_peaks), bool)
+                stage = np.full((len(idx), k_peaks), "", dtype=object)
+                for j in range(k_peaks):
+                    g = Grasp(*(np.asarray(x)[:, j] for x in grasp))
+                    m = sim_success(scenes.take(idx), g, found[:, j], jax.random.fold_in(key, 10 + j),
+                                    backend=cfg.backend)
+                    succ[:, j] = m["per_scene/success"]
+                    stage[:, j] = m["per_scene/stage"]
+                cell = {"id": cell_id, "ident": ident, "rows": [int(idx[0]), int(idx[-1])],
+                        "success": succ.tolist(), "stage": stage.tolist(), "found": np.asarray(found).tolist(),
+                        "quality": np.where(np.asarray(found), quality, 0.0).round(5).tolist()}
+                write_bytes_atomic(path, json.dumps(cell).encode())
+                rows.append(cell)
+                log(f"{cam_name} {model} rows {idx[0]}-{idx[-1]}: top-1 {succ[:, 0].mean():.3f}")
+            succ = np.concatenate([np.asarray(r["success"], bool) for r in rows])
+            stage = np.concatenate([np.asarray(r["stage"], object) for r in rows])
+            found = np.concatenate([np.asarray(r["found"], bool) for r in rows])
+            quality = np.concatenate([np.asarray(r["quality"], float) for r in rows])
+            ok = int(succ[:, 0].sum())
+            lo, hi = wilson_interval(ok, n)
+            stages = {s: int(np.sum(stage[:, 0] == s)) for s in sorted(set(stage[:, 0].tolist()))}
+            cell = {"model": model, "camera": cam_name, "distance_m": distance, "trials": n, "successes": ok,
+                    "success": ok / n, "wilson95": [lo, hi], "stages": stages}
+            if k_peaks > 1:
+                cell["top5_mean_success"] = float(succ.mean())
+                cell["top1_minus_top5_mean"] = float(succ[:, 0].mean() - succ.mean())
+                cell["max_quality_median"] = float(np.median(quality[:, 0]))
+                cell["max_quality_p90"] = float(np.quantile(quality[:, 0], 0.9))
+                calib[f"{cam_name}/{model}"] = {"quality": quality[found].tolist(), "success": succ[found].tolist()}
+            elif model in LEARNED:
+                cell["max_quality_median"] = float(np.median(quality[:, 0]))
+            cells[f"{cam_name}/{model}"] = cell
+            log(f"{cam_name} {model}: {ok}/{n} = {ok / n:.3f} [{lo:.3f}, {hi:.3f}]")
+    result = {"command": command, "config": dataclasses.asdict(cfg), "machine": machine(),
+              "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "simulator": sim_digest,
+              "n_scenes": n, "cells": cells, "seconds": time.perf_counter() - t0}
+    write_bytes_atomic(out / "headline.json", (json.dumps(result, indent=1) + "\n").encode())
+    write_bytes_atomic(out / "calibration.json", json.dumps(calib).encode())
+    write_bytes_atomic(out / "headline.md", markdown(result, calib).encode())
+    plot_calibration(calib, out / "calibration.png")
+    log(f"done in {time.perf_counter() - t0:.0f} s: {out / 'headline.md'}")
+    return result
+
+
+def calibration_bins(quality, success, edges=(0.0, 0.2, 0.4, 0.6, 0.8, 0.9, 1.01)):
+    """[(lo, hi, n, success rate)] of grasps binned by predicted quality."""
+    q, s = np.asarray(quality, float), np.asarray(success, bool)
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (q >= lo) & (q < hi)
+        out.append((lo, min(hi, 1.0), int(sel.sum()), float(s[sel].mean()) if sel.any() else None))
+    return out
+
+
+def plot_calibration(calib: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    ax.plot([0, 1], [0, 1], ":", color="grey", label="calibrated")
+    for name, c in sorted(calib.items()):
+        bins = [b for b in calibration_bins(c["quality"], c["success"]) if b[2] >= 10]
+        ax.plot([(b[0] + b[1]) / 2 for b in bins], [b[3] for b in bins], "o-", label=name)
+    ax.set_xlabel("predicted quality (smoothed peak)")
+    ax.set_ylabel("simulated success rate")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7)
+    ax.set_title("Quality calibration, test objects (bins with ≥ 10 grasps)", fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def markdown(result: dict, calib: dict) -> str:
+    cfg = result["config"]
+    cams = [c[0] for c in cfg["cameras"]]
+    lines = [
+        "# Headline: top-down grasp success on unseen objects",
+        "",
+        f"- command: `{result['command']}`",
+        f"- machine: {result['machine']}; date: {result['date']}; wall time {result['seconds'] / 60:.0f} min",
+        f"- scenes: {result['n_scenes']} ({cfg['objects']} test-split random_urdfs objects, folders ending in 0, "
+        f"× {cfg['scenes_per_object']} resting poses); trials: MuJoCo C (`gg.sim.trials`, backend `{cfg['backend']}`)",
+        f"- cameras: nadir, 300 px, 40° vertical field of view, at " + ", ".join(
+            f"{n} {d:g} m" for n, d in cfg["cameras"]) + "; simulator sha256 " + result["simulator"][:12],
+        "- every scene counts; a scene without a grasp is a failure (`no_grasp`). Intervals: Wilson 95 %.",
+        "",
+        "| model | " + " | ".join(f"{c}: success | 95 % CI" for c in cams) + " |",
+        "|---|" + "---|---|" * len(cams),
+    ]
+    for m in cfg["models"]:
+        row = [LABELS[m]]
+        for c in cams:
+            cell = result["cells"].get(f"{c}/{m}")
+            row += [f"{cell['successes']}/{cell['trials']} = {pct(cell['success'])}",
+                    f"{pct(cell['wilson95'][0])} – {pct(cell['wilson95'][1])}"] if cell else ["–", "–"]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## Failure stages (top-1)", "", "| model | camera | stages |", "|---|---|---|"]
+    for m in cfg["models"]:
+        for c in cams:
+            cell = result["cells"].get(f"{c}/{m}")
+            if cell:
+                lines.append(f"| {LABELS[m]} | {c} | " + ", ".join(f"{k} {v}" for k, v in cell["stages"].items()) + " |")
+    lines += ["", "## Quality: does the score rank grasps?", "",
+              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean | median max quality | 90th pct |",
+              "|---|---|---|---|---|---|---|"]
+    for m in cfg["models"]:
+        for c in cams:
+            cell = result["cells"].get(f"{c}/{m}")
+            if cell and "top5_mean_success" in cell:
+                lines.append(f"| {LABELS[m]} | {c} | {pct(cell['success'])} | {pct(cell['top5_mean_success'])} | "
+                             f"{100 * cell['top1_minus_top5_mean']:+.1f} pts | {cell['max_quality_median']:.3f} | "
+                             f"{cell['max_quality_p90']:.3f} |")
+    lines += ["", "Calibration (success rate per predicted-quality bin, all simulated peaks; `calibration.png`):", "",
+              "| model | camera | " + " | ".join(f"[{lo:.1f}, {hi:.1f})" for lo, hi, _, _ in calibration_bins([], [])) + " |",
+              "|---|---|" + "---|" * len(calibration_bins([], []))]
+    for name, c in sorted(calib.items()):
+        cam, m = name.split("/")
+        bins = calibration_bins(c["quality"], c["success"])
+        lines.append(f"| {LABELS[m]} | {cam} | " + " | ".join(
+            "–" if b[3] is None else f"{pct(b[3])} (n={b[2]})" for b in bins) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def machine() -> str:
+    import os
+    import platform
+
+    devs = jax.devices()
+    if devs[0].platform != "cpu":
+        return f"{len(devs)} × {devs[0].device_kind}"
+    model = platform.processor() or "CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, no GPU (jax {jax.__version__})"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""The shipped weights (issue 18): GG-CNN and GG-CNN+ trained on the data engine's verdicts.
+
+    python experiments/train_weights.py --preset cpu     # 2 CPU cores: 144 px crops
+    python experiments/train_weights.py --preset gpu     # a GPU: full 300 px frames, more epochs
+    python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
+
+Stages, each resumable (rerun the same command after an interruption, kill -9 included):
+1. Records of `--data` (a `gg.sim.datagen` folder), depth re-rendered. Objects whose folder number
+   ends in 5 are the validation objects (held out from training: validation is by object).
+2. GG-CNN from scratch; GG-CNN+ grown from the best GG-CNN by the thesis's Net2Net operators
+   (`gg.search.net2net.grow_ggcnn_plus`); GG-CNN+ from scratch. After every epoch: the validation
+   IoU (top-1 grasp against the successful candidates) and the simulated top-down success of
+   the top-1 grasp on the validation scenes (`gg.pipelines`). The epoch with the best simulated
+   success is kept (`best.msgpack`).
+3. `--ship` copies the winners to gg/weights/ (`gg.nets.load_pretrained`), with the history.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gg.checkpoint import load_checkpoint, save_checkpoint, write_bytes_atomic
+from gg.types import GGError
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One training campaign. Command: `python experiments/train_weights.py --preset cpu`.
+
+    data: the engine folder. out: work folder (checkpoints, histories).
+    epochs, batch_size, lr, crop, max_shift: `gg.nets.verdict_train.run` settings.
+    val_scenes: validation scenes simulated after every epoch (the first passes of the
+        validation objects, each with its own random camera).
+    models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
+    """
+
+    data: str = "data/simgrasp"
+    out: str = "runs/train_weights"
+    epochs: int = 8
+    plus_epochs: int = 4
+    batch_size: int = 16
+    lr: float = 1e-3
+    crop: int = 144
+    max_shift: int = 36
+    val_scenes: int = 180
+    seed: int = 0
+    models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
+
+
+PRESETS = {
+    "cpu": dict(),
+    "gpu": dict(epochs=30, plus_epochs=15, crop=300, max_shift=0, val_scenes=450, out="runs/train_weights_gpu"),
+    "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, batch_size=1,
+               crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
+}
+ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scratch": "ggcnn_plus"}
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def is_val_object(name: str) -> bool:
+    """Validation objects: train-split random_urdfs folders whose number ends in 5 (90 of 900)."""
+    return name.rstrip("/").split("/")[-1].endswith("5")
+
+
+def records_digest(records) -> str:
+    h = hashlib.sha256()
+    for a in (records.scene, records.view, records.row, records.col, records.angle, records.width_px,
+              records.valid, records.success):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def split_rows(records, val_scenes: int):
+    """(train rows, validation rows): by object; validation rows are pass-major, capped at val_scenes."""
+    names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
+    val = np.array([is_val_object(n) for n in names])
+    if val.all() or not val.any():  # tiny sets (ci): hold out the last object
+        last = records.scenes.object_index[records.scene] == records.scenes.object_index[records.scene].max()
+        val = last
+    train_rows = np.flatnonzero(~val)
+    val_rows = np.flatnonzero(val)[:val_scenes]
+    return train_rows, val_rows
+
+
+def make_evaluate(records, depth, val_rows, camera, key):
+    """evaluate_fn(arch, params, epoch) -> {"val/iou", "val/sim_success", ...} on the validation rows."""
+    from gg.data.metrics import grasp_match_batch
+    from gg.data.rect import grasps_to_corners
+    from gg.nets.verdict_train import candidate_corners
+    from gg.pipelines import planar_grasps, sim_success
+
+    scenes = records.scenes.take(records.scene[val_rows])
+    gt = candidate_corners(records.row[val_rows], records.col[val_rows], records.angle[val_rows],
+                           records.width_px[val_rows])
+    gt_ok = records.success[val_rows] & records.valid[val_rows]
+
+    def evaluate(arch, params, epoch):
+        res = planar_grasps(arch, params, depth[val_rows], records.pose[val_rows], camera, k=1)
+        hit = np.asarray(grasp_match_batch(grasps_to_corners(res.pixels), gt, gt_ok, pred_valid=res.pixels.valid))
+        sim = sim_success(scenes, type(res.grasp)(*(x[:, 0] for x in res.grasp)), res.found[:, 0],
+                          jax.random.fold_in(key, epoch))
+        q = np.asarray(res.pixels.quality)[:, 0]
+        return {"val/iou": float(hit.mean()), "val/sim_success": sim["sim/success"],
+                "val/sim_wilson95": sim["sim/wilson95"], "val/no_grasp": sim["sim/stage/no_grasp"],
+                "val/max_quality_median": float(np.median(np.where(res.found[:, 0], q, 0.0)))}
+
+    return evaluate
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=tuple(PRESETS), default="cpu")
+    p.add_argument("--ship", action="store_true", help="copy the best epochs to gg/weights/")
+    p.add_argument("--weights-dir", default="gg/weights")
+    a = p.parse_args(argv)
+    cfg = Config(**PRESETS[a.preset])
+    try:
+        run(cfg, a.preset, ship_to=Path(a.weights_dir) if a.ship else None)
+    except GGError as e:
+        print(f"train_weights: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
+    from gg.nets import get_arch
+    from gg.nets.verdict_train import BEST, make_verdict_data, run as train_run
+    from gg.search.net2net import PLUS_OPS, grow_ggcnn_plus
+    from gg.sim.datagen import EngineConfig, load_records, manifest_digest, render_records
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    records = load_records(cfg.data)
+    man = json.loads((Path(cfg.data) / "manifest.json").read_text())
+    ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+    camera = ecfg.camera()
+    depth_cache = out / "depth.npy"
+    digest = records_digest(records)
+    if depth_cache.is_file() and (out / "depth.sha").is_file() and (out / "depth.sha").read_text() == digest:
+        depth = np.load(depth_cache, mmap_mode="r")
+        depth = np.asarray(depth)
+    else:
+        depth = render_records(records, ecfg, progress=True)
+        tmp = out / f".depth.{time.monotonic_ns()}.npy"
+        np.save(tmp, depth)
+        tmp.replace(depth_cache)
+        write_bytes_atomic(out / "depth.sha", digest.encode())
+    log(f"{len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} successes) "
+        f"ready in {time.perf_counter() - t0:.0f} s")
+    train_rows, val_rows = split_rows(records, cfg.val_scenes)
+    data = make_verdict_data(depth[train_rows], records.row[train_rows], records.col[train_rows],
+                             records.angle[train_rows], records.width_px[train_rows], records.valid[train_rows],
+                             records.success[train_rows])
+    log(f"train {len(train_rows)} images, validation {len(val_rows)} scenes of held-out objects")
+    root = jax.random.key(cfg.seed)
+    evaluate = make_evaluate(records, depth, val_rows, camera, jax.random.fold_in(root, 7))
+    common = dict(seed=cfg.seed, batch_size=cfg.batch_size, lr=cfg.lr, crop=cfg.crop, max_shift=cfg.max_shift,
+                  evaluate_fn=evaluate, select="val/sim_success", progress=True,
+                  log=lambda m: log(json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
+                                               for k, v in m.items()})))
+    base = {"data": manifest_digest(man), "records": digest, "train_rows": len(train_rows),
+            "val_rows": len(val_rows)}
+    results = {}
+    for model in cfg.models:
+        folder = out / model
+        if model == "ggcnn_plus_net2net":
+            if "ggcnn" not in results:
+                raise GGError("ggcnn_plus_net2net grows from ggcnn: list ggcnn first")
+            parent = load_checkpoint(out / "ggcnn" / BEST)
+            arch, init_params = grow_ggcnn_plus(parent.arch, parent.params, jax.random.fold_in(root, 99))
+            settings = {**base, "init": {"from": "ggcnn best", "epoch": parent.meta["epoch"],
+                                         "ops": [list(o) for o in PLUS_OPS]}}
+            epochs = cfg.plus_epochs
+        else:
+            arch, init_params = get_arch(ARCH_OF[model]), None
+            settings = {**base, "init": "scratch"}
+            epochs = cfg.epochs if model == "ggcnn" else cfg.epochs
+        log(f"{model}: {epochs} epochs into {folder}")
+        res = train_run(arch, data, folder, epochs=epochs, settings=settings, init_params=init_params, **common)
+        results[model] = res
+        write_bytes_atomic(folder / "history.json", (json.dumps(res, indent=1) + "\n").encode())
+        log(f"{model}: best epoch {res['best_epoch']}: {res['best']}")
+    summary = {"preset": preset, "config": dataclasses.asdict(cfg), "models": results,
+               "train_images": len(train_rows), "val_scenes": len(val_rows)}
+    write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
+    if ship_to is not None:
+        ship(cfg, results, ship_to, summary)
+    log(f"done in {time.perf_counter() - t0:.0f} s")
+    return summary
+
+
+def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
+    """gg/weights/ggcnn.msgpack and ggcnn_plus.msgpack: the best GG-CNN and the better GG-CNN+ run."""
+    from gg.nets.verdict_train import BEST
+
+    plus = [m for m in ("ggcnn_plus_net2net", "ggcnn_plus_scratch") if m in results]
+    winner_plus = max(plus, key=lambda m: results[m]["best"]["val/sim_success"]) if plus else None
+    for name, run_name in (("ggcnn", "ggcnn"), ("ggcnn_plus", winner_plus)):
+        if run_name is None:
+            continue
+        ck = load_checkpoint(Path(cfg.out) / run_name / BEST)
+        meta = {"model": name, "run": run_name, "made_by": "experiments/train_weights.py",
+                "best_epoch": results[run_name]["best_epoch"], "history": results[run_name]["history"],
+                "select": "val/sim_success", "train_images": summary["train_images"]}
+        save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)
+        log(f"shipped {run_name} epoch {meta['best_epoch']} as {to / (name + '.msgpack')}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""Non-learned top-down baselines: the antipodal sampler's candidates, picked by a rule.
+
+- `analytic_choice`: the candidate with the best analytic score
+  `score = -‖c - centroid‖ / r - w / w_max`: grasp centres near the silhouette's centroid (c
+  and the centroid in pixels, r = √(area / π) the silhouette's equivalent radius) and narrow
+  openings (w, w_max the opening and the gripper's maximum, metres). Near the centroid the
+  grasp lifts the object without a large torque about the jaw axis; a narrow opening closes
+  on the object's thin side, where an antipodal pair is most tolerant of position error.
+- `random_choice`: the first valid candidate (candidates are in random draw order).
+
+Both are the candidates of `gg.sim.dataset.sample_candidates` (antipodal test on the depth
+silhouette, friction cone of the gripper's pads), so the baselines differ only in the pick.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gg.sim.camera import Camera, intrinsics
+from gg.sim.dataset import Candidates, _sample_batch
+from gg.sim.gripper import DEFAULT_GRIPPER
+from gg.sim.types import Grasp
+
+__all__ = ["sample_image_candidates", "analytic_scores", "analytic_choice", "random_choice"]
+
+
+def sample_image_candidates(depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64) -> Candidates:
+    """(S, n) antipodal top-down candidates on (S, H, W) depth seen from poses (S, 4, 4); scene s uses fold_in(key, s)."""
+    depth_m = jnp.asarray(depth_m, jnp.float32)
+    poses = jnp.asarray(poses, jnp.float32)
+    k = intrinsics(camera)
+    max_width = DEFAULT_GRIPPER.max_opening
+    distance = float(np.min(np.asarray(poses)[:, 2, 3]))  # camera height above the ground: the nearest view
+    max_steps = int(math.ceil(max_width * k.fx / (0.5 * max(distance, 0.2)))) + 2
+    keys = jax.vmap(lambda s: jax.random.fold_in(key, s))(jnp.arange(depth_m.shape[0]))
+    return _sample_batch(keys, depth_m, poses, camera=camera, n=n, max_width_m=float(max_width), max_steps=max_steps,
+                         sampler="antipodal", friction=float(DEFAULT_GRIPPER.pad_friction), min_height_m=0.005,
+                         margin_px=2.0, oversample=4)
+
+
+@jax.jit
+def _heights(depth, poses, fx, fy, cx, cy):
+    def one(d, pose):
+        h, w = d.shape
+        rows, cols = jnp.meshgrid(jnp.arange(h, dtype=jnp.float32), jnp.arange(w, dtype=jnp.float32), indexing="ij")
+        cam = jnp.stack([(cols - cx) / fx * d, (rows - cy) / fy * d, d], -1)
+        return (cam @ pose[:3, :3].T)[..., 2] + pose[2, 3]  # world z of each pixel's surface point
+
+    return jax.vmap(one)(depth, poses)
+
+
+def analytic_scores(depth_m, poses, camera: Camera, cand: Candidates) -> np.ndarray:
+    """(S, n) analytic scores of the candidates (module docstring); -inf for empty slots."""
+    depth = np.asarray(depth_m, np.float32)
+    k = intrinsics(camera)
+    height = np.asarray(_heights(jnp.asarray(depth), jnp.asarray(poses, jnp.float32), k.fx, k.fy, k.cx, k.cy))
+    mask = (height > 0.005) & (depth < camera.far)
+    s = depth.shape[0]
+    scores = np.full(np.asarray(cand.row).shape, -np.inf)
+    for i in range(s):
+        rows, cols = np.nonzero(mask[i])
+        if len(rows) == 0:
+            continue
+        centroid = np.array([rows.mean(), cols.mean()])
+        radius = math.sqrt(len(rows) / math.pi)
+        r, c = np.asarray(cand.row[i]), np.asarray(cand.col[i])
+        ri = np.clip(np.round(r).astype(int), 0, depth.shape[1] - 1)
+        ci = np.clip(np.round(c).astype(int), 0, depth.shape[2] - 1)
+        width_m = np.asarray(cand.width_px[i]) * depth[i][ri, ci] / k.fx
+        score = -np.hypot(r - centroid[0], c - centroid[1]) / radius - width_m / DEFAULT_GRIPPER.max_opening
+        scores[i] = np.where(np.asarray(cand.valid[i]), score, -np.inf)
+    return scores
+
+
+def _chosen(depth_m, poses, camera, cand: Candidates, pick: np.ndarray):
+    from gg.pipelines import execute_pixels  # pylint: disable=import-outside-toplevel
+
+    s = np.arange(len(pick))
+    fields = [np.asarray(x)[s, pick][:, None] for x in (cand.row, cand.col, cand.angle, cand.width_px)]
+    found = np.asarray(cand.valid)[s, pick][:, None]
+    grasp = execute_pixels(depth_m, poses, *fields, camera, mode="top_down")
+    return Grasp(*(np.asarray(x) for x in grasp)), found
+
+
+def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates):
+    """(grasp (S, 1), found (S, 1), score (S, 1)): the best-scoring candidate of each image."""
+    scores = analytic_scores(depth_m, poses, camera, cand)
+    pick = np.argmax(scores, axis=1)
+    grasp, found = _chosen(depth_m, poses, camera, cand, pick)
+    return grasp, found, np.where(found, scores[np.arange(len(pick)), pick][:, None], 0.0)
+
+
+def random_choice(depth_m, poses, camera: Camera, cand: Candidates):
+    """(grasp (S, 1), found (S, 1), zeros (S, 1)): the first valid (randomly drawn) candidate."""
+    pick = np.zeros(np.asarray(cand.row).shape[0], int)
+    grasp, found = _chosen(depth_m, poses, camera, cand, pick)
+    return grasp, found, np.zeros(found.shape)
