@@ -111,7 +111,7 @@ def main(argv=None) -> int:
 
 
 def run(cfg: Config, command: str) -> dict:
-    from gg.pipelines import planar_grasps, sim_success
+    from gg.pipelines import choose, planar_grasps, sim_success
     from gg.provenance import simulator_digest
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
     from gg.sim.camera import Camera
@@ -170,43 +170,56 @@ def run(cfg: Config, command: str) -> dict:
                 if model in nets:
                     arch, params = nets[model]
                     res = planar_grasps(arch, params, depth[idx], poses[idx], camera, k=k_peaks)
-                    grasp, found, quality = res.grasp, res.found, np.asarray(res.pixels.quality, float)
+                    grasp, found, choice = res.grasp, res.found, res.choice
+                    quality = np.asarray(res.pixels.quality, float)
                 else:
                     cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1),
                                                    n=cfg.candidates)
                     pick = analytic_choice if model == "analytic" else random_choice
                     grasp, found, quality = pick(depth[idx], poses[idx], camera, cand)
+                    choice = np.where(found[:, 0], 0, -1)
                 succ = np.zeros((len(idx), k_peaks), bool)
-                stage = np.full((len(idx), k_peaks), "", dtype=object)
-                for j in range(k_peaks):
+                stage = np.full((len(idx), k_peaks), "no_grasp", dtype=object)
+                for j in range(k_peaks):  # every usable peak is simulated; the others are failures
                     g = Grasp(*(np.asarray(x)[:, j] for x in grasp))
                     m = sim_success(scenes.take(idx), g, found[:, j], jax.random.fold_in(key, 10 + j),
                                     backend=cfg.backend)
                     succ[:, j] = m["per_scene/success"]
                     stage[:, j] = m["per_scene/stage"]
+                rows_i = np.arange(len(idx))
+                top1 = np.where(choice >= 0, succ[rows_i, np.maximum(choice, 0)], False)
+                top1_stage = np.where(choice >= 0, stage[rows_i, np.maximum(choice, 0)], "no_grasp")
                 cell = {"id": cell_id, "ident": ident, "rows": [int(idx[0]), int(idx[-1])],
+                        "top1": top1.tolist(), "top1_stage": top1_stage.tolist(), "choice": choice.tolist(),
                         "success": succ.tolist(), "stage": stage.tolist(), "found": np.asarray(found).tolist(),
                         "quality": np.where(np.asarray(found), quality, 0.0).round(5).tolist()}
                 write_bytes_atomic(path, json.dumps(cell).encode())
                 rows.append(cell)
-                log(f"{cam_name} {model} rows {idx[0]}-{idx[-1]}: top-1 {succ[:, 0].mean():.3f}")
+                log(f"{cam_name} {model} rows {idx[0]}-{idx[-1]}: top-1 {top1.mean():.3f}")
+            top1 = np.concatenate([np.asarray(r["top1"], bool) for r in rows])
+            top1_stage = np.concatenate([np.asarray(r["top1_stage"], object) for r in rows])
+            choice = np.concatenate([np.asarray(r["choice"], int) for r in rows])
             succ = np.concatenate([np.asarray(r["success"], bool) for r in rows])
-            stage = np.concatenate([np.asarray(r["stage"], object) for r in rows])
             found = np.concatenate([np.asarray(r["found"], bool) for r in rows])
             quality = np.concatenate([np.asarray(r["quality"], float) for r in rows])
-            ok = int(succ[:, 0].sum())
+            ok = int(top1.sum())
             lo, hi = wilson_interval(ok, n)
-            stages = {s: int(np.sum(stage[:, 0] == s)) for s in sorted(set(stage[:, 0].tolist()))}
+            stages = {s: int(np.sum(top1_stage == s)) for s in sorted(set(top1_stage.tolist()))}
             cell = {"model": model, "camera": cam_name, "distance_m": distance, "trials": n, "successes": ok,
                     "success": ok / n, "wilson95": [lo, hi], "stages": stages}
             if k_peaks > 1:
                 cell["top5_mean_success"] = float(succ.mean())
-                cell["top1_minus_top5_mean"] = float(succ[:, 0].mean() - succ.mean())
-                cell["max_quality_median"] = float(np.median(quality[:, 0]))
-                cell["max_quality_p90"] = float(np.quantile(quality[:, 0], 0.9))
+                cell["top1_minus_top5_mean"] = float(top1.mean() - succ.mean())
+                cell["top1_minus_top5_ci95"] = paired_diff_ci(top1, succ.mean(1))
+                q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
+                cell["max_quality_median"] = float(np.median(q1))
+                cell["max_quality_p90"] = float(np.quantile(q1, 0.9))
+                cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
                 calib[f"{cam_name}/{model}"] = {"quality": quality[found].tolist(), "success": succ[found].tolist()}
             elif model in LEARNED:
-                cell["max_quality_median"] = float(np.median(quality[:, 0]))
+                q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
+                cell["max_quality_median"] = float(np.median(q1))
+                cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
             cells[f"{cam_name}/{model}"] = cell
             log(f"{cam_name} {model}: {ok}/{n} = {ok / n:.3f} [{lo:.3f}, {hi:.3f}]")
     result = {"command": command, "config": dataclasses.asdict(cfg), "machine": machine(),
@@ -218,6 +231,13 @@ def run(cfg: Config, command: str) -> dict:
     plot_calibration(calib, out / "calibration.png")
     log(f"done in {time.perf_counter() - t0:.0f} s: {out / 'headline.md'}")
     return result
+
+
+def paired_diff_ci(a, b, z: float = 1.96) -> list[float]:
+    """Normal 95 % interval of mean(a - b) over paired per-scene values (a, b: (n,) floats)."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    half = z * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("inf")
+    return [float(d.mean() - half), float(d.mean() + half)]
 
 
 def calibration_bins(quality, success, edges=(0.0, 0.2, 0.4, 0.6, 0.8, 0.9, 1.01)):
@@ -289,15 +309,19 @@ def markdown(result: dict, calib: dict) -> str:
             if cell:
                 lines.append(f"| {LABELS[m]} | {c} | " + ", ".join(f"{k} {v}" for k, v in cell["stages"].items()) + " |")
     lines += ["", "## Quality: does the score rank grasps?", "",
-              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean | median max quality | 90th pct |",
-              "|---|---|---|---|---|---|---|"]
+              "Top-1 is the pipeline's grasp (the best peak whose gripper clears the table); the top-5 mean",
+              "counts every one of the 5 best peaks (a peak that is missing or unusable counts as a failure).",
+              "",
+              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean (95 % CI) | median top-1 quality | 90th pct | top-1 quality ≥ 0.8 |",
+              "|---|---|---|---|---|---|---|---|"]
     for m in cfg["models"]:
         for c in cams:
             cell = result["cells"].get(f"{c}/{m}")
             if cell and "top5_mean_success" in cell:
                 lines.append(f"| {LABELS[m]} | {c} | {pct(cell['success'])} | {pct(cell['top5_mean_success'])} | "
-                             f"{100 * cell['top1_minus_top5_mean']:+.1f} pts | {cell['max_quality_median']:.3f} | "
-                             f"{cell['max_quality_p90']:.3f} |")
+                             f"{100 * cell['top1_minus_top5_mean']:+.1f} pts ({100 * cell['top1_minus_top5_ci95'][0]:+.1f}, "
+                             f"{100 * cell['top1_minus_top5_ci95'][1]:+.1f}) | {cell['max_quality_median']:.3f} | "
+                             f"{cell['max_quality_p90']:.3f} | {pct(cell['share_max_quality_ge_0.8'])} |")
     lines += ["", "Calibration (success rate per predicted-quality bin, all simulated peaks; `calibration.png`):", "",
               "| model | camera | " + " | ".join(f"[{lo:.1f}, {hi:.1f})" for lo, hi, _, _ in calibration_bins([], [])) + " |",
               "|---|---|" + "---|" * len(calibration_bins([], []))]

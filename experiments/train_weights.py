@@ -124,8 +124,12 @@ def main(argv=None) -> int:
     p.add_argument("--preset", choices=tuple(PRESETS), default="cpu")
     p.add_argument("--ship", action="store_true", help="copy the best epochs to gg/weights/")
     p.add_argument("--weights-dir", default="gg/weights")
+    p.add_argument("--data", help="the data engine folder (default: the preset's)")
+    p.add_argument("--out", help="work folder (default: the preset's)")
     a = p.parse_args(argv)
-    cfg = Config(**PRESETS[a.preset])
+    kw = dict(PRESETS[a.preset])
+    kw.update({k: v for k, v in (("data", a.data), ("out", a.out)) if v})
+    cfg = Config(**kw)
     try:
         run(cfg, a.preset, ship_to=Path(a.weights_dir) if a.ship else None)
     except GGError as e:
@@ -196,10 +200,36 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     summary = {"preset": preset, "config": dataclasses.asdict(cfg), "models": results,
                "train_images": len(train_rows), "val_scenes": len(val_rows)}
     write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
+    plot_history(results, out / "fig5_1.png")
     if ship_to is not None:
         ship(cfg, results, ship_to, summary)
     log(f"done in {time.perf_counter() - t0:.0f} s")
     return summary
+
+
+def plot_history(results: dict, path: Path) -> None:
+    """The thesis's Fig 5.1 for our runs: validation IoU and simulated success per epoch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), constrained_layout=True)
+    for name, res in results.items():
+        ep = [h["epoch"] for h in res["history"]]
+        axes[0].plot(ep, [h["val/iou"] for h in res["history"]], "o-", label=name)
+        axes[1].plot(ep, [h["val/sim_success"] for h in res["history"]], "o-", label=name)
+        axes[1].plot([res["best_epoch"]], [res["best"]["val/sim_success"]], "k*", ms=10)
+    axes[0].set_title("validation IoU (held-out objects)", fontsize=9)
+    axes[1].set_title("simulated top-down success, validation objects (* shipped)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("epoch")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=7)
+    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
 
 
 def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:

@@ -3,22 +3,26 @@
 Subcommands live in `COMMANDS` (name -> Command(help, add_arguments, run)); a new one is
 added with `register(name, help, add_arguments, run)` before `main` builds the parser.
 Bad input ends with one line `gg: error: ...` on stderr and exit code 2.
+
+Start-up stays light: this module imports only the standard library and numpy, and
+`main` fills in only the options of the subcommand being run, so `gg --help` and
+`gg --version` load neither jax nor flax. Heavy modules are imported inside the commands.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
-
-from gg.types import GGError
 
 
 class Command(NamedTuple):
@@ -32,8 +36,35 @@ COMMANDS: dict[str, Command] = {}
 
 def register(name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None],
              run: Callable[[argparse.Namespace], int | None]) -> None:
-    """Add a subcommand: `add_arguments(subparser)` declares its options, `run(args)` does the work."""
+    """Add a subcommand: `add_arguments(subparser)` declares its options, `run(args)` does the work.
+
+    `add_arguments` runs only when that subcommand is invoked (or for `build_parser()` without
+    `only`), so it may import its module; `run` should import heavy modules itself.
+    """
     COMMANDS[name] = Command(help, add_arguments, run)
+
+
+def _error(message: str) -> Exception:
+    """A `gg.types.GGError` to raise (imported here: gg.types loads jax, which start-up must not)."""
+    from gg.types import GGError
+    return GGError(message)
+
+
+def _is_gg_error(e: BaseException) -> bool:
+    types = sys.modules.get("gg.types")
+    return types is not None and isinstance(e, types.GGError)
+
+
+def version() -> str:
+    """The installed distribution's version (importlib.metadata), else `gg.__version__`."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("gg")
+    except PackageNotFoundError:
+        from gg import __version__
+        return __version__
 
 
 # ----------------------------------------------------------------------------- depth input
@@ -52,71 +83,353 @@ def _read_exr(path: Path) -> np.ndarray:
                 return np.asarray(channels[name].pixels)
         if len(channels) == 1:
             return np.asarray(next(iter(channels.values())).pixels)
-    raise GGError(f"{path}: EXR has channels {sorted(channels)}; expected one depth channel (Z, Y, R or depth)")
+    raise _error(f"{path}: EXR has channels {sorted(channels)}; expected one depth channel (Z, Y, R or depth)")
 
 
-def read_depth(path: str | Path, *, scale: float = 1.0) -> np.ndarray:
+def _read_raw(path: Path, suffix: str) -> np.ndarray:
+    try:
+        if suffix == ".npy":
+            return np.load(path, allow_pickle=False)
+        if suffix in (".tif", ".tiff"):
+            import tifffile
+            return tifffile.imread(path)
+        if suffix == ".exr":
+            return _read_exr(path)
+        import imageio.v3 as iio
+        with warnings.catch_warnings():  # imageio's plugin probing warns about legacy plugins
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return iio.imread(path, plugin="pillow") if suffix == ".png" else iio.imread(path)
+    except Exception as e:  # readers raise many types (ValueError, OSError, plugin errors)
+        if _is_gg_error(e):
+            raise
+        detail = " ".join(str(e).split())[:200]  # readers' messages span lines
+        raise _error(f"cannot read depth image {path}: {type(e).__name__}: {detail}") from None
+
+
+def default_scale(dtype: np.dtype) -> float:
+    """Metres per stored unit when none is given: integers are millimetres (depth cameras'
+    uint16 PNG/TIFF), floats are metres."""
+    return 1e-3 if np.issubdtype(dtype, np.integer) else 1.0
+
+
+def read_depth(path: str | Path, *, scale: float | None = None) -> np.ndarray:
     """Read a depth image and convert it to metres.
 
     Args:
-      path: .npy, .png (8/16-bit), .tif/.tiff or .exr file holding one (H, W) channel.
-      scale: metres per stored unit (1 for metres, 0.001 for millimetres).
+      path: .npy, .png (16-bit), .tif/.tiff or .exr file holding one (H, W) channel.
+      scale: metres per stored unit (1 for metres, 0.001 for millimetres); None picks it from
+        the stored dtype (`default_scale`: integer images millimetres, float images metres).
 
     Returns:
       (H, W) float32 depth in metres; holes (0 or non-finite) become NaN.
 
     Raises:
-      GGError: missing/unreadable file, unknown suffix, not one channel, no valid pixel,
-        or a median depth above 20 m (almost surely millimetres read as metres).
+      GGError: missing/unreadable file, unknown suffix, an 8-bit image (a picture, not depth),
+        not one channel, no valid pixel, or a median depth above 20 m (almost surely
+        millimetres read as metres).
     """
+    return read_depth_scaled(path, scale=scale)[0]
+
+
+def read_depth_scaled(path: str | Path, *, scale: float | None = None) -> tuple[np.ndarray, float]:
+    """`read_depth` and the metres per stored unit it used (`scale`, or the dtype's default)."""
     path = Path(path)
     if not path.is_file():
-        raise GGError(f"depth image not found: {path}")
+        raise _error(f"depth image not found: {path}")
     suffix = path.suffix.lower()
     if suffix not in DEPTH_SUFFIXES:
-        raise GGError(f"{path}: unsupported depth format {suffix!r}; use one of {', '.join(DEPTH_SUFFIXES)}")
-    try:
-        if suffix == ".npy":
-            raw = np.load(path, allow_pickle=False)
-        elif suffix in (".tif", ".tiff"):
-            import tifffile
-            raw = tifffile.imread(path)
-        elif suffix == ".exr":
-            raw = _read_exr(path)
-        else:
-            import imageio.v3 as iio
-            with warnings.catch_warnings():  # imageio's plugin probing warns about legacy plugins
-                warnings.simplefilter("ignore", DeprecationWarning)
-                raw = iio.imread(path, plugin="pillow") if suffix == ".png" else iio.imread(path)
-    except Exception as e:  # readers raise many types (ValueError, OSError, plugin errors)
-        if isinstance(e, GGError):
-            raise
-        detail = " ".join(str(e).split())[:200]  # readers' messages span lines
-        raise GGError(f"cannot read depth image {path}: {type(e).__name__}: {detail}") from None
-    raw = np.asarray(raw)
+        raise _error(f"{path}: unsupported depth format {suffix!r}; use one of {', '.join(DEPTH_SUFFIXES)}")
+    raw = np.asarray(_read_raw(path, suffix))
+    if raw.dtype in (np.uint8, np.int8, np.bool_):
+        raise _error(f"{path}: an 8-bit image ({raw.dtype}, shape {raw.shape}) is a picture, not depth; pass the "
+                     "camera's raw depth: 16-bit integers in millimetres (PNG/TIFF) or float metres (TIFF/EXR/NPY)")
     if raw.ndim == 3 and raw.shape[-1] == 1:
         raw = raw[..., 0]
     if raw.ndim != 2:
-        raise GGError(f"{path}: depth image must be a single channel (H, W), got shape {raw.shape}")
+        raise _error(f"{path}: depth image must be a single channel (H, W), got shape {raw.shape}")
     if not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
-        raise GGError(f"{path}: depth image has non-numeric dtype {raw.dtype}")
+        raise _error(f"{path}: depth image has non-numeric dtype {raw.dtype}")
+    if scale is None:
+        scale = default_scale(raw.dtype)
     depth = raw.astype(np.float32) * np.float32(scale)
     depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
     valid = np.isfinite(depth)
     if not valid.any():
-        raise GGError(f"{path}: no valid depth pixel (all NaN, zero or negative)")
+        raise _error(f"{path}: no valid depth pixel (all NaN, zero or negative); check that this is a depth "
+                     "image and the camera saw something")
     median = float(np.median(depth[valid]))
     if median > MAX_PLAUSIBLE_DEPTH_M:
-        raise GGError(f"{path}: median depth {median:.4g} m looks like millimetres, pass --units mm (or --scale)")
-    return depth
+        fix = ("looks like millimetres, pass --units mm (or --scale)" if scale == 1.0 else
+               "is implausible, pass --scale with the metres per stored unit")
+        raise _error(f"{path}: median depth {median:.4g} m {fix}")
+    return depth, float(scale)
 
 
-def _scale(args: argparse.Namespace) -> float:
+def _scale(args: argparse.Namespace) -> float | None:
+    """Metres per stored unit from --scale / --units; None: from the dtype (`default_scale`)."""
     if args.scale is not None:
         if not (args.scale > 0 and math.isfinite(args.scale)):
-            raise GGError(f"--scale must be a positive number of metres per unit, got {args.scale}")
+            raise _error(f"--scale must be a positive number of metres per unit, got {args.scale}")
         return args.scale
-    return {"m": 1.0, "mm": 1e-3}[args.units]
+    return {"auto": None, "m": 1.0, "mm": 1e-3}[args.units]
+
+
+# ----------------------------------------------------------------------------- camera files
+
+class CameraInfo(NamedTuple):
+    """Pinhole intrinsics in pixels (as `gg.geometry.Intrinsics`), with the frame size they are
+    for when the source states it (width, height in pixels, else None) and where they came from."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+    source: str = "--fx/--fy/--cx/--cy"
+
+
+INTRINSICS_HELP = ("JSON with fx, fy, ppx, ppy (RealSense; cx, cy also read) and optionally width, height; "
+                   "or a ROS camera_info YAML/JSON (K: [fx, 0, cx, 0, fy, cy, 0, 0, 1], width, height)")
+
+
+def _load_structured(path: str | Path, what: str):
+    """The parsed contents of a .json or .yaml/.yml file (the first YAML document)."""
+    path = Path(path)
+    if not path.is_file():
+        raise _error(f"{what} file not found: {path}")
+    suffix = path.suffix.lower()
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise _error(f"cannot read {what} file {path}: {type(e).__name__}: {e}") from None
+    if suffix == ".json":
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as e:
+            raise _error(f"{path}: not valid JSON ({e}); fix the {what} file") from None
+    if suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise _error(f"reading {path} needs PyYAML (pip install pyyaml); or give the {what} as JSON") from None
+        try:  # `rostopic echo` output ends with '---': take the first document
+            docs = [d for d in yaml.safe_load_all(text) if d is not None]
+        except yaml.YAMLError as e:
+            detail = " ".join(str(e).split())[:200]
+            raise _error(f"{path}: not valid YAML ({detail}); fix the {what} file") from None
+        return docs[0] if docs else None
+    raise _error(f"{path}: unknown {what} file type {suffix!r}; use .json or .yaml")
+
+
+def _as_number(value, name: str, source: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _error(f"{source}: {name} must be a number, got {value!r}; fix the intrinsics file")
+    return float(value)
+
+
+def _as_size(value, name: str, source: str) -> int:
+    whole = (not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+             and value == int(value) and value > 0)
+    if not whole:
+        raise _error(f"{source}: {name} must be a positive whole number of pixels, got {value!r}; "
+                     "fix the intrinsics file or leave it out")
+    return int(value)
+
+
+def _first(d: dict, *keys):
+    return next((d[k] for k in keys if k in d), None)
+
+
+def intrinsics_from_mapping(d, source: str) -> CameraInfo:
+    """CameraInfo from a parsed intrinsics file.
+
+    Accepted forms (all sizes in pixels):
+      * RealSense-style: fx, fy, ppx, ppy (or cx, cy), optional width, height;
+      * ROS camera_info message (ROS 1 `K`, ROS 2 `k`): [fx, 0, cx, 0, fy, cy, 0, 0, 1]
+        row-major, width, height;
+      * ROS calibration file: camera_matrix.data as K, image_width, image_height;
+      * any of these under a top-level "intrinsics" key.
+    Distortion coefficients (D, d, coeffs, distortion_coefficients) are not used; a warning
+    says so when they are not zero (gg assumes a rectified depth image).
+
+    Raises:
+      GGError: no intrinsics found, or a value that is not a number.
+    """
+    if not isinstance(d, dict):
+        raise _error(f"{source}: expected a mapping of intrinsics, got {type(d).__name__}; {INTRINSICS_HELP}")
+    k = _first(d, "K", "k")
+    if k is None and isinstance(d.get("camera_matrix"), dict):
+        k = d["camera_matrix"].get("data")
+    if k is not None:
+        flat = list(np.ravel(np.asarray(k, dtype=object))) if isinstance(k, (list, tuple)) else None
+        if flat is None or len(flat) != 9:
+            raise _error(f"{source}: K must hold 9 numbers [fx, 0, cx, 0, fy, cy, 0, 0, 1], got {k!r}")
+        kk = [_as_number(v, f"K[{i}]", source) for i, v in enumerate(flat)]
+        if kk[3] != 0 or kk[6] != 0 or kk[7] != 0 or kk[8] != 1:
+            raise _error(f"{source}: K = {kk} is not a pinhole camera matrix [fx, 0, cx, 0, fy, cy, 0, 0, 1]; "
+                         "pass the camera_info of the depth stream")
+        fx, cx, fy, cy = kk[0], kk[2], kk[4], kk[5]
+    elif "fx" in d:
+        missing = [n for n, keys in (("fy", ("fy",)), ("ppx", ("ppx", "cx")), ("ppy", ("ppy", "cy")))
+                   if _first(d, *keys) is None]
+        if missing:
+            raise _error(f"{source}: missing {', '.join(missing)}; {INTRINSICS_HELP}")
+        fx, fy = _as_number(d["fx"], "fx", source), _as_number(d["fy"], "fy", source)
+        cx = _as_number(_first(d, "ppx", "cx"), "ppx", source)
+        cy = _as_number(_first(d, "ppy", "cy"), "ppy", source)
+    elif isinstance(d.get("intrinsics"), dict):
+        return intrinsics_from_mapping(d["intrinsics"], source)
+    else:
+        raise _error(f"{source}: no intrinsics found (keys {sorted(d)[:12]}); {INTRINSICS_HELP}")
+    width, height = _first(d, "width", "image_width"), _first(d, "height", "image_height")
+    width = None if width is None else _as_size(width, "width", source)
+    height = None if height is None else _as_size(height, "height", source)
+    dist = _first(d, "D", "d", "coeffs", "distortion_coefficients")
+    if isinstance(dist, dict):
+        dist = dist.get("data")
+    try:
+        distorted = dist is not None and bool(np.any(np.asarray(dist, np.float64) != 0))
+    except (TypeError, ValueError):
+        distorted = False
+    if distorted:
+        print(f"gg: warning: {source}: distortion coefficients are ignored (gg assumes a rectified depth image)",
+              file=sys.stderr)
+    return CameraInfo(fx, fy, cx, cy, width, height, str(source))
+
+
+def read_intrinsics(path: str | Path) -> CameraInfo:
+    """CameraInfo from a .json (RealSense-style or ROS) or .yaml/.yml (ROS camera_info) file.
+
+    See `intrinsics_from_mapping` for the keys. Raises GGError naming the file and the problem.
+    """
+    return intrinsics_from_mapping(_load_structured(path, "intrinsics"), str(path))
+
+
+def check_intrinsics(cam: CameraInfo, shape: tuple[int, int]) -> None:
+    """Raise GGError unless `cam` fits a depth frame of `shape` = (H, W) pixels.
+
+    fx, fy must be finite and > 0, cx, cy finite and inside the frame, and width/height (when
+    the source gives them) equal to the frame's. A principal point more than a quarter of
+    the frame away from its centre only warns (on stderr): real cameras keep it near the
+    centre, so it hints at intrinsics for another resolution.
+    """
+    h, w = shape
+    src = cam.source
+    for name in ("fx", "fy"):
+        v = getattr(cam, name)
+        if not (math.isfinite(v) and v > 0):
+            raise _error(f"{src}: focal length {name} = {v} must be a finite number > 0 pixels; "
+                         "fix the intrinsics")
+    for name in ("cx", "cy"):
+        v = getattr(cam, name)
+        if not math.isfinite(v):
+            raise _error(f"{src}: principal point {name} = {v} must be finite; fix the intrinsics")
+    if (cam.width is not None and cam.width != w) or (cam.height is not None and cam.height != h):
+        raise _error(f"{src}: intrinsics are for a {cam.width}x{cam.height} (width x height) frame but the depth "
+                     f"image is {w}x{h}; use the intrinsics of the depth stream at this resolution")
+    if not (-0.5 <= cam.cx <= w - 0.5 and -0.5 <= cam.cy <= h - 0.5):
+        raise _error(f"{src}: principal point (cx, cy) = ({cam.cx:g}, {cam.cy:g}) lies outside the {w}x{h} "
+                     "(width x height) depth image; these intrinsics are for another resolution or image")
+    if abs(cam.cx - (w - 1) / 2) > w / 4 or abs(cam.cy - (h - 1) / 2) > h / 4:
+        print(f"gg: warning: {src}: principal point (cx, cy) = ({cam.cx:g}, {cam.cy:g}) is far from the centre "
+              f"of the {w}x{h} depth image; are these intrinsics for another resolution?", file=sys.stderr)
+
+
+def _intrinsics_from_args(args: argparse.Namespace) -> CameraInfo | None:
+    flags = [args.fx, args.fy, args.cx, args.cy]
+    given = [v is not None for v in flags]
+    if args.intrinsics is not None:
+        if any(given):
+            raise _error("give the intrinsics either as --intrinsics FILE or as --fx --fy --cx --cy, not both")
+        return read_intrinsics(args.intrinsics)
+    if any(given) and not all(given):
+        raise _error("give all four intrinsics --fx --fy --cx --cy, or none (or --intrinsics FILE)")
+    return CameraInfo(*flags) if all(given) else None
+
+
+EXTRINSICS_KEYS = ("camera_to_world", "matrix", "T")
+ORTHONORMAL_TOL = 1e-3
+MAX_PLAUSIBLE_TRANSLATION_M = 100.0
+
+
+def check_extrinsics(m, source: str) -> np.ndarray:
+    """Validate a camera-to-world transform and return it with its rotation re-orthonormalised.
+
+    Args:
+      m: (4, 4) [[R, t], [0, 0, 0, 1]]: p_world = R p_cam + t, t in metres, camera frame OpenCV
+        (x right, y down, z forward). R must be orthonormal to `ORTHONORMAL_TOL` with det +1.
+      source: named in error messages.
+
+    Returns:
+      (4, 4) float64, R replaced by its nearest rotation (SVD), so that it is exactly rigid.
+
+    Raises:
+      GGError: wrong shape, non-finite values, a last row other than [0, 0, 0, 1], a
+        non-orthonormal R, a reflection, or a translation beyond 100 m (likely millimetres).
+    """
+    try:
+        m = np.asarray(m, np.float64)
+    except (TypeError, ValueError):
+        raise _error(f"{source}: extrinsics must be a 4x4 matrix of numbers") from None
+    if m.shape == (16,):
+        m = m.reshape(4, 4)
+    if m.shape != (4, 4):
+        raise _error(f"{source}: extrinsics must be a 4x4 camera-to-world matrix, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise _error(f"{source}: extrinsics hold non-finite values; give a finite 4x4 matrix")
+    if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-6):
+        raise _error(f"{source}: the last row of the extrinsics must be [0, 0, 0, 1], got {m[3].tolist()}")
+    r, t = m[:3, :3], m[:3, 3]
+    err = float(np.abs(r.T @ r - np.eye(3)).max())
+    if err > ORTHONORMAL_TOL:
+        raise _error(f"{source}: the extrinsics' rotation is not orthonormal (max |R^T R - I| = {err:.3g} > "
+                     f"{ORTHONORMAL_TOL:g}); give a rigid camera-to-world transform [R t; 0 0 0 1] (no scale, "
+                     "R a rotation)")
+    if np.linalg.det(r) < 0:
+        raise _error(f"{source}: the extrinsics' rotation is a reflection (det R = -1); give a right-handed "
+                     "camera-to-world rotation (camera x right, y down, z forward)")
+    if np.linalg.norm(t) > MAX_PLAUSIBLE_TRANSLATION_M:
+        raise _error(f"{source}: extrinsics translation {np.linalg.norm(t):.4g} m looks like millimetres; "
+                     "give it in metres")
+    u, _, vt = np.linalg.svd(r)
+    out = m.copy()
+    out[:3, :3] = u @ vt
+    return out
+
+
+def read_extrinsics(path: str | Path) -> np.ndarray:
+    """(4, 4) camera-to-world transform from a JSON file, checked by `check_extrinsics`.
+
+    The file holds the matrix as 4 rows of 4 numbers (or 16 numbers, row-major), or an
+    object with it under "camera_to_world", "matrix" or "T".
+    """
+    d = _load_structured(path, "extrinsics")
+    if isinstance(d, dict):
+        d = _first(d, *EXTRINSICS_KEYS)
+        if d is None:
+            raise _error(f"{path}: no extrinsics found; give a 4x4 list or an object with key "
+                         f"{' / '.join(EXTRINSICS_KEYS)}")
+    return check_extrinsics(d, str(path))
+
+
+OVERLAY_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
+
+
+def check_out_path(path: str | Path, flag: str = "--out") -> Path:
+    """Check before any work that a file can be written at `path`: its folder exists and is
+    writable, it is not a folder, and its suffix is a picture format. Raises GGError."""
+    path = Path(path)
+    if path.is_dir():
+        raise _error(f"{flag} {path} is a folder; give a file name such as {path / 'overlay.png'}")
+    if path.suffix.lower() not in OVERLAY_SUFFIXES:
+        raise _error(f"{flag} {path}: unknown picture type {path.suffix!r}; use one of {', '.join(OVERLAY_SUFFIXES)}")
+    folder = path.parent
+    if not folder.is_dir():
+        raise _error(f"{flag} {path}: folder {folder} does not exist; create it first (mkdir -p {folder})")
+    if not os.access(folder, os.W_OK):
+        raise _error(f"{flag} {path}: folder {folder} is not writable; write somewhere else")
+    return path
 
 
 # ----------------------------------------------------------------------------- weights
@@ -127,7 +440,7 @@ def _load_keras(path: Path):
     try:
         return load_keras(path)
     except (KeyError, IndexError, TypeError) as e:  # an HDF5 file whose model config is not a GG-CNN chain
-        raise GGError(f"{path} is not a Keras GG-CNN model file ({type(e).__name__}: {e})") from None
+        raise _error(f"{path} is not a Keras GG-CNN model file ({type(e).__name__}: {e})") from None
 
 
 def load_weights(path: str | Path, arch_name: str | None = None):
@@ -141,19 +454,19 @@ def load_weights(path: str | Path, arch_name: str | None = None):
 
     path = Path(path)
     if not path.is_file():
-        raise GGError(f"weights file not found: {path}")
+        raise _error(f"weights file not found: {path}")
     suffix = path.suffix.lower()
     if suffix == ".msgpack":
         arch, params = load_checkpoint(path)[:2]
     elif suffix in (".hdf5", ".h5"):
         arch, params = _load_keras(path)
     else:
-        raise GGError(f"{path}: unknown weights format {suffix!r} (expected .msgpack or .hdf5)")
+        raise _error(f"{path}: unknown weights format {suffix!r} (expected .msgpack or .hdf5)")
     if arch_name is not None:
         want = get_arch(arch_name)
         check_params(want, params)
         if (want.layers, want.head_kernel, want.head_padding) != (arch.layers, arch.head_kernel, arch.head_padding):
-            raise GGError(f"weights in {path} are for architecture {arch}, not {want.name} ({want})")
+            raise _error(f"weights in {path} are for architecture {arch}, not {want.name} ({want})")
         arch = want
     return arch, params
 
@@ -161,24 +474,98 @@ def load_weights(path: str | Path, arch_name: str | None = None):
 # ----------------------------------------------------------------------------- predict
 
 def _predict_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("depth", help="depth image: .npy, .png (16-bit), .tif/.tiff or .exr")
+    p.add_argument("depth", help="depth image of any size: .png/.tif (16-bit, mm), .tif/.exr/.npy (float, m)")
     units = p.add_mutually_exclusive_group()
     units.add_argument("--scale", type=float, help="metres per stored unit (e.g. 0.001 for millimetres)")
-    units.add_argument("--units", choices=("m", "mm"), default="m", help="units of the stored depth (default m)")
+    units.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
+                       help="units of the stored depth (default auto: integer images mm, float images m)")
     p.add_argument("--weights", help="gg checkpoint (.msgpack) or Keras GG-CNN (.hdf5); default: the packaged sim-trained weights of --arch (ggcnn_plus)")
     p.add_argument("--arch", help="check the weights against this architecture name (e.g. ggcnn)")
     p.add_argument("--k", type=int, default=1, help="number of grasps (top-k quality peaks, default 1)")
-    p.add_argument("--crop", type=int, help="run on the centred SIZE x SIZE crop (e.g. 300 for a 480x640 camera)")
+    p.add_argument("--crop", type=int, help="run on the centred SIZE x SIZE crop only (e.g. 300 for a 640x480 "
+                                            "camera, as the original GG-CNN); default: the whole frame")
+    p.add_argument("--intrinsics", metavar="FILE", help=f"camera intrinsics file: {INTRINSICS_HELP}")
     for name in ("fx", "fy", "cx", "cy"):
         p.add_argument(f"--{name}", type=float, help="camera intrinsics in pixels (all four for metric poses)")
-    p.add_argument("--out", required=True, help="overlay picture to write (.png)")
+    p.add_argument("--extrinsics", metavar="FILE", help="JSON 4x4 camera-to-world transform (metres); poses "
+                                                        "are then in the world frame")
+    p.add_argument("--out", required=True, help="overlay picture to write (.png); its folder must exist")
 
 
-def _grasps_json(grasps) -> list[dict]:
-    g = {f: np.asarray(v) for f, v in grasps._asdict().items()}
-    return [{"row": int(g["row"][i]), "col": int(g["col"][i]), "angle_rad": float(g["angle"][i]),
-             "width_px": float(g["width_px"][i]), "quality": float(g["quality"][i])}
-            for i in range(g["valid"].shape[0]) if bool(g["valid"][i])]
+def stride_multiple(arch) -> int:
+    """The step of input sizes the network maps onto themselves: the product of its
+    down-sampling strides (strided convs and max-pools), 12 for GG-CNN and GG-CNN+ (3·2·2),
+    4 for GG-CNN2. H and W must be multiples of it."""
+    m = 1
+    for layer in arch.layers:
+        if layer.kind in ("conv", "max_pool") and layer.stride > 1:
+            m *= layer.stride
+    return m
+
+
+def pad_to_multiple(depth: np.ndarray, multiple: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """Edge-replicate an (H, W) image to the next multiple of `multiple` on both sides.
+
+    The padding is split evenly (the odd pixel after), so the image stays centred.
+
+    Returns:
+      (H', W') padded image and (top, bottom, left, right) pixels added.
+    """
+    h, w = depth.shape
+    dh, dw = -h % multiple, -w % multiple
+    pad = (dh // 2, dh - dh // 2, dw // 2, dw - dw // 2)
+    return np.pad(depth, ((pad[0], pad[1]), (pad[2], pad[3])), mode="edge"), pad
+
+
+def _crop_box(shape: tuple[int, int], size: int | None) -> tuple[int, int, int, int]:
+    """(top, left, height, width) of the centred square crop, or the whole image."""
+    h, w = shape
+    if size is None:
+        return 0, 0, h, w
+    if not 0 < size <= min(h, w):
+        raise _error(f"--crop {size} does not fit the {h}x{w} image; give a size up to {min(h, w)} or leave "
+                     "--crop out to use the whole frame")
+    return (h - size) // 2, (w - size) // 2, size, size
+
+
+class FramePrediction(NamedTuple):
+    """Grasps of one frame of any size, in that frame's pixels.
+
+    grasps: `gg.types.Grasps` with fields (k,); row/col are pixels of the full frame.
+    quality: (H, W) smoothed quality map of the full frame, NaN outside the crop.
+    pad: (top, bottom, left, right) edge padding the network ran with (around the crop).
+    net_shape: (H', W') network input size.
+    """
+
+    grasps: object
+    quality: np.ndarray
+    pad: tuple[int, int, int, int]
+    net_shape: tuple[int, int]
+
+
+def predict_frame(arch, params, depth: np.ndarray, box: tuple[int, int, int, int], *, k: int) -> FramePrediction:
+    """Run the network on any frame size: crop to `box`, edge-pad to a size its strides
+    divide (`stride_multiple`), predict and smooth the maps, cut them back to the crop, and
+    take the top-k peaks there. Peaks can therefore never lie in the padding, and the
+    border exclusion is measured from the crop's own edges, as for a frame of the right size.
+
+    Args:
+      depth: (H, W) float32 metres, NaN holes.
+      box: (top, left, height, width) of the region to run on (`_crop_box`).
+      k: number of grasps.
+    """
+    from gg.nets.postprocess import find_grasps, predict_maps
+
+    top, left, ch, cw = box
+    region = depth[top:top + ch, left:left + cw]
+    padded, pad = pad_to_multiple(region, stride_multiple(arch))
+    maps = predict_maps(arch, params, padded)
+    maps = type(maps)(*(m[pad[0]:pad[0] + ch, pad[2]:pad[2] + cw] for m in maps))
+    grasps = find_grasps(maps, k=k)
+    grasps = grasps._replace(row=grasps.row + top, col=grasps.col + left)  # full-frame pixels
+    quality = np.full(depth.shape, np.nan, np.float32)
+    quality[top:top + ch, left:left + cw] = np.asarray(maps.quality)
+    return FramePrediction(grasps, quality, pad, padded.shape)
 
 
 def write_overlay(path: str | Path, depth_m: np.ndarray, quality: np.ndarray, corners: np.ndarray) -> Path:
@@ -221,65 +608,112 @@ def write_overlay(path: str | Path, depth_m: np.ndarray, quality: np.ndarray, co
     return path
 
 
-def _crop_box(shape: tuple[int, int], size: int | None) -> tuple[int, int, int, int]:
-    """(top, left, height, width) of the centred square crop, or the whole image."""
-    h, w = shape
-    if size is None:
-        return 0, 0, h, w
-    if not 0 < size <= min(h, w):
-        raise GGError(f"--crop {size} does not fit the {h}x{w} image")
-    return (h - size) // 2, (w - size) // 2, size, size
+def json_safe(x):
+    """`x` with every non-finite float (NaN, ±inf) replaced by None, so that `json.dumps(...,
+    allow_nan=False)` writes valid JSON (null) instead of NaN/Infinity."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def standard_poses(depth: np.ndarray, grasps, cam: CameraInfo, extrinsics: np.ndarray | None) -> dict:
+    """Metric 6-DoF poses of every grasp slot, in the standard form of `docs/predict_json.md`.
+
+    Holes are filled before the depth at the grasp pixel is read (`grasps_to_poses`), so a
+    grasp on a hole pixel gets the surrounding surface's depth, not a NaN pose.
+
+    Args:
+      depth: (H, W) metres, NaN holes; grasps: Grasps with (k,) fields in its pixels.
+      cam: the frame's intrinsics; extrinsics: optional (4, 4) camera-to-world.
+
+    Returns:
+      numpy arrays: pose_matrix (k, 4, 4), position (k, 3) m, quaternion_xyzw (k, 4),
+      opening_m (k,), approach, closing (k, 3) unit; camera optical frame, world with extrinsics.
+    """
+    from gg.geometry import Intrinsics
+
+    ext = None if extrinsics is None else np.asarray(extrinsics, np.float32)
+    out = _standard_poses_jit()(depth, grasps, Intrinsics(cam.fx, cam.fy, cam.cx, cam.cy), ext)
+    return {name: np.asarray(v, np.float64) for name, v in out.items()}
+
+
+@functools.lru_cache(maxsize=1)
+def _standard_poses_jit():
+    # Built on first use (jax is imported only then) and kept, so equal shapes compile once.
+    import jax
+
+    from gg.nets.pose import grasps_to_poses, matrix_to_quaternion_xyzw, pose_to_matrix
+
+    def standard(d, g, k, e):
+        pose = grasps_to_poses(d, g, k, e, fill_holes=True)
+        m = pose_to_matrix(pose)
+        return {"pose_matrix": m, "position": pose.position, "quaternion_xyzw": matrix_to_quaternion_xyzw(m),
+                "opening_m": pose.opening_m, "approach": pose.approach, "closing": pose.closing}
+
+    return jax.jit(standard)
+
+
+POSE_FIELDS = ("pose_matrix", "position", "quaternion_xyzw", "opening_m", "approach", "closing")
+
+
+def grasps_json(grasps, poses: dict | None = None, frame: str | None = None) -> list[dict]:
+    """The valid slots of `grasps` as JSON-ready dicts, best first, with their poses when given."""
+    g = {f: np.asarray(v) for f, v in grasps._asdict().items()}
+    out = []
+    for i in np.flatnonzero(g["valid"]):
+        item = {"row": int(g["row"][i]), "col": int(g["col"][i]), "angle_rad": float(g["angle"][i]),
+                "width_px": float(g["width_px"][i]), "quality": float(g["quality"][i])}
+        if poses is not None:
+            item.update({f: (poses[f][i].tolist() if poses[f][i].ndim else float(poses[f][i])) for f in POSE_FIELDS})
+            item["frame"] = frame
+        out.append(item)
+    return out
+
+
+SCHEMA = "gg.predict/1"
 
 
 def _predict(args: argparse.Namespace) -> int:
-    intr = [args.fx, args.fy, args.cx, args.cy]
-    if any(v is not None for v in intr) and not all(v is not None for v in intr):
-        raise GGError("give all four intrinsics --fx --fy --cx --cy, or none")
     if args.k < 1:
-        raise GGError(f"--k must be >= 1, got {args.k}")
-    depth = read_depth(args.depth, scale=_scale(args))
+        raise _error(f"--k must be >= 1, got {args.k}")
+    out = check_out_path(args.out)
+    cam = _intrinsics_from_args(args)
+    extrinsics = None if args.extrinsics is None else read_extrinsics(args.extrinsics)
+    if extrinsics is not None and cam is None:
+        raise _error("--extrinsics needs the camera intrinsics too: add --intrinsics FILE or --fx --fy --cx --cy")
+    depth, scale = read_depth_scaled(args.depth, scale=_scale(args))
+    if cam is not None:
+        check_intrinsics(cam, depth.shape)
+    box = _crop_box(depth.shape, args.crop)
     if args.weights is None:  # the packaged sim-trained weights (gg/weights/MODEL_CARD.md)
-        from gg.nets.pretrained import load_pretrained
-        arch, params = load_pretrained(args.arch or "ggcnn_plus")
+        from gg.nets.pretrained import load_pretrained, pretrained_path
+        name = args.arch or "ggcnn_plus"
+        arch, params = load_pretrained(name)
+        weights = str(pretrained_path(name))
     else:
         arch, params = load_weights(args.weights, args.arch)
-    top, left, ch, cw = _crop_box(depth.shape, args.crop)
+        weights = str(args.weights)
 
     from gg.data.rect import grasps_to_corners
-    from gg.nets.postprocess import find_grasps, predict_maps
 
-    # One network pass: predict_grasp == find_grasps(predict_maps(...)).
-    maps = predict_maps(arch, params, depth[top:top + ch, left:left + cw])
-    grasps = find_grasps(maps, k=args.k)
-    grasps = grasps._replace(row=grasps.row + top, col=grasps.col + left)  # full-image pixels
-    result = {"image": str(args.depth), "shape": list(depth.shape), "crop": [top, left, ch, cw],
-              "arch": arch.name or str(arch), "weights": str(args.weights), "grasps": _grasps_json(grasps)}
-    if all(v is not None for v in intr):
-        result["poses"] = _poses_json(depth, grasps, intr)
-    quality = np.full(depth.shape, np.nan, np.float32)
-    quality[top:top + ch, left:left + cw] = np.asarray(maps.quality)
-    corners = np.asarray(grasps_to_corners(grasps))[np.asarray(grasps.valid)]
-    write_overlay(args.out, depth, quality, corners)
-    result["overlay"] = str(args.out)
-    print(json.dumps(result, indent=2))
+    pred = predict_frame(arch, params, depth, box, k=args.k)
+    frame = None if cam is None else ("camera_optical" if extrinsics is None else "world")
+    poses = None if cam is None else standard_poses(depth, pred.grasps, cam, extrinsics)
+    result = {"schema": SCHEMA, "image": str(args.depth), "shape": list(depth.shape), "depth_scale_m": scale,
+              "crop": list(box), "pad": list(pred.pad), "net_input_shape": list(pred.net_shape),
+              "arch": arch.name or str(arch), "weights": weights, "frame": frame,
+              "intrinsics": None if cam is None else cam._asdict(),
+              "extrinsics": None if extrinsics is None else extrinsics.tolist(),
+              "grasps": grasps_json(pred.grasps, poses, frame)}
+    corners = np.asarray(grasps_to_corners(pred.grasps))[np.asarray(pred.grasps.valid)]
+    write_overlay(out, depth, pred.quality, corners)
+    result["overlay"] = str(out)
+    print(json.dumps(json_safe(result), indent=2, allow_nan=False))
     return 0
-
-
-def _poses_json(depth: np.ndarray, grasps, intr: list[float]) -> list[dict]:
-    import jax
-
-    from gg.geometry import Intrinsics
-    from gg.nets.pose import grasps_to_poses
-    from gg.nets.postprocess import fill_holes, invalid_mask
-
-    def poses(d, grasps, intr):
-        d = fill_holes(d, invalid_mask(d))  # a grasp on a hole pixel still gets a depth
-        return grasps_to_poses(d, grasps, intr)
-
-    pose = jax.jit(poses)(depth, grasps, Intrinsics(*intr))
-    fields = {f: np.asarray(v) for f, v in pose._asdict().items()}
-    return [{f: (v[i].tolist() if v[i].ndim else float(v[i])) for f, v in fields.items()}
-            for i in np.flatnonzero(np.asarray(grasps.valid))]
 
 
 # ----------------------------------------------------------------------------- train
@@ -298,9 +732,9 @@ def _train(args: argparse.Namespace) -> int:
     from gg.nets.train import TrainConfig, train
 
     if args.epochs < 1 or args.batch_size < 1:
-        raise GGError(f"--epochs and --batch-size must be >= 1, got {args.epochs} and {args.batch_size}")
+        raise _error(f"--epochs and --batch-size must be >= 1, got {args.epochs} and {args.batch_size}")
     if not Path(args.data).is_file():
-        raise GGError(f"dataset not found: {args.data}")
+        raise _error(f"dataset not found: {args.data}")
     config = TrainConfig(data=args.data, out_dir=args.out, arch=args.arch, epochs=args.epochs, seed=args.seed,
                          batch_size=args.batch_size, augment=args.augment)
     config.resolved_arch()  # unknown names fail before any work
@@ -360,38 +794,98 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo_cli(args)
 
 
-register("demo", "grasp an unseen object seen from an off-nadir camera in the simulator (CPU, < 3 min)",
+register("demo", "grasp eight unseen objects in the simulator and report each verdict (CPU, about 30 s)",
          _demo_args, _demo)
 
 
 # ----------------------------------------------------------------------------- main
 
-def build_parser() -> argparse.ArgumentParser:
+class _VersionAction(argparse.Action):
+    """`--version`: print `gg <version>` on stdout and exit (the version is looked up only then)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"gg {version()}")
+        parser.exit()
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The `gg` parser. `only`: declare the options of that subcommand alone (the others get
+    their help line only, so that `gg --help` imports nothing heavy); None declares them all."""
     parser = argparse.ArgumentParser(prog="gg", description="Grasp detection from depth images (JAX).")
+    parser.add_argument("--version", action=_VersionAction, help="print the gg version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)
-        cmd.add_arguments(p)
+        if only is None or name == only:
+            cmd.add_arguments(p)
         p.set_defaults(_run=cmd.run)
     return parser
 
 
+def _command_of(argv: list[str]) -> str:
+    """The subcommand named in argv: its first word not starting with '-' ('' if none).
+    The top-level options (--help, --version) take no value, so that word is the command."""
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
 def _one_line(e: BaseException) -> str:
     msg = " ".join(str(e).split()) or type(e).__name__
-    return msg if isinstance(e, GGError) else f"{type(e).__name__}: {msg}"
+    return msg if _is_gg_error(e) else f"{type(e).__name__}: {msg}"
+
+
+def _stdout_to_devnull() -> None:
+    # After a broken pipe, Python's exit-time flush of stdout would fail again and print
+    # "Exception ignored ... BrokenPipeError": point the descriptor at /dev/null instead.
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # a replaced stdout (tests) has no descriptor
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+
+
+def _print_error(message: str) -> None:
+    try:
+        print(f"gg: error: {message}", file=sys.stderr, flush=True)
+    except OSError:  # stderr itself is gone (e.g. `2>&1 | head`): nothing left to tell
+        pass
+
+
+def _main(argv: list[str]) -> int:
+    parser = build_parser(only=_command_of(argv))
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse already printed "gg: error: ...", the help or the version
+        sys.stdout.flush()
+        return int(e.code or 0)
+    try:
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows up here, inside the handlers below
+        return code
+    except BrokenPipeError:
+        raise
+    except (OSError, ValueError) as e:  # GGError is a ValueError
+        _print_error(_one_line(e))
+        return 2
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `gg` script; returns the exit code (0 ok, 2 bad input)."""
-    parser = build_parser()
+    """Entry point of the `gg` script; returns the exit code (0 ok, 2 bad input, 130 interrupted).
+
+    Bad input, a missing output folder or a reader that closed the pipe early (`gg predict ... |
+    head -c1`) end with one line `gg: error: ...` on stderr and code 2, never a traceback.
+    """
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # argparse already printed "gg: error: ..." or the help
-        return int(e.code or 0)
-    try:
-        return int(args._run(args) or 0)
-    except (GGError, OSError, ValueError) as e:
-        print(f"gg: error: {_one_line(e)}", file=sys.stderr)
+        return _main(argv)
+    except BrokenPipeError:
+        _stdout_to_devnull()
+        _print_error("the output pipe was closed before gg finished writing (broken pipe); "
+                     "let the reader take the whole output, or write it to a file")
         return 2
     except KeyboardInterrupt:
         print("gg: interrupted", file=sys.stderr)

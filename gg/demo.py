@@ -1,29 +1,27 @@
-"""`gg demo`: one unseen object, an off-nadir depth camera, a 6-DoF grasp, executed in the simulator.
+"""`gg demo`: eight unseen objects, a depth camera, the shipped network, the simulator's verdicts.
 
-The README's first command, CPU only:
+The README's first command, CPU only, about 30 s:
 
-1. a test-split object of pybullet's random_urdfs (never seen in training) is dropped on the ground
-   and settles (`gg.sim.make_scenes`, seeded);
-2. a depth camera 1.5 m away at `elevation_deg` (default 60°) renders it (`gg.sim.render_depth`);
-3. a pipeline turns the image into a world-frame grasp with a packaged network
-   (`gg.nets.load_pretrained`):
+1. eight test-split objects of pybullet's random_urdfs (never seen in training; evenly spaced over
+   the split, not picked) are each dropped on the ground and settle (seeded);
+2. a depth camera renders each one: nadir at `distance_m` (default 0.5 m) for the "top-down"
+   pipeline, or 1.5 m away at `elevation_deg` for "ortho" and "straight-in";
+3. a pipeline turns each image into a world-frame grasp with the shipped network
+   (`gg.nets.load_pretrained`) or `weights`:
+   - "top-down": the network's best peak whose gripper clears the table, approach = world -z;
+   - "straight-in": the same on the oblique image, executed along the optical axis;
    - "ortho": the orthographic pipeline (`gg.ortho.predict_grasp_6dof`, thesis §4.3: table plane,
      object frame, three synthetic views scored by entropy, the network on the best one);
-   - "straight-in": the network on the oblique image, executed along the optical axis;
-   - "top-down": a nadir camera instead (the elevation is ignored), approach = world -z;
-   (the planar pipelines use a narrower 13.8° field of view, the training scale of the packaged
-   weights; "ortho" the thesis's 40° camera, its synthetic views set their own scale);
-   the planar pipelines try the `k` best peaks and take the first whose gripper clears the table;
-4. the grasp runs in the MuJoCo grasp trial (`gg.sim.run_trials`: approach, close, lift, carry to
-   the bin) and the verdict and failure stage are reported;
-5. a picture (depth image with the grasp, the synthetic views with their scores, or the quality
-   map) and, where offscreen OpenGL works, a frame strip of the trial are written to `out`.
+4. all grasps run together in the MuJoCo grasp trial (`gg.sim.run_trials`: approach, close, lift,
+   carry to the bin); each verdict, its failure stage and the success rate are reported, and
+   an object without a grasp counts as a failure;
+5. a picture grid (each object's depth image with its grasp and verdict) is written to `out`, and,
+   for a single object where offscreen OpenGL works, a frame strip of its trial.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -33,37 +31,40 @@ import numpy as np
 
 from gg.types import GGError
 
-PIPELINES = ("ortho", "straight-in", "top-down")
+PIPELINES = ("top-down", "ortho", "straight-in")
 MODELS = ("ggcnn", "ggcnn_plus")
-# Test-split position (0..99) of the default object: random_urdfs/010, a graspable mid-sized part.
-DEFAULT_OBJECT = 1
-# The packaged weights were trained on 300 px nadir images with 3× the focal length of the thesis's
-# 40° camera (experiments/make_weights.py, `zoom`; MODEL_CARD.md); the planar pipelines use that scale.
-PLANAR_FOV_DEG = 2.0 * math.degrees(math.atan(math.tan(math.radians(20.0)) / 3.0))  # 13.8°
+# Test-split positions (0..99) of the default objects: eight evenly spaced over the 100.
+DEFAULT_OBJECTS = (0, 12, 25, 37, 50, 62, 75, 87)
 
 
 @dataclasses.dataclass(frozen=True)
 class DemoConfig:
-    """Settings of one demo run (`gg demo --object 1 --elevation 60 --model ggcnn_plus --pipeline ortho`).
+    """Settings of one demo run (`gg demo`, `gg demo --objects 1 --pipeline ortho --elevation 60`).
 
-    object: position in the test split (0..99; random_urdfs folders ending in 0, sorted).
-    elevation_deg: camera elevation above the ground, degrees (90 = nadir).
-    model: packaged network, "ggcnn" or "ggcnn_plus".
-    pipeline: "ortho", "straight-in" or "top-down".
-    seed: seeds the scene (drop pose), RANSAC and the trial.
-    out: folder for the picture and frame strip.
-    backend: trial backend, "c" (MuJoCo C, fast on a CPU) or "mjx".
+    objects: positions in the test split (0..99; random_urdfs folders ending in 0, sorted).
+    mesh: a user mesh or URDF file to grasp instead of the test objects ("" = none).
+    distance_m: camera distance for "top-down", metres (the ortho and straight-in cameras are at 1.5 m).
+    elevation_deg: camera elevation for "ortho" and "straight-in", degrees (90 = nadir).
+    model: shipped network, "ggcnn" or "ggcnn_plus"; weights: a checkpoint (.msgpack) or Keras
+        (.hdf5) file to use instead ("" = the shipped one).
+    pipeline: "top-down", "ortho" or "straight-in".
+    seed: seeds the scenes (drop poses), RANSAC and the trials.
+    out: folder for the pictures.
+    backend: trial backend, "c" (MuJoCo C, fast on a CPU), "mjx" or "warp".
     size: camera image side, pixels; None = 500 for "ortho" (thesis), 300 otherwise.
     view_size, padding: synthetic view side and padding, pixels, of the orthographic pipeline
         (`gg.ortho.OrthoSettings.size`, Eq. 4.4); thesis 300 and 80.
-    k: peaks tried per pipeline, best first.
-    frames: write the trial frame strip (needs offscreen OpenGL).
+    k: peaks tried per image, best first.
+    frames: write the trial frame strip when there is one object (needs offscreen OpenGL).
     """
 
-    object: int = DEFAULT_OBJECT
+    objects: tuple[int, ...] = DEFAULT_OBJECTS
+    mesh: str = ""
+    distance_m: float = 0.5
     elevation_deg: float = 60.0
     model: str = "ggcnn_plus"
-    pipeline: str = "ortho"
+    weights: str = ""
+    pipeline: str = "top-down"
     seed: int = 0
     out: str = "gg_demo"
     backend: str = "c"
@@ -77,23 +78,19 @@ class DemoConfig:
         return self.size if self.size is not None else (500 if self.pipeline == "ortho" else 300)
 
 
-class DemoResult(NamedTuple):
-    """What one demo run produced (world frame, metres).
+class ObjectResult(NamedTuple):
+    """One object's run (world frame, metres).
 
-    object_name: e.g. "random_urdfs/010". camera: the `gg.sim.Camera` used.
-    view: chosen synthetic view ("front", "side", "top") for "ortho", else None.
+    object_name: e.g. "random_urdfs/010". view: chosen synthetic view for "ortho", else None.
     scores: {"front", "side", "top"} -> entropy score for "ortho", else {}.
     quality: network quality of the executed grasp (None when there is none).
     has_grasp: False when the pipeline produced no executable grasp (then nothing is simulated).
     reason: why there is no grasp ("" otherwise).
     position: (3,) grasp point. approach, closing: (3,) unit vectors. width_m: opening.
     success: the trial's verdict. stage: failure stage name ("ok" on success, "no_grasp").
-    picture: the picture written. strip: the frame strip, or None. strip_note: why not, or "".
-    seconds: wall time per step ({"scene", "render", "pipeline", "trial", "pictures", "total"}).
     """
 
     object_name: str
-    camera: object
     view: str | None
     scores: dict
     quality: float | None
@@ -105,6 +102,22 @@ class DemoResult(NamedTuple):
     width_m: float
     success: bool
     stage: str
+
+
+class DemoResult(NamedTuple):
+    """What one demo run produced.
+
+    objects: an `ObjectResult` per object. camera: the `gg.sim.Camera` used.
+    successes, rate, wilson95: the verdicts' count, rate and Wilson 95 % interval.
+    picture: the picture grid written. strip: the frame strip, or None. strip_note: why not, or "".
+    seconds: wall time per step ({"scene", "render", "pipeline", "trial", "pictures", "total"}).
+    """
+
+    objects: list
+    camera: object
+    successes: int
+    rate: float
+    wilson95: tuple[float, float]
     picture: Path
     strip: Path | None
     strip_note: str
@@ -117,10 +130,20 @@ def check_config(cfg: DemoConfig) -> DemoConfig:
         raise GGError(f"pipeline must be one of {', '.join(PIPELINES)}, got {cfg.pipeline!r}")
     if cfg.model not in MODELS:
         raise GGError(f"model must be one of {', '.join(MODELS)}, got {cfg.model!r}")
-    if not 0 <= cfg.object < 100:
-        raise GGError(f"object must be a test-split position 0..99, got {cfg.object}")
+    if not cfg.mesh:
+        if not cfg.objects:
+            raise GGError("objects must name at least one test-split position 0..99")
+        for o in cfg.objects:
+            if not 0 <= o < 100:
+                raise GGError(f"objects must be test-split positions 0..99, got {o}")
+    elif not Path(cfg.mesh).is_file():
+        raise GGError(f"mesh file {cfg.mesh} not found")
+    if cfg.weights and not Path(cfg.weights).is_file():
+        raise GGError(f"weights file {cfg.weights} not found")
     if not 0.0 < cfg.elevation_deg <= 90.0:
         raise GGError(f"elevation must be in (0, 90] degrees, got {cfg.elevation_deg}")
+    if not 0.2 <= cfg.distance_m <= 4.0:
+        raise GGError(f"distance must be in [0.2, 4] metres, got {cfg.distance_m}")
     from gg.sim import check_backend  # pylint: disable=import-outside-toplevel
 
     check_backend(cfg.backend)
@@ -135,16 +158,31 @@ def check_config(cfg: DemoConfig) -> DemoConfig:
 
 
 def _camera(cfg: DemoConfig):
-    """The thesis camera (1.5 m, 40° vertical fov) for "ortho"; the packaged weights' training zoom
-    (`PLANAR_FOV_DEG` at 300 px) for the planar pipelines, which see the object at the camera's scale."""
+    """The thesis's 40° camera: nadir at `distance_m` for "top-down", 1.5 m at the elevation otherwise."""
     from gg.sim import Camera
 
-    elevation = 90.0 if cfg.pipeline == "top-down" else cfg.elevation_deg
     size = cfg.image_size()
-    fov = 40.0
-    if cfg.pipeline != "ortho":
-        fov = 2.0 * math.degrees(math.atan(math.tan(math.radians(PLANAR_FOV_DEG / 2)) * size / 300))
-    return Camera(elevation_deg=elevation, height=size, width=size, fov_y_deg=fov)
+    if cfg.pipeline == "top-down":
+        return Camera(elevation_deg=90.0, distance_m=cfg.distance_m, height=size, width=size)
+    return Camera(elevation_deg=cfg.elevation_deg, height=size, width=size)
+
+
+def _network(cfg: DemoConfig):
+    """(arch, params) of `cfg.weights` (.msgpack checkpoint or Keras .hdf5) or the shipped `cfg.model`."""
+    from gg.nets.pretrained import load_pretrained
+
+    if not cfg.weights:
+        return load_pretrained(cfg.model)
+    if cfg.weights.endswith((".h5", ".hdf5")):
+        from gg.nets import load_keras
+
+        return load_keras(cfg.weights)
+    if cfg.weights.endswith(".msgpack"):
+        from gg.checkpoint import load_checkpoint
+
+        ck = load_checkpoint(cfg.weights)
+        return ck.arch, ck.params
+    raise GGError(f"weights must be a .msgpack checkpoint or a Keras .h5/.hdf5 file, got {cfg.weights}")
 
 
 def _ortho(arch, params, depth, camera, pose, key, cfg: DemoConfig):
@@ -168,29 +206,25 @@ def _ortho(arch, params, depth, camera, pose, key, cfg: DemoConfig):
     return Grasp(*(np.asarray(x, np.float32)[None] for x in g)), info
 
 
-def _planar(arch, params, depth, camera, target, cfg: DemoConfig):
-    """Straight-in / top-down -> (grasp (1,) or None, info dict): first of the k peaks clearing the table."""
-    from gg.nets.postprocess import find_grasps, predict_maps
-    from gg.sim import Grasp, grasps_from_pixels, hits_table
+def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
+    """Straight-in / top-down on (S, H, W) images -> [(grasp (1,) or None, info dict)] per image,
+    `gg.pipelines.planar_grasps`' choice (the best of `k` peaks whose gripper clears the table)."""
+    from gg.pipelines import choose, planar_grasps
+    from gg.sim import Grasp
 
-    maps = predict_maps(arch, params, depth)
-    g = jax.tree.map(np.asarray, find_grasps(maps, k=cfg.k))
     mode = "top_down" if cfg.pipeline == "top-down" else "straight_in"
-    k = g.row.shape[0]
-    cands = grasps_from_pixels(np.repeat(depth[None], k, 0), g.row, g.col, g.angle, g.width_px, camera,
-                               targets=np.repeat(np.asarray(target, np.float32)[None], k, 0), mode=mode)
-    cands = Grasp(*(np.asarray(x) for x in cands))
-    finite = np.isfinite(cands.position).all(1) & np.isfinite(cands.rotation).all((1, 2)) & np.isfinite(cands.width)
-    ok = np.asarray(g.valid, bool) & finite & ~np.asarray(hits_table(cands))
-    info = {"view": None, "scores": {}, "quality_map": np.asarray(maps.quality), "grasps": g}
-    if not ok.any():
-        info["reason"] = ("no quality peak above the threshold" if not g.valid.any()
-                          else "every peak's gripper would hit the table")
-        info["choice"], info["quality"] = 0, None
-        return None, info
-    j = int(np.argmax(ok))
-    info["choice"], info["quality"] = j, float(g.quality[j])
-    return Grasp(*(x[j:j + 1].astype(np.float32) for x in cands)), info
+    res = planar_grasps(arch, params, depth, poses, camera, k=cfg.k, mode=mode)
+    grasp, found, quality = choose(res)
+    out = []
+    for i in range(len(depth)):
+        info = {"view": None, "scores": {}, "quality": float(quality[i]) if found[i] else None}
+        if not found[i]:
+            info["reason"] = ("no quality peak above the threshold" if not np.asarray(res.pixels.valid)[i].any()
+                              else "no peak's gripper clears the table")
+            out.append((None, info))
+        else:
+            out.append((Grasp(*(np.asarray(x, np.float32)[i:i + 1] for x in grasp)), info))
+    return out
 
 
 def _draw_grasp_3d(ax, grasp, camera, pose) -> None:
@@ -227,53 +261,43 @@ def _object_window(camera, pose, target, half_m: float = 0.2) -> tuple[tuple[int
     return (int(round(row)), int(round(col))), max(8, int(round(half_m * k.fx / max(z, 1e-3))))
 
 
-def write_picture(path: Path, depth: np.ndarray, camera, pose, target, grasp, info: dict, title: str) -> Path:
-    """The demo picture: the depth image (zoomed on `target`, the object's (3,) world position) with the executed grasp, plus the synthetic views (ortho) with their
-    scores and the grasp on the chosen view, or the quality map with the pixel grasp (planar pipelines)."""
+def write_grid(path: Path, panels: list[dict], camera, title: str) -> Path:
+    """The demo picture: one panel per object, its depth image zoomed on the object with the executed
+    grasp (jaws red, approach cyan), titled with its verdict (green success, red failure).
+
+    panels: dicts with "depth" (H, W) metres, "pose" (4, 4), "target" (3,) world position of the
+    object, "grasp" (`gg.sim.Grasp` of one grasp, or None) and "label" (the panel title).
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from gg.ortho import VIEW_NAMES
-
-    ortho = info.get("images") is not None
-    n = 4 if ortho else 2
-    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 4.0), constrained_layout=True)
-    shown = np.where(depth < camera.far, depth, np.nan)
-    # Zoom on a 0.4 m window around the object (it covers a few percent of the frame).
-    (r0, c0), half = _object_window(camera, pose, target)
-    h, w = depth.shape
-    rows = (max(0, r0 - half), min(h, r0 + half))
-    cols = (max(0, c0 - half), min(w, c0 + half))
-    window = shown[rows[0]:rows[1], cols[0]:cols[1]]
-    ok = np.isfinite(window).any()
-    axes[0].imshow(shown, cmap="gray", vmin=np.nanmin(window) if ok else None, vmax=np.nanmax(window) if ok else None)
-    axes[0].set_xlim(cols[0] - 0.5, cols[1] - 0.5)
-    axes[0].set_ylim(rows[1] - 0.5, rows[0] - 0.5)
-    axes[0].set_title(f"depth (zoomed), {camera.elevation_deg:.0f}° camera")
-    if grasp is not None:
-        _draw_grasp_3d(axes[0], grasp, camera, pose)
-    if ortho:
-        for v, ax in enumerate(axes[1:]):
-            name = VIEW_NAMES[v]
-            ax.imshow(info["images"][v], cmap="viridis")
-            chosen = name == info["view"]
-            ax.set_title(f"{name}: entropy {info['scores'][name]:.2f}" + ("  [chosen]" if chosen else ""),
-                         fontweight="bold" if chosen else "normal")
-            if chosen and bool(np.asarray(info["grasps"].valid)[info["choice"]]):
-                _draw_rect(ax, info["grasps"], info["choice"], "lime")
-    else:
-        q = info["quality_map"]
-        axes[1].imshow(q, cmap="jet", vmin=0.0, vmax=max(1.0, float(np.nanmax(q))))
-        axes[1].set_title("grasp quality")
-        if grasp is not None:
-            _draw_rect(axes[1], info["grasps"], info["choice"], "white")
-    for ax in axes:
+    n = len(panels)
+    cols = min(4, n)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 3.2 * rows), constrained_layout=True, squeeze=False)
+    for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
+        ax.set_frame_on(False)
+    for ax, panel in zip(axes.ravel(), panels):
+        depth = panel["depth"]
+        shown = np.where(depth < camera.far, depth, np.nan)
+        (r0, c0), half = _object_window(camera, panel["pose"], panel["target"], half_m=0.12)
+        h, w = depth.shape
+        rr = (max(0, r0 - half), min(h, r0 + half))
+        cc = (max(0, c0 - half), min(w, c0 + half))
+        window = shown[rr[0]:rr[1], cc[0]:cc[1]]
+        ok = np.isfinite(window).any()
+        ax.imshow(shown, cmap="gray", vmin=np.nanmin(window) if ok else None, vmax=np.nanmax(window) if ok else None)
+        ax.set_xlim(cc[0] - 0.5, cc[1] - 0.5)
+        ax.set_ylim(rr[1] - 0.5, rr[0] - 0.5)
+        if panel["grasp"] is not None:
+            _draw_grasp_3d(ax, panel["grasp"], camera, panel["pose"])
+        ax.set_title(panel["label"], fontsize=8, color="green" if panel["success"] else "red")
     fig.suptitle(title, fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
+    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.tmp.png")
     fig.savefig(tmp, dpi=90)
     plt.close(fig)
     tmp.replace(path)
@@ -294,72 +318,92 @@ def _frame_strip(scenes, grasp, key, path: Path, title: str) -> tuple[Path | Non
 
 
 def run_demo(cfg: DemoConfig) -> DemoResult:
-    """Run the demo (see the module docstring); writes `<out>/demo.png` and `<out>/demo_trial.png`.
+    """Run the demo (see the module docstring); writes `<out>/demo.png` (and `<out>/demo_trial.png`).
 
     Raises:
-      GGError: bad settings, or the packaged weights are missing (`gg.nets.load_pretrained`).
+      GGError: bad settings, or the weights are missing (`gg.nets.load_pretrained`).
     """
-    from gg.nets.pretrained import load_pretrained
-    from gg.sim import STAGE_NAMES, camera_pose, load_objects, make_scenes, render_depth, run_trials
+    from gg.sim import STAGE_NAMES, Grasp, camera_pose, load_objects, make_scenes, render_depth, run_trials
+    from gg.stats import wilson_interval
 
     check_config(cfg)
     t_start = time.perf_counter()
     seconds = {}
-    arch, params = load_pretrained(cfg.model)  # first: no simulation before a missing-weights error
+    arch, params = _network(cfg)  # first: no simulation before a missing-weights error
     k_scene, k_ransac, k_trial = jax.random.split(jax.random.key(cfg.seed), 3)
 
     t = time.perf_counter()
-    obj = load_objects("test", indices=[cfg.object])[0]
-    scenes = make_scenes([obj], 1, k_scene, backend="c", nthread=1)
+    objects = load_objects([cfg.mesh]) if cfg.mesh else load_objects("test", indices=list(cfg.objects))
+    if not objects:
+        raise GGError(f"no usable object in {cfg.mesh or cfg.objects}")
+    scenes = make_scenes(objects, 1, k_scene, backend="c")
     seconds["scene"] = time.perf_counter() - t
 
     t = time.perf_counter()
     camera = _camera(cfg)
-    depth = np.asarray(render_depth(scenes, camera))[0]
-    pose = np.asarray(camera_pose(camera, scenes.position[0]))
+    depth = np.asarray(render_depth(scenes, camera))
+    poses = [np.asarray(camera_pose(camera, p)) for p in scenes.position]
     seconds["render"] = time.perf_counter() - t
 
     t = time.perf_counter()
     if cfg.pipeline == "ortho":
-        grasp, info = _ortho(arch, params, depth, camera, pose, k_ransac, cfg)
+        found = [_ortho(arch, params, depth[i], camera, poses[i], jax.random.fold_in(k_ransac, i), cfg)
+                 for i in range(len(scenes))]
     else:
-        grasp, info = _planar(arch, params, depth, camera, scenes.position[0], cfg)
+        found = _planar(arch, params, depth, camera, np.stack(poses), cfg)
     seconds["pipeline"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    if grasp is not None:
-        if cfg.backend == "warp":  # Warp logs every kernel module it loads; the demo prints its own lines
-            import warp  # pylint: disable=import-outside-toplevel
+    if cfg.backend == "warp":  # Warp logs every kernel module it loads; the demo prints its own lines
+        import warp  # pylint: disable=import-outside-toplevel
 
-            warp.config.log_level = warp.LOG_WARNING
-        res = run_trials(scenes, grasp, k_trial, backend=cfg.backend)
-        success, stage = bool(res.success[0]), STAGE_NAMES[int(res.stage[0])]
-    else:
-        success, stage = False, "no_grasp"
+        warp.config.log_level = warp.LOG_WARNING
+    have = [i for i, (g, _) in enumerate(found) if g is not None]
+    success = np.zeros(len(scenes), bool)
+    stage = ["no_grasp"] * len(scenes)
+    if have:
+        grasps = Grasp(*(np.concatenate([np.asarray(getattr(found[i][0], f)) for i in have])
+                         for f in Grasp._fields))
+        res = run_trials(scenes.take(np.array(have)), grasps, k_trial, backend=cfg.backend)
+        for j, i in enumerate(have):
+            success[i] = bool(res.success[j])
+            stage[i] = STAGE_NAMES[int(res.stage[j])]
     seconds["trial"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    nan3 = np.full(3, np.nan)
+    results, panels = [], []
+    for i, (grasp, info) in enumerate(found):
+        g = grasp
+        results.append(ObjectResult(
+            object_name=objects[i].name, view=info["view"], scores=info["scores"], quality=info["quality"],
+            has_grasp=g is not None, reason=info.get("reason", ""),
+            position=g.position[0] if g is not None else nan3, approach=g.rotation[0][:, 2] if g is not None else nan3,
+            closing=g.rotation[0][:, 0] if g is not None else nan3,
+            width_m=float(g.width[0]) if g is not None else float("nan"), success=bool(success[i]), stage=stage[i]))
+        panels.append({"depth": depth[i], "pose": poses[i], "target": scenes.position[i], "grasp": g,
+                       "success": bool(success[i]),
+                       "label": f"{objects[i].name.split('/')[-1]}: {'SUCCESS' if success[i] else 'FAILURE'}"
+                                + ("" if success[i] else f" ({stage[i]})")})
+    ok = int(success.sum())
+    lo, hi = wilson_interval(ok, len(scenes))
     out = Path(cfg.out)
-    title = (f"{obj.name}, {cfg.model}, {cfg.pipeline}, elevation {camera.elevation_deg:.0f}°: "
-             f"{'SUCCESS' if success else 'FAILURE'} ({stage})")
-    picture = write_picture(out / "demo.png", depth, camera, pose, scenes.position[0], grasp, info, title)
-    strip, note = None, "frame strip not requested"
-    if grasp is not None and cfg.frames:
-        strip, note = _frame_strip(scenes, grasp, k_trial, out / "demo_trial.png", title)
-    elif grasp is None:
+    name = Path(cfg.weights).name if cfg.weights else cfg.model
+    where = (f"nadir camera {camera.distance_m:g} m" if cfg.pipeline == "top-down"
+             else f"camera {camera.elevation_deg:.0f}° elevation")
+    title = f"{name}, {cfg.pipeline}, {where}: {ok}/{len(scenes)} grasps succeed"
+    picture = write_grid(out / "demo.png", panels, camera, title)
+    strip, note = None, "frame strip: only for a single object (--objects N)"
+    if len(scenes) == 1 and found[0][0] is not None and cfg.frames:
+        strip, note = _frame_strip(scenes, found[0][0], k_trial, out / "demo_trial.png", title)
+    elif len(scenes) == 1 and found[0][0] is None:
         note = "no grasp, no trial to show"
+    elif len(scenes) == 1:
+        note = "frame strip not requested"
     seconds["pictures"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t_start
-
-    nan3 = np.full(3, np.nan)
-    return DemoResult(
-        object_name=obj.name, camera=camera, view=info["view"], scores=info["scores"], quality=info["quality"],
-        has_grasp=grasp is not None, reason=info.get("reason", ""),
-        position=grasp.position[0] if grasp is not None else nan3,
-        approach=grasp.rotation[0][:, 2] if grasp is not None else nan3,
-        closing=grasp.rotation[0][:, 0] if grasp is not None else nan3,
-        width_m=float(grasp.width[0]) if grasp is not None else float("nan"),
-        success=success, stage=stage, picture=picture, strip=strip, strip_note=note, seconds=seconds)
+    return DemoResult(objects=results, camera=camera, successes=ok, rate=ok / len(scenes), wilson95=(lo, hi),
+                      picture=picture, strip=strip, strip_note=note, seconds=seconds)
 
 
 def _vec(v: np.ndarray) -> str:
@@ -367,22 +411,24 @@ def _vec(v: np.ndarray) -> str:
 
 
 def report_lines(cfg: DemoConfig, r: DemoResult) -> list[str]:
-    """The lines `gg demo` prints."""
+    """The lines `gg demo` prints: the setting, one line per object, the rate."""
     cam = r.camera
-    lines = [f"object: {r.object_name} (test split #{cfg.object}), scene seed {cfg.seed}",
-             f"camera: {cam.elevation_deg:.0f}° elevation, {cam.distance_m:.1f} m, {cam.height}x{cam.width} px; "
-             f"model {cfg.model}; pipeline {cfg.pipeline}"]
-    if r.view is not None:
-        scores = ", ".join(f"{k} {v:.3f}" for k, v in r.scores.items())
-        lines.append(f"view: {r.view} (entropy scores: {scores})")
-    if r.has_grasp:
-        q = f"{r.quality:.3f}" if r.quality is not None else "n/a"
-        lines += [f"grasp: quality {q}, width {100 * r.width_m:.1f} cm",
-                  f"pose (world, m): position {_vec(r.position)}, approach {_vec(r.approach)}, "
-                  f"closing {_vec(r.closing)}"]
-    else:
-        lines.append(f"grasp: none ({r.reason})")
-    lines.append(f"verdict: {'SUCCESS' if r.success else 'FAILURE'} (stage {r.stage})")
+    where = (f"nadir, {cam.distance_m:g} m" if cfg.pipeline == "top-down"
+             else f"{cam.elevation_deg:.0f}° elevation, {cam.distance_m:g} m")
+    lines = [f"camera: {where}, {cam.height}x{cam.width} px, {cam.fov_y_deg:g}° fov; "
+             f"model {Path(cfg.weights).name if cfg.weights else cfg.model}; pipeline {cfg.pipeline}; seed {cfg.seed}"]
+    for o in r.objects:
+        verdict = "SUCCESS" if o.success else "FAILURE"
+        if o.has_grasp:
+            q = f"{o.quality:.3f}" if o.quality is not None else "n/a"
+            view = f", view {o.view}" if o.view is not None else ""
+            lines.append(f"{o.object_name}: {verdict} (stage {o.stage}); quality {q}, width {100 * o.width_m:.1f} cm"
+                         f"{view}; position {_vec(o.position)} m, approach {_vec(o.approach)}")
+        else:
+            lines.append(f"{o.object_name}: {verdict} (no grasp: {o.reason})")
+    n = len(r.objects)
+    lines.append(f"success: {r.successes}/{n} = {100 * r.rate:.0f} % (Wilson 95 % {100 * r.wilson95[0]:.0f}–"
+                 f"{100 * r.wilson95[1]:.0f} %)")
     lines.append(f"picture: {r.picture}")
     lines.append(f"trial frames: {r.strip}" if r.strip is not None else r.strip_note)
     lines.append("time: " + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items()))
@@ -394,11 +440,15 @@ def report_lines(cfg: DemoConfig, r: DemoResult) -> list[str]:
 def add_demo_args(p) -> None:
     """`gg demo` options (argparse)."""
     d = DemoConfig()
-    p.add_argument("--object", type=int, default=d.object,
-                   help=f"test-split object position 0..99 (default {d.object}: random_urdfs/010)")
-    p.add_argument("--elevation", type=float, default=d.elevation_deg, help="camera elevation, degrees (default 60)")
-    p.add_argument("--model", choices=MODELS, default=d.model, help="packaged network (default ggcnn_plus)")
-    p.add_argument("--pipeline", choices=PIPELINES, default=d.pipeline, help="default ortho")
+    p.add_argument("--objects", type=int, nargs="+", default=list(d.objects),
+                   help="test-split object positions 0..99 (default: eight evenly spaced)")
+    p.add_argument("--mesh", default="", help="grasp this mesh or URDF file (metres) instead of test objects")
+    p.add_argument("--distance", type=float, default=d.distance_m, help="top-down camera distance, m (default 0.5)")
+    p.add_argument("--elevation", type=float, default=d.elevation_deg,
+                   help="ortho / straight-in camera elevation, degrees (default 60)")
+    p.add_argument("--model", choices=MODELS, default=d.model, help="shipped network (default ggcnn_plus)")
+    p.add_argument("--weights", default="", help="a .msgpack checkpoint or Keras .hdf5 file instead of --model")
+    p.add_argument("--pipeline", choices=PIPELINES, default=d.pipeline, help="default top-down")
     p.add_argument("--seed", type=int, default=d.seed, help="scene, RANSAC and trial seed")
     p.add_argument("--out", default=d.out, help=f"output folder (default {d.out})")
     p.add_argument("--backend", default=d.backend, help="trial backend: c (MuJoCo C, default), mjx (MJX in JAX) or warp (MJX's Warp implementation)")
@@ -408,7 +458,8 @@ def add_demo_args(p) -> None:
 
 def run_demo_cli(args) -> int:
     """Run `gg demo` from parsed arguments and print its report."""
-    cfg = DemoConfig(object=args.object, elevation_deg=args.elevation, model=args.model, pipeline=args.pipeline,
+    cfg = DemoConfig(objects=tuple(args.objects), mesh=args.mesh, distance_m=args.distance,
+                     elevation_deg=args.elevation, model=args.model, weights=args.weights, pipeline=args.pipeline,
                      seed=args.seed, out=args.out, backend=args.backend, size=args.size, frames=not args.no_frames)
     result = run_demo(cfg)
     for line in report_lines(cfg, result):

@@ -1,7 +1,9 @@
 """One place for depth -> world grasp -> simulated verdict.
 
 - `planar_grasps`: a planar network's top-k peaks on depth images, executed top-down (approach
-  = world -z) or straight-in (approach = the optical axis) into world-frame 6-DoF grasps.
+  = world -z) or straight-in (approach = the optical axis) into world-frame 6-DoF grasps. The
+  pipeline's grasp of an image is its best peak whose gripper clears the table and whose pose
+  is finite (`choose`); an image where none does has no grasp.
 - `sim_success`: runs the found grasps as trials and returns namespaced metrics. **A scene
   without a grasp counts as a failure** (stage `no_grasp`): it is never dropped.
 
@@ -22,7 +24,8 @@ from gg.sim.camera import Camera
 from gg.sim.types import Grasp, Scenes
 from gg.types import GGError, Grasps
 
-__all__ = ["PlanarResult", "planar_grasps", "execute_pixels", "sim_success", "NO_GRASP"]
+__all__ = ["PlanarResult", "planar_grasps", "execute_pixels", "usable", "first_usable", "choose", "sim_success",
+           "NO_GRASP"]
 
 NO_GRASP = "no_grasp"
 
@@ -32,12 +35,41 @@ class PlanarResult(NamedTuple):
 
     pixels: `gg.types.Grasps` with (S, k) fields (image frame).
     grasp: `gg.sim.Grasp` with position (S, k, 3) m, rotation (S, k, 3, 3), width (S, k) m, world.
-    found: (S, k) bool, slots holding a grasp (a peak above the threshold).
+    found: (S, k) bool, usable slots: a peak above the threshold, a finite pose, and a gripper
+      that clears the table (`gg.sim.executors.hits_table`).
+    choice: (S,) int, the first usable slot (peaks are in quality order), -1 where none is.
     """
 
     pixels: Grasps
     grasp: Grasp
     found: np.ndarray
+    choice: np.ndarray
+
+
+def usable(grasp: Grasp, valid) -> np.ndarray:
+    """(...) bool: `valid` slots whose pose is finite and whose gripper clears the table."""
+    from gg.sim.executors import hits_table  # pylint: disable=import-outside-toplevel
+
+    pos, rot, width = (np.asarray(x) for x in grasp)
+    finite = np.isfinite(pos).all(-1) & np.isfinite(rot).all((-2, -1)) & np.isfinite(width)
+    safe = Grasp(np.where(finite[..., None], pos, 0.0), np.where(finite[..., None, None], rot, np.eye(3)),
+                 np.where(finite, width, 0.0))
+    return np.asarray(valid, bool) & finite & ~np.asarray(hits_table(safe))
+
+
+def first_usable(found) -> np.ndarray:
+    """(S,) index of the first True slot of (S, k) `found`, -1 where there is none."""
+    found = np.asarray(found, bool)
+    return np.where(found.any(1), np.argmax(found, 1), -1)
+
+
+def choose(result: PlanarResult) -> tuple[Grasp, np.ndarray, np.ndarray]:
+    """The pipeline's grasp of each image: (Grasp with (S,) fields, found (S,), quality (S,))."""
+    s = np.arange(len(result.choice))
+    j = np.maximum(result.choice, 0)
+    grasp = Grasp(*(np.asarray(x)[s, j] for x in result.grasp))
+    found = result.choice >= 0
+    return grasp, found, np.where(found, np.asarray(result.pixels.quality)[s, j], 0.0)
 
 
 @functools.partial(jax.jit, static_argnames=("camera", "mode"))
@@ -90,7 +122,8 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
     pixels = Grasps(*(np.concatenate([p[i] for p in parts]) for i in range(len(Grasps._fields))))
     grasp = execute_pixels(depth_m, poses, pixels.row, pixels.col, pixels.angle, pixels.width_px, camera, mode=mode)
     grasp = Grasp(*(np.asarray(x) for x in grasp))
-    return PlanarResult(pixels=pixels, grasp=grasp, found=np.asarray(pixels.valid, bool))
+    found = usable(grasp, pixels.valid)
+    return PlanarResult(pixels=pixels, grasp=grasp, found=found, choice=first_usable(found))
 
 
 def sim_success(scenes: Scenes, grasp: Grasp, found, key: jax.Array, *, backend: str = "c",

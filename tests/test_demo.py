@@ -1,4 +1,4 @@
-"""The default-weights pipeline (experiments/make_weights.py, ci preset) and `gg demo`."""
+"""`gg demo` and the weights pipeline's experiments (data engine -> training -> headline), ci presets."""
 
 from __future__ import annotations
 
@@ -17,90 +17,80 @@ from gg.nets import pretrained
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _make_weights():
-    spec = importlib.util.spec_from_file_location("make_weights", ROOT / "experiments" / "make_weights.py")
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
-    sys.modules["make_weights"] = mod  # dataclasses resolve the module by name
+    sys.modules[name] = mod  # dataclasses resolve the module by name
     spec.loader.exec_module(mod)
     return mod
 
 
 @pytest.mark.slow
-def test_make_weights_ci_end_to_end_and_resume(tmp_path, capsys):
-    mw = _make_weights()
-    out = tmp_path / "run"
-    argv = ["--preset", "ci", "--out", str(out)]
-    assert mw.main(argv) == 0
-    weights = out / "weights"
-    card = (weights / "MODEL_CARD.md").read_text()
-    runs = json.loads((out / "dataset_runs.json").read_text())
-    assert len(runs) == 1 and runs[0]["data/scenes"] == 2 and runs[0]["data/trials"] >= 1
+def test_engine_train_headline_ci_end_to_end_and_resume(tmp_path, capsys):
+    data, runs, head = tmp_path / "data", tmp_path / "train", tmp_path / "head"
+    assert _script("data_engine").main(["--preset", "ci", "--out", str(data)]) == 0
+    tw = _script("train_weights")
+    assert tw.main(["--preset", "ci", "--data", str(data), "--out", str(runs), "--ship",
+                    "--weights-dir", str(tmp_path / "w")]) == 0
+    summary = json.loads((runs / "summary.json").read_text())
+    for name in ("ggcnn", "ggcnn_plus_net2net"):
+        hist = summary["models"][name]["history"]
+        assert len(hist) == 1 and 0.0 <= hist[0]["val/sim_success"] <= 1.0 and "val/iou" in hist[0]
     for name in ("ggcnn", "ggcnn_plus"):
-        ck = load_checkpoint(weights / f"{name}.msgpack")
-        assert ck.opt_state is None and ck.arch.name == "shallow"  # the ci preset's tiny net
-        assert ck.meta["epochs"] == 1 and ck.meta["data"]["images"] == 2
-        sim = ck.meta["sim_test"]
-        assert sim["sim/trials"] == 2 and 0 <= sim["sim/successes"] <= 2
-        lo, hi = sim["sim/wilson95"]
-        assert 0.0 <= lo <= sim["sim/success"] <= hi <= 1.0
-        assert f"| `{name}` | shallow |" in card
-    # the card's data line is the dataset's own count, not a typed number
-    assert f"- rectangles: {ck.meta['data']['rects']} successful grasps" in card
-    assert "python experiments/make_weights.py --preset ci --out" in card
-    # a rerun resumes every stage from its stored result: nothing is simulated or trained again
+        ck = load_checkpoint(tmp_path / "w" / f"{name}.msgpack")
+        assert ck.opt_state is None and ck.meta["select"] == "val/sim_success"
+    assert (runs / "fig5_1.png").stat().st_size > 5_000
+    # a rerun trains nothing again
     capsys.readouterr()
-    assert mw.main(argv) == 0
-    log = capsys.readouterr().out
-    assert "(stored)" in log and "train ggcnn:" not in log
-    assert len(json.loads((out / "dataset_runs.json").read_text())) == 1
-
-
-def test_grow_plus_is_ggcnn_plus_and_exact():
-    # GG-CNN+ is GG-CNN grown by Net2Net (thesis §5.2.1); the growth preserves the function exactly.
-    import jax
-
-    from gg.nets import GGCNN, GGCNN_PLUS, apply, init
-
-    mw = _make_weights()
-    params = init(jax.random.key(0), GGCNN)
-    arch, child = mw.grow_plus(GGCNN, params, jax.random.key(1))
-    assert arch == GGCNN_PLUS
-    x = jax.random.uniform(jax.random.key(2), (1, 48, 48, 1), minval=-0.05, maxval=0.05)
-    for a, b in zip(apply(GGCNN, params, x), apply(arch, child, x)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    assert tw.main(["--preset", "ci", "--data", str(data), "--out", str(runs)]) == 0
+    assert "train/loss" not in capsys.readouterr().out.split("ready in")[-1].split("best epoch")[0]
+    hl = _script("headline")
+    assert hl.main(["--preset", "ci", "--weights-dir", str(tmp_path / "w"), "--out", str(head)]) == 0
+    result = json.loads((head / "headline.json").read_text())
+    for key, cell in result["cells"].items():
+        assert cell["trials"] == 3 and sum(cell["stages"].values()) == 3, key
+    md = (head / "headline.md").read_text()
+    assert "antipodal + analytic score" in md and "Wilson 95 %" in md
+    # resumed: every cell is read back, nothing is simulated again
+    capsys.readouterr()
+    assert hl.main(["--preset", "ci", "--weights-dir", str(tmp_path / "w"), "--out", str(head)]) == 0
+    assert "rows 0-1: top-1" not in capsys.readouterr().out
 
 
 def _require_weights(name: str):
     if not pretrained.pretrained_path(name).is_file():
-        pytest.skip(f"packaged weights {name} not made yet (python experiments/make_weights.py --preset cpu)")
+        pytest.skip(f"packaged weights {name} not made yet (python experiments/train_weights.py --preset cpu --ship)")
 
 
-def test_demo_cli_top_down_small(tmp_path, capsys):
+def test_demo_cli_top_down_batch(tmp_path, capsys):
     _require_weights("ggcnn")
-    code = cli.main(["demo", "--pipeline", "top-down", "--model", "ggcnn", "--size", "120", "--out", str(tmp_path),
+    code = cli.main(["demo", "--objects", "1", "4", "--model", "ggcnn", "--size", "120", "--out", str(tmp_path),
                      "--no-frames"])
     out = capsys.readouterr().out
     assert code == 0, out
     lines = out.splitlines()
-    verdict = [line for line in lines if line.startswith("verdict: ")]
-    assert len(verdict) == 1 and ("SUCCESS (stage ok)" in verdict[0] or "FAILURE (stage " in verdict[0])
-    assert any(line.startswith("object: random_urdfs/010") for line in lines)
+    per_object = [line for line in lines if line.startswith("random_urdfs/")]
+    assert [line.split(":")[0] for line in per_object] == ["random_urdfs/010", "random_urdfs/040"]
+    wins = sum("SUCCESS (stage ok)" in line for line in per_object)
+    assert all("SUCCESS (stage ok)" in line or "FAILURE (" in line for line in per_object)
+    assert f"\nsuccess: {wins}/2 = {100 * wins / 2:.0f} % (Wilson 95 %" in out
     assert (tmp_path / "demo.png").stat().st_size > 10_000
 
 
-def test_demo_ortho_small(tmp_path):
+def test_demo_ortho_single_object(tmp_path):
     _require_weights("ggcnn_plus")
-    cfg = demo.DemoConfig(pipeline="ortho", size=240, view_size=120, padding=30, out=str(tmp_path), frames=False)
+    cfg = demo.DemoConfig(objects=(1,), pipeline="ortho", size=240, view_size=120, padding=30, out=str(tmp_path),
+                          frames=False)
     r = demo.run_demo(cfg)
-    assert r.view in ("front", "side", "top") and set(r.scores) == {"front", "side", "top"}
+    (o,) = r.objects
+    assert o.view in ("front", "side", "top") and set(o.scores) == {"front", "side", "top"}
     from gg.sim import STAGE_NAMES
 
-    assert r.stage in (*STAGE_NAMES, "no_grasp")
-    assert r.success == (r.stage == "ok")
-    if r.has_grasp:
-        assert np.all(np.isfinite(r.position)) and abs(np.linalg.norm(r.approach) - 1) < 1e-4
+    assert o.stage in (*STAGE_NAMES, "no_grasp") and o.success == (o.stage == "ok")
+    assert r.successes == int(o.success)
+    if o.has_grasp:
+        assert np.all(np.isfinite(o.position)) and abs(np.linalg.norm(o.approach) - 1) < 1e-4
     assert r.picture.is_file()
-    assert any(line.startswith("verdict: ") for line in demo.report_lines(cfg, r))
 
 
 def test_demo_without_weights_fails_clearly(tmp_path, monkeypatch, capsys):
@@ -111,8 +101,12 @@ def test_demo_without_weights_fails_clearly(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "demo.png").exists()
 
 
-def test_demo_rejects_bad_settings():
+def test_demo_rejects_bad_settings(tmp_path):
     with pytest.raises(demo.GGError, match="pipeline must be one of"):
         demo.check_config(demo.DemoConfig(pipeline="sideways"))
-    with pytest.raises(demo.GGError, match="test-split position"):
-        demo.check_config(demo.DemoConfig(object=100))
+    with pytest.raises(demo.GGError, match="test-split positions"):
+        demo.check_config(demo.DemoConfig(objects=(100,)))
+    with pytest.raises(demo.GGError, match="mesh file"):
+        demo.check_config(demo.DemoConfig(mesh=str(tmp_path / "none.obj")))
+    with pytest.raises(demo.GGError, match="weights file"):
+        demo.check_config(demo.DemoConfig(weights=str(tmp_path / "none.msgpack")))

@@ -1,7 +1,7 @@
 """The default weights shipped with gg: GG-CNN and GG-CNN+ trained on sim-validated grasps.
 
 They are package data (`gg/weights/<name>.msgpack`, weights-only gg checkpoints) made by
-`experiments/make_weights.py`; `gg/weights/MODEL_CARD.md` records their data, training and
+`experiments/train_weights.py`; `gg/weights/MODEL_CARD.md` records their data, training and
 simulated success.
 """
 
@@ -11,7 +11,6 @@ import functools
 from importlib import resources
 from pathlib import Path
 
-from gg.checkpoint import load_checkpoint
 from gg.nets.arch import Arch
 from gg.types import GGError, Params
 
@@ -31,6 +30,8 @@ def pretrained_path(name: str = "ggcnn_plus") -> Path:
 
 @functools.lru_cache(maxsize=len(PRETRAINED))
 def _load(path: str) -> tuple[Arch, Params]:
+    from gg.checkpoint import load_checkpoint  # pylint: disable=import-outside-toplevel  (gg.checkpoint imports gg.nets)
+
     ck = load_checkpoint(path)
     return ck.arch, ck.params
 

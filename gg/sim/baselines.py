@@ -6,7 +6,9 @@
   openings (w, w_max the opening and the gripper's maximum, metres). Near the centroid the
   grasp lifts the object without a large torque about the jaw axis; a narrow opening closes
   on the object's thin side, where an antipodal pair is most tolerant of position error.
-- `random_choice`: the first valid candidate (candidates are in random draw order).
+- `random_choice`: the first usable candidate (candidates are in random draw order).
+
+Both pick among usable candidates only (`gg.pipelines.usable`: the gripper clears the table).
 
 Both are the candidates of `gg.sim.dataset.sample_candidates` (antipodal test on the depth
 silhouette, friction cone of the gripper's pads), so the baselines differ only in the pick.
@@ -76,26 +78,32 @@ def analytic_scores(depth_m, poses, camera: Camera, cand: Candidates) -> np.ndar
     return scores
 
 
-def _chosen(depth_m, poses, camera, cand: Candidates, pick: np.ndarray):
-    from gg.pipelines import execute_pixels  # pylint: disable=import-outside-toplevel
+def _all_grasps(depth_m, poses, camera, cand: Candidates):
+    from gg.pipelines import execute_pixels, usable  # pylint: disable=import-outside-toplevel
 
+    grasp = execute_pixels(depth_m, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
+    grasp = Grasp(*(np.asarray(x) for x in grasp))
+    return grasp, usable(grasp, cand.valid)
+
+
+def _pick(grasp: Grasp, ok: np.ndarray, pick: np.ndarray):
     s = np.arange(len(pick))
-    fields = [np.asarray(x)[s, pick][:, None] for x in (cand.row, cand.col, cand.angle, cand.width_px)]
-    found = np.asarray(cand.valid)[s, pick][:, None]
-    grasp = execute_pixels(depth_m, poses, *fields, camera, mode="top_down")
-    return Grasp(*(np.asarray(x) for x in grasp)), found
+    return Grasp(*(np.asarray(x)[s, pick][:, None] for x in grasp)), ok[s, pick][:, None]
 
 
 def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates):
-    """(grasp (S, 1), found (S, 1), score (S, 1)): the best-scoring candidate of each image."""
-    scores = analytic_scores(depth_m, poses, camera, cand)
+    """(grasp (S, 1), found (S, 1), score (S, 1)): the best-scoring usable candidate of each image
+    (usable: its gripper clears the table, `gg.pipelines.usable`)."""
+    grasp, ok = _all_grasps(depth_m, poses, camera, cand)
+    scores = np.where(ok, analytic_scores(depth_m, poses, camera, cand), -np.inf)
     pick = np.argmax(scores, axis=1)
-    grasp, found = _chosen(depth_m, poses, camera, cand, pick)
-    return grasp, found, np.where(found, scores[np.arange(len(pick)), pick][:, None], 0.0)
+    g, found = _pick(grasp, ok, pick)
+    return g, found, np.where(found, scores[np.arange(len(pick)), pick][:, None], 0.0)
 
 
 def random_choice(depth_m, poses, camera: Camera, cand: Candidates):
-    """(grasp (S, 1), found (S, 1), zeros (S, 1)): the first valid (randomly drawn) candidate."""
-    pick = np.zeros(np.asarray(cand.row).shape[0], int)
-    grasp, found = _chosen(depth_m, poses, camera, cand, pick)
-    return grasp, found, np.zeros(found.shape)
+    """(grasp (S, 1), found (S, 1), zeros (S, 1)): the first usable (randomly drawn) candidate."""
+    grasp, ok = _all_grasps(depth_m, poses, camera, cand)
+    pick = np.argmax(ok, axis=1)
+    g, found = _pick(grasp, ok, pick)
+    return g, found, np.zeros(found.shape)

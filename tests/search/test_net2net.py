@@ -233,3 +233,16 @@ def test_map_opt_state_needs_the_widen_key(nets):
     arch, params, _, _ = nets["narrow"]
     with pytest.raises(GGError, match="key"):
         map_opt_state(arch, optax.rmsprop(1e-3).init(params), Op("widen", 0, 2))
+
+
+def test_grow_ggcnn_plus_is_ggcnn_plus_and_exact():
+    # GG-CNN+ is GG-CNN grown by the thesis's four Net2Net operators (§5.2.1); the growth is exact.
+    from gg.nets import GGCNN, GGCNN_PLUS, apply, init
+    from gg.search.net2net import grow_ggcnn_plus
+
+    params = init(jax.random.key(0), GGCNN)
+    arch, child = grow_ggcnn_plus(GGCNN, params, jax.random.key(1))
+    assert arch == GGCNN_PLUS
+    x = jax.random.uniform(jax.random.key(2), (1, 48, 48, 1), minval=-0.05, maxval=0.05)
+    for a, b in zip(apply(GGCNN, params, x), apply(arch, child, x)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
