@@ -52,7 +52,11 @@ class Checkpoint(NamedTuple):
 
 
 def _to_json(x: Any) -> str:
-    return json.dumps(x, sort_keys=True, default=_json_default)
+    try:
+        return json.dumps(x, sort_keys=True, default=_json_default)
+    except (TypeError, ValueError) as e:
+        raise GGError(f"checkpoint config / meta must be JSON-able (numbers, strings, lists, dicts, "
+                      f"arrays): {e}") from None
 
 
 def _json_default(x: Any) -> Any:
@@ -130,10 +134,32 @@ def load_checkpoint(path: str | Path, *, optimizer: Any = None) -> Checkpoint:
       Checkpoint(arch, params, opt_state, config, meta).
 
     Raises:
-      GGError: missing or unreadable file, not a gg checkpoint, params not fitting the
-        stored architecture, or an optimizer state that does not fit `optimizer`.
+      GGError: missing or unreadable file, not a gg checkpoint, a missing, partial or invalid
+        architecture entry, damaged JSON entries, params not fitting the stored architecture,
+        or an optimizer state that does not fit `optimizer`.
     """
     path = Path(path)
+    state = _read_state(path)
+    arch = _stored_arch(path, state)
+    params = _stored_params(path, state, arch)
+    opt_state = state.get("opt_state")
+    if opt_state is not None and optimizer is not None:
+        try:
+            opt_state = serialization.from_state_dict(optimizer.init(params), opt_state)
+            opt_state = jax.tree.map(jnp.asarray, opt_state)
+        except (KeyError, ValueError, TypeError, AttributeError) as e:
+            raise GGError(f"{path}: optimizer state does not fit the given optimizer: {e}") from None
+    config = _json_entry(path, state, "config", default=None)
+    meta = _json_entry(path, state, "meta", default={})
+    if config is not None and not isinstance(config, dict):
+        raise GGError(f"{path}: 'config' must be a JSON object, got {type(config).__name__}; re-save the checkpoint")
+    if not isinstance(meta, dict):
+        raise GGError(f"{path}: 'meta' must be a JSON object, got {type(meta).__name__}; re-save the checkpoint")
+    return Checkpoint(arch, params, opt_state, config, meta)
+
+
+def _read_state(path: Path) -> dict:
+    """The checkpoint's top-level dict, its format marker and version checked."""
     if not path.is_file():
         raise GGError(f"checkpoint not found: {path}")
     try:
@@ -142,23 +168,47 @@ def load_checkpoint(path: str | Path, *, optimizer: Any = None) -> Checkpoint:
         raise GGError(f"cannot read {path} as a gg checkpoint: {type(e).__name__}: {e}") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise GGError(f"{path} is not a gg checkpoint (no format={FORMAT!r} marker)")
-    if state.get("version", 0) > VERSION:
-        raise GGError(f"{path} has checkpoint version {state['version']}, this gg reads <= {VERSION}")
-    arch = Arch.from_dict(json.loads(state["arch"]))
+    version = state.get("version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise GGError(f"{path}: checkpoint version must be an integer, got {version!r}; the file is damaged")
+    if version > VERSION:
+        raise GGError(f"{path} has checkpoint version {version}, this gg reads <= {VERSION}; upgrade gg")
+    return state
+
+
+def _json_entry(path: Path, state: dict, key: str, *, default: Any) -> Any:
+    """`json.loads(state[key])`, `default` when the entry is absent or None."""
+    raw = state.get(key)
+    if raw is None:
+        return default
+    try:
+        return json.loads(raw)
+    except (TypeError, ValueError) as e:
+        raise GGError(f"{path}: the {key!r} entry is not JSON ({e}); the file is damaged, re-save it") from None
+
+
+def _stored_arch(path: Path, state: dict) -> Arch:
+    if state.get("arch") is None:
+        raise GGError(f"{path} has no 'arch' entry (params are meaningless without their architecture); "
+                      "re-save it with gg.checkpoint.save_checkpoint(path, arch=..., params=...)")
+    d = _json_entry(path, state, "arch", default=None)
+    try:
+        return Arch.from_dict(d)
+    except GGError as e:
+        raise GGError(f"{path}: stored architecture is unusable: {e}") from None
+
+
+def _stored_params(path: Path, state: dict, arch: Arch) -> Params:
+    if not isinstance(state.get("params"), dict):
+        raise GGError(f"{path} has no 'params' entry; re-save it with gg.checkpoint.save_checkpoint")
     template = jax.eval_shape(lambda: init(jax.random.key(0), arch))
     try:
         params = serialization.from_state_dict(template, state["params"])
-    except (KeyError, ValueError, TypeError) as e:
+        params = jax.tree.map(jnp.asarray, params)
+    except (KeyError, ValueError, TypeError, AttributeError) as e:
         raise GGError(f"{path}: params do not match the stored architecture {arch}: {e}") from None
-    params = jax.tree.map(jnp.asarray, params)
-    check_params(arch, params)
-    opt_state = state.get("opt_state")
-    if opt_state is not None and optimizer is not None:
-        try:
-            opt_state = serialization.from_state_dict(optimizer.init(params), opt_state)
-        except (KeyError, ValueError, TypeError) as e:
-            raise GGError(f"{path}: optimizer state does not fit the given optimizer: {e}") from None
-        opt_state = jax.tree.map(jnp.asarray, opt_state)
-    config = None if state.get("config") is None else json.loads(state["config"])
-    meta = json.loads(state.get("meta") or "{}")
-    return Checkpoint(arch, params, opt_state, config, meta)
+    try:
+        check_params(arch, params)
+    except GGError as e:
+        raise GGError(f"{path}: {e}") from None
+    return params

@@ -25,6 +25,7 @@ import importlib.metadata
 import json
 import os
 import shutil
+import time
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -117,7 +118,7 @@ def _write_h5(path: Path, chunks, n: int, shape: tuple[int, int], max_rects: int
     """Streams validated chunks into `path` through a temporary file and os.replace."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = _unique_tmp(path)
     h, w = shape
     str_dt = h5py.string_dtype("utf-8")
     try:
@@ -184,32 +185,67 @@ def read_dataset(path: str | Path) -> Dataset:
 
     Returns:
       `Dataset`.
+
+    Raises:
+      GGError: missing or unreadable file, another format or a newer version, missing members
+        or `meta` attribute, malformed content, or inconsistent shapes.
     """
     path = Path(path)
     if not path.is_file():
         raise GGError(f"dataset file not found: {path}")
     try:
         with h5py.File(path, "r") as f:
-            if f.attrs.get("format") != FORMAT:
-                raise GGError(f"{path}: not a {FORMAT} file (format attribute {f.attrs.get('format')!r})")
-            version = int(f.attrs.get("format_version", -1))
-            if version > FORMAT_VERSION:
-                raise GGError(f"{path}: format_version {version} is newer than this gg ({FORMAT_VERSION})")
-            missing = [k for k in ("depth", "rects", "rect_valid", "ids", "object_names", "seeds") if k not in f]
-            if missing:
-                raise GGError(f"{path}: missing datasets {missing}")
-            ds = Dataset(depth=f["depth"][()].astype(np.float32), rects=f["rects"][()].astype(np.float32),
-                         rect_valid=f["rect_valid"][()].astype(bool),
-                         ids=np.asarray(f["ids"].asstr()[()], dtype=str),
-                         object_names=np.asarray(f["object_names"].asstr()[()], dtype=str),
-                         seeds=f["seeds"][()].astype(np.int64), meta=json.loads(f.attrs["meta"]))
+            ds = _read_open_file(path, f)
     except OSError as e:
         raise GGError(f"cannot read dataset file {path}: {e}") from None
+    except (KeyError, ValueError, TypeError, AttributeError) as e:  # h5py / numpy on malformed content
+        raise GGError(f"{path}: malformed {FORMAT} file ({type(e).__name__}: {e}); rewrite it with "
+                      "gg.data.h5.write_dataset") from None
     n = ds.depth.shape[0]
-    if ds.rects.shape[:1] != (n,) or ds.rect_valid.shape != ds.rects.shape[:2] or ds.ids.shape != (n,):
+    if (ds.depth.ndim != 3 or ds.rects.ndim != 4 or ds.rects.shape[:1] != (n,) or ds.rects.shape[2:] != (4, 2)
+            or ds.rect_valid.shape != ds.rects.shape[:2]
+            or any(a.shape != (n,) for a in (ds.ids, ds.object_names, ds.seeds))):
         raise GGError(f"{path}: inconsistent shapes depth {ds.depth.shape}, rects {ds.rects.shape}, "
-                      f"rect_valid {ds.rect_valid.shape}, ids {ds.ids.shape}")
+                      f"rect_valid {ds.rect_valid.shape}, ids {ds.ids.shape}, object_names {ds.object_names.shape}, "
+                      f"seeds {ds.seeds.shape}; rewrite it with gg.data.h5.write_dataset")
     return ds
+
+
+def _read_meta(path: Path, f: h5py.File) -> dict:
+    """The `meta` attribute as a dict (GGError when absent or not a JSON object)."""
+    if "meta" not in f.attrs:
+        raise GGError(f"{path}: no 'meta' attribute (the provenance every {FORMAT} file carries); rewrite it with "
+                      "gg.data.h5.write_dataset(..., meta={...})")
+    try:
+        meta = json.loads(f.attrs["meta"])
+    except (TypeError, ValueError) as e:
+        raise GGError(f"{path}: the 'meta' attribute is not JSON ({e}); rewrite it with "
+                      "gg.data.h5.write_dataset") from None
+    if not isinstance(meta, dict):
+        raise GGError(f"{path}: the 'meta' attribute must be a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def _read_open_file(path: Path, f: h5py.File) -> Dataset:
+    """The Dataset held by an open file, its format marker, version and members checked."""
+    if f.attrs.get("format") != FORMAT:
+        raise GGError(f"{path}: not a {FORMAT} file (format attribute {f.attrs.get('format')!r})")
+    try:
+        version = int(f.attrs.get("format_version", -1))
+    except (TypeError, ValueError):
+        raise GGError(f"{path}: format_version {f.attrs.get('format_version')!r} is not an integer") from None
+    if version > FORMAT_VERSION:
+        raise GGError(f"{path}: format_version {version} is newer than this gg ({FORMAT_VERSION}); upgrade gg")
+    missing = [k for k in ("depth", "rects", "rect_valid", "ids", "object_names", "seeds")
+               if not isinstance(f.get(k), h5py.Dataset)]
+    if missing:
+        raise GGError(f"{path}: missing datasets {missing}; rewrite it with gg.data.h5.write_dataset")
+    meta = _read_meta(path, f)
+    return Dataset(depth=f["depth"][()].astype(np.float32), rects=f["rects"][()].astype(np.float32),
+                   rect_valid=f["rect_valid"][()].astype(bool),
+                   ids=np.asarray(f["ids"].asstr()[()], dtype=str),
+                   object_names=np.asarray(f["object_names"].asstr()[()], dtype=str),
+                   seeds=np.asarray(f["seeds"][()]).astype(np.int64), meta=meta)
 
 
 class DatasetWriter:
@@ -237,7 +273,7 @@ class DatasetWriter:
         settings_file = self.parts / "settings.json"
         meta = dict(meta or {})
         if settings_file.is_file():
-            stored = json.loads(settings_file.read_text())
+            stored = _read_settings(settings_file)
             old_meta = {k: v for k, v in stored["meta"].items() if k not in ("created", "gg_version")}
             new_meta = {k: v for k, v in _full_meta(meta).items() if k not in ("created", "gg_version")}
             if stored["shape"] != list(self.shape) or stored["max_rects"] != self.max_rects or old_meta != new_meta:
@@ -301,10 +337,31 @@ class DatasetWriter:
         return self.path
 
 
+def _read_settings(settings_file: Path) -> dict:
+    """A writer's stored settings (shape, max_rects, meta); GGError when the file is damaged."""
+    try:
+        stored = json.loads(settings_file.read_text())
+        ok = (isinstance(stored, dict) and isinstance(stored.get("meta"), dict) and "shape" in stored
+              and "max_rects" in stored)
+    except (OSError, ValueError) as e:
+        raise GGError(f"{settings_file} is unreadable ({e}); remove {settings_file.parent} to start over") from None
+    if not ok:
+        raise GGError(f"{settings_file} lacks shape, max_rects or meta; remove {settings_file.parent} to start over")
+    return stored
+
+
+def _unique_tmp(path: Path) -> Path:
+    """A temporary name next to `path`, unique per process and call (two writers never share one)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{time.time_ns()}.tmp")
+
+
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    tmp = _unique_tmp(path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def export_jacquard(dataset: Dataset, folder: str | Path) -> list[Path]:

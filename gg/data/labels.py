@@ -92,8 +92,8 @@ def verdict_label_maps(rects: jax.Array, rect_valid: jax.Array, success: jax.Arr
                        shape: tuple[int, int]) -> GraspMaps:
     """Label maps of one image from simulated candidates and their verdicts.
 
-    Each candidate covers the central third of its rectangle along the opening axis (the
-    region `label_maps` fills). The quality target of a pixel is the success rate of the
+    Each candidate covers the central third of its rectangle along the opening axis, full jaw
+    extent (the region `label_maps` fills). The quality target of a pixel is the success rate of the
     candidates covering it (0 where none does), so the quality head learns the probability
     that a grasp centred there works: failures are negatives on the object, not background,
     and overlapping successes and failures give intermediate values that rank grasps. Angle
@@ -112,17 +112,28 @@ def verdict_label_maps(rects: jax.Array, rect_valid: jax.Array, success: jax.Arr
     rect_valid = jnp.asarray(rect_valid, bool)
     success = jnp.asarray(success, bool) & rect_valid
     params = corners_to_rect(rects)
-    regions = compact_corners(rects)
-    order = jnp.argsort(success, stable=True)  # failures first, so successes overwrite them
-
-    def draw(carry, i):
-        n, ok, angle, width = carry
-        inside = polygon_mask(regions[i], shape) & rect_valid[i]
-        return (n + inside, ok + (inside & success[i]), jnp.where(inside, params.angle[i], angle),
-                jnp.where(inside, params.length[i], width)), None
-
-    zeros = jnp.zeros(shape, jnp.float32)
-    (n, ok, angle, width), _ = lax.scan(draw, (zeros, zeros, zeros, zeros), order)
-    quality = jnp.where(n > 0, ok / jnp.maximum(n, 1.0), 0.0)
+    # Inside the central third: |u| <= length / 6 along the opening axis (col, row) ∝ (cos θ, -sin θ)
+    # and |v| <= width / 2 across it, pixel centres on the boundary included (a rotated-frame test,
+    # cheaper than `polygon_mask` by the vertex count; it differs from it only on boundary ties).
+    rows = jnp.arange(shape[0], dtype=jnp.float32)[:, None]
+    cols = jnp.arange(shape[1], dtype=jnp.float32)[None, :]
+    dr = rows[None] - params.center[:, 0, None, None]
+    dc = cols[None] - params.center[:, 1, None, None]
+    cos, sin = jnp.cos(params.angle)[:, None, None], jnp.sin(params.angle)[:, None, None]
+    u = dc * cos - dr * sin
+    v = dc * sin + dr * cos
+    eps = 1e-4
+    inside = ((jnp.abs(u) <= params.length[:, None, None] / 6 + eps)
+              & (jnp.abs(v) <= params.width[:, None, None] / 2 + eps) & rect_valid[:, None, None])  # (R, H, W)
+    n = inside.sum(0).astype(jnp.float32)
+    ok = (inside & success[:, None, None]).sum(0).astype(jnp.float32)
+    # The covering candidate that sets angle and width: the last successful one, else the last one.
+    r = rects.shape[0]
+    rank = jnp.arange(1, r + 1) + r * success.astype(jnp.int32)  # successes outrank failures
+    top = jnp.argmax(jnp.where(inside, rank[:, None, None], 0), axis=0)
+    covered = n > 0
+    angle = jnp.where(covered, params.angle[top], 0.0)
+    width = jnp.where(covered, params.length[top], 0.0)
+    quality = jnp.where(covered, ok / jnp.maximum(n, 1.0), 0.0)
     return GraspMaps(quality=quality, cos2=jnp.cos(2 * angle), sin2=jnp.sin(2 * angle),
                      width=jnp.clip(width, 0.0, MAX_WIDTH_PX) / MAX_WIDTH_PX)

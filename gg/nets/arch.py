@@ -12,7 +12,9 @@ four 1-channel convs, in one kernel call.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import numbers
 from typing import Literal
 
 import jax
@@ -80,9 +82,19 @@ class Arch:
 
     @staticmethod
     def from_dict(d: dict) -> "Arch":
-        layers = tuple(Layer(**l) for l in d["layers"])
-        return Arch(layers=layers, head_kernel=d["head_kernel"], head_padding=d["head_padding"],
+        """The inverse of `to_dict`: every field it writes is required except `name`.
+
+        Raises:
+          GGError: not a dict, missing or unknown keys, or values `check_arch` rejects.
+        """
+        _check_keys("architecture", d, _ARCH_FIELDS, optional=("name",))
+        if not isinstance(d["layers"], (list, tuple)):
+            raise GGError(f"architecture 'layers' must be a list of layer dicts, got {type(d['layers']).__name__}")
+        layers = tuple(_layer_from_dict(i, l) for i, l in enumerate(d["layers"]))
+        arch = Arch(layers=layers, head_kernel=d["head_kernel"], head_padding=d["head_padding"],
                     name=d.get("name", ""))
+        check_arch(arch)
+        return arch
 
     @property
     def out_channels(self) -> int:
@@ -92,6 +104,71 @@ class Arch:
             if l.has_params:
                 c = l.features
         return c
+
+
+_ARCH_FIELDS = ("layers", "head_kernel", "head_padding", "name")
+_LAYER_FIELDS = ("kind", "features", "kernel", "stride", "padding", "dilation")
+_KINDS = ("conv", "conv_transpose", "max_pool", "upsample")
+_PADDINGS = ("SAME", "VALID")
+# Generous caps: past them a layer is a corrupt file or a typo, and would exhaust memory.
+_CAPS = {"features": 65536, "kernel": 255, "stride": 64, "dilation": 255}
+
+
+def _check_keys(what: str, d, fields: tuple[str, ...], optional: tuple[str, ...] = ()) -> None:
+    if not isinstance(d, dict):
+        raise GGError(f"{what} must be a dict as Arch.to_dict() writes it, got {type(d).__name__}")
+    missing = [k for k in fields if k not in d and k not in optional]
+    unknown = sorted(str(k) for k in d if k not in fields)
+    if missing or unknown:
+        raise GGError(f"{what} dict is incomplete or foreign (missing {missing}, unknown {unknown}); it needs "
+                      f"{', '.join(fields)} as Arch.to_dict() writes them: re-save it with "
+                      "gg.checkpoint.save_checkpoint")
+
+
+def _layer_from_dict(i: int, d) -> Layer:
+    _check_keys(f"layer {i}", d, _LAYER_FIELDS)
+    return Layer(**d)
+
+
+def _positive_int(where: str, name: str, v, cap: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not 1 <= v <= cap:
+        raise GGError(f"{where}: {name} must be an integer in [1, {cap}], got {v!r}")
+
+
+def _check_layer(i: int, l) -> None:
+    where = f"layer {i}"
+    if not isinstance(l, Layer):
+        raise GGError(f"{where} must be a gg.nets.Layer, got {type(l).__name__}")
+    if l.kind not in _KINDS:
+        raise GGError(f"{where}: unknown kind {l.kind!r}; use one of {', '.join(_KINDS)}")
+    if l.padding not in _PADDINGS:
+        raise GGError(f"{where}: padding must be 'SAME' or 'VALID', got {l.padding!r}")
+    for name in ("kernel", "stride", "dilation"):
+        _positive_int(where, name, getattr(l, name), _CAPS[name])
+    if l.has_params:
+        _positive_int(where, "features", l.features, _CAPS["features"])
+    elif isinstance(l.features, bool) or not isinstance(l.features, numbers.Integral):
+        raise GGError(f"{where}: features must be an integer, got {l.features!r}")
+
+
+def check_arch(arch) -> None:
+    """Raise GGError naming the first field of `arch` that is not a valid (hashable) architecture.
+
+    Checks: an `Arch` whose layers are a tuple of `Layer`; known kinds and paddings; kernel,
+    stride, dilation (and features of conv layers) integers >= 1 under generous caps;
+    head_kernel likewise; name a string.
+    """
+    if not isinstance(arch, Arch):
+        raise GGError(f"arch must be a gg.nets.Arch, got {type(arch).__name__}")
+    if not isinstance(arch.layers, tuple):
+        raise GGError(f"Arch.layers must be a tuple of Layer, got {type(arch.layers).__name__}")
+    for i, l in enumerate(arch.layers):
+        _check_layer(i, l)
+    _positive_int("head", "head_kernel", arch.head_kernel, _CAPS["kernel"])
+    if arch.head_padding not in _PADDINGS:
+        raise GGError(f"head_padding must be 'SAME' or 'VALID', got {arch.head_padding!r}")
+    if not isinstance(arch.name, str):
+        raise GGError(f"Arch.name must be a string, got {type(arch.name).__name__}")
 
 
 def C(features: int, kernel: int, stride: int = 1, dilation: int = 1) -> Layer:
@@ -126,7 +203,9 @@ ARCHS = {a.name: a for a in (GGCNN, GGCNN_PLUS, GGCNN2, NARROW, SHALLOW, BIG)}
 
 
 def get_arch(name: str) -> Arch:
-    """Look an architecture up by name (ggcnn, ggcnn_plus, ggcnn2, narrow, shallow)."""
+    """Look an architecture up by name (ggcnn, ggcnn_plus, ggcnn2, narrow, shallow, big)."""
+    if not isinstance(name, str):
+        raise GGError(f"architecture name must be a string (one of {', '.join(ARCHS)}), got {type(name).__name__}")
     try:
         return ARCHS[name]
     except KeyError:
@@ -241,16 +320,51 @@ def apply(arch: Arch, params: Params, x: jax.Array, *, subpixel: bool = True) ->
                                 arch.head_kernel, arch.head_padding, x)
 
 
-def check_params(arch: Arch, params: Params, in_channels: int = 1) -> None:
-    """Raise GGError naming the first layer whose params do not fit `arch`."""
+@functools.lru_cache(maxsize=128)
+def _template(arch: Arch, in_channels: int):
+    """The ShapeDtypeStruct tree `init(key, arch, in_channels)` gives, and its leaf count."""
     want = jax.eval_shape(lambda: init(jax.random.key(0), arch, in_channels))
-    if len(params.get("layers", ())) != len(arch.layers):
-        raise GGError(f"params have {len(params.get('layers', ()))} layers, arch {arch.name or arch} has "
-                      f"{len(arch.layers)}")
-    for i, (w, g) in enumerate(zip(want["layers"] + [want["head"]], params["layers"] + [params["head"]])):
+    return want, len(jax.tree_util.tree_leaves(want))
+
+
+def _leaf_problem(x, shape: tuple[int, ...]) -> str | None:
+    """Why x cannot be a kernel / bias of `shape` (None when it can)."""
+    dtype = getattr(x, "dtype", None)
+    got = tuple(getattr(x, "shape", ())) if dtype is not None else None
+    if got != shape:
+        return f"has shape {got}, expected {shape}" if dtype is not None else \
+            f"is a {type(x).__name__}, expected a float array of shape {shape}"
+    try:
+        floating = jnp.issubdtype(dtype, jnp.floating)
+    except TypeError:
+        floating = False
+    return None if floating else f"has dtype {dtype}, expected a float array"
+
+
+def check_params(arch: Arch, params: Params, in_channels: int = 1) -> None:
+    """Raise GGError naming the first layer whose params do not fit `arch` (or a bad `arch` itself).
+
+    params must be `{"layers": [dict per layer], "head": {"kernel", "bias"}}` of float arrays
+    with the shapes `init(key, arch, in_channels)` gives, and nothing else holding arrays.
+    """
+    check_arch(arch)
+    if (not isinstance(params, dict) or not isinstance(params.get("layers"), (list, tuple))
+            or not isinstance(params.get("head"), dict)):
+        raise GGError(f"params must be a gg param pytree {{'layers': [...], 'head': {{...}}}}, got "
+                      f"{type(params).__name__}; build it with gg.nets.init or load it with gg.checkpoint")
+    want, n_leaves = _template(arch, in_channels)
+    if len(params["layers"]) != len(arch.layers):
+        raise GGError(f"params have {len(params['layers'])} layers, arch {arch.name or arch} has "
+                      f"{len(arch.layers)}; load the weights saved with this architecture")
+    for i, (w, g) in enumerate(zip(want["layers"] + [want["head"]], list(params["layers"]) + [params["head"]])):
+        where = "head" if i == len(arch.layers) else f"layer {i}"
+        if not isinstance(g, dict):
+            raise GGError(f"weights do not match the architecture: {where} params must be a dict, got "
+                          f"{type(g).__name__}")
         for name in w:
-            if name not in g or tuple(g[name].shape) != tuple(w[name].shape):
-                got = tuple(g[name].shape) if name in g else None
-                where = "head" if i == len(arch.layers) else f"layer {i}"
-                raise GGError(f"weights do not match the architecture: {where} {name} has shape {got}, "
-                              f"expected {tuple(w[name].shape)}")
+            problem = _leaf_problem(g[name], tuple(w[name].shape)) if name in g else "is missing"
+            if problem:
+                raise GGError(f"weights do not match the architecture: {where} {name} {problem}")
+    if len(jax.tree_util.tree_leaves(params)) != n_leaves:
+        raise GGError("params hold entries besides each layer's kernel and bias; pass only the param pytree "
+                      "(gg.nets.init or gg.checkpoint.load_checkpoint(...).params)")

@@ -23,11 +23,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from gg.checks import as_array, as_float, as_int, check_float_dtype, check_image_size, check_values
 from gg.nets.arch import Arch, apply, check_params, init
 from gg.types import GGError, GraspMaps, Grasps, Params
 
 WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (ORIGINAL_CODE.md §2.1)
 FILL_SMOOTH_ITERATIONS = 16
+MAX_SIGMA_PX = 50.0  # Gaussian σ cap: the kernel's radius is 4σ and its trace grows with it
+MAX_K = 1000  # peaks per image: each costs one pass over the image
 Mode = Literal["nearest", "reflect", "mirror", "constant", "wrap"]
 _PAD_MODE = {"nearest": "edge", "reflect": "symmetric", "mirror": "reflect", "constant": "constant",
              "wrap": "wrap"}  # scipy.ndimage mode -> numpy/jnp.pad mode
@@ -345,12 +348,6 @@ def _find_grasps_jit(maps, *, batched, k, min_distance, threshold, border):
 
 
 @functools.lru_cache(maxsize=64)
-def _param_shapes(arch: Arch) -> tuple:
-    shapes = jax.eval_shape(lambda: init(jax.random.key(0), arch))
-    return tuple((tuple(l.shape) for l in jax.tree_util.tree_leaves(shapes)))
-
-
-@functools.lru_cache(maxsize=64)
 def _out_hw(arch: Arch, h: int, w: int) -> tuple[int, int]:
     p = jax.eval_shape(lambda: init(jax.random.key(0), arch))
     return tuple(jax.eval_shape(lambda p, x: apply(arch, p, x), p,
@@ -358,31 +355,42 @@ def _out_hw(arch: Arch, h: int, w: int) -> tuple[int, int]:
 
 
 def _check_inputs(arch: Arch, params: Params, depth_m) -> tuple[jax.Array, bool]:
-    if not isinstance(arch, Arch):
-        raise GGError(f"arch must be a gg.nets.Arch, got {type(arch).__name__}")
-    try:
-        leaves = jax.tree_util.tree_leaves(params)
-        got = tuple(tuple(np.shape(l)) for l in leaves)
-    except Exception:  # noqa: BLE001 - anything unreadable is the same user error
-        got = None
-    if got != _param_shapes(arch):
-        if isinstance(params, dict) and "layers" in params and "head" in params:
-            check_params(arch, params)  # raises GGError naming the first bad layer
-        raise GGError(f"params do not match the architecture {arch.name or arch}")
-    if not hasattr(depth_m, "shape") or not hasattr(depth_m, "dtype"):
-        depth_m = np.asarray(depth_m)
-    if not jnp.issubdtype(depth_m.dtype, jnp.floating):
-        raise GGError(f"depth must be a float array in metres, got dtype {depth_m.dtype} "
-                      "(divide millimetre images by 1000)")
+    """Validate arch, params and depth (dtype, rank, size caps, strides); return (depth, batched)."""
+    check_params(arch, params)  # arch, structure, each layer's shapes and dtype
+    depth_m = as_array("depth", depth_m)
+    check_float_dtype("depth", depth_m)
     if depth_m.ndim not in (2, 3):
         raise GGError(f"depth must be (H, W) or (B, H, W), got shape {tuple(depth_m.shape)}")
     if 0 in depth_m.shape:
         raise GGError(f"depth image is empty: shape {tuple(depth_m.shape)}")
+    check_image_size(tuple(depth_m.shape))
     h, w = depth_m.shape[-2:]
     if _out_hw(arch, h, w) != (h, w):
         raise GGError(f"a {h}x{w} depth image gives {_out_hw(arch, h, w)} maps with {arch.name or 'this arch'}; "
                       "use a size the network's strides divide (e.g. 300x300)")
     return depth_m, depth_m.ndim == 3
+
+
+def _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode) -> tuple[float, float, float]:
+    """Finite σ in [0, MAX_SIGMA_PX] pixels and a known border mode."""
+    if not isinstance(mode, str) or mode not in _PAD_MODE:
+        raise GGError(f"unknown border mode {mode!r}; use one of {', '.join(_PAD_MODE)}")
+    return tuple(as_float(f"{name} (Gaussian sigma, pixels)", v, lo=0.0, hi=MAX_SIGMA_PX)
+                 for name, v in (("sigma_quality", sigma_quality), ("sigma_angle", sigma_angle),
+                                 ("sigma_width", sigma_width)))
+
+
+def _check_peaks(k, min_distance, threshold, border, hw: tuple[int, int]) -> dict:
+    """The static peak settings, validated: k in [1, MAX_K], distances >= 0, a finite threshold.
+
+    Distances beyond the image's longer side are clamped to it, which changes no result (the
+    window already covers the image, the border already every pixel) and bounds the padding.
+    """
+    side = max(int(hw[0]), int(hw[1]))
+    clamp = lambda name, v: min(as_int(name, v, lo=0), side)
+    return dict(k=as_int("k", k, lo=1, hi=MAX_K), min_distance=clamp("min_distance", min_distance),
+                threshold=as_float("threshold", threshold),
+                border=None if border is None else clamp("border", border))
 
 
 def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
@@ -392,7 +400,8 @@ def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
 
 def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_quality: float = 2.0,
                   sigma_angle: float = 2.0, sigma_width: float = 1.0, min_distance: int = 20,
-                  threshold: float = 0.2, border: int | None = None, mode: Mode = "nearest") -> Grasps:
+                  threshold: float = 0.2, border: int | None = None, mode: Mode = "nearest",
+                  check_depth: bool = True) -> Grasps:
     """Top-k planar grasps from depth images, as the original GG-CNN pipeline (jitted once).
 
     preprocess_depth -> network -> smooth_maps -> peak_local_max (see the module docstring).
@@ -400,34 +409,43 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
 
     Args:
       arch: the architecture (hashable; static).
-      params: its param pytree.
-      depth_m: (H, W) or (B, H, W) float, metres; NaN / inf / ≤ 0 pixels are holes.
-      k: number of grasps per image.
-      sigma_quality, sigma_angle, sigma_width: Gaussian σ in pixels (0 disables).
-      min_distance: peak separation and (unless `border` is given) border exclusion, pixels.
-      threshold: quality threshold (strict), as skimage's threshold_abs.
-      border: border exclusion in pixels; None means min_distance (skimage exclude_border=True).
+      params: its param pytree; every value must be finite.
+      depth_m: (H, W) or (B, H, W) float, metres; NaN / inf / ≤ 0 pixels are holes. Each side at
+        most `gg.checks.MAX_SIDE_PX`, each image at most `MAX_IMAGE_PIXELS`, the batch at most
+        `MAX_BATCH_PIXELS`.
+      k: number of grasps per image, in [1, MAX_K].
+      sigma_quality, sigma_angle, sigma_width: Gaussian σ in pixels, finite, in [0, MAX_SIGMA_PX]
+        (0 disables).
+      min_distance: peak separation and (unless `border` is given) border exclusion, pixels, >= 0.
+      threshold: quality threshold (strict), as skimage's threshold_abs; any finite value.
+      border: border exclusion in pixels, >= 0; None means min_distance (skimage
+        exclude_border=True).
       mode: border mode of the Gaussian ('nearest' as skimage.filters.gaussian).
+      check_depth: refuse an image whose median valid depth is above 20 m (millimetres read as
+        metres) or below 0.05 m (`gg.checks`); False skips this test for scenes that really are
+        that far or close.
 
     Returns:
       Grasps with fields (k,) for one image or (B, k) for a batch; valid=False marks slots
       past the last peak, and every slot of an image without valid pixels.
 
     Raises:
-      GGError: bad dtype/shape, params that do not fit arch, or a single image without any
-        valid pixel.
+      GGError: bad dtype/shape/size, params that do not fit arch or hold NaN / inf, settings
+        out of range or not finite, implausible depth units (unless check_depth=False), or a
+        single image without any valid pixel.
     """
     x, batched = _check_inputs(arch, params, depth_m)
-    g, ok = _predict_grasp_jit(arch, params, x, batched=batched, k=int(k), sigmas=(float(sigma_quality), float(sigma_angle),
-                                                                  float(sigma_width)),
-                               mode=mode, min_distance=int(min_distance), threshold=float(threshold),
-                               border=None if border is None else int(border))
+    sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
+    peaks = _check_peaks(k, min_distance, threshold, border, x.shape[-2:])
+    x = jnp.asarray(x)
+    check_values(params, x, batched=batched, check_depth=bool(check_depth))
+    g, ok = _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode, **peaks)
     _raise_if_empty(ok, batched)
     return g
 
 
 def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 2.0, sigma_angle: float = 2.0,
-                 sigma_width: float = 1.0, mode: Mode = "nearest") -> SmoothedMaps:
+                 sigma_width: float = 1.0, mode: Mode = "nearest", check_depth: bool = True) -> SmoothedMaps:
     """The smoothed quality / angle / width maps that `predict_grasp` picks peaks from (jitted once).
 
     Args: as `predict_grasp`.
@@ -435,23 +453,52 @@ def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 
     Returns:
       SmoothedMaps with fields (H, W) or (B, H, W); all NaN for an image without valid pixels.
       `find_grasps` turns them into the same Grasps as `predict_grasp`.
+
+    Raises:
+      GGError: as `predict_grasp`.
     """
     x, batched = _check_inputs(arch, params, depth_m)
-    sm, ok = _predict_maps_jit(arch, params, x, batched=batched, sigmas=(float(sigma_quality), float(sigma_angle),
-                                                        float(sigma_width)), mode=mode)
+    sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
+    x = jnp.asarray(x)
+    check_values(params, x, batched=batched, check_depth=bool(check_depth))
+    sm, ok = _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode)
     _raise_if_empty(ok, batched)
     return sm
+
+
+def _check_maps(maps) -> SmoothedMaps:
+    """`maps` as a SmoothedMaps of numeric arrays sharing one (H, W) or (B, H, W) shape within the size caps."""
+    if not isinstance(maps, SmoothedMaps):
+        raise GGError(f"maps must be the SmoothedMaps that predict_maps returns, got {type(maps).__name__}; "
+                      "wrap arrays as gg.nets.postprocess.SmoothedMaps(quality, angle, width_px)")
+    fields = SmoothedMaps(*(as_array(f"maps.{n}", m) for n, m in zip(SmoothedMaps._fields, maps)))
+    for name, m in zip(SmoothedMaps._fields, fields):
+        if m.dtype == bool or not (jnp.issubdtype(m.dtype, jnp.floating) or jnp.issubdtype(m.dtype, jnp.integer)):
+            raise GGError(f"maps.{name} must be a real numeric array, got dtype {m.dtype}")
+    q = fields.quality
+    if q.ndim not in (2, 3) or 0 in q.shape or any(m.shape != q.shape for m in fields):
+        raise GGError(f"maps must share one non-empty (H, W) or (B, H, W) shape, got "
+                      f"{[tuple(m.shape) for m in fields]}")
+    check_image_size(tuple(q.shape))
+    return fields
 
 
 def find_grasps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
                 border: int | None = None) -> Grasps:
     """Top-k grasps from smoothed maps with fields (H, W) or (B, H, W) (jitted once).
 
+    Args:
+      maps: the SmoothedMaps of `predict_maps` (NaN maps, from images without valid pixels,
+        give no grasp).
+      k, min_distance, threshold, border: as `predict_grasp`.
+
     Returns:
       Grasps with fields (k,) or (B, k).
+
+    Raises:
+      GGError: maps that are not SmoothedMaps of one shape of real numbers, or settings out of
+        range or not finite.
     """
-    q = maps.quality
-    if q.ndim not in (2, 3) or any(m.shape != q.shape for m in maps):
-        raise GGError(f"maps must share one (H, W) or (B, H, W) shape, got {[tuple(m.shape) for m in maps]}")
-    return _find_grasps_jit(SmoothedMaps(*maps), batched=q.ndim == 3, k=int(k), min_distance=int(min_distance),
-                            threshold=float(threshold), border=None if border is None else int(border))
+    maps = _check_maps(maps)
+    peaks = _check_peaks(k, min_distance, threshold, border, maps.quality.shape[-2:])
+    return _find_grasps_jit(maps, batched=maps.quality.ndim == 3, **peaks)

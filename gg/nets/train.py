@@ -27,6 +27,7 @@ import numpy as np
 import optax
 
 from gg.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from gg.checks import as_float, as_int
 from gg.data.augment import augment as augment_example
 from gg.data.h5 import read_dataset
 from gg.data.labels import make_training_batch
@@ -79,6 +80,35 @@ def as_data(data: Any) -> Data:
     if depth.shape[0] == 0:
         raise GGError("dataset is empty")
     return Data(depth, rects, valid)
+
+
+_INT_SETTINGS = {"batch_size": 1, "n_grasps": 1, "chunk": 1, "epochs": 0}  # name -> smallest value
+
+
+def check_settings(**settings) -> dict:
+    """Validate the training settings passed by keyword; return them as Python numbers.
+
+    batch_size, n_grasps, chunk: integers >= 1. epochs: an integer >= 0. lr: finite and > 0.
+    val_fraction: in [0, 1). Every setting passed is checked (None is not a value of any).
+
+    Raises:
+      GGError: naming the first bad setting (or an unknown name).
+    """
+    out: dict = {}
+    for name, v in settings.items():
+        if name in _INT_SETTINGS:
+            out[name] = as_int(name, v, lo=_INT_SETTINGS[name])
+        elif name == "lr":
+            out[name] = as_float("lr (learning rate)", v)
+            if out[name] <= 0:
+                raise GGError(f"lr (learning rate) must be > 0, got {v}")
+        elif name == "val_fraction":
+            out[name] = as_float("val_fraction", v, lo=0.0)
+            if out[name] >= 1:
+                raise GGError(f"val_fraction must be in [0, 1) (0 disables validation), got {v}")
+        else:
+            raise GGError(f"unknown training setting {name!r}")
+    return out
 
 
 # ----------------------------------------------------------------------------- loss and step
@@ -177,6 +207,7 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: Data, key: PRN
 
     Args:
       arch, params, opt_state: as `train_step`.
+      batch_size: images per step, an integer >= 1 and <= N.
       data: `Data` (N images); N // batch_size batches are taken from a permutation drawn
         from `key`, the remainder of the permutation is skipped this epoch.
       key: this epoch's key (callers pass `fold_in(run_key, epoch)`).
@@ -185,10 +216,11 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: Data, key: PRN
     Returns:
       (params, opt_state, losses (N // batch_size,) per-batch losses before each update).
     """
+    batch_size = check_settings(batch_size=batch_size)["batch_size"]
     n = data.depth.shape[0]
     if n < batch_size:
-        raise GGError(f"dataset has {n} images, fewer than one batch of {batch_size}")
-    order, k_aug = _order_fn(n, int(batch_size))(key)
+        raise GGError(f"dataset has {n} images, fewer than one batch of {batch_size}; lower batch_size")
+    order, k_aug = _order_fn(n, batch_size)(key)
     step_fn = _batch_step_fn(arch, float(lr), bool(augment))
     losses = []
     for i, idx in enumerate(np.asarray(order)):
@@ -236,9 +268,11 @@ def evaluate(arch: Arch, params: Params, data: Any, *, n_grasps: int = 1, chunk:
        ground-truth rectangle (`gg.data.metrics.grasp_match`: IoU > 0.25, angle ≤ 30°),
        "val/loss": mean over images of the summed per-head MSE}.
     """
+    checked = check_settings(n_grasps=n_grasps, chunk=chunk)
+    n_grasps = checked["n_grasps"]
     data = as_data(data)
     n = data.depth.shape[0]
-    chunk = min(chunk, n)
+    chunk = min(checked["chunk"], n)
     loss_f = _eval_loss_fn(arch)
     loss_sum, hits = 0.0, 0
     for idx, m in _chunks(n, chunk):
@@ -287,8 +321,15 @@ def fit(arch: Arch, params: Params, train_data: Any, *, epochs: int, key: PRNGKe
     Returns:
       (params, opt_state, history) with history a list of per-epoch metric dicts
       ({"epoch", "train/loss"} plus "val/iou", "val/loss" when `val_data` is given).
+
+    Raises:
+      GGError: params that do not fit arch, bad settings (`check_settings`: batch_size >= 1,
+        epochs >= 0, lr > 0, n_grasps >= 1), bad data, fewer images than one batch, or a
+        diverged loss.
     """
     check_params(arch, params)
+    checked = check_settings(epochs=epochs, batch_size=batch_size, lr=lr, n_grasps=n_grasps)
+    epochs, batch_size, lr = checked["epochs"], checked["batch_size"], checked["lr"]
     data = as_data(train_data)
     val = None if val_data is None else as_data(val_data)
     if opt_state is None:
@@ -366,7 +407,15 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
 
     Returns:
       The final Checkpoint (arch, params, opt_state, config, meta with "epoch", "history").
+
+    Raises:
+      GGError: bad settings (`check_settings`), an unreadable dataset, a resume folder holding
+        another run, or a diverged loss.
     """
+    if not isinstance(config, TrainConfig):
+        raise GGError(f"config must be a gg.nets.train.TrainConfig, got {type(config).__name__}")
+    check_settings(batch_size=config.batch_size, lr=config.lr, epochs=config.epochs, n_grasps=config.n_grasps,
+                   val_fraction=config.val_fraction)
     arch = config.resolved_arch()
     out = Path(config.out_dir)
     cfg = config.to_dict()

@@ -22,9 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gg.nets.arch import Arch, check_params, init
+from gg.checks import (MAX_SIDE_PX, as_array, as_float, as_int, check_float_dtype, check_image_size, check_key,
+                       check_values)
+from gg.nets.arch import Arch, check_arch, check_params, init
 from gg.nets.arch import apply
-from gg.nets.postprocess import grasps_from_maps, smooth_maps
+from gg.nets.postprocess import MAX_K, MAX_SIGMA_PX, grasps_from_maps, smooth_maps
 from gg.geometry import depth_to_points, rotate_directions, transform_points
 from gg.ortho.grasp import Jaws, grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
@@ -298,7 +300,11 @@ class _Pinhole(NamedTuple):
 
 
 def _check_extrinsics(extrinsics, batch: int | None) -> np.ndarray:
-    e = np.asarray(extrinsics, np.float64)
+    try:
+        e = np.asarray(extrinsics, np.float64)
+    except (ValueError, TypeError):
+        raise GGError(f"extrinsics must be a numeric (4, 4) camera-to-world array, got {type(extrinsics).__name__} "
+                      "that numpy cannot convert to float") from None
     want = (4, 4) if batch is None else (batch, 4, 4)
     if e.shape != want:
         raise GGError(f"extrinsics must be a camera-to-world transform of shape {want}, got {e.shape}")
@@ -310,26 +316,65 @@ def _check_extrinsics(extrinsics, batch: int | None) -> np.ndarray:
     return e.astype(np.float32)
 
 
-def _check_common(arch, params, depth_m, view, k, padding, settings, batched: bool) -> np.ndarray:
-    if not isinstance(arch, Arch):
-        raise GGError(f"arch must be a gg.nets.Arch, got {type(arch).__name__}")
-    if view not in VIEWS:
-        raise GGError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
+def _check_roi(roi) -> None:
+    if not isinstance(roi, tuple) or len(roi) != 6:
+        raise GGError(f"settings.roi must be a tuple (xmin, xmax, ymin, ymax, zmin, zmax) in metres, got {roi!r}")
+    v = [as_float("settings.roi entry", x) for x in roi]
+    if not (v[0] < v[1] and v[2] < v[3] and v[4] < v[5]):
+        raise GGError(f"settings.roi needs xmin < xmax, ymin < ymax, zmin < zmax (metres), got {roi}")
+
+
+def check_settings(settings) -> None:
+    """Raise GGError naming the first field of an OrthoSettings that is out of range.
+
+    Counts are integers (size in [8, 4096]); distances, thresholds and σ are finite (σ in
+    [0, gg.nets.postprocess.MAX_SIGMA_PX]); the ROI is ordered; jaws are a `Jaws` of finite
+    metres; soft_temperature is None or > 0.
+    """
     if not isinstance(settings, OrthoSettings):
         raise GGError(f"settings must be an OrthoSettings, got {type(settings).__name__}")
-    if int(k) < 1:
-        raise GGError(f"k must be >= 1, got {k}")
-    if not settings.radius <= int(padding) <= (settings.size - 2) // 2:
-        raise GGError(f"padding must be in [{settings.radius}, {(settings.size - 2) // 2}] pixels (at least the "
-                      f"dilation radius) for {settings.size}-pixel views, got {padding}")
-    d = depth_m if hasattr(depth_m, "dtype") else np.asarray(depth_m)
-    if not jnp.issubdtype(d.dtype, jnp.floating):
-        raise GGError(f"depth must be a float array in metres, got dtype {d.dtype} (divide millimetres by 1000)")
+    s = settings
+    as_int("settings.size", s.size, lo=8, hi=MAX_SIDE_PX)
+    for name, lo, hi in (("n_hypotheses", 1, 1 << 16), ("n_eval", 1, 1 << 22), ("min_plane_inliers", 0, None),
+                         ("min_object_points", 0, None), ("radius", 0, s.size // 4),
+                         ("min_distance", 0, s.size)):
+        as_int(f"settings.{name}", getattr(s, name), lo=lo, hi=hi)
+    for name, lo, hi in (("plane_threshold", 1e-9, None), ("min_plane_fraction", 0.0, 1.0),
+                         ("table_threshold", 0.0, None), ("sigma", 0.0, MAX_SIGMA_PX),
+                         ("sigma_quality", 0.0, MAX_SIGMA_PX), ("sigma_angle", 0.0, MAX_SIGMA_PX),
+                         ("sigma_width", 0.0, MAX_SIGMA_PX), ("threshold", None, None)):
+        as_float(f"settings.{name}", getattr(s, name), lo=lo, hi=hi)
+    if s.soft_temperature is not None:
+        as_float("settings.soft_temperature", s.soft_temperature, lo=1e-9)
+    if not isinstance(s.table_background, bool):
+        raise GGError(f"settings.table_background must be True or False, got {s.table_background!r}")
+    if not isinstance(s.jaws, Jaws):
+        raise GGError(f"settings.jaws must be a gg.ortho.grasp.Jaws, got {type(s.jaws).__name__}")
+    for name in Jaws._fields:
+        as_float(f"settings.jaws.{name}", getattr(s.jaws, name))
+    _check_roi(s.roi)
+
+
+def _check_common(arch, params, depth_m, view, k, padding, settings, batched: bool) -> tuple:
+    """Validate everything but the camera; return (depth, k, padding) with k and padding as ints."""
+    check_arch(arch)
+    if not isinstance(view, str) or view not in VIEWS:
+        raise GGError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
+    check_settings(settings)
+    k = as_int("k", k, lo=1, hi=MAX_K)
+    lo, hi = settings.radius, (settings.size - 2) // 2
+    padding = as_int("padding", padding)
+    if not lo <= padding <= hi:
+        raise GGError(f"padding must be in [{lo}, {hi}] pixels (at least the dilation radius) for "
+                      f"{settings.size}-pixel views, got {padding}")
+    d = as_array("depth", depth_m)
+    check_float_dtype("depth", d)
     want = 3 if batched else 2
     if d.ndim != want or 0 in d.shape:
         raise GGError(f"depth must be {'(S, H, W)' if batched else '(H, W)'} metres, got shape {tuple(d.shape)}")
+    check_image_size(tuple(d.shape))
     _check_network(arch, params, settings.size)
-    return d
+    return d, k, padding
 
 
 @functools.lru_cache(maxsize=64)
@@ -359,7 +404,8 @@ def check_status(result: OrthoResult) -> OrthoResult:
 
 def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, extrinsics, key: PRNGKey, *,
                        view: str = "entropy", k: int = 5, padding: int = 80,
-                       settings: OrthoSettings = OrthoSettings(), raw_status: bool = False) -> OrthoResult:
+                       settings: OrthoSettings = OrthoSettings(), raw_status: bool = False,
+                       check_depth: bool = True) -> OrthoResult:
     """6-DoF grasp from one off-nadir depth image with any top-down gg network (thesis §4.3; jitted once).
 
     Args:
@@ -375,24 +421,30 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
       padding: synthetic image padding, pixels (thesis evaluation: 80).
       settings: OrthoSettings (thresholds, ROI, jaws, post-processing).
       raw_status: return failed results with their status instead of raising.
+      check_depth: refuse a depth image whose median valid depth is above 20 m or below 0.05 m
+        (wrong units; `gg.checks`); False skips this test.
 
     Returns:
       OrthoResult.
 
     Raises:
-      GGError: bad input (shapes, dtype, intrinsics, extrinsics, view name, params) or, unless
+      GGError: bad input (shapes, dtype, size caps, intrinsics, extrinsics, key, view name, k,
+        padding, params that do not fit or hold NaN / inf, implausible depth units) or, unless
         `raw_status`, a failed scene; the message names the status.
     """
-    d = _check_common(arch, params, depth_m, view, k, padding, settings, batched=False)
+    d, k, padding = _check_common(arch, params, depth_m, view, k, padding, settings, batched=False)
     e = _check_extrinsics(extrinsics, None)
-    res = _grasp_6dof_jit(arch, params, jnp.asarray(d, jnp.float32), _as_intrinsics(intrinsics), jnp.asarray(e),
-                          key, view=view, k=int(k), padding=int(padding), settings=settings)
+    cam, key = _as_intrinsics(intrinsics), check_key(key)
+    d = jnp.asarray(d, jnp.float32)
+    check_values(params, d, batched=False, check_depth=bool(check_depth))
+    res = _grasp_6dof_jit(arch, params, d, cam, jnp.asarray(e), key, view=view, k=k, padding=padding,
+                          settings=settings)
     return res if raw_status else check_status(res)
 
 
 def predict_grasp_6dof_batch(arch: Arch, params: Params, depth_m, intrinsics: Any, extrinsics, key: PRNGKey, *,
                              view: str = "entropy", k: int = 5, padding: int = 80,
-                             settings: OrthoSettings = OrthoSettings()) -> OrthoResult:
+                             settings: OrthoSettings = OrthoSettings(), check_depth: bool = True) -> OrthoResult:
     """`predict_grasp_6dof` over S scenes of one camera model (vmapped, jitted once).
 
     Args:
@@ -400,14 +452,21 @@ def predict_grasp_6dof_batch(arch: Arch, params: Params, depth_m, intrinsics: An
       intrinsics: shared by all scenes.
       extrinsics: (S, 4, 4) camera-to-world transforms.
       key: one PRNG key, split into one per scene.
+      check_depth: as `predict_grasp_6dof`, per scene (scenes without valid depth keep status
+        NO_DEPTH).
       Others: as `predict_grasp_6dof`.
 
     Returns:
       OrthoResult with a leading S axis; failed scenes keep their status (never dropped or raised:
       the original silently excluded failing scenes from its accuracy, ORIGINAL_CODE.md §9.2.5).
+
+    Raises:
+      GGError: bad input, as `predict_grasp_6dof`.
     """
-    d = _check_common(arch, params, depth_m, view, k, padding, settings, batched=True)
+    d, k, padding = _check_common(arch, params, depth_m, view, k, padding, settings, batched=True)
     e = _check_extrinsics(extrinsics, d.shape[0])
-    keys = jax.random.split(key, d.shape[0])
-    return _grasp_6dof_batch_jit(arch, params, jnp.asarray(d, jnp.float32), _as_intrinsics(intrinsics),
-                                 jnp.asarray(e), keys, view=view, k=int(k), padding=int(padding), settings=settings)
+    cam, keys = _as_intrinsics(intrinsics), jax.random.split(check_key(key), d.shape[0])
+    d = jnp.asarray(d, jnp.float32)
+    check_values(params, d, batched=True, check_depth=bool(check_depth))
+    return _grasp_6dof_batch_jit(arch, params, d, cam, jnp.asarray(e), keys, view=view, k=k, padding=padding,
+                                 settings=settings)

@@ -440,9 +440,13 @@ def make_trainer(train_data: Any, val_data: Any, *, batch_size: int = 4, lr: flo
       batch_size, lr, augment: as `gg.nets.train.fit`.
       n_grasps: top-n grasps for the validation IoU.
       keep_opt_state: store optimizer states with the nodes (needed for `opt_state="map"`).
+
+    Raises:
+      GGError: bad settings (`gg.nets.train.check_settings`) or data.
     """
     from gg.nets import train as T
 
+    T.check_settings(batch_size=batch_size, lr=lr, n_grasps=n_grasps)  # fail now, not at the first child
     train_d, val_d = T.as_data(train_data), T.as_data(val_data)
 
     def train_fn(arch, params, opt_state, epochs, key):

@@ -38,6 +38,7 @@ import json
 import math
 import os
 import time
+import zipfile
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -221,7 +222,7 @@ def read_chunk(path: Path, digest: str) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:
             out = {k: z[k] for k in (*_CHUNK_FIELDS, "digest")}
-    except (OSError, ValueError, KeyError, EOFError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise GGError(f"dataset chunk {path} is corrupt or incomplete ({type(e).__name__}: {e}); "
                       "delete it and rerun the engine to regenerate it") from None
     if str(out.pop("digest")) != digest:
@@ -356,7 +357,7 @@ def read_scenes(folder: Path, objects, settings: dict | None = None) -> Scenes |
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in ("object_index", "position", "quaternion", "seed")}
             stored = json.loads(str(z["settings"]))
-    except (OSError, ValueError, KeyError, EOFError) as e:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise GGError(f"{path} is corrupt ({type(e).__name__}: {e}); delete it to remake the scenes") from None
     if settings is not None and {k: v for k, v in stored.items() if k != "skipped"} != settings:
         return None

@@ -18,6 +18,7 @@ vertices and is skipped.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import warnings
 import xml.etree.ElementTree as ET
@@ -27,11 +28,13 @@ import numpy as np
 import trimesh
 from scipy import spatial
 
+from gg.checks import as_float, as_int
 from gg.sim.types import SimObject
 from gg.types import GGError
 
 RANDOM_URDFS_MASS = 0.1  # kg, every random_urdfs URDF
 DEFAULT_MASS = 0.1  # kg, user meshes without mass or density
+MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
 def _random_urdfs_dir() -> str:
@@ -180,8 +183,12 @@ def make_object(
     Returns:
         SimObject with float32 vertices relative to the centre of mass.
     """
-    if not mass > 0:
-        raise GGError(f"object {name}: mass must be > 0 kg, got {mass}")
+    try:
+        m = float(mass)
+    except (TypeError, ValueError):
+        m = math.nan
+    if not (math.isfinite(m) and m > 0):
+        raise GGError(f"object {name}: mass must be a finite number > 0 kg, got {mass!r}")
     notes = list(notes)
     pts = [np.asarray(p, np.float64) for p in piece_points]
     bad = [i for i, p in enumerate(pts) if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all()]
@@ -238,13 +245,13 @@ def _load_urdf(path: str, **kw) -> SimObject:
     if mesh is None:
         mesh = root.find(".//visual/geometry/mesh")
     if mesh is None:
-        raise GGError(f"{path}: URDF has no mesh geometry")
+        raise GGError(f"{path}: URDF has no mesh geometry; give its collision or visual geometry a <mesh filename=...>")
     scale = np.array([float(s) for s in mesh.get("scale", "1 1 1").split()])
     mass_el = root.find(".//inertial/mass")
     mass = float(mass_el.get("value")) if mass_el is not None else RANDOM_URDFS_MASS
     mesh_path = os.path.join(os.path.dirname(path), mesh.get("filename"))
     if not os.path.exists(mesh_path):
-        raise GGError(f"{path}: mesh file {mesh_path} missing")
+        raise GGError(f"{path}: mesh file {mesh_path} missing; fix the mesh filename (relative to the URDF's folder)")
     if mesh_path.lower().endswith(".obj"):
         groups = [g * scale for g in parse_obj_groups(mesh_path)]
     else:
@@ -260,7 +267,8 @@ def _load_mesh(path: str, *, mass, density, scale, coacd_threshold, **kw) -> Sim
     if scale != 1.0:
         mesh.apply_scale(scale)
     if len(mesh.vertices) < 4:
-        raise GGError(f"{path}: mesh has fewer than 4 vertices")
+        raise GGError(f"{path}: mesh has fewer than 4 vertices; an object needs a 3-D mesh (check the file's "
+                      "format and contents)")
     notes = []
     if mesh.is_convex:
         groups = [np.asarray(mesh.vertices)]
@@ -320,41 +328,83 @@ def load_objects(
         coacd_threshold: coacd concavity threshold.
 
     Returns:
-        list of SimObject. Objects whose mesh is unusable (random_urdfs/168: NaN vertices) are
-        skipped with a warning.
+        list of SimObject. When several files are named, each file that cannot be read or whose
+        mesh is unusable (random_urdfs/168: NaN vertices; broken XML, numbers or meshes) is
+        skipped with a warning naming its problem.
+
+    Raises:
+        GGError: bad arguments, a missing file, a single named file that cannot be loaded, or
+            no loadable file at all.
     """
-    if isinstance(split_or_paths, str):
-        if split_or_paths in ("train", "test", "all"):
-            paths = random_urdfs_paths(split_or_paths)
-        else:
-            paths = [split_or_paths]
-    else:
-        paths = list(split_or_paths)
-    if indices is not None:
-        try:
-            paths = [paths[i] for i in indices]
-        except IndexError as e:
-            raise GGError(f"object index out of range (0..{len(paths) - 1})") from e
-    if max_objects is not None:
-        paths = paths[:max_objects]
-    if not paths:
-        raise GGError("no objects to load (empty path list)")
+    paths = _object_paths(split_or_paths, indices, max_objects)
+    _check_load_settings(max_hull_vertices, max_pieces, mass, density, scale, coacd_threshold)
     kw = dict(max_hull_vertices=max_hull_vertices, max_pieces=max_pieces)
-    out = []
+    out, skipped = [], []
     for p in paths:
         if not os.path.exists(p):
-            raise GGError(f"object file {p} missing")
+            raise GGError(f"object file {p} missing; check the path")
         try:
-            if p.lower().endswith(".urdf"):
-                out.append(_load_urdf(p, **kw))
-            else:
-                out.append(
-                    _load_mesh(
-                        p, mass=mass, density=density, scale=scale, coacd_threshold=coacd_threshold, **kw
-                    )
-                )
+            out.append(_load_one(p, mass=mass, density=density, scale=scale, coacd_threshold=coacd_threshold, **kw))
         except GGError as e:
             if len(paths) == 1:
                 raise
             warnings.warn(f"skipping {p}: {e}")
+            skipped.append(p)
+    if not out:
+        raise GGError(f"none of the {len(paths)} object files could be loaded (first: {skipped[0]}); "
+                      "see the warnings for each file's problem")
     return out
+
+
+def _load_one(path: str, *, mass, density, scale, coacd_threshold, **kw) -> SimObject:
+    """One file as a SimObject; every reader error (trimesh, XML, numbers, coacd) becomes a GGError."""
+    try:
+        if path.lower().endswith(".urdf"):
+            return _load_urdf(path, **kw)
+        return _load_mesh(path, mass=mass, density=density, scale=scale, coacd_threshold=coacd_threshold, **kw)
+    except GGError:
+        raise
+    except Exception as e:  # noqa: BLE001 - trimesh, etree, numpy, scipy and coacd raise many types
+        detail = " ".join(str(e).split())[:200]
+        raise GGError(f"{path}: cannot load this object file ({type(e).__name__}: {detail}); fix or "
+                      f"re-export the file (.urdf with a mesh, or a {', '.join(MESH_SUFFIXES)} mesh)") from None
+
+
+def _object_paths(split_or_paths, indices, max_objects) -> list[str]:
+    """The file list a `load_objects` call names, after `indices` and `max_objects`."""
+    if isinstance(split_or_paths, (str, os.PathLike)):
+        s = os.fspath(split_or_paths)
+        paths = random_urdfs_paths(s) if s in ("train", "test", "all") else [s]
+    else:
+        try:
+            paths = [os.fspath(p) for p in split_or_paths]
+        except TypeError:
+            raise GGError("split_or_paths must be 'train', 'test', 'all' or a list of file paths, got "
+                          f"{type(split_or_paths).__name__}") from None
+    if indices is not None:
+        try:
+            idx = [as_int("object index", i) for i in indices]
+        except TypeError:
+            raise GGError(f"indices must be a sequence of integers, got {type(indices).__name__}") from None
+        bad = [i for i in idx if not -len(paths) <= i < len(paths)]
+        if bad:
+            raise GGError(f"object index {bad[0]} out of range (0..{len(paths) - 1}, or negative from the end)")
+        paths = [paths[i] for i in idx]
+    if max_objects is not None:
+        paths = paths[:as_int("max_objects", max_objects, lo=0)]
+    if not paths:
+        raise GGError("no objects to load (empty path list); pass a split name or at least one file")
+    return paths
+
+
+def _check_load_settings(max_hull_vertices, max_pieces, mass, density, scale, coacd_threshold) -> None:
+    as_int("max_hull_vertices", max_hull_vertices, lo=4, hi=4096)
+    as_int("max_pieces", max_pieces, lo=1, hi=4096)
+    if mass is not None and as_float("mass (kg)", mass) <= 0:
+        raise GGError(f"mass must be > 0 kg, got {mass}")
+    if density is not None and as_float("density (kg/m^3)", density) <= 0:
+        raise GGError(f"density must be > 0 kg/m^3, got {density}")
+    if as_float("scale", scale) <= 0:
+        raise GGError(f"scale must be > 0, got {scale}")
+    if not 0 < as_float("coacd_threshold", coacd_threshold) <= 1:
+        raise GGError(f"coacd_threshold must be in (0, 1], got {coacd_threshold}")

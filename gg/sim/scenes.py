@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Sequence
 
 import h5py
@@ -229,8 +230,23 @@ def make_scenes(
 
 
 def save_scenes(path: str, scenes: Scenes) -> None:
-    """Writes `scenes` (with their objects' geometry and depth images) to HDF5, atomically."""
-    tmp = f"{path}.tmp"
+    """Writes `scenes` (with their objects' geometry and depth images) to HDF5, atomically.
+
+    The file is written under a temporary name unique to this process and call, in the same
+    folder, then moved into place with os.replace: a reader sees the old file or the new one,
+    and two writers never write into one temporary file (the last replace wins).
+    """
+    folder, name = os.path.split(os.path.abspath(path))
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{time.time_ns()}.tmp")
+    try:
+        _write_scenes(tmp, scenes)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _write_scenes(tmp: str, scenes: Scenes) -> None:
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["settings"] = json.dumps(scenes.settings)
@@ -257,7 +273,6 @@ def save_scenes(path: str, scenes: Scenes) -> None:
             dg = f.create_group("depth")
             for cam, img in scenes.depth.items():
                 dg.create_dataset(cam, data=np.asarray(img, np.float32), compression="gzip", compression_opts=4)
-    os.replace(tmp, path)
 
 
 def load_scenes(path: str) -> Scenes:
