@@ -74,8 +74,8 @@ def bench_device(dev, arch, params, depth, k, ext, batches, repeats) -> dict:
         res["compile_s"] = time.perf_counter() - t0
         res["status"] = P.STATUS_NAMES[int(r.status)]
         api = timeit(lambda: P.predict_grasp_6dof(arch, params_d, depth_d, k, ext_d, key, raw_status=True), repeats)
-        core = timeit(lambda: P._grasp_6dof_jit(arch, params_d, depth_d, P._as_intrinsics(k), ext_d, key, view="entropy",
-                                                k=5, padding=80, settings=P.OrthoSettings()), repeats)
+        core = timeit(lambda: P._grasp_6dof_jit(arch, params_d, depth_d, P._as_intrinsics(k), ext_d, key,
+                                                view="entropy", k=5, padding=80, settings=P.OrthoSettings()), repeats)
         res["runs"].append({"batch": 1, "what": "predict_grasp_6dof (checks + status)",
                             "median_ms": 1e3 * statistics.median(api), "per_scene_ms": 1e3 * statistics.median(api)})
         res["runs"].append({"batch": 1, "what": "jitted core", "median_ms": 1e3 * statistics.median(core),

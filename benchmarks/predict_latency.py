@@ -211,8 +211,8 @@ def main(argv=None) -> int:
         f = jax.jit(lambda p, x, fwd=fwd: fwd(arch, p, x))
         for b in sorted({1, max(batches)}):
             xb = jax.device_put(jnp.asarray(images[:b, :, :, None]))
-            tb = time_calls(lambda: jax.block_until_ready(f(params_dev, xb)), warmup=2, repeats=max(3, args.repeats // 4),
-                            min_time_s=args.min_time / 2)
+            tb = time_calls(lambda: jax.block_until_ready(f(params_dev, xb)), warmup=2,
+                            repeats=max(3, args.repeats // 4), min_time_s=args.min_time / 2)
             results["jax"]["network_only_ms"][f"{name}/batch{b}"] = 1e3 * statistics.median(tb)
 
     ref, ref_info = (None, "skipped: --no-reference") if args.no_reference else make_reference(params)
@@ -232,7 +232,8 @@ def main(argv=None) -> int:
         best = min(by_threads, key=lambda n: statistics.median(by_threads[n]))
         torch.set_num_threads(best)
         tr = by_threads[best]
-        results["reference"]["info"] = ref_info = f"{ref_info.split(',')[0]}, {best} thread(s) (fastest of {sorted(by_threads)})"
+        results["reference"]["info"] = ref_info = (
+            f"{ref_info.split(',')[0]}, {best} thread(s) (fastest of {sorted(by_threads)})")
         results["reference"]["latency_ms_by_threads"] = {n: 1e3 * statistics.median(t) for n, t in by_threads.items()}
         results["reference"]["latency_ms"] = {"median": 1e3 * statistics.median(tr), "min": 1e3 * min(tr), "n": len(tr)}
         results["jax"]["latency_ms_interleaved"] = {"median": 1e3 * statistics.median(ours), "n": len(ours)}

@@ -147,8 +147,10 @@ def main() -> None:
                         "estimated_h": full_s / 3600},
     }
     print(f"device: {dev} ({dev.platform}), jax {jax.__version__}")
-    print(f"dataset: {args.n_images} × {args.size}×{args.size} (train {args.n_images - n_val}), batch {args.batch_size}")
-    print(f"GG-CNN epoch (warm): {epoch_s:.2f} s = {out['train_images_per_s']:.0f} img/s; compile {compile_train_s:.1f} s")
+    print(f"dataset: {args.n_images} × {args.size}×{args.size} (train {args.n_images - n_val}), "
+          f"batch {args.batch_size}")
+    print(f"GG-CNN epoch (warm): {epoch_s:.2f} s = {out['train_images_per_s']:.0f} img/s; "
+          f"compile {compile_train_s:.1f} s")
     print(f"validation (warm): {eval_s:.2f} s; compile {compile_eval_s:.1f} s")
     print(f"search: {len(child_times)} nodes in {args.measure_depth} levels, {search_s:.1f} s; per node mean "
           f"{per_node:.1f} s, median {out['node_s_median']:.1f} s (e={args.epochs}, incl. compile)")

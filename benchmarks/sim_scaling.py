@@ -77,7 +77,8 @@ def main():
         row["efficiency"] = row["speedup"] / row["devices"]
         print(f"{row['devices']} devices, {row['trials']:>6} trials: {row['trials_per_s']:9.1f} trials/s  "
               f"speed-up {row['speedup']:5.2f}  efficiency {100 * row['efficiency']:5.1f} %  "
-              f"compile {row['compile_s']:6.1f} s  success {row['success']:.2f}  same verdicts {row['same_verdicts_as_1']}",
+              f"compile {row['compile_s']:6.1f} s  success {row['success']:.2f}  "
+              f"same verdicts {row['same_verdicts_as_1']}",
               flush=True)
     print(json.dumps(info, indent=1))
     if a.out:

@@ -17,8 +17,9 @@ previous one's output, so XLA cannot hoist the work out of the loop):
 
 A stage's own cost is its time minus the previous stage's. `--max-contact-points`, `--cone` and
 `--iterations` change the world as in sim_throughput.py (`--ls-iterations` and `--solver` too);
-`--stages forward,step` times only those (an own cost is then against the previous stage timed); `JAX_DEFAULT_MATMUL_PRECISION=highest`
-turns TF32 dots off on GPUs (the info block records which precision ran).
+`--stages forward,step` times only those (an own cost is then against the previous stage timed);
+`JAX_DEFAULT_MATMUL_PRECISION=highest` turns TF32 dots off on GPUs (the info block records which
+precision ran).
 """
 
 from __future__ import annotations
@@ -89,7 +90,8 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--after", type=float, default=1.3, help="s of the trial to step in C first (1.3: the lift)")
     sim_throughput.add_world_args(p)
-    p.add_argument("--stages", default="", help="comma list of stages to time (default: all); own costs need the previous one")
+    p.add_argument("--stages", default="",
+                   help="comma list of stages to time (default: all); own costs need the previous one")
     p.add_argument("--out", default="")
     a = p.parse_args()
     if a.batch < 1 or a.steps < 1:
@@ -106,10 +108,12 @@ def main():
         qpos=jnp.asarray(d.qpos, real), qvel=jnp.asarray(d.qvel, real), ctrl=jnp.asarray(d.ctrl, real),
         mocap_pos=jnp.asarray(d.mocap_pos, real), mocap_quat=jnp.asarray(d.mocap_quat, real),
     )
-    dxb = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (a.batch,) + x.shape) if isinstance(x, jax.Array) else x, dx)
+    dxb = jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (a.batch,) + x.shape) if isinstance(x, jax.Array) else x, dx)
     info = dict(
         object=obj.name, batch=a.batch, steps=a.steps, after_s=a.after, c_contacts=int(d.ncon),
-        iterations=world.iterations, ls_iterations=world.ls_iterations, solver=world.solver, cone=world.cone, max_contact_points=world.max_contact_points,
+        iterations=world.iterations, ls_iterations=world.ls_iterations, solver=world.solver, cone=world.cone,
+        max_contact_points=world.max_contact_points,
         matmul_precision=str(jax.config.jax_default_matmul_precision), devices=[str(x) for x in jax.devices()],
         mjx_colliders="stock" if colliders.using_stock() else "gg.sim.colliders", jax=jax.__version__,
         mujoco=mujoco.__version__,

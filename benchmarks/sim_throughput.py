@@ -119,7 +119,8 @@ def main():
     info = dict(
         object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, ls_iterations=world.ls_iterations,
         solver=world.solver, cone=world.cone,
-        max_contact_points=world.max_contact_points, matmul_precision=str(jax.config.jax_default_matmul_precision), slots=batch_model.structure.n_slots,
+        max_contact_points=world.max_contact_points, matmul_precision=str(jax.config.jax_default_matmul_precision),
+        slots=batch_model.structure.n_slots,
         structure=str(batch_model.structure), steps_per_trial=steps, sim_seconds=steps * world.timestep,
         contact_slots_per_world=contact_slots, devices=[str(d) for d in jax.devices()],
         cpu_count=os.cpu_count(), jax=jax.__version__, mujoco=mujoco.__version__,

@@ -42,10 +42,12 @@ def main() -> None:
     for bs in args.batch:
         for aug in (False, True):
             t = time.perf_counter()
-            jax.block_until_ready(T.train_epoch(GGCNN, params, opt, data, jax.random.key(1), batch_size=bs, augment=aug))
+            jax.block_until_ready(T.train_epoch(GGCNN, params, opt, data, jax.random.key(1), batch_size=bs,
+                                                augment=aug))
             first = time.perf_counter() - t
             t = time.perf_counter()
-            jax.block_until_ready(T.train_epoch(GGCNN, params, opt, data, jax.random.key(2), batch_size=bs, augment=aug))
+            jax.block_until_ready(T.train_epoch(GGCNN, params, opt, data, jax.random.key(2), batch_size=bs,
+                                                augment=aug))
             epoch = time.perf_counter() - t
             row = {"batch": bs, "augment": aug, "first_epoch_s": first, "epoch_s": epoch,
                    "images_per_s": (args.images // bs) * bs / epoch}

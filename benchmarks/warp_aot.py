@@ -8,7 +8,7 @@ the driver is at least its CUDA toolkit) into Warp's kernel-cache layout, as one
 
     python benchmarks/warp_aot.py --out .wpb/kc.tar.xz     (about 7 minutes on 2 cores)
 
-benchmarks/gpu_suite.sh unpacks it into ~/.cache/warp/1.18.0 on the GPU machine. Warp looks a
+tools/gpu/gpu_suite.sh unpacks it into ~/.cache/warp/1.18.0 on the GPU machine. Warp looks a
 module up by a hash of its source and options, so a stale or missing entry is compiled as usual.
 """
 
@@ -59,7 +59,8 @@ def main():
                 tar.add(d, arcname=d.name)
         part.replace(a.out)
         n = len(list((layout / "cache").iterdir()))
-    print(f"{n} modules for sm_90 and sm_75 in {time.perf_counter() - t0:.0f} s: {a.out} ({a.out.stat().st_size / 1e6:.1f} MB)")
+    print(f"{n} modules for sm_90 and sm_75 in {time.perf_counter() - t0:.0f} s: {a.out} "
+          f"({a.out.stat().st_size / 1e6:.1f} MB)")
 
 
 if __name__ == "__main__":

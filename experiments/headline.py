@@ -93,7 +93,8 @@ def params_digest(params) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", choices=tuple(PRESETS), default="full")
-    p.add_argument("--weights-dir", help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack instead of the packaged ones")
+    p.add_argument("--weights-dir",
+                   help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack instead of the packaged ones")
     p.add_argument("--out")
     a = p.parse_args(argv)
     kw = dict(PRESETS[a.preset])
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
 
 
 def run(cfg: Config, command: str) -> dict:
-    from gg.pipelines import choose, planar_grasps, sim_success
+    from gg.pipelines import planar_grasps, sim_success
     from gg.provenance import simulator_digest
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
     from gg.sim.camera import Camera
@@ -288,7 +289,7 @@ def markdown(result: dict, calib: dict) -> str:
         f"- machine: {result['machine']}; date: {result['date']}; wall time {result['seconds'] / 60:.0f} min",
         f"- scenes: {result['n_scenes']} ({cfg['objects']} test-split random_urdfs objects, folders ending in 0, "
         f"× {cfg['scenes_per_object']} resting poses); trials: MuJoCo C (`gg.sim.trials`, backend `{cfg['backend']}`)",
-        f"- cameras: nadir, 300 px, 40° vertical field of view, at " + ", ".join(
+        "- cameras: nadir, 300 px, 40° vertical field of view, at " + ", ".join(
             f"{n} {d:g} m" for n, d in cfg["cameras"]) + "; simulator sha256 " + result["simulator"][:12],
         "- every scene counts; a scene without a grasp is a failure (`no_grasp`). Intervals: Wilson 95 %.",
         "",
@@ -307,23 +308,27 @@ def markdown(result: dict, calib: dict) -> str:
         for c in cams:
             cell = result["cells"].get(f"{c}/{m}")
             if cell:
-                lines.append(f"| {LABELS[m]} | {c} | " + ", ".join(f"{k} {v}" for k, v in cell["stages"].items()) + " |")
+                lines.append(f"| {LABELS[m]} | {c} | "
+                             + ", ".join(f"{k} {v}" for k, v in cell["stages"].items()) + " |")
     lines += ["", "## Quality: does the score rank grasps?", "",
               "Top-1 is the pipeline's grasp (the best peak whose gripper clears the table); the top-5 mean",
               "counts every one of the 5 best peaks (a peak that is missing or unusable counts as a failure).",
               "",
-              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean (95 % CI) | median top-1 quality | 90th pct | top-1 quality ≥ 0.8 |",
+              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean (95 % CI) | median top-1 quality "
+              "| 90th pct | top-1 quality ≥ 0.8 |",
               "|---|---|---|---|---|---|---|---|"]
     for m in cfg["models"]:
         for c in cams:
             cell = result["cells"].get(f"{c}/{m}")
             if cell and "top5_mean_success" in cell:
                 lines.append(f"| {LABELS[m]} | {c} | {pct(cell['success'])} | {pct(cell['top5_mean_success'])} | "
-                             f"{100 * cell['top1_minus_top5_mean']:+.1f} pts ({100 * cell['top1_minus_top5_ci95'][0]:+.1f}, "
+                             f"{100 * cell['top1_minus_top5_mean']:+.1f} pts "
+                             f"({100 * cell['top1_minus_top5_ci95'][0]:+.1f}, "
                              f"{100 * cell['top1_minus_top5_ci95'][1]:+.1f}) | {cell['max_quality_median']:.3f} | "
                              f"{cell['max_quality_p90']:.3f} | {pct(cell['share_max_quality_ge_0.8'])} |")
     lines += ["", "Calibration (success rate per predicted-quality bin, all simulated peaks; `calibration.png`):", "",
-              "| model | camera | " + " | ".join(f"[{lo:.1f}, {hi:.1f})" for lo, hi, _, _ in calibration_bins([], [])) + " |",
+              "| model | camera | "
+              + " | ".join(f"[{lo:.1f}, {hi:.1f})" for lo, hi, _, _ in calibration_bins([], [])) + " |",
               "|---|---|" + "---|" * len(calibration_bins([], []))]
     for name, c in sorted(calib.items()):
         cam, m = name.split("/")

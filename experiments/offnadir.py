@@ -395,7 +395,8 @@ def fingerprint(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevat
         knobs.update(clearance_check=cfg.clearance_check)
     return _sha(dict(scenes=sc_digest, camera=dataclasses.asdict(camera), model=model.digest, pipeline=pipeline,
                      knobs=knobs, backend=cfg.backend, protocol=DEFAULT_PROTOCOL.to_dict(),
-                     gripper=dataclasses.asdict(DEFAULT_GRIPPER), world=DEFAULT_WORLD.to_dict(), sim=simulator_digest()))
+                     gripper=dataclasses.asdict(DEFAULT_GRIPPER), world=DEFAULT_WORLD.to_dict(),
+                     sim=simulator_digest()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -421,8 +422,11 @@ def _fmt_pct(x: float) -> str:
 
 def markdown(rows: list[dict], meta: dict) -> str:
     lines = ["# Off-nadir grasping: straight-in vs orthographic vs top-down", ""]
-    lines += [f"- command: `{meta['command']}`", f"- date: {meta['date']} (rows computed {meta['rows_computed'][0]} – {meta['rows_computed'][1]})", f"- git commit: {meta['commit']}",
-              f"- machine: {meta['machine']}", f"- trials backend: {meta['backend']}; simulator code (gg/sim/gripper.py + mjcf.py + trials.py, mujoco) "
+    lines += [f"- command: `{meta['command']}`",
+              f"- date: {meta['date']} (rows computed {meta['rows_computed'][0]} – {meta['rows_computed'][1]})",
+              f"- git commit: {meta['commit']}",
+              f"- machine: {meta['machine']}",
+              f"- trials backend: {meta['backend']}; simulator code (gg/sim/gripper.py + mjcf.py + trials.py, mujoco) "
               f"sha256 {meta['sim_digest'][:12]}",
               f"- scenes: {meta['n_scenes']} ({meta['objects']} test-split random_urdfs objects × "
               f"{meta['scenes_per_object']} drops), camera {meta['distance_m']} m from the object, "
@@ -589,7 +593,8 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
         command=command or "python experiments/offnadir.py " + " ".join(_cli_args(cfg)),
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         rows_computed=[min(r["date"] for r in ordered), max(r["date"] for r in ordered)], commit=git_commit(),
-        machine=machine(), backend=cfg.backend, sim_digest=simulator_digest(), n_scenes=len(sc), objects=len(sc.objects),
+        machine=machine(), backend=cfg.backend, sim_digest=simulator_digest(), n_scenes=len(sc),
+        objects=len(sc.objects),
         scenes_per_object=cfg.scenes_per_object, distance_m=cfg.distance_m, fov_y_deg=cfg.fov_y_deg,
         size_planar=cfg.size_planar, size_ortho=cfg.size_ortho,
         weights={m: dict(source=v.source, digest=v.digest) for m, v in models.items()}, notes=notes,

@@ -204,7 +204,8 @@ def markdown(out: dict) -> str:
         "# MJX vs MuJoCo C grasp verdicts",
         "",
         f"Machine: {out['machine']['cpu']} ({out['machine']['cores']} cores), jax {out['machine']['jax']}, "
-        f"mujoco {out['machine']['mujoco']}, MJX ({cfg.get('mjx_impl', 'jax')} implementation) on {out['machine']['jax_devices']} "
+        f"mujoco {out['machine']['mujoco']}, MJX ({cfg.get('mjx_impl', 'jax')} implementation) "
+        f"on {out['machine']['jax_devices']} "
         f"({'float64: JAX_ENABLE_X64=1' if out['machine'].get('x64') else 'float32'}, "
         f"matmul precision {out['machine'].get('matmul_precision', 'None')}).",
         f"Objects: test split {cfg['objects']} ({out['n_objects']} objects, MJX structures "
@@ -238,7 +239,8 @@ def markdown(out: dict) -> str:
     lines += ["", f"Disagreements ({len(out['disagreements'])}):", ""]
     if out["disagreements"]:
         n_nudges = len(out["c_self_agreement"]) * cfg["c_replicas"]
-        lines += [f"| trial | object | scene | width (m) | C stage | MJX stage | C nudges flipped (of {n_nudges}) | C final COM | MJX final COM |",
+        lines += [f"| trial | object | scene | width (m) | C stage | MJX stage | C nudges flipped (of {n_nudges}) "
+                  "| C final COM | MJX final COM |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for d in out["disagreements"]:
             lines.append(
@@ -294,14 +296,16 @@ def main(cfg: Config) -> dict:
         n_log = len(trials.COMPILE_LOG)
         t0 = time.perf_counter()
         res[backend] = trials.run_trials(
-            sub, grasps, jax.random.fold_in(key, 1), backend="warp" if backend == "mjx" and cfg.mjx_impl == "warp" else backend,
+            sub, grasps, jax.random.fold_in(key, 1),
+            backend="warp" if backend == "mjx" and cfg.mjx_impl == "warp" else backend,
             protocol=protocol, gripper=gripper, world=world, max_batch=cfg.max_batch or None,
         )
         out[f"{backend}/time_s"] = time.perf_counter() - t0
         out[f"{backend}/metrics"] = trials.stage_counts(res[backend])
         if backend == "mjx":
             out["mjx_compiles"] = [
-                (dataclasses.asdict(s) if dataclasses.is_dataclass(s) else list(s), t) for s, t in trials.COMPILE_LOG[n_log:]
+                (dataclasses.asdict(s) if dataclasses.is_dataclass(s) else list(s), t)
+                for s, t in trials.COMPILE_LOG[n_log:]
             ]
     c, x = res["c"], res["mjx"]
     same = c.success == x.success

@@ -110,7 +110,8 @@ def markdown(out: dict) -> str:
         "|---" * (len(PHASES) + 2) + "|",
     ]
     for t in out["trials"]:
-        lines.append(f"| {t['trial']} | {t['object']} | " + " | ".join(f"{t['qvel_error_max'][p]:.2g}" for p in PHASES) + " |")
+        lines.append(f"| {t['trial']} | {t['object']} | "
+                     + " | ".join(f"{t['qvel_error_max'][p]:.2g}" for p in PHASES) + " |")
     lines += ["", "Steps at which the engines' active contact counts differ, per kind of object pair:", "",
               "| trial | " + " | ".join(KINDS) + " |", "|---" * (len(KINDS) + 1) + "|"]
     for t in out["trials"]:

@@ -1,6 +1,6 @@
 """The shipped weights (issue 18): GG-CNN and GG-CNN+ trained on the data engine's verdicts.
 
-    python experiments/train_weights.py --preset cpu     # 2 CPU cores: 144 px crops
+    python experiments/train_weights.py --preset cpu     # 2 CPU cores: 120 px crops
     python experiments/train_weights.py --preset gpu     # a GPU: full 300 px frames, more epochs
     python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
 
@@ -37,7 +37,8 @@ class Config:
     """One training campaign. Command: `python experiments/train_weights.py --preset cpu`.
 
     data: the engine folder. out: work folder (checkpoints, histories).
-    epochs, batch_size, lr, crop, max_shift: `gg.nets.verdict_train.run` settings.
+    epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
+    batch_size, lr, crop, max_shift: `gg.nets.verdict_train.run` settings.
     val_scenes: validation scenes simulated after every epoch (the first passes of the
         validation objects, each with its own random camera).
     models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
@@ -47,10 +48,11 @@ class Config:
     out: str = "runs/train_weights"
     epochs: int = 8
     plus_epochs: int = 4
+    scratch_epochs: int = 6
     batch_size: int = 16
     lr: float = 1e-3
-    crop: int = 144
-    max_shift: int = 36
+    crop: int = 120
+    max_shift: int = 24
     val_scenes: int = 180
     seed: int = 0
     models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
@@ -58,8 +60,10 @@ class Config:
 
 PRESETS = {
     "cpu": dict(),
-    "gpu": dict(epochs=30, plus_epochs=15, crop=300, max_shift=0, val_scenes=450, out="runs/train_weights_gpu"),
-    "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, batch_size=1,
+    "gpu": dict(epochs=30, plus_epochs=15, scratch_epochs=30, crop=300, max_shift=0, val_scenes=450,
+                out="runs/train_weights_gpu"),
+    "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
+               batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
 }
 ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scratch": "ggcnn_plus"}
@@ -191,7 +195,7 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         else:
             arch, init_params = get_arch(ARCH_OF[model]), None
             settings = {**base, "init": "scratch"}
-            epochs = cfg.epochs if model == "ggcnn" else cfg.epochs
+            epochs = cfg.epochs if model == "ggcnn" else cfg.scratch_epochs
         log(f"{model}: {epochs} epochs into {folder}")
         res = train_run(arch, data, folder, epochs=epochs, settings=settings, init_params=init_params, **common)
         results[model] = res

@@ -31,7 +31,8 @@ def _scalar(value: Any) -> Any:
     if dtype is None or shape != () or _is_tracer(value):
         return value
     try:
-        real = dtype != bool and (jnp.issubdtype(dtype, jnp.integer) or jnp.issubdtype(dtype, jnp.floating))
+        real = (dtype != bool  # noqa: E721 (a dtype, compared by value with bool's)
+                and (jnp.issubdtype(dtype, jnp.integer) or jnp.issubdtype(dtype, jnp.floating)))
     except TypeError:
         real = False
     return np.asarray(value).item() if real else value

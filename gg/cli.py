@@ -479,7 +479,8 @@ def _predict_args(p: argparse.ArgumentParser) -> None:
     units.add_argument("--scale", type=float, help="metres per stored unit (e.g. 0.001 for millimetres)")
     units.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
                        help="units of the stored depth (default auto: integer images mm, float images m)")
-    p.add_argument("--weights", help="gg checkpoint (.msgpack) or Keras GG-CNN (.hdf5); default: the packaged sim-trained weights of --arch (ggcnn_plus)")
+    p.add_argument("--weights", help="gg checkpoint (.msgpack) or Keras GG-CNN (.hdf5); "
+                   "default: the packaged sim-trained weights of --arch (ggcnn_plus)")
     p.add_argument("--arch", help="check the weights against this architecture name (e.g. ggcnn)")
     p.add_argument("--k", type=int, default=1, help="number of grasps (top-k quality peaks, default 1)")
     p.add_argument("--crop", type=int, help="run on the centred SIZE x SIZE crop only (e.g. 300 for a 640x480 "

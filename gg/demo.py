@@ -451,7 +451,8 @@ def add_demo_args(p) -> None:
     p.add_argument("--pipeline", choices=PIPELINES, default=d.pipeline, help="default top-down")
     p.add_argument("--seed", type=int, default=d.seed, help="scene, RANSAC and trial seed")
     p.add_argument("--out", default=d.out, help=f"output folder (default {d.out})")
-    p.add_argument("--backend", default=d.backend, help="trial backend: c (MuJoCo C, default), mjx (MJX in JAX) or warp (MJX's Warp implementation)")
+    p.add_argument("--backend", default=d.backend,
+                   help="trial backend: c (MuJoCo C, default), mjx (MJX in JAX) or warp (MJX's Warp implementation)")
     p.add_argument("--size", type=int, help="camera image side, px (default 500 ortho, 300 otherwise)")
     p.add_argument("--no-frames", action="store_true", help="skip the trial frame strip")
 

@@ -188,7 +188,8 @@ def test_train_command_runs_and_resumes(capsys, tmp_path):
 
 
 def test_subprocess_predict_and_error(tmp_path, images, keras_weights):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     ok = subprocess.run([sys.executable, "-m", "gg.cli", "predict", str(images / "depth.npy"), "--weights",
                          str(keras_weights), "--out", str(tmp_path / "s.png")],
                         capture_output=True, text=True, env=env, timeout=300)

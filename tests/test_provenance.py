@@ -12,7 +12,8 @@ def f(x):
 
 
 def test_fingerprint_ignores_docstrings_and_comments():
-    edited = CODE.replace("Module doc.", "Another doc.").replace("Doubles x.", "x times two.").replace("# why: twice", "")
+    edited = (CODE.replace("Module doc.", "Another doc.").replace("Doubles x.", "x times two.")
+              .replace("# why: twice", ""))
     assert code_fingerprint(edited) == code_fingerprint(CODE)
     # a function whose body is only a docstring keeps a body
     assert code_fingerprint('def g():\n    """Doc."""\n') == code_fingerprint("def g():\n    pass\n")
@@ -41,7 +42,8 @@ def test_simulator_digest_covers_every_physics_module(tmp_path, monkeypatch):
         original = c.read_text()
         c.write_text(original + "\n_PROBE = 1\n")
         assert provenance.simulator_digest() != base, c.name
-        c.write_text('"""Edited docstring."""\n' + original.split('"""', 2)[2] if original.startswith('"""') else original)
+        c.write_text('"""Edited docstring."""\n' + original.split('"""', 2)[2]
+                     if original.startswith('"""') else original)
         if original.startswith('"""'):
             assert provenance.simulator_digest() == base, c.name
         c.write_text(original)

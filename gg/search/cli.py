@@ -47,7 +47,8 @@ def add_search_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sim-scenes", type=int, default=5, help="sim: scenes per validation object (default 5)")
     p.add_argument("--sim-scenes-file", help="sim: scenes HDF5 (gg.sim.save_scenes) to validate on instead")
     p.add_argument("--sim-backend", default="mjx",
-                   help="sim: trial backend, mjx (batched MJX in JAX, default), warp (MJX's Warp implementation) or c (MuJoCo C)")
+                   help="sim: trial backend, mjx (batched MJX in JAX, default), warp (MJX's Warp implementation) "
+                        "or c (MuJoCo C)")
     p.add_argument("--lookahead", action=argparse.BooleanOptionalAction, default=True,
                    help="beam search with lookahead (Listing 4.2; default) or a single pass (4.1)")
     p.add_argument("--expand-transpose", action="store_true", help="also expand transposed-conv layers")

@@ -9,16 +9,16 @@ from gg.sim.noise import DepthNoise, add_depth_noise
 from gg.sim.objects import load_objects
 from gg.sim.render import render_depth
 from gg.sim.scenes import load_scenes, make_scenes, save_scenes, scene_settings
-from gg.sim.trials import (BACKENDS, STAGE_BOUNCED_OUT, STAGE_COLLISION_APPROACH, STAGE_EMPTY_CLOSE, STAGE_LOST_TRANSIT,
-                           STAGE_NAMES, STAGE_OK, STAGE_SLIPPED_LIFT, STAGE_UNSTABLE, Protocol, TrialResults, run_trials,
-                           check_backend, stage_counts)
+from gg.sim.trials import (BACKENDS, STAGE_BOUNCED_OUT, STAGE_COLLISION_APPROACH, STAGE_EMPTY_CLOSE,
+                           STAGE_LOST_TRANSIT, STAGE_NAMES, STAGE_OK, STAGE_SLIPPED_LIFT, STAGE_UNSTABLE, Protocol,
+                           TrialResults, run_trials, check_backend, stage_counts)
 from gg.sim.types import Grasp, Scenes, SimObject
 
 __all__ = [
     "BACKENDS", "Camera", "DEFAULT_GRIPPER", "DEFAULT_WORLD", "DepthNoise", "Grasp", "GripperSpec", "Protocol",
     "STAGE_BOUNCED_OUT", "STAGE_COLLISION_APPROACH", "STAGE_EMPTY_CLOSE", "STAGE_LOST_TRANSIT", "STAGE_NAMES",
-    "STAGE_OK", "STAGE_SLIPPED_LIFT", "STAGE_UNSTABLE", "Scenes", "SimObject", "THESIS_GRIPPER", "TrialResults", "WorldSpec",
-    "add_depth_noise", "camera_pose", "camera_poses", "check_backend", "generate_dataset", "grasp_from_pose", "grasps_from_pixels",
-    "hits_table", "intrinsics", "load_objects", "load_scenes", "make_scenes", "render_depth", "run_trials",
-    "save_scenes", "scene_settings", "scene_targets", "stage_counts", "table_clearance",
+    "STAGE_OK", "STAGE_SLIPPED_LIFT", "STAGE_UNSTABLE", "Scenes", "SimObject", "THESIS_GRIPPER", "TrialResults",
+    "WorldSpec", "add_depth_noise", "camera_pose", "camera_poses", "check_backend", "generate_dataset",
+    "grasp_from_pose", "grasps_from_pixels", "hits_table", "intrinsics", "load_objects", "load_scenes", "make_scenes",
+    "render_depth", "run_trials", "save_scenes", "scene_settings", "scene_targets", "stage_counts", "table_clearance",
 ]

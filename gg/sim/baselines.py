@@ -31,7 +31,10 @@ __all__ = ["sample_image_candidates", "analytic_scores", "analytic_choice", "ran
 
 
 def sample_image_candidates(depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64) -> Candidates:
-    """(S, n) antipodal top-down candidates on (S, H, W) depth seen from poses (S, 4, 4); scene s uses fold_in(key, s)."""
+    """(S, n) antipodal top-down candidates on (S, H, W) depth seen from poses (S, 4, 4).
+
+    Scene s uses fold_in(key, s).
+    """
     depth_m = jnp.asarray(depth_m, jnp.float32)
     poses = jnp.asarray(poses, jnp.float32)
     k = intrinsics(camera)

@@ -240,7 +240,8 @@ def save_frame_strip(frames: np.ndarray, path: str, *, labels: Sequence[str] = (
     cols = columns or k
     rows = -(-k // cols)
     h, w = frames.shape[1:3]
-    fig, axes = plt.subplots(rows, cols, figsize=(cols * 2.2 * w / h, rows * 2.2 + (0.4 if title else 0)), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * 2.2 * w / h, rows * 2.2 + (0.4 if title else 0)),
+                             squeeze=False)
     for i, ax in enumerate(axes.flat):
         ax.axis("off")
         if i < k:

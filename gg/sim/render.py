@@ -189,7 +189,8 @@ def _render_batch(triangles, mask, object_index, position, quaternion, cam_to_wo
 # Host side: windows, validation, the public entry point.
 
 def _windows(table: TriangleTable, object_index: np.ndarray, position: np.ndarray, quaternion: np.ndarray,
-             poses: np.ndarray, camera: Camera, window_depth_m: float | None = None) -> tuple[tuple[int, int], np.ndarray]:
+             poses: np.ndarray, camera: Camera,
+             window_depth_m: float | None = None) -> tuple[tuple[int, int], np.ndarray]:
     """Window size (static) and per-scene origins covering each object's projected bounding box."""
     h, w = camera.shape
     k = intrinsics(camera)

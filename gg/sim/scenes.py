@@ -268,7 +268,8 @@ def _write_scenes(tmp: str, scenes: Scenes) -> None:
         s.create_dataset("quaternion", data=np.asarray(scenes.quaternion, np.float64))
         s.create_dataset("seed", data=np.asarray(scenes.seed, np.int64))
         s.create_dataset("object_name", data=np.array([scenes.objects[i].name for i in idx], dtype=h5py.string_dtype()))
-        s.create_dataset("mesh_hash", data=np.array([scenes.objects[i].mesh_hash for i in idx], dtype=h5py.string_dtype()))
+        s.create_dataset("mesh_hash",
+                         data=np.array([scenes.objects[i].mesh_hash for i in idx], dtype=h5py.string_dtype()))
         if scenes.depth:
             dg = f.create_group("depth")
             for cam, img in scenes.depth.items():

@@ -7,7 +7,7 @@ import pytest
 from gg.data.labels import verdict_label_maps
 from gg.nets import GGCNN
 from gg.nets.verdict_train import VerdictData, _augment, candidate_corners, crop_example, run
-from gg.types import GGError, GraspMaps
+from gg.types import GGError
 
 
 def _rects(rows, cols, angles, widths):

@@ -42,12 +42,11 @@ def _near_vertices(m, n, rng):
     mujoco.mju_quat2Mat(mat, m.geom_quat[0])
     u = rng.normal(size=(n, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
-    return vert[rng.integers(len(vert), size=n)] @ mat.reshape(3, 3).T + m.geom_pos[0] + u * rng.uniform(0, 0.006, (n, 1))
+    return (vert[rng.integers(len(vert), size=n)] @ mat.reshape(3, 3).T + m.geom_pos[0]
+            + u * rng.uniform(0, 0.006, (n, 1)))
 
 
 def test_sphere_distance_matches_mujoco_c(hull_model):
-    from mujoco.mjx._src import mesh
-
     m, d = hull_model, mujoco.MjData(hull_model)
     hull = colliders.c_hull(m, 0)
     mat = np.zeros(9)
@@ -66,7 +65,8 @@ def test_sphere_distance_matches_mujoco_c(hull_model):
         assert abs(float(dist) - want) < 1e-4, (centre, float(dist), want)
         if want < 0:
             n_touch += 1
-            c = d.contact[0]  # MuJoCo C's contact: geom1 is the sphere (lower geom type), frame[:3] points from it to the hull
+            # MuJoCo C's contact: geom1 is the sphere (lower geom type), frame[:3] points from it to the hull
+            c = d.contact[0]
             assert d.ncon == 1 and abs(c.dist - want) < 1e-9
             if want > -0.8 * RADIUS:  # the normal is ill-defined once the centre nears the surface
                 np.testing.assert_allclose(mat @ n, c.frame[:3], atol=2e-2)
@@ -124,7 +124,8 @@ def test_installed_box_mesh_contacts_match_c(kind, min_same):
     the normal on 34 of 300 random poses and filled all 4 slots with copies of one point."""
     from mujoco import mjx
 
-    m = _mesh_model(RANDOM_HULL, '<geom type="mesh" mesh="h"/><body><freejoint/><geom type="box" size="0.005 0.01 0.025"/></body>')
+    m = _mesh_model(RANDOM_HULL, '<geom type="mesh" mesh="h"/>'
+                    '<body><freejoint/><geom type="box" size="0.005 0.01 0.025"/></body>')
     d, mx, fwd = mujoco.MjData(m), colliders.put_model(m), jax.jit(mjx.forward)
     normals = m.mesh_polynormal[:m.mesh_polynum[0]]
     rng = np.random.default_rng(3)
@@ -203,7 +204,8 @@ def test_installed_plane_mesh_contacts_match_c(shape):
 
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(24, 3)) * [0.03, 0.02, 0.015] if shape == "random" else OCTAGONAL_PRISM  # RANDOM_HULL
-    m = _mesh_model(pts, '<geom name="ground" type="plane" size="1 1 .1"/><body><freejoint/><geom type="mesh" mesh="h"/></body>')
+    m = _mesh_model(pts, '<geom name="ground" type="plane" size="1 1 .1"/>'
+                         '<body><freejoint/><geom type="mesh" mesh="h"/></body>')
     d, vert = mujoco.MjData(m), np.asarray(mesh.convex(m, 0).vert)
     mx, fwd = colliders.put_model(m), jax.jit(mjx.forward)
     n_multi = n_bad = 0
@@ -251,7 +253,8 @@ def test_c_hull_faces_are_mujoco_c_polygons():
 
 
 def test_mjx_put_model_names_a_mujoco_mjx_mismatch(hull_model, monkeypatch):
-    """An MJX that reads a field this MuJoCo lacks (mujoco-mjx 3.17.0 on MuJoCo 4.1.0) gets a GGError naming both versions."""
+    """An MJX that reads a field this MuJoCo lacks (mujoco-mjx 3.17.0 on MuJoCo 4.1.0) gets a GGError naming both
+    versions."""
     from mujoco import mjx
 
     from gg.types import GGError

@@ -88,8 +88,8 @@ def test_bad_inputs(tmp_path):
 def test_take_picks_rows_of_every_per_scene_field():
     from gg.sim.types import Scenes
 
-    sc = Scenes([objects.make_box()], np.zeros(3, int), np.arange(9.0).reshape(3, 3), np.eye(4)[:3], np.array([7, 8, 9]),
-                {"rule": "x"}, {"nadir": np.arange(12.0).reshape(3, 2, 2)})
+    sc = Scenes([objects.make_box()], np.zeros(3, int), np.arange(9.0).reshape(3, 3), np.eye(4)[:3],
+                np.array([7, 8, 9]), {"rule": "x"}, {"nadir": np.arange(12.0).reshape(3, 2, 2)})
     sub = sc.take([2, 0, 2])
     assert len(sub) == 3 and sub.objects is sc.objects and sub.settings == {"rule": "x"}
     np.testing.assert_array_equal(sub.position[:, 0], [6.0, 0.0, 6.0])

@@ -18,7 +18,8 @@ TOP_DOWN = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)
 
 def _box_scenes(n):
     box = objects.make_box((0.025, 0.02, 0.03))  # 5 x 4 x 6 cm, rests at z = 0.03
-    return Scenes([box], np.zeros(n, int), np.tile([0.0, 0.0, 0.03], (n, 1)), np.tile([1.0, 0, 0, 0], (n, 1)), np.arange(n))
+    return Scenes([box], np.zeros(n, int), np.tile([0.0, 0.0, 0.03], (n, 1)), np.tile([1.0, 0, 0, 0], (n, 1)),
+                  np.arange(n))
 
 
 def _grasps(points, widths):
@@ -117,7 +118,8 @@ def test_bad_grasps():
     with pytest.raises(GGError, match="orthonormal"):
         trials.run_trials(sc, bad, jax.random.key(0), backend="c")
     with pytest.raises(GGError, match="NaN"):
-        trials.run_trials(sc, CASES._replace(width=np.array([np.nan, 0.05], np.float32)), jax.random.key(0), backend="c")
+        trials.run_trials(sc, CASES._replace(width=np.array([np.nan, 0.05], np.float32)), jax.random.key(0),
+                          backend="c")
     with pytest.raises(GGError, match="backend"):
         trials.run_trials(sc, CASES, jax.random.key(0), backend="gpu")
 
@@ -162,7 +164,8 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     np.testing.assert_allclose(mjx_results.com_lift[tracked], six_c.com_lift[tracked], atol=5e-4)
     np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=3e-3)
     np.testing.assert_allclose(mjx_results.finger_gap[tracked], six_c.finger_gap[tracked], atol=1e-3)
-    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=2e-3)  # trial 2: 0.02 mm measured (1.27 before MultiCCD)
+    # trial 2: 0.02 mm measured (1.27 before MultiCCD)
+    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=2e-3)
     # the MJX summary is computed on the device, C's on the host: the same fields either way
     np.testing.assert_array_equal(mjx_results.com_start, six_c.com_start)
     # (measured: 0.07 mm on the approach, at most 0.42 mm at the end of the carry; the drop after it is chaotic)

@@ -1,0 +1,135 @@
+"""gg/weights/MODEL_CARD.md from the runs' own outputs (nothing in it is typed by hand).
+
+    python experiments/model_card.py    # after train_weights.py --ship and headline.py
+
+Reads the data engine's folder, `runs/train_weights/summary.json` (also kept as
+`results/weights/train_summary.json`) and `results/headline/headline.json`; writes the card and
+copies the Fig 5.1 plot to `results/weights/fig5_1.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from gg.checkpoint import load_checkpoint, write_bytes_atomic
+
+
+def pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default="data/simgrasp")
+    p.add_argument("--train", default="runs/train_weights")
+    p.add_argument("--headline", default="results/headline/headline.json")
+    p.add_argument("--weights-dir", default="gg/weights")
+    p.add_argument("--results", default="results/weights")
+    a = p.parse_args(argv)
+    from gg.sim.datagen import load_records
+
+    res_dir = Path(a.results)
+    res_dir.mkdir(parents=True, exist_ok=True)
+    summary_path = Path(a.train) / "summary.json"
+    if summary_path.is_file():
+        shutil.copyfile(summary_path, res_dir / "train_summary.json")
+        if (Path(a.train) / "fig5_1.png").is_file():
+            shutil.copyfile(Path(a.train) / "fig5_1.png", res_dir / "fig5_1.png")
+    summary = json.loads((res_dir / "train_summary.json").read_text())
+    head = json.loads(Path(a.headline).read_text())
+    man = json.loads((Path(a.data) / "manifest.json").read_text())
+    rec = load_records(a.data)
+    ecfg = man["config"]
+    n_img = len(rec.scene)
+    n_obj = len(set(rec.scenes.object_index[rec.scene].tolist()))
+    trials = int(rec.valid.sum())
+    cfg = summary["config"]
+    lines = [
+        "# gg shipped weights: GG-CNN and GG-CNN+ trained on simulated grasp verdicts",
+        "",
+        "Load them with `gg.nets.load_pretrained(\"ggcnn\")` / `(\"ggcnn_plus\")`.",
+        "",
+        "## Data",
+        "",
+        f"- `{a.data}` (`experiments/data_engine.py --preset full`, `gg.sim.datagen`): {n_img} depth images of "
+        f"{n_obj} train-split random_urdfs objects (folders not ending in 0), one resting scene each; the engine "
+        f"had finished {n_img} of its {len(rec.scenes)} planned scenes ({ecfg['scenes_per_object']} per object, "
+        "pass-major: the first pass covers every object).",
+        f"- cameras: per scene, distance log-uniform in {ecfg['distance_m']} m (objects ~75 to ~25 px), elevation "
+        f"uniform in {ecfg['elevation_deg']}°, azimuth uniform; {ecfg['image_size']} px, "
+        f"{ecfg['fov_y_deg']}° vertical fov.",
+        f"- candidates: {ecfg['candidates']} antipodal top-down grasps per image, each run as a MuJoCo C trial: "
+        f"{trials} trials, {pct(rec.success.sum() / max(trials, 1))} succeeded. Failures are kept with their stage.",
+        "- labels: the quality target of a pixel is the success rate of the candidates whose centre third covers it "
+        "(`gg.data.labels.verdict_label_maps`); angle and width come from the covering candidates, successes first.",
+        f"- split by object: objects whose folder number ends in 5 are validation objects ({summary['val_scenes']} "
+        f"validation scenes); {summary['train_images']} training images.",
+        "",
+        "## Training",
+        "",
+        f"- command: `python experiments/train_weights.py --preset {summary['preset']} --ship`; machine: see below",
+        f"- RMSProp lr {cfg['lr']}, batch {cfg['batch_size']}, {cfg['crop']} px crops around the object "
+        "with shifts up to "
+        f"±{cfg['max_shift']} px, random flips and quarter turns (`gg.nets.verdict_train`).",
+        "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
+        "success of the top-1 grasp on the validation scenes (their own random cameras). The shipped epoch is the "
+        "one with the best simulated success.",
+        "",
+        "![Fig 5.1: validation IoU and simulated success per epoch](../../results/weights/fig5_1.png)",
+        "",
+        "| run | epochs | best epoch | val sim success (95 % CI) | val IoU | shipped as |",
+        "|---|---|---|---|---|---|",
+    ]
+    shipped = {}
+    for name in ("ggcnn", "ggcnn_plus"):
+        path = Path(a.weights_dir) / f"{name}.msgpack"
+        if path.is_file():
+            shipped[load_checkpoint(path).meta.get("run")] = name
+    for run, r in summary["models"].items():
+        b = r["best"]
+        lo, hi = b["val/sim_wilson95"]
+        lines.append(f"| {run} | {len(r['history'])} | {r['best_epoch']} | {pct(b['val/sim_success'])} "
+                     f"({pct(lo)} – {pct(hi)}) | {b['val/iou']:.3f} | {shipped.get(run, '–')} |")
+    lines += ["", "Per epoch (loss, val IoU, val sim success):", ""]
+    for run, r in summary["models"].items():
+        lines.append(f"- {run}: " + "; ".join(f"{h['epoch']}: {h['train/loss']:.4f}, {h['val/iou']:.3f}, "
+                                               f"{pct(h['val/sim_success'])}" for h in r["history"]))
+    lines += ["", "## Simulated success on test objects (`results/headline/headline.md`)", "",
+              f"`{head['command']}` on {head['machine']}, {head['date']}. {head['n_scenes']} scenes of test-split "
+              "objects (never seen in training or validation), nadir cameras, MuJoCo C; a scene without a grasp "
+              "counts as a failure.", "",
+              "| model | camera | success | Wilson 95 % | median top-1 quality | top-1 quality ≥ 0.8 |",
+              "|---|---|---|---|---|---|"]
+    for key, c in head["cells"].items():
+        cam, model = key.split("/")
+        if model in ("ggcnn", "ggcnn_plus", "rss"):
+            lines.append(f"| {model} | {cam} ({c['distance_m']} m) | {c['successes']}/{c['trials']} = "
+                         f"{pct(c['success'])} | {pct(c['wilson95'][0])} – {pct(c['wilson95'][1])} | "
+                         f"{c.get('max_quality_median', float('nan')):.3f} | "
+                         f"{pct(c.get('share_max_quality_ge_0.8'))} |")
+    lines += [
+        "", "## What the quality score means", "",
+        "The quality map is trained to be the probability that a top-down grasp centred on that pixel, with the "
+        "predicted angle and opening, lifts the object and carries it to the bin in our simulator. The calibration "
+        "plot below bins every simulated peak of the test scenes by its predicted quality; a calibrated score lies on "
+        "the diagonal. Use it to rank grasps and to threshold (e.g. 0.5) with that meaning; it is not calibrated for "
+        "real sensors or grippers.", "",
+        "![calibration](../../results/headline/calibration.png)", "",
+        "## Caveats", "",
+        "- Simulated depth only (no sensor noise), one object per scene, our parallel-jaw gripper and trial protocol "
+        "(`gg.sim.trials`).",
+        "- The dataset of this card is the part of the full-scale engine run that had finished; see the data line.",
+        "",
+    ]
+    text = "\n".join(lines)
+    write_bytes_atomic(Path(a.weights_dir) / "MODEL_CARD.md", text.encode())
+    print(f"wrote {Path(a.weights_dir) / 'MODEL_CARD.md'} ({len(text)} bytes)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
