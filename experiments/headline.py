@@ -116,10 +116,9 @@ def run(cfg: Config, command: str) -> dict:
     from gg.provenance import simulator_digest
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
     from gg.sim.camera import Camera
-    from gg.sim.datagen import read_scenes, settle_scenes, spaced_indices, view_poses, write_scenes
+    from gg.sim.datagen import spaced_indices, stored_scenes, view_poses
     from gg.sim.objects import load_objects, random_urdfs_paths
     from gg.sim.render import make_depth_renderer
-    from gg.sim.scenes import scene_settings
     from gg.sim.types import Grasp
     from gg.stats import wilson_interval
 
@@ -127,12 +126,8 @@ def run(cfg: Config, command: str) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     objects = load_objects("test", indices=spaced_indices(cfg.objects, len(random_urdfs_paths("test"))))
-    k_scenes = jax.random.fold_in(jax.random.key(cfg.seed), 1000)
-    want = scene_settings(cfg.scenes_per_object, k_scenes)
-    scenes = read_scenes(out, objects, want)
-    if scenes is None:
-        scenes = settle_scenes(objects, cfg.scenes_per_object, k_scenes, want, log=log)
-        write_scenes(out, scenes)
+    scenes = stored_scenes(out, objects, cfg.scenes_per_object, jax.random.fold_in(jax.random.key(cfg.seed), 1000),
+                           log=log)
     n = len(scenes)
     log(f"{n} test scenes of {len(set(scenes.object_index.tolist()))} objects ready ({time.perf_counter() - t0:.0f} s)")
     sim_digest = simulator_digest()

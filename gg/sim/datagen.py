@@ -292,20 +292,14 @@ def spaced_indices(n: int, total: int) -> list[int]:
 def prepare(cfg: EngineConfig, folder: str | Path, *, log: Callable[[str], None] = print):
     """Load the objects, check or write the manifest, make or load the scenes; returns (scenes, digest)."""
     from gg.sim.objects import load_objects, random_urdfs_paths  # pylint: disable=import-outside-toplevel
-    from gg.sim.scenes import scene_settings  # pylint: disable=import-outside-toplevel
-
     folder = Path(folder)
     total = len(random_urdfs_paths(cfg.split))
     t0 = time.perf_counter()
     objects = load_objects(cfg.split, indices=spaced_indices(cfg.objects, total))
     man = manifest(cfg, objects)
     check_manifest(folder, man)
-    k_scenes = jax.random.fold_in(jax.random.key(cfg.seed), 0)
-    want = scene_settings(cfg.scenes_per_object, k_scenes)
-    scenes = read_scenes(folder, objects, want)
-    if scenes is None:
-        scenes = settle_scenes(objects, cfg.scenes_per_object, k_scenes, want, log=log)
-        write_scenes(folder, scenes)
+    scenes = stored_scenes(folder, objects, cfg.scenes_per_object, jax.random.fold_in(jax.random.key(cfg.seed), 0),
+                           log=log)
     log(f"{len(objects)} objects, {len(scenes)} scenes ready in {time.perf_counter() - t0:.0f} s")
     return scenes, manifest_digest(man)
 
@@ -336,6 +330,19 @@ def settle_scenes(objects, n_per_object: int, key: jax.Array, settings: dict, *,
         raise GGError("no object came to rest: no scene to make")
     return Scenes(list(objects), np.concatenate(index), np.concatenate(pos), np.concatenate(quat),
                   np.concatenate(seed), {**settings, "skipped": skipped})
+
+
+def stored_scenes(folder: Path, objects, n_per_object: int, key: jax.Array, *,
+                  log: Callable[[str], None] = print) -> Scenes:
+    """`folder/scenes.npz` if it holds the scenes of these settings, else settle them and store them."""
+    from gg.sim.scenes import scene_settings  # pylint: disable=import-outside-toplevel
+
+    want = scene_settings(n_per_object, key)
+    scenes = read_scenes(folder, objects, want)
+    if scenes is None:
+        scenes = settle_scenes(objects, n_per_object, key, want, log=log)
+        write_scenes(folder, scenes)
+    return scenes
 
 
 def write_scenes(folder: Path, scenes: Scenes) -> None:
