@@ -174,14 +174,13 @@ def run(cfg: Config, command: str) -> dict:
                     pick = analytic_choice if model == "analytic" else random_choice
                     grasp, found, quality = pick(depth[idx], poses[idx], camera, cand)
                     choice = np.where(found[:, 0], 0, -1)
-                succ = np.zeros((len(idx), k_peaks), bool)
-                stage = np.full((len(idx), k_peaks), "no_grasp", dtype=object)
-                for j in range(k_peaks):  # every usable peak is simulated; the others are failures
-                    g = Grasp(*(np.asarray(x)[:, j] for x in grasp))
-                    m = sim_success(scenes.take(idx), g, found[:, j], jax.random.fold_in(key, 10 + j),
-                                    backend=cfg.backend)
-                    succ[:, j] = m["per_scene/success"]
-                    stage[:, j] = m["per_scene/stage"]
+                # Every usable peak is simulated, all peaks in one call (one model build per object);
+                # the others are failures.
+                m = sim_success(scenes.take(np.repeat(idx, k_peaks)),
+                                Grasp(*(np.asarray(x).reshape((-1,) + np.asarray(x).shape[2:]) for x in grasp)),
+                                np.asarray(found).reshape(-1), jax.random.fold_in(key, 10), backend=cfg.backend)
+                succ = m["per_scene/success"].reshape(len(idx), k_peaks)
+                stage = m["per_scene/stage"].astype(object).reshape(len(idx), k_peaks)
                 rows_i = np.arange(len(idx))
                 top1 = np.where(choice >= 0, succ[rows_i, np.maximum(choice, 0)], False)
                 top1_stage = np.where(choice >= 0, stage[rows_i, np.maximum(choice, 0)], "no_grasp")
@@ -205,6 +204,8 @@ def run(cfg: Config, command: str) -> dict:
                     "success": ok / n, "wilson95": [lo, hi], "stages": stages}
             if k_peaks > 1:
                 cell["top5_mean_success"] = float(succ.mean())
+                cell["top5_found_mean_success"] = float(succ[found].mean()) if found.any() else None
+                cell["peaks_found_mean"] = float(found.sum(1).mean())
                 cell["top1_minus_top5_mean"] = float(top1.mean() - succ.mean())
                 cell["top1_minus_top5_ci95"] = paired_diff_ci(top1, succ.mean(1))
                 q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
@@ -236,14 +237,23 @@ def paired_diff_ci(a, b, z: float = 1.96) -> list[float]:
     return [float(d.mean() - half), float(d.mean() + half)]
 
 
-def calibration_bins(quality, success, edges=(0.0, 0.2, 0.4, 0.6, 0.8, 0.9, 1.01)):
-    """[(lo, hi, n, success rate)] of grasps binned by predicted quality."""
+def calibration_bins(quality, success, edges=(-np.inf, 0.2, 0.4, 0.6, 0.8, 0.9, 1.0, np.inf)):
+    """[(lo, hi, n, success rate)] of grasps binned by predicted quality (the heads are unbounded:
+    the first and last bins are open)."""
     q, s = np.asarray(quality, float), np.asarray(success, bool)
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = (q >= lo) & (q < hi)
-        out.append((lo, min(hi, 1.0), int(sel.sum()), float(s[sel].mean()) if sel.any() else None))
+        out.append((lo, hi, int(sel.sum()), float(s[sel].mean()) if sel.any() else None))
     return out
+
+
+def bin_label(lo: float, hi: float) -> str:
+    if not np.isfinite(lo):
+        return f"< {hi:.1f}"
+    if not np.isfinite(hi):
+        return f"≥ {lo:.1f}"
+    return f"[{lo:.1f}, {hi:.1f})"
 
 
 def plot_calibration(calib: dict, path: Path) -> None:
@@ -256,10 +266,12 @@ def plot_calibration(calib: dict, path: Path) -> None:
     ax.plot([0, 1], [0, 1], ":", color="grey", label="calibrated")
     for name, c in sorted(calib.items()):
         bins = [b for b in calibration_bins(c["quality"], c["success"]) if b[2] >= 10]
-        ax.plot([(b[0] + b[1]) / 2 for b in bins], [b[3] for b in bins], "o-", label=name)
-    ax.set_xlabel("predicted quality (smoothed peak)")
+        q = np.asarray(c["quality"], float)
+        mid = [float(q[(q >= b[0]) & (q < b[1])].mean()) for b in bins]
+        ax.plot(mid, [b[3] for b in bins], "o-", label=name)
+    ax.set_xlabel("predicted quality (smoothed peak; mean of the bin)")
     ax.set_ylabel("simulated success rate")
-    ax.set_xlim(0, 1)
+    ax.set_xlim(0, 1.5)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
     ax.set_title("Quality calibration, test objects (bins with ≥ 10 grasps)", fontsize=9)
@@ -307,11 +319,13 @@ def markdown(result: dict, calib: dict) -> str:
                              + ", ".join(f"{k} {v}" for k, v in cell["stages"].items()) + " |")
     lines += ["", "## Quality: does the score rank grasps?", "",
               "Top-1 is the pipeline's grasp (the best peak whose gripper clears the table); the top-5 mean",
-              "counts every one of the 5 best peaks (a peak that is missing or unusable counts as a failure).",
+              "counts every one of the 5 best peaks (a peak that is missing or unusable counts as a failure);",
+              "the found-peaks mean averages only the peaks that exist and are usable (peaks are at least",
+              "20 px apart, so a small object has fewer than 5).",
               "",
-              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean (95 % CI) | median top-1 quality "
-              "| 90th pct | top-1 quality ≥ 0.8 |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| model | camera | top-1 | mean of top-5 peaks | top-1 − top-5 mean (95 % CI) "
+              "| mean of found peaks (peaks per image) | median top-1 quality | 90th pct | top-1 quality ≥ 0.8 |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for m in cfg["models"]:
         for c in cams:
             cell = result["cells"].get(f"{c}/{m}")
@@ -319,11 +333,12 @@ def markdown(result: dict, calib: dict) -> str:
                 lines.append(f"| {LABELS[m]} | {c} | {pct(cell['success'])} | {pct(cell['top5_mean_success'])} | "
                              f"{100 * cell['top1_minus_top5_mean']:+.1f} pts "
                              f"({100 * cell['top1_minus_top5_ci95'][0]:+.1f}, "
-                             f"{100 * cell['top1_minus_top5_ci95'][1]:+.1f}) | {cell['max_quality_median']:.3f} | "
+                             f"{100 * cell['top1_minus_top5_ci95'][1]:+.1f}) | {pct(cell['top5_found_mean_success'])} "
+                             f"({cell['peaks_found_mean']:.2f}) | {cell['max_quality_median']:.3f} | "
                              f"{cell['max_quality_p90']:.3f} | {pct(cell['share_max_quality_ge_0.8'])} |")
     lines += ["", "Calibration (success rate per predicted-quality bin, all simulated peaks; `calibration.png`):", "",
               "| model | camera | "
-              + " | ".join(f"[{lo:.1f}, {hi:.1f})" for lo, hi, _, _ in calibration_bins([], [])) + " |",
+              + " | ".join(bin_label(lo, hi) for lo, hi, _, _ in calibration_bins([], [])) + " |",
               "|---|---|" + "---|" * len(calibration_bins([], []))]
     for name, c in sorted(calib.items()):
         cam, m = name.split("/")

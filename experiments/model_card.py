@@ -71,7 +71,8 @@ def main(argv=None) -> int:
         "",
         "## Training",
         "",
-        f"- command: `python experiments/train_weights.py --preset {summary['preset']} --ship`; machine: see below",
+        f"- command: `python experiments/train_weights.py --preset {summary['preset']} --ship`, run on the machine of "
+        f"the headline run below ({head['machine']}).",
         f"- RMSProp lr {cfg['lr']}, batch {cfg['batch_size']}, {cfg['crop']} px crops around the object "
         "with shifts up to "
         f"±{cfg['max_shift']} px, random flips and quarter turns (`gg.nets.verdict_train`).",

@@ -48,10 +48,10 @@ def load_pretrained(name: str = "ggcnn_plus") -> tuple[Arch, Params]:
 
     Raises:
       GGError: unknown name, or the weights file is not in this installation (see
-        `experiments/make_weights.py` to make it).
+        `experiments/train_weights.py --ship` to make it).
     """
     path = pretrained_path(name)
     if not path.is_file():
         raise GGError(f"pretrained weights {name!r} are not installed ({path} missing); make them with "
-                      f"`python experiments/make_weights.py --preset cpu` or pass your own weights file")
+                      f"`python experiments/train_weights.py --preset cpu --ship` or pass your own weights file")
     return _load(str(path))

@@ -18,7 +18,7 @@ EXPECTED = {"ggcnn": GGCNN, "ggcnn_plus": GGCNN_PLUS}
 def _require(name: str):
     path = pretrained.pretrained_path(name)
     if not path.is_file():
-        pytest.skip(f"{path} not made yet: run `python experiments/make_weights.py --preset cpu`")
+        pytest.skip(f"{path} not made yet: run `python experiments/train_weights.py --preset cpu --ship`")
     return path
 
 
@@ -34,7 +34,10 @@ def test_round_trip(name):
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ck.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # provenance the model card is written from
-    assert ck.meta["model"] == name and ck.meta["epochs"] >= 1 and "sim_test" in ck.meta
+    assert ck.meta["model"] == name and ck.meta["made_by"] == "experiments/train_weights.py"
+    assert ck.meta["select"] == "val/sim_success"
+    best = ck.meta["history"][ck.meta["best_epoch"] - 1]
+    assert best["val/sim_success"] == max(h["val/sim_success"] for h in ck.meta["history"])
     assert path.stat().st_size < 2_000_000  # small package data
     # a trained network finds a grasp on a box seen from above (1.5 m, 300 px camera)
     depth = np.full((300, 300), 1.5, np.float32)
@@ -47,7 +50,7 @@ def test_model_card_is_packaged():
     _require("ggcnn_plus")
     card = pretrained.pretrained_path("ggcnn_plus").with_name("MODEL_CARD.md")
     text = card.read_text()
-    assert "python experiments/make_weights.py" in text and "Wilson 95 %" in text
+    assert "python experiments/train_weights.py" in text and "Wilson 95 %" in text
 
 
 def test_unknown_name():

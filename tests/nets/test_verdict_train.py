@@ -118,3 +118,50 @@ def test_run_resumes_and_refuses_other_settings(tmp_path):
         run(GGCNN, data, tmp_path / "b", epochs=3, **{**kw, "lr": 2e-3})
     with pytest.raises(GGError, match="batch_size"):
         run(GGCNN, data, tmp_path / "c", epochs=1, **{**kw, "batch_size": 0})
+
+
+@pytest.mark.slow
+def test_kill_9_mid_training_resumes_to_the_same_bits(tmp_path):
+    # A real SIGKILL at a random point of the second epoch; the rerun ends with the params of an
+    # uninterrupted run (one checkpoint per epoch, written atomically).
+    import os
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+    from pathlib import Path
+
+    from gg.checkpoint import load_checkpoint
+
+    root = Path(__file__).resolve().parents[2]
+    script = textwrap.dedent(f"""
+        import sys, numpy as np
+        sys.path.insert(0, {str(root)!r})
+        from gg.nets import GGCNN
+        from gg.nets.verdict_train import VerdictData, candidate_corners, run
+        rng = np.random.default_rng(0)
+        n = 8
+        x = rng.normal(scale=0.01, size=(n, 48, 48)).astype(np.float32)
+        rects = candidate_corners(rng.uniform(20, 28, (n, 3)), rng.uniform(20, 28, (n, 3)),
+                                  rng.uniform(-1, 1, (n, 3)), rng.uniform(8, 16, (n, 3)))
+        data = VerdictData(x, rects, np.ones((n, 3), bool), rng.uniform(size=(n, 3)) < 0.5)
+        run(GGCNN, data, sys.argv[1], epochs=3, seed=0, batch_size=2, lr=1e-3, crop=36, max_shift=4,
+            settings={{}}, evaluate_fn=lambda a, p, e: {{"val/score": 0.0}}, select="val/score", progress=False)
+    """)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    subprocess.run([sys.executable, "-c", script, str(tmp_path / "full")], env=env, check=True)
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "killed")], env=env)
+    t0 = time.time()
+    while not (tmp_path / "killed" / "epoch_001.msgpack").is_file() and time.time() - t0 < 300:
+        time.sleep(0.02)
+    time.sleep(float(np.random.default_rng().uniform(0, 0.5)))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert load_checkpoint(tmp_path / "killed" / "last.msgpack").meta["epoch"] in (1, 2, 3)
+    subprocess.run([sys.executable, "-c", script, str(tmp_path / "killed")], env=env, check=True)
+    a = load_checkpoint(tmp_path / "full" / "last.msgpack")
+    b = load_checkpoint(tmp_path / "killed" / "last.msgpack")
+    assert a.meta["history"] == b.meta["history"]
+    for la, lb in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
+        np.testing.assert_array_equal(np.asarray(la), np.asarray(lb))
