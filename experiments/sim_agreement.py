@@ -148,14 +148,15 @@ def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
 
 def network_grasps(sc, n, cfg: Config) -> tuple[np.ndarray, Grasp]:
     """The benchmark's own grasps: a shipped model's top-k top-down grasps on each scene's nadir
-    image (the camera the weights were trained with), executed as in experiments/make_weights.py;
-    the first n of them, scene-major. Returns (scene ids, grasps)."""
-    from gg.demo import PLANAR_FOV_DEG
+    image (the 0.5 m, 40° camera of the headline's close column, within the weights' training
+    range), executed top-down; the first n of them, scene-major. Returns (scene ids, grasps).
+    The stored results/sim_agreement_*net* files were made with the earlier weights and their
+    3× zoomed 1.5 m camera."""
     from gg.nets.postprocess import predict_grasp
     from gg.nets.pretrained import load_pretrained
     from gg.sim import Camera, grasps_from_pixels, render_depth, scene_targets
 
-    camera = Camera(height=300, width=300, fov_y_deg=PLANAR_FOV_DEG)
+    camera = Camera(height=300, width=300, distance_m=0.5)
     arch, params = load_pretrained(cfg.grasps)
     depth = np.asarray(render_depth(sc, camera))
     g = predict_grasp(arch, params, depth, k=cfg.grasps_per_scene)
