@@ -225,7 +225,7 @@ def plot_history(results: dict, path: Path) -> None:
         axes[1].plot(ep, [h["val/sim_success"] for h in res["history"]], "o-", label=name)
         axes[1].plot([res["best_epoch"]], [res["best"]["val/sim_success"]], "k*", ms=10)
     axes[0].set_title("validation IoU (held-out objects)", fontsize=9)
-    axes[1].set_title("simulated top-down success, validation objects (* shipped)", fontsize=9)
+    axes[1].set_title("simulated top-down success, validation objects (* best epoch)", fontsize=9)
     for ax in axes:
         ax.set_xlabel("epoch")
         ax.set_ylim(0, 1)
