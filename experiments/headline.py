@@ -113,6 +113,7 @@ def main(argv=None) -> int:
 
 def run(cfg: Config, command: str) -> dict:
     from gg.pipelines import planar_grasps, sim_success
+    from gg.provenance import machine as provenance_machine
     from gg.provenance import simulator_digest
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
     from gg.sim.camera import Camera
@@ -219,7 +220,7 @@ def run(cfg: Config, command: str) -> dict:
                 cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
             cells[f"{cam_name}/{model}"] = cell
             log(f"{cam_name} {model}: {ok}/{n} = {ok / n:.3f} [{lo:.3f}, {hi:.3f}]")
-    result = {"command": command, "config": dataclasses.asdict(cfg), "machine": machine(),
+    result = {"command": command, "config": dataclasses.asdict(cfg), "machine": provenance_machine(),
               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "simulator": sim_digest,
               "n_scenes": n, "cells": cells, "seconds": time.perf_counter() - t0}
     write_bytes_atomic(out / "headline.json", (json.dumps(result, indent=1) + "\n").encode())
@@ -347,24 +348,6 @@ def markdown(result: dict, calib: dict) -> str:
             "–" if b[3] is None else f"{pct(b[3])} (n={b[2]})" for b in bins) + " |")
     lines.append("")
     return "\n".join(lines)
-
-
-def machine() -> str:
-    import os
-    import platform
-
-    devs = jax.devices()
-    if devs[0].platform != "cpu":
-        return f"{len(devs)} × {devs[0].device_kind}"
-    model = platform.processor() or "CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, no GPU (jax {jax.__version__})"
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gg.checkpoint import write_bytes_atomic
 from gg.sim.camera import Camera, intrinsics, look_at
 from gg.sim.types import Grasp, Scenes
 from gg.types import GGError
@@ -184,16 +185,6 @@ def manifest_digest(man: dict) -> str:
     return hashlib.sha256(json.dumps(man, sort_keys=True).encode()).hexdigest()
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{time.monotonic_ns()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def check_manifest(folder: Path, man: dict) -> None:
     """Write `man` into a new folder, or refuse a folder whose manifest differs (naming the keys)."""
     path = folder / "manifest.json"
@@ -210,7 +201,7 @@ def check_manifest(folder: Path, man: dict) -> None:
             raise GGError(f"{folder} was made with other settings or another simulator ({', '.join(keys)}); "
                           "use a new folder, or the same settings and code to resume")
         return
-    _write_atomic(path, (json.dumps(man, indent=1, sort_keys=True) + "\n").encode())
+    write_bytes_atomic(path, (json.dumps(man, indent=1, sort_keys=True) + "\n").encode())
 
 
 def chunk_path(folder: Path, p: int, b: int) -> Path:
@@ -352,7 +343,7 @@ def write_scenes(folder: Path, scenes: Scenes) -> None:
                         position=np.asarray(scenes.position, np.float64),
                         quaternion=np.asarray(scenes.quaternion, np.float64),
                         seed=np.asarray(scenes.seed, np.int64), settings=np.array(json.dumps(scenes.settings)))
-    _write_atomic(Path(folder) / "scenes.npz", buf.getvalue())
+    write_bytes_atomic(Path(folder) / "scenes.npz", buf.getvalue())
 
 
 def read_scenes(folder: Path, objects, settings: dict | None = None) -> Scenes | None:
@@ -416,7 +407,7 @@ def run_engine(cfg: EngineConfig, folder: str | Path, *, max_chunks: int | None 
                                 render_fn, pad_to=cfg.block, run_trials_fn=run_trials_fn)
         buf = io.BytesIO()
         np.savez_compressed(buf, digest=np.array(digest), **arrays)
-        _write_atomic(chunk_path(folder, p, b), buf.getvalue())
+        write_bytes_atomic(chunk_path(folder, p, b), buf.getvalue())
         t = int(arrays["valid"].sum())
         n_trials += t
         n_ok += int(arrays["success"].sum())
