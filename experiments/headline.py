@@ -50,6 +50,7 @@ class Config:
     backend: str = "c"
     out: str = "results/headline"
     weights_dir: str = ""  # "" = the packaged weights (gg.nets.load_pretrained)
+    rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
 
 
 PRESETS = {
@@ -66,13 +67,13 @@ def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def load_model(name: str, weights_dir: str):
+def load_model(name: str, weights_dir: str, rss_weights: str = ""):
     from gg.nets import load_keras
     from gg.checkpoint import load_checkpoint
     from gg.nets.pretrained import load_pretrained
 
     if name == "rss":
-        path = SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
+        path = Path(rss_weights) if rss_weights else SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
         if not path.is_file():
             raise GGError(f"the RSS weights are not at {path}; put ../shared/weights next to the repo "
                           "or leave 'rss' out of the models")
@@ -95,13 +96,14 @@ def main(argv=None) -> int:
     p.add_argument("--preset", choices=tuple(PRESETS), default="full")
     p.add_argument("--weights-dir",
                    help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack instead of the packaged ones")
+    p.add_argument("--rss-weights", help="the published Keras file (default ../shared/weights/ggcnn_rss_epoch29.hdf5)")
+    p.add_argument("--backend", choices=("c", "mjx", "warp"), help="trial engine (default c, the reference)")
     p.add_argument("--out")
     a = p.parse_args(argv)
     kw = dict(PRESETS[a.preset])
-    if a.weights_dir:
-        kw["weights_dir"] = a.weights_dir
-    if a.out:
-        kw["out"] = a.out
+    for key in ("weights_dir", "rss_weights", "backend", "out"):
+        if getattr(a, key):
+            kw[key] = getattr(a, key)
     cfg = Config(**kw)
     try:
         run(cfg, "python experiments/headline.py " + " ".join(argv if argv is not None else sys.argv[1:]))
@@ -117,9 +119,8 @@ def run(cfg: Config, command: str) -> dict:
     from gg.provenance import simulator_digest
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
     from gg.sim.camera import Camera
-    from gg.sim.datagen import spaced_indices, stored_scenes, view_poses
+    from gg.sim.datagen import render_nadir, spaced_indices, stored_scenes
     from gg.sim.objects import load_objects, random_urdfs_paths
-    from gg.sim.render import make_depth_renderer
     from gg.sim.types import Grasp
     from gg.stats import wilson_interval
 
@@ -134,15 +135,11 @@ def run(cfg: Config, command: str) -> dict:
     sim_digest = simulator_digest()
     scenes_digest = hashlib.sha256(np.ascontiguousarray(scenes.position).tobytes()
                                    + np.ascontiguousarray(scenes.quaternion).tobytes()).hexdigest()[:16]
-    nets = {m: load_model(m, cfg.weights_dir) for m in cfg.models if m in LEARNED}
+    nets = {m: load_model(m, cfg.weights_dir, cfg.rss_weights) for m in cfg.models if m in LEARNED}
     cells, calib = {}, {}
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)
-        views = np.tile(np.array([[distance, 90.0, 90.0]], np.float32), (n, 1))
-        poses = np.asarray(view_poses(np.asarray(scenes.position, np.float32), views))
-        render_fn = make_depth_renderer(scenes.objects, camera)
-        depth = np.concatenate([np.asarray(render_fn(scenes.take(np.arange(s, min(s + 50, n))), poses[s:s + 50],
-                                                     window_depth_m=distance)) for s in range(0, n, 50)])
+        depth, poses = render_nadir(scenes, distance, camera)
         log(f"{cam_name}: rendered {n} images")
         for model in cfg.models:
             ident = {"model": model, "camera": [cam_name, distance], "scenes": scenes_digest, "simulator": sim_digest,

@@ -1,7 +1,7 @@
 """The shipped weights (issue 18): GG-CNN and GG-CNN+ trained on the data engine's verdicts.
 
     python experiments/train_weights.py --preset cpu     # 2 CPU cores: 120 px crops
-    python experiments/train_weights.py --preset gpu     # a GPU: full 300 px frames, more epochs
+    python experiments/train_weights.py --preset gpu     # a GPU: 240 px crops, more epochs (tools/gpu: part `weights`)
     python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
 
 Stages, each resumable (rerun the same command after an interruption, kill -9 included):
@@ -29,6 +29,7 @@ import jax
 import numpy as np
 
 from gg.checkpoint import load_checkpoint, save_checkpoint, write_bytes_atomic
+from gg.sim.objects import is_validation_object
 from gg.types import GGError
 
 
@@ -46,22 +47,21 @@ class Config:
 
     data: str = "data/simgrasp"
     out: str = "runs/train_weights"
-    epochs: int = 8
-    plus_epochs: int = 4
-    scratch_epochs: int = 6
+    epochs: int = 5
+    plus_epochs: int = 2
+    scratch_epochs: int = 5
     batch_size: int = 16
     lr: float = 1e-3
     crop: int = 120
     max_shift: int = 24
-    val_scenes: int = 180
+    val_scenes: int = 450
     seed: int = 0
     models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
 
 
 PRESETS = {
     "cpu": dict(),
-    "gpu": dict(epochs=30, plus_epochs=15, scratch_epochs=30, crop=300, max_shift=0, val_scenes=450,
-                out="runs/train_weights_gpu"),
+    "gpu": dict(epochs=20, plus_epochs=10, scratch_epochs=20, crop=240, max_shift=30, out="runs/train_weights_gpu"),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
@@ -71,11 +71,6 @@ ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scr
 
 def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-
-def is_val_object(name: str) -> bool:
-    """Validation objects: train-split random_urdfs folders whose number ends in 5 (90 of 900)."""
-    return name.rstrip("/").split("/")[-1].endswith("5")
 
 
 def records_digest(records) -> str:
@@ -89,7 +84,7 @@ def records_digest(records) -> str:
 def split_rows(records, val_scenes: int):
     """(train rows, validation rows): by object; validation rows are pass-major, capped at val_scenes."""
     names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
-    val = np.array([is_val_object(n) for n in names])
+    val = np.array([is_validation_object(n) for n in names])
     if val.all() or not val.any():  # tiny sets (ci): hold out the last object
         last = records.scenes.object_index[records.scene] == records.scenes.object_index[records.scene].max()
         val = last

@@ -132,6 +132,7 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: VerdictData, k
     if crop % 12 or crop > min(data.x.shape[1:]):
         raise GGError(f"crop must be a multiple of 12 (the GG-CNN family's stride) and fit the "
                       f"{data.x.shape[1]}×{data.x.shape[2]} images, got {crop}")
+    data = VerdictData(*(jax.device_put(a) for a in data))  # once, not a host copy of the set every step
     k_perm, k_steps = jax.random.split(key)
     order = np.asarray(jax.random.permutation(k_perm, n))[: (n // batch_size) * batch_size].reshape(-1, batch_size)
     step_fn = _step_fn(arch, float(lr), int(crop), int(max_shift))
@@ -191,6 +192,7 @@ def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed
         params = init(k_init, arch) if init_params is None else init_params
         opt_state = opt.init(params)
         history = []
+    data = VerdictData(*(jax.device_put(a) for a in data))
     for epoch in range(len(history) + 1, epochs + 1):
         bar = None
         if progress:

@@ -483,3 +483,24 @@ def render_records(records: Records, cfg_or_camera, *, batch: int = 64, progress
         sub = records.scenes.take(records.scene[pad])
         out[idx] = np.asarray(render_fn(sub, records.pose[pad], window_depth_m=dmin))[:len(idx)]
     return out
+
+
+def render_nadir(scenes: Scenes, distance_m: float, camera=None, *, batch: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Each scene seen straight down from `distance_m` above its object's resting position.
+
+    Args:
+      scenes: S scenes. distance_m: camera height above the object's position, metres.
+      camera: the intrinsics (`Camera`; default `Camera(distance_m=distance_m)`, 300 px, 40°).
+    Returns:
+      (depth (S, H, W) float32 z-depth in metres, poses (S, 4, 4) camera-to-world).
+    """
+    from gg.sim.render import make_depth_renderer  # pylint: disable=import-outside-toplevel
+
+    camera = camera or Camera(distance_m=distance_m)
+    n = len(scenes)
+    views = np.tile(np.array([[distance_m, 90.0, 90.0]], np.float32), (n, 1))
+    poses = np.asarray(view_poses(np.asarray(scenes.position, np.float32), views))
+    render_fn = make_depth_renderer(scenes.objects, camera)
+    depth = np.concatenate([np.asarray(render_fn(scenes.take(np.arange(s, min(s + batch, n))), poses[s:s + batch],
+                                                 window_depth_m=distance_m)) for s in range(0, n, batch)])
+    return depth, poses

@@ -60,6 +60,16 @@ def random_urdfs_paths(split: str) -> list[str]:
     return [os.path.join(root, n, f"{n}.urdf") for n in names]
 
 
+def is_validation_object(name: str) -> bool:
+    """Validation objects of the train split: folders whose number ends in 5 (90 of the 900).
+
+    Training holds them out, and defaults (epochs, inference settings) are chosen on them, so
+    that the test split (folders ending in 0) is measured once. `name`: an object's name
+    ("random_urdfs/125") or folder path.
+    """
+    return name.rstrip("/").split("/")[-1].endswith("5")
+
+
 def parse_obj_groups(path: str) -> list[np.ndarray]:
     """The vertices of each `o`/`g` group of a Wavefront OBJ, in file units.
 

@@ -1,0 +1,169 @@
+"""Choose the inference scale on validation objects (issue 18): resample, or not, before the network.
+
+    python experiments/scale_select.py --preset full     # 450 validation scenes × 2 cameras
+    python experiments/scale_select.py --preset ci       # a smoke run
+
+A planar network grasps best at the object sizes, in pixels, that it was trained on
+(`gg.nets.scale`). This runs the packaged GG-CNN and GG-CNN+ (or `--weights-dir`) top-down on
+the data engine's validation scenes (train-split objects whose folder number ends in 5, never
+the test split) with the headline's two nadir cameras, once on the image as it is and once per
+reference distance r, resampled by distance / r. It simulates the top-1 grasp of each (MuJoCo C)
+and writes `<out>/scale_select.json` and `.md`; the reference with the best mean success over
+both cameras is the one to use, per model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gg.checkpoint import write_bytes_atomic
+from gg.types import GGError
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Command: `python experiments/scale_select.py --preset full`.
+
+    data: the data engine folder whose validation scenes are used. scenes: at most this many.
+    references_m: reference distances tried (0 = the image as it is).
+    """
+
+    data: str = "data/simgrasp"
+    scenes: int = 450
+    cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
+    references_m: tuple[float, ...] = (0.0, 0.75, 1.0)
+    models: tuple[str, ...] = ("ggcnn", "ggcnn_plus")
+    weights_dir: str = ""
+    seed: int = 0
+    out: str = "results/scale"
+
+
+PRESETS = {"full": dict(), "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
+                                      out="runs/scale_ci")}
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=tuple(PRESETS), default="full")
+    p.add_argument("--weights-dir", help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack (default: packaged)")
+    p.add_argument("--data")
+    p.add_argument("--out")
+    a = p.parse_args(argv)
+    kw = dict(PRESETS[a.preset])
+    for key in ("weights_dir", "data", "out"):
+        if getattr(a, key):
+            kw[key] = getattr(a, key)
+    try:
+        run(Config(**kw))
+    except GGError as e:
+        print(f"scale_select: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def run(cfg: Config) -> dict:
+    from gg.checkpoint import load_checkpoint
+    from gg.nets.pretrained import load_pretrained
+    from gg.nets.postprocess import predict_grasp
+    from gg.nets.scale import predict_grasp_scaled, scale_for_distance
+    from gg.pipelines import execute_pixels, first_usable, sim_success, usable
+    from gg.provenance import machine
+    from gg.sim.camera import Camera
+    from gg.sim.datagen import EngineConfig, read_scenes, render_nadir, spaced_indices
+    from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
+    from gg.sim.types import Grasp
+
+    t0 = time.perf_counter()
+    man = json.loads((Path(cfg.data) / "manifest.json").read_text())
+    ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+    objects = load_objects(ecfg.split, indices=spaced_indices(ecfg.objects, len(random_urdfs_paths(ecfg.split))))
+    scenes = read_scenes(Path(cfg.data), objects)
+    if scenes is None:
+        raise GGError(f"{cfg.data}/scenes.npz is missing; run experiments/data_engine.py first")
+    names = [scenes.objects[i].name for i in scenes.object_index]
+    val = np.flatnonzero([is_validation_object(n) for n in names])
+    if len(val) == 0:  # tiny sets (ci): the last object
+        val = np.flatnonzero(scenes.object_index == scenes.object_index.max())
+    val = val[:cfg.scenes]
+    scenes = scenes.take(val)
+    n = len(scenes)
+    log(f"{n} validation scenes of {len(set(scenes.object_index.tolist()))} objects")
+    nets = {}
+    for m in cfg.models:
+        if cfg.weights_dir:
+            ck = load_checkpoint(Path(cfg.weights_dir) / f"{m}.msgpack")
+            nets[m] = (ck.arch, ck.params)
+        else:
+            nets[m] = load_pretrained(m)
+    key = jax.random.key(cfg.seed)
+    cells = {}
+    for cam_name, distance in cfg.cameras:
+        camera = Camera(distance_m=distance)
+        depth, poses = render_nadir(scenes, distance, camera)
+        for m, (arch, params) in nets.items():
+            for ref in cfg.references_m:
+                parts = []
+                for s in range(0, n, 50):
+                    d = depth[s:s + 50]
+                    g = (predict_grasp(arch, params, d, k=5) if ref == 0 else
+                         predict_grasp_scaled(arch, params, d, scale=scale_for_distance(distance, ref), k=5))
+                    parts.append(g)
+                px = type(parts[0])(*(np.concatenate([np.asarray(p[i]) for p in parts]) for i in range(6)))
+                grasp = execute_pixels(depth, poses, px.row, px.col, px.angle, px.width_px, camera)
+                grasp = Grasp(*(np.asarray(x) for x in grasp))
+                found = usable(grasp, px.valid)
+                choice = first_usable(found)
+                rows = np.arange(n)
+                top = Grasp(*(np.asarray(x)[rows, np.maximum(choice, 0)] for x in grasp))
+                res = sim_success(scenes, top, choice >= 0, jax.random.fold_in(key, 1))
+                cell = {k: v for k, v in res.items() if k.startswith("sim/")}
+                cells[f"{cam_name}/{m}/{ref}"] = cell
+                log(f"{cam_name} {m} reference {ref or 'none'}: {res['sim/successes']}/{n} = {res['sim/success']:.3f}")
+    best = {}
+    for m in cfg.models:
+        mean = {ref: float(np.mean([cells[f"{c}/{m}/{ref}"]["sim/success"] for c, _ in cfg.cameras]))
+                for ref in cfg.references_m}
+        best[m] = {"reference_m": max(mean, key=lambda r: (mean[r], -r)), "mean_success": mean}
+    result = {"command": "python experiments/scale_select.py " + " ".join(sys.argv[1:]), "machine": machine(),
+              "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "config": dataclasses.asdict(cfg),
+              "n_scenes": n, "cells": cells, "best": best, "seconds": time.perf_counter() - t0}
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(out / "scale_select.json", (json.dumps(result, indent=1) + "\n").encode())
+    write_bytes_atomic(out / "scale_select.md", markdown(result).encode())
+    log(f"done in {result['seconds']:.0f} s: {out / 'scale_select.md'}")
+    return result
+
+
+def markdown(result: dict) -> str:
+    cfg = result["config"]
+    lines = ["# Inference scale, chosen on validation objects", "",
+             f"- command: `{result['command']}`", f"- machine: {result['machine']}; date: {result['date']}",
+             f"- {result['n_scenes']} validation scenes (train-split objects ending in 5), nadir cameras, "
+             "top-1 grasp, MuJoCo C; reference 0 = the image as it is", "",
+             "| model | reference (m) | " + " | ".join(f"{c} {d} m" for c, d in cfg["cameras"]) + " | mean |",
+             "|---|---|" + "---|" * (len(cfg["cameras"]) + 1)]
+    for m in cfg["models"]:
+        for ref in cfg["references_m"]:
+            vals = [result["cells"][f"{c}/{m}/{ref}"] for c, _ in cfg["cameras"]]
+            cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]" for v in vals]
+            mean = result["best"][m]["mean_success"][ref]
+            lines.append(f"| {m} | {ref or 'none'} | " + " | ".join(cells) + f" | {mean:.1%} |")
+    lines += ["", "Chosen: " + ", ".join(f"{m}: {b['reference_m'] or 'none'}" for m, b in result["best"].items()), ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

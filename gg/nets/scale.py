@@ -1,0 +1,99 @@
+"""Scale-normalised inference: run a planar network at the image scale it was trained for.
+
+A GG-CNN-family network is not scale invariant: its receptive field and its training set fix
+the object sizes, in pixels, that it grasps well. With a pinhole camera an object's size in
+pixels is proportional to fx / distance. `predict_grasp_scaled` resamples the depth image by a
+factor `scale` (nearest neighbour, so holes stay holes and no depth is invented), runs
+`predict_grasp` on it, and maps the grasps back to the input image's pixels:
+
+    row = (row' + 0.5) / s_row - 0.5,   col = (col' + 0.5) / s_col - 0.5,   width_px = width' / s
+
+where s_row = H' / H and s_col = W' / W are the exact factors after rounding H' and W' up to a
+multiple of the network's stride product. Angles are kept (s_row ≈ s_col; the difference is
+below one pixel over the image). Peak spacing and the Gaussian σ apply in the resampled image,
+i.e. in units of the training scale.
+
+`scale_for_distance(distance_m, reference_m)` is distance / reference: an image taken from
+`distance_m` is resampled so that objects appear as they would from `reference_m` with the same
+intrinsics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gg.nets.arch import Arch
+from gg.types import GGError, Grasps, Params
+
+__all__ = ["stride_multiple", "resample_size", "resample_depth", "predict_grasp_scaled", "scale_for_distance"]
+
+MIN_SCALE, MAX_SCALE = 0.1, 4.0
+
+
+def stride_multiple(arch: Arch) -> int:
+    """The step of input sizes the network maps onto themselves: the product of its down-sampling
+    strides (strided convs and max-pools), 12 for GG-CNN and GG-CNN+ (3·2·2). H and W must be
+    multiples of it."""
+    m = 1
+    for layer in arch.layers:
+        if layer.kind in ("conv", "max_pool") and layer.stride > 1:
+            m *= layer.stride
+    return m
+
+
+def scale_for_distance(distance_m: float, reference_m: float) -> float:
+    """The resampling factor that shows objects seen from `distance_m` as from `reference_m`."""
+    d, r = float(distance_m), float(reference_m)
+    if not (math.isfinite(d) and math.isfinite(r) and d > 0 and r > 0):
+        raise GGError(f"distance_m and reference_m must be finite and > 0, got {distance_m} and {reference_m}")
+    return d / r
+
+
+def resample_size(h: int, w: int, scale: float, multiple: int) -> tuple[int, int]:
+    """(H', W'): H·scale and W·scale rounded up to a multiple of `multiple` (at least one step)."""
+    up = lambda n: max(multiple, int(math.ceil(n * scale / multiple - 1e-9)) * multiple)
+    return up(h), up(w)
+
+
+def resample_depth(depth_m: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resampling of (..., H, W) depth to (..., H', W') (pixel centres aligned)."""
+    depth_m = np.asarray(depth_m)
+    h, w = depth_m.shape[-2:]
+    rows = np.minimum(((np.arange(size[0]) + 0.5) * h / size[0]).astype(np.int64), h - 1)
+    cols = np.minimum(((np.arange(size[1]) + 0.5) * w / size[1]).astype(np.int64), w - 1)
+    return depth_m[..., rows[:, None], cols[None, :]]
+
+
+def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, **predict_kw) -> Grasps:
+    """`gg.nets.predict_grasp` on depth resampled by `scale`, grasps in the input's pixels.
+
+    Args:
+      arch, params: a GG-CNN-family network.
+      depth_m: (H, W) or (B, H, W) float depth, metres (holes: NaN, inf or <= 0).
+      scale: resampling factor in [0.1, 4] (< 1 shrinks the image: objects appear smaller).
+      predict_kw: passed to `predict_grasp` (k, threshold, sigmas, min_distance...), in pixels
+        of the resampled image.
+
+    Returns:
+      `Grasps` as `predict_grasp`'s, with row / col (int32, nearest pixel) and width_px in the
+      input image's pixels. Invalid slots are kept as they are.
+    """
+    from gg.nets.postprocess import predict_grasp  # pylint: disable=import-outside-toplevel
+
+    s = float(scale)
+    if not (math.isfinite(s) and MIN_SCALE <= s <= MAX_SCALE):
+        raise GGError(f"scale must be a finite number in [{MIN_SCALE}, {MAX_SCALE}], got {scale}")
+    depth_m = np.asarray(depth_m, np.float32)
+    if depth_m.ndim not in (2, 3) or 0 in depth_m.shape:
+        raise GGError(f"depth must be a non-empty (H, W) or (B, H, W) array, got shape {depth_m.shape}")
+    h, w = depth_m.shape[-2:]
+    size = resample_size(h, w, s, stride_multiple(arch))
+    g = predict_grasp(arch, params, resample_depth(depth_m, size), **predict_kw)
+    s_row, s_col = size[0] / h, size[1] / w
+    row = np.clip(np.rint((np.asarray(g.row) + 0.5) / s_row - 0.5), 0, h - 1).astype(np.int32)
+    col = np.clip(np.rint((np.asarray(g.col) + 0.5) / s_col - 0.5), 0, w - 1).astype(np.int32)
+    width = np.asarray(g.width_px) / (0.5 * (s_row + s_col))
+    return Grasps(row=row, col=col, angle=np.asarray(g.angle), width_px=width.astype(np.float32),
+                  quality=np.asarray(g.quality), valid=np.asarray(g.valid))
