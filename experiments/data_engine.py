@@ -9,7 +9,6 @@ Rerun the same command after an interruption (kill -9 included): finished chunks
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -27,17 +26,15 @@ FOLDERS = {"full": "data/simgrasp", "ci": "runs/simgrasp_ci"}
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", choices=tuple(PRESETS), default="full")
-    p.add_argument("--out", help="dataset folder (default: data/simgrasp for full)")
-    p.add_argument("--backend", choices=("c", "mjx", "warp"), help="trial backend (default c)")
-    p.add_argument("--max-chunks", type=int, help="stop after this many new chunks")
-    a = p.parse_args(argv)
-    kw = dict(PRESETS[a.preset])
-    if a.backend:
-        kw["backend"] = a.backend
+    from gg.config import parse_config
+
+    def flags(p):
+        p.add_argument("--out", help="dataset folder (default: data/simgrasp for full)")
+        p.add_argument("--max-chunks", type=int, help="stop after this many new chunks")
+
     try:
-        cfg = EngineConfig(**kw)
+        cfg, a = parse_config(EngineConfig, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                              aliases={"backend": "backend"}, extra=flags)
         t0 = time.perf_counter()
         res = run_engine(cfg, a.out or FOLDERS[a.preset], max_chunks=a.max_chunks,
                          log=lambda m: print(f"[{time.strftime('%H:%M:%S')}] {m}", flush=True))

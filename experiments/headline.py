@@ -18,7 +18,6 @@ input recomputes its cells. Writes `<out>/headline.json`, `headline.md` and
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -92,20 +91,12 @@ def params_digest(params) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", choices=tuple(PRESETS), default="full")
-    p.add_argument("--weights-dir",
-                   help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack instead of the packaged ones")
-    p.add_argument("--rss-weights", help="the published Keras file (default ../shared/weights/ggcnn_rss_epoch29.hdf5)")
-    p.add_argument("--backend", choices=("c", "mjx", "warp"), help="trial engine (default c, the reference)")
-    p.add_argument("--out")
-    a = p.parse_args(argv)
-    kw = dict(PRESETS[a.preset])
-    for key in ("weights_dir", "rss_weights", "backend", "out"):
-        if getattr(a, key):
-            kw[key] = getattr(a, key)
-    cfg = Config(**kw)
+    from gg.config import parse_config
+
     try:
+        cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                              aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights",
+                                       "backend": "backend", "out": "out"})
         run(cfg, "python experiments/headline.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     except GGError as e:
         print(f"headline: error: {e}", file=sys.stderr)

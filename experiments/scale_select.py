@@ -14,7 +14,6 @@ both cameras is the one to use, per model.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -55,18 +54,12 @@ def log(msg: str) -> None:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", choices=tuple(PRESETS), default="full")
-    p.add_argument("--weights-dir", help="checkpoints <dir>/ggcnn.msgpack, ggcnn_plus.msgpack (default: packaged)")
-    p.add_argument("--data")
-    p.add_argument("--out")
-    a = p.parse_args(argv)
-    kw = dict(PRESETS[a.preset])
-    for key in ("weights_dir", "data", "out"):
-        if getattr(a, key):
-            kw[key] = getattr(a, key)
+    from gg.config import parse_config
+
     try:
-        run(Config(**kw))
+        cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                              aliases={"weights-dir": "weights_dir", "data": "data", "out": "out"})
+        run(cfg)
     except GGError as e:
         print(f"scale_select: error: {e}", file=sys.stderr)
         return 2

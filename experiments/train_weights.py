@@ -17,7 +17,6 @@ Stages, each resumable (rerun the same command after an interruption, kill -9 in
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -119,17 +118,15 @@ def make_evaluate(records, depth, val_rows, camera, key):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--preset", choices=tuple(PRESETS), default="cpu")
-    p.add_argument("--ship", action="store_true", help="copy the best epochs to gg/weights/")
-    p.add_argument("--weights-dir", default="gg/weights")
-    p.add_argument("--data", help="the data engine folder (default: the preset's)")
-    p.add_argument("--out", help="work folder (default: the preset's)")
-    a = p.parse_args(argv)
-    kw = dict(PRESETS[a.preset])
-    kw.update({k: v for k, v in (("data", a.data), ("out", a.out)) if v})
-    cfg = Config(**kw)
+    from gg.config import parse_config
+
+    def flags(p):
+        p.add_argument("--ship", action="store_true", help="copy the best epochs to --weights-dir")
+        p.add_argument("--weights-dir", default="gg/weights", help="where --ship writes (default gg/weights)")
+
     try:
+        cfg, a = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                              aliases={"data": "data", "out": "out"}, extra=flags)
         run(cfg, a.preset, ship_to=Path(a.weights_dir) if a.ship else None)
     except GGError as e:
         print(f"train_weights: error: {e}", file=sys.stderr)

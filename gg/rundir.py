@@ -1,0 +1,98 @@
+"""An experiment's output folder: atomic writes, a fingerprinted cache of finished cells, provenance.
+
+    run = RunDir("results/headline", command="python experiments/headline.py --preset full")
+    cell = run.cached("cells/close_ggcnn_00000.json", ident)   # None unless made with `ident`
+    if cell is None:
+        cell = run.store("cells/close_ggcnn_00000.json", ident, compute())
+    run.write_json("headline.json", {**run.provenance(), "cells": ...})
+
+- Every file is written by `gg.checkpoint.write_bytes_atomic` (a unique temporary file, then
+  `os.replace`), so a kill -9 leaves the old file or the new one, never half of one.
+- A cached file holds the sha256 of its `ident` (every input that changes the result: weights,
+  scenes, simulator, settings); a file made with another ident is recomputed, never reused.
+- `provenance()` names the command, the git commit (and whether the tree had changes), the
+  machine and the date, for the results pages.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+from gg.checkpoint import write_bytes_atomic
+from gg.types import GGError
+
+__all__ = ["RunDir", "fingerprint", "git_commit"]
+
+
+def fingerprint(ident: Any) -> str:
+    """sha256 of `ident` as canonical JSON (sorted keys)."""
+    return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def git_commit(root: str | Path | None = None) -> str:
+    """The checkout's commit, with "+changes" when the work tree differs from it; "unknown" outside git."""
+    root = Path(root or Path(__file__).resolve().parents[1])
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+changes" if dirty else "")
+
+
+class RunDir:
+    """An output folder (created on first use). `command`: how the run was started."""
+
+    def __init__(self, folder: str | Path, *, command: str = ""):
+        self.path = Path(folder)
+        self.command = command
+
+    def file(self, name: str) -> Path:
+        p = self.path / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def write_bytes(self, name: str, data: bytes) -> Path:
+        p = self.file(name)
+        write_bytes_atomic(p, data)
+        return p
+
+    def write_text(self, name: str, text: str) -> Path:
+        return self.write_bytes(name, text.encode())
+
+    def write_json(self, name: str, obj: Any, *, indent: int | None = 1) -> Path:
+        return self.write_text(name, json.dumps(obj, indent=indent) + "\n")
+
+    def cached(self, name: str, ident: Any) -> dict | None:
+        """The stored value of `name` if it was made with `ident`, else None (absent, corrupt or stale)."""
+        p = self.path / name
+        if not p.is_file():
+            return None
+        try:
+            stored = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+        if not isinstance(stored, dict) or stored.get("id") != fingerprint(ident):
+            return None
+        return stored.get("value")
+
+    def store(self, name: str, ident: Any, value: Any) -> Any:
+        """Write `value` under `name` with the fingerprint of `ident`; returns `value`."""
+        if not isinstance(ident, dict):
+            raise GGError("a cache ident must be a dict of the inputs that change the result")
+        self.write_json(name, {"id": fingerprint(ident), "ident": ident, "value": value}, indent=None)
+        return value
+
+    def provenance(self) -> dict:
+        """{"command", "commit", "machine", "date"} of this run."""
+        from gg.provenance import machine  # pylint: disable=import-outside-toplevel
+
+        return {"command": self.command, "commit": git_commit(), "machine": machine(),
+                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
