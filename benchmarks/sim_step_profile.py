@@ -69,10 +69,10 @@ def _stages():
 
 def held_state(obj, world, after_steps: int):
     """(object batch, mj_model, mj_data) of one top-down trial of `obj` stepped `after_steps` steps in MuJoCo C."""
-    batch = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
+    batch = trials.runner("mjx", world=world).object_batch([obj], trials.piece_bucket(len(obj.pieces)))
     mjm = batch.mj_models[0]
     sc, g = sim_throughput.top_down_set(obj, 1, world)
-    prep = trials._prepare(g, jax.random.key(1), trials.DEFAULT_PROTOCOL, trials.DEFAULT_GRIPPER, world)
+    prep = trials.prepare(g, jax.random.key(1), world=world)
     c = prep.controls[0]
     d = mujoco.MjData(mjm)
     d.qpos[:] = trials.initial_qpos(mjm, sc.position[0], sc.quaternion[0], prep.pre[0], prep.quat[0], prep.q_open[0])
@@ -119,6 +119,7 @@ def main():
         mujoco=mujoco.__version__,
     )
     stages = _stages()
+    colliders.install()  # as the MJX trial runner does (a no-op under GG_STOCK_MJX_COLLIDERS=1)
     wanted = a.stages.split(",") if a.stages else list(stages)
     if unknown := set(wanted) - set(stages):
         raise SystemExit(f"unknown stages {sorted(unknown)}; choose from {list(stages)}")

@@ -114,7 +114,7 @@ def main():
     steps = int(sum(trials.phase_steps(protocol, world.timestep)))
     from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel
 
-    batch_model = trials.object_batch([obj], trials.DEFAULT_GRIPPER, world, trials._bucket(len(obj.pieces)))
+    batch_model = trials.runner("mjx", world=world).object_batch([obj], trials.piece_bucket(len(obj.pieces)))
     contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
     info = dict(
         object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, ls_iterations=world.ls_iterations,

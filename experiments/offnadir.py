@@ -11,24 +11,25 @@ grasped once per scene, model and pipeline in the MuJoCo grasp trial (gg.sim.run
   entropy view selection, 80 px padding as the thesis's evaluation).
 - top_down: the nadir baseline, 300×300, approach = world -z (only at 90°).
 
-The planar pipelines execute the best valid peak, as the thesis describes its straight-in
-baseline (and as its code effectively did: its table-collision check always passed,
-ORIGINAL_CODE.md §9.2 item 4c). With `--clearance-check` they instead take the first of the k
-best peaks whose gripper clears the table (gg.sim.hits_table), the check that code meant to
-make; the orthographic pipeline always makes that choice with its own jaw check.
+The pipelines are `gg.pipelines.planar_grasps` and `gg.pipelines.ortho_grasps`, and the trials
+`gg.pipelines.sim_success`. The planar pipelines execute the best valid peak, as the thesis
+describes its straight-in baseline (and as its code effectively did: its table-collision check
+always passed, ORIGINAL_CODE.md §9.2 item 4c). With `--clearance-check` they instead take the
+first of the k best peaks whose gripper clears the table (gg.sim.hits_table), the check that code
+meant to make; the orthographic pipeline always makes that choice with its own jaw check.
 
-Every scene counts. A scene for which a pipeline gives no grasp (no peak above the quality
-threshold, every peak's gripper in the table, or an orthographic status other than OK) is a
-failure with its own stage "no_grasp", never dropped from the denominator (the thesis's
-evaluation dropped such scenes, ORIGINAL_CODE.md §9.2 items 4e and 5).
+Every scene counts: a scene for which a pipeline gives no grasp is a failure of stage
+"no_grasp" (`gg.pipelines.sim_success`; the thesis's evaluation dropped such scenes,
+ORIGINAL_CODE.md §9.2 items 4e and 5).
 
 Outputs: `<out>.md` (table with Wilson 95 % intervals and the failure-stage breakdown, headed by
 the command, date, git commit, machine and weights), `<out>.json`, `<out>.png` (success vs
-elevation with the intervals). Work files in `<out>_work/`: `scenes.h5`, one JSON of predicted
-grasps per (model, pipeline, elevation) row (`pred/`, written as each row is predicted) and one
-of its verdicts (`rows/`, after the batched trials), all written atomically; a rerun skips rows
-and predictions whose fingerprint (scenes, camera, weights, settings, trial physics and
-simulator code) is unchanged, so an interrupted run loses no finished step.
+elevation with the intervals). Work files in `<out>_work/`, each written atomically with the
+settings it depends on and their fingerprint: `scenes.h5`, one JSON of predicted grasps per
+(model, pipeline, elevation) row (`pred/`) and one JSON of trial verdicts per chunk of
+`trial_chunk` scenes of a row (`trials/`). A rerun loads every finished file, so a run killed at
+any point loses at most the chunk in flight; a file made with other settings is refused
+(GGError naming the settings that differ), never silently reused or overwritten.
 """
 
 from __future__ import annotations
@@ -36,13 +37,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import functools
 import hashlib
+import io
 import json
-import os
 import shlex
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -52,26 +55,22 @@ import numpy as np
 # runnable as a script from the repository root
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gg.checkpoint import load_checkpoint  # noqa: E402
+from gg.checkpoint import load_checkpoint, write_bytes_atomic  # noqa: E402
 from gg.nets import load_keras  # noqa: E402
-from gg.nets.postprocess import predict_grasp  # noqa: E402
-from gg.ortho import OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_6dof_batch  # noqa: E402
-from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses, check_backend,  # noqa: E402
-                    grasp_from_pose, grasps_from_pixels, hits_table, intrinsics, load_objects, load_scenes,
-                    make_scenes, render_depth, run_trials, scene_settings, scene_targets)
+from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
+from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, scene_grasps, sim_success  # noqa: E402
+from gg.provenance import machine, simulator_digest  # noqa: E402
+from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses,  # noqa: E402
+                    check_backend, load_objects, load_scenes, make_scenes, render_depth, run_trials, scene_settings)
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
-from gg.provenance import machine, simulator_digest
 
 MODELS = ("ggcnn", "ggcnn_plus")
 MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+"}
 PIPELINES = ("straight_in", "ortho", "top_down")
-NO_GRASP = "no_grasp"
 FAILURE_STAGES = (NO_GRASP,) + STAGE_NAMES[1:]
-REASON_NO_PEAK = "no peak above the quality threshold"
-REASON_TABLE = "every peak's gripper hits the table"
-REASON_NONFINITE = "non-finite grasp"
+WORK_FORMAT = 2  # version of the work files' layout; files of another version are refused
 
 
 @dataclasses.dataclass
@@ -107,7 +106,7 @@ class Config:
     padding: int = 80  # orthographic synthetic image padding, px (thesis evaluation)
     net_batch: int = 32  # images per predict_grasp call
     ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call
-    trial_batch: int = 0  # trials per run_trials call, whole rows (0: all pending rows at once)
+    trial_chunk: int = 100  # scenes of a row per run_trials call and per stored verdict file (resume unit)
     mjx_max_batch: int = 0  # run_trials(max_batch=...) for mjx (0: whole buckets)
 
 
@@ -116,15 +115,6 @@ class Model(NamedTuple):
     params: object
     source: str  # where the weights came from
     digest: str  # sha256 of the param bytes
-
-
-class RowGrasps(NamedTuple):
-    """One (model, pipeline, elevation) row's grasps: fields (S, ...) over the scenes."""
-
-    grasp: Grasp  # numpy, world frame; rows without a grasp hold zeros
-    has_grasp: np.ndarray  # (S,) bool
-    reason: list  # (S,) str, "" when there is a grasp
-    view: np.ndarray  # (S,) int, orthographic view (-1 for the planar pipelines)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -139,34 +129,64 @@ def _log(msg: str) -> None:
     print(f"[offnadir {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _write_json(path: Path, obj: dict) -> None:
+    write_bytes_atomic(path, json.dumps(obj, indent=1).encode())
 
 
-def _load_work_file(path: Path, fp: str) -> dict | None:
-    """A work file (row or prediction) written for fingerprint `fp`, else None (missing, torn or stale)."""
+def _settings_diff(stored, wanted, prefix: str = "") -> list[str]:
+    if not isinstance(stored, dict) or not isinstance(wanted, dict):
+        return [prefix or "settings"] if stored != wanted else []
+    out = []
+    for k in sorted(set(stored) | set(wanted)):
+        out += _settings_diff(stored.get(k), wanted.get(k), f"{prefix}{k}.") if k in stored and k in wanted \
+            else [f"{prefix}{k}"]
+    return [d.rstrip(".") for d in out]
+
+
+def load_work_file(path: Path, settings: dict) -> dict | None:
+    """The work file at `path` if it was made with `settings`; None if there is none.
+
+    Raises:
+      GGError: the file exists but was made with other settings (or another format, or is
+        unreadable): resuming from it would mix two configurations.
+    """
+    if not path.exists():
+        return None
+    wanted = json.loads(json.dumps(settings, default=str))
     try:
         d = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return d if d.get("fingerprint") == fp else None
+        stored = d["settings"]
+        ok = d["format"] == WORK_FORMAT and d["fingerprint"] == _sha(stored)
+    except (OSError, ValueError, KeyError, TypeError):
+        stored, ok = None, False
+    if not ok:
+        raise GGError(f"{path} is not a readable offnadir work file of format {WORK_FORMAT}; "
+                      f"delete {path.parent.parent} to start over, or pass another --out")
+    if stored != wanted:
+        raise GGError(f"{path} was made with other settings (differ: {', '.join(_settings_diff(stored, wanted))}); "
+                      f"rerun with the settings it was made with, delete {path.parent.parent} to start over, "
+                      f"or pass another --out")
+    return d
 
 
-def _save_prediction(path: Path, fp: str, rg: RowGrasps, times: dict) -> None:
+def save_work_file(path: Path, settings: dict, payload: dict) -> None:
+    settings = json.loads(json.dumps(settings, default=str))
+    _write_json(path, dict(format=WORK_FORMAT, fingerprint=_sha(settings), settings=settings, **payload))
+
+
+def _save_prediction(path: Path, settings: dict, sg: SceneGrasps, times: dict) -> None:
     """One row's grasps, so that an interrupted run does not predict them again."""
-    _write_atomic(path, json.dumps(dict(
-        fingerprint=fp, times=times, has_grasp=rg.has_grasp.tolist(), reason=list(rg.reason), view=rg.view.tolist(),
-        grasp=[np.asarray(x, np.float32).tolist() for x in rg.grasp])))
+    save_work_file(path, settings, dict(
+        times=times, found=sg.found.tolist(), reason=[str(r) for r in sg.reason], view=sg.view.tolist(),
+        grasp=[np.asarray(x, np.float32).tolist() for x in sg.grasp]))
 
 
-def _load_prediction(path: Path, fp: str) -> tuple[RowGrasps, dict] | None:
-    if (d := _load_work_file(path, fp)) is None:
+def _load_prediction(path: Path, settings: dict) -> tuple[SceneGrasps, dict] | None:
+    if (d := load_work_file(path, settings)) is None:
         return None
     grasp = Grasp(*(np.asarray(x, np.float32) for x in d["grasp"]))
-    return RowGrasps(grasp, np.asarray(d["has_grasp"], bool), d["reason"], np.asarray(d["view"], int)), d["times"]
+    return SceneGrasps(grasp, np.asarray(d["found"], bool), np.asarray(d["reason"], str),
+                       np.asarray(d["view"], int)), d["times"]
 
 
 def row_key(model: str, pipeline: str, elevation: float) -> str:
@@ -199,6 +219,9 @@ def check_config(cfg: Config) -> Config:
         check_backend(cfg.backend)
     if cfg.objects < 1 or cfg.scenes_per_object < 1:
         raise GGError("objects and scenes_per_object must be >= 1")
+    small = [f"{n}={getattr(cfg, n)}" for n in ("k", "net_batch", "ortho_batch", "trial_chunk") if getattr(cfg, n) < 1]
+    if small:
+        raise GGError(f"{', '.join(small)}: these must be >= 1")
     backend = cfg.backend
     if backend == "auto":
         backend = "mjx" if jax.default_backend() == "gpu" else "c"
@@ -245,17 +268,27 @@ def load_model(name: str, path: str) -> Model:
 
 
 def scene_set(cfg: Config, work: Path) -> Scenes:
-    """The test scenes: loaded from `<work>/scenes.h5` when it holds exactly these, dropped under
-    today's physics, else made (make_scenes resumes a partial file itself)."""
+    """The test scenes: loaded from `<work>/scenes.h5` when it holds exactly these, else made
+    (make_scenes resumes a file that holds the first of these objects under today's settings).
+
+    Raises:
+      GGError: `<work>/scenes.h5` holds other scenes (other objects, drops or physics).
+    """
     objs = load_objects("test", max_objects=cfg.objects)
     path = work / "scenes.h5"
     key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
+    settings = scene_settings(cfg.scenes_per_object, key)
     if path.exists():
         sc = load_scenes(str(path))
         counts = np.bincount(sc.object_index, minlength=len(sc.objects))
-        if ([o.mesh_hash for o in sc.objects] == [o.mesh_hash for o in objs]
-                and np.all(counts == cfg.scenes_per_object)
-                and sc.settings == scene_settings(cfg.scenes_per_object, key)):
+        stored = [o.mesh_hash for o in sc.objects]
+        wanted = [o.mesh_hash for o in objs]
+        if sc.settings != settings or stored != wanted[:len(stored)] or np.any(counts > cfg.scenes_per_object):
+            raise GGError(f"{path} holds other scenes ({len(stored)} objects × up to {counts.max(initial=0)} drops "
+                          f"or other drop settings) than --objects {cfg.objects} --scenes-per-object "
+                          f"{cfg.scenes_per_object} --seed {cfg.seed}; delete {work} to start over, or pass "
+                          f"another --out")
+        if stored == wanted and np.all(counts == cfg.scenes_per_object):
             return sc
     work.mkdir(parents=True, exist_ok=True)
     return make_scenes(objs, cfg.scenes_per_object, key, out=str(path))
@@ -271,120 +304,54 @@ def scenes_digest(sc: Scenes) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Pipelines: depth -> one world-frame grasp per scene (or none)
+# Pipelines: depth -> one world-frame grasp per scene (or none), all in gg.pipelines
 
 
-def _chunks(n: int, size: int):
-    size = max(1, size)
-    for s in range(0, n, size):
-        yield s, min(s + size, n)
-
-
-def _padded(x: np.ndarray, size: int) -> np.ndarray:
-    """x padded to `size` along axis 0 with copies of its last item (one compile per chunk size)."""
-    if len(x) == size:
-        return x
-    return np.concatenate([x, np.repeat(x[-1:], size - len(x), axis=0)])
-
-
-def pick_first(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(choice (S,), any (S,)): index of the first True of each row of ok (S, k), 0 if none."""
-    return np.argmax(ok, axis=1), ok.any(axis=1)
-
-
-def planar_grasps(model: Model, depth: np.ndarray, camera: Camera, targets: np.ndarray, *, mode: str,
-                  cfg: Config) -> RowGrasps:
-    """Straight-in / top-down: the top-k peaks of the network on each (S, H, W) image; the first
-    valid one (whose gripper clears the table, with cfg.clearance_check) executed in `mode`."""
-    n = len(depth)
-    size = min(cfg.net_batch, n)
-    parts = []
-    for s, e in _chunks(n, size):
-        g = predict_grasp(model.arch, model.params, _padded(depth[s:e], size), k=cfg.k, threshold=cfg.threshold)
-        parts.append(jax.tree.map(lambda a: np.asarray(a)[: e - s], g))
-    g = jax.tree.map(lambda *a: np.concatenate(a), *parts)
-    cands = [grasps_from_pixels(depth, g.row[:, j], g.col[:, j], g.angle[:, j], g.width_px[:, j], camera,
-                                targets=targets, mode=mode) for j in range(cfg.k)]
-    cands = [Grasp(*(np.asarray(x) for x in c)) for c in cands]
-    finite = np.stack([np.isfinite(c.position).all(1) & np.isfinite(c.rotation).all((1, 2))
-                       & np.isfinite(c.width) for c in cands], axis=1)
-    valid = np.asarray(g.valid, bool)
-    ok = valid & finite
-    if cfg.clearance_check:
-        clear = np.stack([~np.asarray(hits_table(c, gripper=DEFAULT_GRIPPER)) for c in cands], axis=1)
-        ok &= clear
-    choice, has = pick_first(ok)
-    rows = np.arange(n)
-    chosen = (np.stack([c[f] for c in cands], axis=1)[rows, choice] for f in range(3))  # (S, k, ...) -> (S, ...)
-    grasp = Grasp(*(np.where(has.reshape((-1,) + (1,) * (x.ndim - 1)), x, 0).astype(np.float32) for x in chosen))
-    reason = ["" if h else REASON_NO_PEAK if not v.any() else REASON_NONFINITE if not (v & f).any() else REASON_TABLE
-              for h, v, f in zip(has, valid, finite)]
-    return RowGrasps(grasp, has, reason, np.full(n, -1))
-
-
-def ortho_grasps(model: Model, depth: np.ndarray, camera: Camera, poses: np.ndarray, key: jax.Array, *,
-                 cfg: Config) -> RowGrasps:
-    """Orthographic pipeline on each (S, H, W) image; failed statuses are kept as no-grasp."""
-    n = len(depth)
-    size = min(cfg.ortho_batch, n)
-    settings = OrthoSettings(threshold=cfg.threshold)
-    k_int = intrinsics(camera)
-    parts = []
-    for i, (s, e) in enumerate(_chunks(n, size)):
-        r = predict_grasp_6dof_batch(model.arch, model.params, _padded(depth[s:e], size), k_int,
-                                     _padded(poses[s:e], size), jax.random.fold_in(key, i), view=cfg.view,
-                                     k=cfg.k, padding=cfg.padding, settings=settings)
-        parts.append({f: np.asarray(getattr(r, f))[: e - s] for f in ("position", "rotation", "width_m", "status",
-                                                                      "view")})
-    r = {f: np.concatenate([p[f] for p in parts]) for f in parts[0]}
-    status = r["status"].astype(int)
-    finite = (np.isfinite(r["position"]).all(1) & np.isfinite(r["rotation"]).all((1, 2))
-              & np.isfinite(r["width_m"]))
-    has = (status == OK) & finite
-    pos = np.where(has[:, None], r["position"], 0.0)
-    approach = np.where(has[:, None], r["rotation"][..., 2], [0.0, 0.0, -1.0])
-    closing = np.where(has[:, None], r["rotation"][..., 0], [1.0, 0.0, 0.0])
-    width = np.where(has, np.maximum(r["width_m"], 0.0), 0.0)
-    g = grasp_from_pose(pos, approach, closing, width)  # re-orthonormalised for run_trials' check
-    reason = ["" if h else STATUS_NAMES[s] if s != OK else REASON_NONFINITE for h, s in zip(has, status)]
-    return RowGrasps(Grasp(*(np.asarray(x, np.float32) for x in g)), has, reason, r["view"].astype(int))
+def row_grasps(model: Model, pipeline: str, depth: np.ndarray, camera: Camera, poses: np.ndarray, key: jax.Array,
+               cfg: Config) -> SceneGrasps:
+    """One row's grasps: `pipeline` with `model` on the (S, H, W) images seen from `poses` (S, 4, 4)."""
+    if pipeline == "ortho":
+        return ortho_grasps(model.arch, model.params, depth, poses, camera, key, k=cfg.k, view=cfg.view,
+                            padding=cfg.padding, settings=OrthoSettings(threshold=cfg.threshold),
+                            batch=cfg.ortho_batch)
+    res = planar_grasps(model.arch, model.params, depth, poses, camera, k=cfg.k, mode=pipeline, batch=cfg.net_batch,
+                        check_table=cfg.clearance_check, threshold=cfg.threshold)
+    return scene_grasps(res)
 
 
 # ---------------------------------------------------------------------------------------------
 # Rows: verdicts -> success rate, interval, failure stages
 
 
-def summarize_row(model: str, pipeline: str, elevation: float, sc: Scenes, rg: RowGrasps,
-                  success: np.ndarray, stage: np.ndarray) -> dict:
-    """Row record from per-scene verdicts (success/stage only read where rg.has_grasp).
-
-    Scenes without a grasp are failures of stage "no_grasp": n is always the number of scenes.
-    """
+def summarize_row(model: str, pipeline: str, elevation: float, sc: Scenes, sg: SceneGrasps,
+                  success: np.ndarray, stage: list[str]) -> dict:
+    """Row record from the per-scene verdicts of `gg.pipelines.sim_success` (success (S,) bool,
+    stage (S,) names, "no_grasp" for scenes without a grasp): n is always the number of scenes."""
     n = len(sc)
-    stages = [STAGE_NAMES[int(st)] if h else NO_GRASP for h, st in zip(rg.has_grasp, stage)]
-    ok = np.asarray(rg.has_grasp, bool) & np.asarray(success, bool)
+    stages = [str(st) for st in stage]
+    ok = np.asarray(success, bool)
     k = int(ok.sum())
     lo, hi = wilson_interval(k, n)
     reasons: dict[str, int] = {}
-    for r in rg.reason:
+    for r in sg.reason:
         if r:
-            reasons[r] = reasons.get(r, 0) + 1
+            reasons[str(r)] = reasons.get(str(r), 0) + 1
     views = {}
     if pipeline == "ortho":
         for v, name in enumerate(VIEW_NAMES):
-            sel = np.asarray(rg.has_grasp, bool) & (rg.view == v)
+            sel = np.asarray(sg.found, bool) & (sg.view == v)
             views[name] = {"n": int(sel.sum()), "success": int((ok & sel).sum())}
     return dict(
         key=row_key(model, pipeline, elevation), model=model, pipeline=pipeline, elevation=elevation,
         n=n, success=k, rate=k / n, ci95=[lo, hi],
         stages={s: stages.count(s) for s in FAILURE_STAGES}, no_grasp_reasons=reasons, views=views,
         scenes=[dict(scene=i, object=sc.objects[int(sc.object_index[i])].name, stage=stages[i],
-                     success=bool(ok[i]), view=int(rg.view[i]), reason=rg.reason[i]) for i in range(n)],
+                     success=bool(ok[i]), view=int(sg.view[i]), reason=str(sg.reason[i])) for i in range(n)],
     )
 
 
-def fingerprint(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevation: float) -> str:
-    """What a row's result depends on; a rerun recomputes a row whose fingerprint changed."""
+def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevation: float) -> dict:
+    """Everything a row's predicted grasps depend on (stored with them; a mismatch is refused)."""
     planar, ortho = cameras(cfg, elevation)
     camera = ortho if pipeline == "ortho" else planar
     knobs = dict(k=cfg.k, threshold=cfg.threshold)
@@ -392,11 +359,28 @@ def fingerprint(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevat
         knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed,
                      settings=dataclasses.asdict(OrthoSettings(threshold=cfg.threshold)))
     else:
-        knobs.update(clearance_check=cfg.clearance_check)
-    return _sha(dict(scenes=sc_digest, camera=dataclasses.asdict(camera), model=model.digest, pipeline=pipeline,
-                     knobs=knobs, backend=cfg.backend, protocol=DEFAULT_PROTOCOL.to_dict(),
-                     gripper=dataclasses.asdict(DEFAULT_GRIPPER), world=DEFAULT_WORLD.to_dict(),
-                     sim=simulator_digest()))
+        knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)
+    return dict(what="prediction", scenes=sc_digest, camera=dataclasses.asdict(camera), model=model.digest,
+                pipeline=pipeline, elevation=elevation, knobs=knobs)
+
+
+def trial_settings(cfg: Config, pred: dict, sg: SceneGrasps, start: int, stop: int) -> dict:
+    """Everything the verdicts of scenes [start, stop) of a row depend on: its predictions (settings
+    and the grasps themselves), the chunk, the trial key, the backend, the physics and simulator code."""
+    sel = slice(start, stop)
+    h = hashlib.sha256()
+    for a in (sg.found[sel], *(np.asarray(x, np.float32)[sel] for x in sg.grasp)):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return dict(what="trials", prediction=_sha(pred), grasps=h.hexdigest(), scenes=[start, stop],
+                trial_chunk=cfg.trial_chunk, seed=cfg.seed, backend=cfg.backend, mjx_max_batch=cfg.mjx_max_batch,
+                protocol=DEFAULT_PROTOCOL.to_dict(), gripper=dataclasses.asdict(DEFAULT_GRIPPER),
+                world=DEFAULT_WORLD.to_dict(), sim=simulator_digest())
+
+
+def trial_key(cfg: Config, row: str, start: int) -> jax.Array:
+    """The trial key of the chunk of `row` starting at scene `start` (independent of the other rows)."""
+    base = jax.random.fold_in(jax.random.key(cfg.seed), 2)
+    return jax.random.fold_in(jax.random.fold_in(base, zlib.crc32(row.encode()) & 0x7FFFFFFF), start)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -490,19 +474,56 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=120)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
+    write_bytes_atomic(path, buf.getvalue())
 
 
 # ---------------------------------------------------------------------------------------------
 # Main
 
 
+def run_row(cfg: Config, spec: tuple[str, str, float], sc: Scenes, sg: SceneGrasps, pred: dict, work: Path,
+            times: dict) -> tuple[dict, bool]:
+    """The verdicts of one row, chunk by chunk: a stored chunk is loaded, a missing one simulated
+    (`gg.pipelines.sim_success`) and stored at once. Returns (row record, whether a chunk ran now)."""
+    key = row_key(*spec)
+    run_fn = functools.partial(run_trials, max_batch=cfg.mjx_max_batch or None)
+    success, stage, dates, trials_s, ran = [], [], [], 0.0, False
+    for start in range(0, len(sc), cfg.trial_chunk):
+        stop = min(start + cfg.trial_chunk, len(sc))
+        path = work / "trials" / f"{key}_s{start:05d}.json"
+        settings = trial_settings(cfg, pred, sg, start, stop)
+        if (d := load_work_file(path, settings)) is None:
+            idx = np.arange(start, stop)
+            t0 = time.perf_counter()
+            m = sim_success(sc.take(idx), Grasp(*(np.asarray(x)[idx] for x in sg.grasp)), sg.found[idx],
+                            trial_key(cfg, key, start), backend=cfg.backend, run_trials_fn=run_fn)
+            d = dict(success=m["per_scene/success"].tolist(), stage=m["per_scene/stage"].tolist(),
+                     trials_s=time.perf_counter() - t0,
+                     date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+            save_work_file(path, settings, d)
+            ran = True
+            _log(f"{key}: scenes {start}-{stop - 1}, {int(sg.found[idx].sum())} trials ({cfg.backend}) "
+                 f"in {d['trials_s']:.1f} s")
+        success += d["success"]
+        stage += d["stage"]
+        dates.append(d["date"])
+        trials_s += d["trials_s"]
+    row = summarize_row(*spec, sc, sg, np.asarray(success, bool), stage)
+    row.update(times=dict(times, trials_s=trials_s), date=max(dates))
+    return row, ran
+
+
 def main(cfg: Config, *, command: str | None = None) -> dict:
-    """Runs the pending rows of `cfg` and writes the report; returns the summary dict (with
-    "computed": the row keys run now, the others were loaded from `<out>_work/rows`)."""
+    """Runs the pending work of `cfg` and writes the report; returns the summary dict (with
+    "computed": the row keys whose predictions or trials ran now, the others were loaded from
+    `<out>_work/`).
+
+    Raises:
+      GGError: bad settings, or work files made with other settings (see the module docstring).
+    """
     cfg = check_config(cfg)
     out = Path(cfg.out)
     work = out.with_name(out.name + "_work")
@@ -511,78 +532,47 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     sc_digest = scenes_digest(sc)
     specs = row_specs(cfg)
     models = {m: load_model(m, getattr(cfg, f"weights_{m}")) for m in cfg.models}
-    fps = {(m, p, e): fingerprint(cfg, sc_digest, models[m], p, e) for m, p, e in specs}
-    rows = {s: _load_work_file(work / "rows" / f"{row_key(*s)}.json", fps[s]) for s in specs}
-    pending = [s for s in specs if rows[s] is None]
-    _log(f"{len(sc)} scenes; {len(specs)} rows, {len(specs) - len(pending)} done before, {len(pending)} to run")
+    preds = {(m, p, e): prediction_settings(cfg, sc_digest, models[m], p, e) for m, p, e in specs}
     base = jax.random.key(cfg.seed)
 
-    # grasps of every pending row, then their trials in as few run_trials calls as possible
-    predicted: dict = {}  # predictions are stored as they are made (<work>/pred), trials at the end
-    pred_path = {s: work / "pred" / f"{row_key(*s)}.json" for s in pending}
-    for s in pending:
-        if (got := _load_prediction(pred_path[s], fps[s])) is not None:
+    predicted = {}
+    for s in specs:
+        if (got := _load_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s])) is not None:
             predicted[s] = got
-    if predicted:
-        _log(f"{len(predicted)} rows' grasps loaded from an earlier, interrupted run")
-    to_predict = [s for s in pending if s not in predicted]
-    for e in sorted({e for _, _, e in to_predict}):
+    _log(f"{len(sc)} scenes; {len(specs)} rows, {len(predicted)} with stored grasps")
+    rows, computed = {}, []
+    for e in cfg.elevations:
+        at_e = [s for s in specs if s[2] == e]
+        if not at_e:
+            continue
         planar, ortho = cameras(cfg, e)
-        need = {p for _, p, e2 in to_predict if e2 == e}
+        need = {s[1] for s in at_e if s not in predicted}
         t0 = time.perf_counter()
-        depth_p = render_depth(sc, planar) if need & {"straight_in", "top_down"} else None
-        depth_o = render_depth(sc, ortho) if "ortho" in need else None
+        depth = {}
+        if need & {"straight_in", "top_down"}:
+            depth["planar"] = (render_depth(sc, planar), camera_poses(sc, planar))
+        if "ortho" in need:
+            depth["ortho"] = (render_depth(sc, ortho), camera_poses(sc, ortho))
         t_render = time.perf_counter() - t0
-        _log(f"elevation {e:g}: rendered {len(sc)} scenes in {t_render:.1f} s")
-        for m, p, e2 in to_predict:
-            if e2 != e:
-                continue
-            t0 = time.perf_counter()
-            if p == "ortho":
+        if need:
+            _log(f"elevation {e:g}: rendered {len(sc)} scenes in {t_render:.1f} s")
+        for s in at_e:
+            m, p, _ = s
+            fresh = s not in predicted
+            if fresh:
+                t0 = time.perf_counter()
+                camera = ortho if p == "ortho" else planar
+                images, poses = depth["ortho" if p == "ortho" else "planar"]
                 key = jax.random.fold_in(jax.random.fold_in(base, 1), int(round(e * 1000)))
-                rg = ortho_grasps(models[m], depth_o, ortho, camera_poses(sc, ortho), key, cfg=cfg)
-            else:
-                rg = planar_grasps(models[m], depth_p, planar, scene_targets(sc, planar), mode=p, cfg=cfg)
-            predicted[(m, p, e)] = (rg, dict(render_s=t_render, predict_s=time.perf_counter() - t0))
-            _save_prediction(pred_path[(m, p, e)], fps[(m, p, e)], *predicted[(m, p, e)])
-            _log(f"{row_key(m, p, e)}: {int(rg.has_grasp.sum())}/{len(sc)} scenes with a grasp "
-                 f"({time.perf_counter() - t0:.1f} s)")
-
-    groups, cur, size = [], [], 0
-    for s in pending:
-        t = int(predicted[s][0].has_grasp.sum())
-        if cur and cfg.trial_batch and size + t > cfg.trial_batch:
-            groups.append(cur)
-            cur, size = [], 0
-        cur.append(s)
-        size += t
-    if cur:
-        groups.append(cur)
-    for gi, group in enumerate(groups):
-        idx = np.concatenate([np.nonzero(predicted[s][0].has_grasp)[0] for s in group])
-        grasps = Grasp(*(np.concatenate([predicted[s][0].grasp[f][predicted[s][0].has_grasp] for s in group])
-                         for f in range(3)))
-        t0 = time.perf_counter()
-        if len(idx):
-            res = run_trials(sc.take(idx), grasps, jax.random.fold_in(jax.random.fold_in(base, 2), gi),
-                             backend=cfg.backend, max_batch=cfg.mjx_max_batch or None)
-            success, stage = np.asarray(res.success), np.asarray(res.stage)
-        else:
-            success, stage = np.zeros(0, bool), np.zeros(0, int)
-        t_trials = time.perf_counter() - t0
-        _log(f"trials call {gi + 1}/{len(groups)}: {len(idx)} trials ({cfg.backend}) in {t_trials:.1f} s")
-        at = 0
-        for s in group:
-            rg, times = predicted[s]
-            full_ok, full_stage = np.zeros(len(sc), bool), np.zeros(len(sc), int)
-            t = int(rg.has_grasp.sum())
-            full_ok[rg.has_grasp], full_stage[rg.has_grasp] = success[at:at + t], stage[at:at + t]
-            at += t
-            row = summarize_row(*s, sc, rg, full_ok, full_stage)
-            row.update(fingerprint=fps[s], times=dict(times, trials_call_s=t_trials, trials_in_call=len(idx)),
-                       date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
-            _write_atomic(work / "rows" / f"{row_key(*s)}.json", json.dumps(row, indent=1))
-            rows[s] = row
+                sg = row_grasps(models[m], p, images, camera, poses, key, cfg)
+                predicted[s] = (sg, dict(render_s=t_render, predict_s=time.perf_counter() - t0))
+                _save_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s], *predicted[s])
+                _log(f"{row_key(*s)}: {int(sg.found.sum())}/{len(sc)} scenes with a grasp "
+                     f"({time.perf_counter() - t0:.1f} s)")
+            sg, times = predicted[s]
+            rows[s], ran = run_row(cfg, s, sc, sg, preds[s], work, times)
+            if fresh or ran:
+                computed.append(row_key(*s))
 
     ordered = [rows[s] for s in sorted(specs, key=lambda s: (cfg.models.index(s[0]), PIPELINES.index(s[1]), s[2]))]
     notes = []
@@ -601,10 +591,9 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
         config=dataclasses.asdict(cfg), wall_s=time.perf_counter() - t_start,
     )
     summary = dict(meta=meta, rows=[{k: v for k, v in r.items() if k != "scenes"} for r in ordered],
-                   computed=[row_key(*s) for s in pending])
-    _write_atomic(out.with_suffix(".md"), markdown(ordered, meta))
-    _write_atomic(out.with_suffix(".json"), json.dumps(dict(summary, per_scene={r["key"]: r["scenes"]
-                                                                               for r in ordered}), indent=1))
+                   computed=computed)
+    write_bytes_atomic(out.with_suffix(".md"), markdown(ordered, meta).encode())
+    _write_json(out.with_suffix(".json"), dict(summary, per_scene={r["key"]: r["scenes"] for r in ordered}))
     plot(ordered, out.with_suffix(".png"), f"{len(sc)} scenes, {meta['date'][:10]}, trials {cfg.backend}")
     return summary
 

@@ -289,16 +289,17 @@ def main(cfg: Config) -> dict:
         "gripper": gripper.to_dict(),
         "protocol": protocol.to_dict(),
         "n_objects": len(objs),
-        "slots": sorted({trials._bucket(len(o.pieces)) for o in objs}),
+        "slots": sorted({trials.piece_bucket(len(o.pieces)) for o in objs}),
         "scene_time_s": t_scenes,
     }
     res = {}
     for backend in ("c", "mjx"):
-        n_log = len(trials.COMPILE_LOG)
+        name = "warp" if backend == "mjx" and cfg.mjx_impl == "warp" else backend
+        log = trials.runner(name, protocol=protocol, gripper=gripper, world=world).compile_log
+        n_log = len(log)
         t0 = time.perf_counter()
         res[backend] = trials.run_trials(
-            sub, grasps, jax.random.fold_in(key, 1),
-            backend="warp" if backend == "mjx" and cfg.mjx_impl == "warp" else backend,
+            sub, grasps, jax.random.fold_in(key, 1), backend=name,
             protocol=protocol, gripper=gripper, world=world, max_batch=cfg.max_batch or None,
         )
         out[f"{backend}/time_s"] = time.perf_counter() - t0
@@ -306,7 +307,7 @@ def main(cfg: Config) -> dict:
         if backend == "mjx":
             out["mjx_compiles"] = [
                 (dataclasses.asdict(s) if dataclasses.is_dataclass(s) else list(s), t)
-                for s, t in trials.COMPILE_LOG[n_log:]
+                for s, t in log[n_log:]
             ]
     c, x = res["c"], res["mjx"]
     same = c.success == x.success

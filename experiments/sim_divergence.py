@@ -70,6 +70,7 @@ def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 
     mx = colliders.put_model(m)  # as gg.sim.mjcf.make_object_batch builds the trials' models
+    colliders.install()  # as the MJX trial runner steps them
     step = jax.jit(mjx.step)
     names = [m.geom(i).name for i in range(m.ngeom)]
     va = m.joint("object").dofadr[0]
@@ -126,7 +127,7 @@ def main(cfg: Config) -> dict:
     sc = sa.trial_scenes(cfg, key)
     ids, grasps = sa.trial_grasps(sc, rng, cfg)
     protocol = sa.protocol_of(cfg)
-    prep = trials._prepare(grasps, jax.random.fold_in(key, 1), protocol, gripper, world)
+    prep = trials.prepare(grasps, jax.random.fold_in(key, 1), protocol=protocol, gripper=gripper, world=world)
     ends = np.cumsum(trials.phase_steps(protocol, world.timestep))
     out = {"config": dataclasses.asdict(cfg), "machine": f"{cpu_model()} ({os.cpu_count()} cores), mujoco "
            f"{mujoco.__version__}, jax {jax.__version__}", "trials": []}

@@ -12,9 +12,9 @@ The README's first command, CPU only, about 30 s:
    - "straight-in": the same on the oblique image, executed along the optical axis;
    - "ortho": the orthographic pipeline (`gg.ortho.predict_grasp_6dof`, thesis §4.3: table plane,
      object frame, three synthetic views scored by entropy, the network on the best one);
-4. all grasps run together in the MuJoCo grasp trial (`gg.sim.run_trials`: approach, close, lift,
-   carry to the bin); each verdict, its failure stage and the success rate are reported, and
-   an object without a grasp counts as a failure;
+4. all grasps run together in the MuJoCo grasp trial (`gg.pipelines.sim_success` over
+   `gg.sim.run_trials`: approach, close, lift, carry to the bin); each verdict, its failure stage
+   and the success rate are reported, and an object without a grasp counts as a failure;
 5. a picture grid (each object's depth image with its grasp and verdict) is written to `out`, and,
    for a single object where offscreen OpenGL works, a frame strip of its trial.
 """
@@ -187,8 +187,9 @@ def _network(cfg: DemoConfig):
 
 def _ortho(arch, params, depth, camera, pose, key, cfg: DemoConfig):
     """Orthographic pipeline -> (grasp (1,) or None, info dict)."""
-    from gg.ortho import OK, STATUS_NAMES, VIEW_NAMES, OrthoSettings, predict_grasp_6dof
-    from gg.sim import Grasp, grasp_from_pose, intrinsics
+    from gg.ortho import VIEW_NAMES, OrthoSettings, predict_grasp_6dof
+    from gg.pipelines import ortho_to_grasp
+    from gg.sim import intrinsics
 
     settings = OrthoSettings(size=cfg.view_size)
     r = predict_grasp_6dof(arch, params, depth, intrinsics(camera), pose, key, k=cfg.k, padding=cfg.padding,
@@ -197,13 +198,11 @@ def _ortho(arch, params, depth, camera, pose, key, cfg: DemoConfig):
     view = VIEW_NAMES[int(r.view)]
     info = {"view": view, "scores": {n: float(s) for n, s in zip(VIEW_NAMES, r.scores)}, "images": r.images,
             "grasps": r.grasps, "choice": int(r.choice), "quality": float(r.grasps.quality[int(r.choice)])}
-    status = int(r.status)
-    finite = bool(np.all(np.isfinite(r.position)) and np.all(np.isfinite(r.rotation)))
-    if status != OK or not finite:
-        info["reason"] = STATUS_NAMES[status] if status != OK else "non-finite grasp pose"
+    grasp, found, reason = ortho_to_grasp(r)
+    if not found:
+        info["reason"] = str(reason)
         return None, info
-    g = grasp_from_pose(r.position, r.rotation[:, 2], r.rotation[:, 0], max(float(r.width_m), 0.0))
-    return Grasp(*(np.asarray(x, np.float32)[None] for x in g)), info
+    return type(grasp)(*(x[None] for x in grasp)), info
 
 
 def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
@@ -219,8 +218,7 @@ def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
     for i in range(len(depth)):
         info = {"view": None, "scores": {}, "quality": float(quality[i]) if found[i] else None}
         if not found[i]:
-            info["reason"] = ("no quality peak above the threshold" if not np.asarray(res.pixels.valid)[i].any()
-                              else "no peak's gripper clears the table")
+            info["reason"] = str(res.reason[i])
             out.append((None, info))
         else:
             out.append((Grasp(*(np.asarray(x, np.float32)[i:i + 1] for x in grasp)), info))
@@ -323,7 +321,8 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
     Raises:
       GGError: bad settings, or the weights are missing (`gg.nets.load_pretrained`).
     """
-    from gg.sim import STAGE_NAMES, Grasp, camera_pose, load_objects, make_scenes, render_depth, run_trials
+    from gg.pipelines import sim_success
+    from gg.sim import Grasp, camera_pose, load_objects, make_scenes, render_depth
     from gg.stats import wilson_interval
 
     check_config(cfg)
@@ -358,16 +357,11 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
         import warp  # pylint: disable=import-outside-toplevel
 
         warp.config.log_level = warp.LOG_WARNING
-    have = [i for i, (g, _) in enumerate(found) if g is not None]
-    success = np.zeros(len(scenes), bool)
-    stage = ["no_grasp"] * len(scenes)
-    if have:
-        grasps = Grasp(*(np.concatenate([np.asarray(getattr(found[i][0], f)) for i in have])
-                         for f in Grasp._fields))
-        res = run_trials(scenes.take(np.array(have)), grasps, k_trial, backend=cfg.backend)
-        for j, i in enumerate(have):
-            success[i] = bool(res.success[j])
-            stage[i] = STAGE_NAMES[int(res.stage[j])]
+    placeholder = Grasp(np.zeros((1, 3), np.float32), np.eye(3, dtype=np.float32)[None], np.zeros(1, np.float32))
+    grasps = Grasp(*(np.concatenate([np.asarray(getattr(placeholder if g is None else g, f)) for g, _ in found])
+                     for f in Grasp._fields))
+    metrics = sim_success(scenes, grasps, [g is not None for g, _ in found], k_trial, backend=cfg.backend)
+    success, stage = metrics["per_scene/success"], [str(x) for x in metrics["per_scene/stage"]]
     seconds["trial"] = time.perf_counter() - t
 
     t = time.perf_counter()

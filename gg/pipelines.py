@@ -1,11 +1,22 @@
-"""One place for depth -> world grasp -> simulated verdict.
+"""One place for depth -> world grasp -> first usable grasp or a reason -> simulated verdict.
 
 - `planar_grasps`: a planar network's top-k peaks on depth images, executed top-down (approach
   = world -z) or straight-in (approach = the optical axis) into world-frame 6-DoF grasps. The
-  pipeline's grasp of an image is its best peak whose gripper clears the table and whose pose
-  is finite (`choose`); an image where none does has no grasp.
+  pipeline's grasp of an image is its best peak whose pose is finite and (unless the caller turns
+  the check off) whose gripper clears the table; an image where none does has no grasp, and its
+  reason says why (`REASON_NO_PEAK`, `REASON_NONFINITE`, `REASON_TABLE`). `scene_grasps` gives
+  that choice as one `SceneGrasps` per image.
+- `ortho_grasps`: the orthographic 6-DoF pipeline (`gg.ortho.predict_grasp_6dof_batch`) on
+  depth images, one `SceneGrasps` per image; a scene whose status is not OK (or whose pose is not
+  finite) has no grasp, with the status name as its reason. `ortho_to_grasp` is its adapter from
+  `gg.ortho.OrthoResult` to `gg.sim.Grasp`.
 - `sim_success`: runs the found grasps as trials and returns namespaced metrics. **A scene
-  without a grasp counts as a failure** (stage `no_grasp`): it is never dropped.
+  without a grasp counts as a failure** (stage `no_grasp`): it is never dropped, never simulated.
+
+A pipeline's grasp is one the gripper can execute: its opening is clipped to
+[0, gripper.max_opening] (the planar width head is linear and can go below 0; a wider prediction
+is executed fully open, which is what the trial's finger cap did with it), and `run_trials`
+refuses widths outside that range.
 
 Frames and units: depth is camera z-depth in metres; poses are (4, 4) camera-to-world
 transforms (OpenCV camera frame); grasps are `gg.sim.Grasp` in the world frame, metres.
@@ -13,21 +24,25 @@ transforms (OpenCV camera frame); grasps are `gg.sim.Grasp` in the world frame, 
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gg.sim.camera import Camera
+from gg.sim.camera import Camera, intrinsics
+from gg.sim.executors import execute_pixels, grasp_from_pose, usable
+from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.types import Grasp, Scenes
 from gg.types import GGError, Grasps
 
-__all__ = ["PlanarResult", "planar_grasps", "execute_pixels", "usable", "first_usable", "choose", "sim_success",
-           "NO_GRASP"]
+__all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp",
+           "execute_pixels", "usable", "first_usable", "choose", "sim_success", "NO_GRASP", "REASON_NO_PEAK",
+           "REASON_TABLE", "REASON_NONFINITE"]
 
 NO_GRASP = "no_grasp"
+REASON_NO_PEAK = "no peak above the quality threshold"
+REASON_TABLE = "every peak's gripper hits the table"
+REASON_NONFINITE = "non-finite grasp"
 
 
 class PlanarResult(NamedTuple):
@@ -38,23 +53,30 @@ class PlanarResult(NamedTuple):
     found: (S, k) bool, usable slots: a peak above the threshold, a finite pose, and a gripper
       that clears the table (`gg.sim.executors.hits_table`).
     choice: (S,) int, the first usable slot (peaks are in quality order), -1 where none is.
+    reason: (S,) str, why an image has no usable slot ("" where it has one).
     """
 
     pixels: Grasps
     grasp: Grasp
     found: np.ndarray
     choice: np.ndarray
+    reason: np.ndarray
 
 
-def usable(grasp: Grasp, valid) -> np.ndarray:
-    """(...) bool: `valid` slots whose pose is finite and whose gripper clears the table."""
-    from gg.sim.executors import hits_table  # pylint: disable=import-outside-toplevel
+class SceneGrasps(NamedTuple):
+    """One grasp, or none, per scene: what a pipeline hands to `sim_success`.
 
-    pos, rot, width = (np.asarray(x) for x in grasp)
-    finite = np.isfinite(pos).all(-1) & np.isfinite(rot).all((-2, -1)) & np.isfinite(width)
-    safe = Grasp(np.where(finite[..., None], pos, 0.0), np.where(finite[..., None, None], rot, np.eye(3)),
-                 np.where(finite, width, 0.0))
-    return np.asarray(valid, bool) & finite & ~np.asarray(hits_table(safe))
+    grasp: `gg.sim.Grasp` with position (S, 3) m, rotation (S, 3, 3), width (S,) m, world frame;
+      where `found` is False it is a placeholder that is never simulated.
+    found: (S,) bool, the scene has a grasp.
+    reason: (S,) str, why a scene has none ("" where it has one).
+    view: (S,) int, the orthographic view taken (`gg.ortho.VIEW_NAMES`), -1 for planar pipelines.
+    """
+
+    grasp: Grasp
+    found: np.ndarray
+    reason: np.ndarray
+    view: np.ndarray
 
 
 def first_usable(found) -> np.ndarray:
@@ -72,30 +94,9 @@ def choose(result: PlanarResult) -> tuple[Grasp, np.ndarray, np.ndarray]:
     return grasp, found, np.where(found, np.asarray(result.pixels.quality)[s, j], 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("camera", "mode"))
-def _execute(depth, poses, row, col, angle, width_px, *, camera, mode):
-    from gg.sim.executors import grasp_from_pixel  # pylint: disable=import-outside-toplevel
-
-    def scene(d, pose, r, c, a, w):
-        return jax.vmap(lambda *x: grasp_from_pixel(d, *x, pose, camera=camera, mode=mode))(r, c, a, w)
-
-    return jax.vmap(scene)(depth, poses, row, col, angle, width_px)
-
-
-def execute_pixels(depth_m, poses, row, col, angle, width_px, camera: Camera, *, mode: str = "top_down") -> Grasp:
-    """(S, k) pixel grasps on (S, H, W) depth seen from `poses` (S, 4, 4) -> world `Grasp` (S, k)."""
-    depth_m = jnp.asarray(depth_m, jnp.float32)
-    poses = jnp.asarray(poses, jnp.float32)
-    s = depth_m.shape[0]
-    if depth_m.ndim != 3 or depth_m.shape[1:] != camera.shape or poses.shape != (s, 4, 4):
-        raise GGError(f"execute_pixels needs depth (S, {camera.height}, {camera.width}) and poses (S, 4, 4), "
-                      f"got {tuple(depth_m.shape)} and {tuple(poses.shape)}")
-    fields = [jnp.asarray(a, jnp.float32).reshape(s, -1) for a in (row, col, angle, width_px)]
-    return _execute(depth_m, poses, *fields, camera=camera, mode=mode)
-
-
 def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, mode: str = "top_down",
-                  batch: int = 64, **predict_kw) -> PlanarResult:
+                  batch: int = 64, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER,
+                  **predict_kw) -> PlanarResult:
     """Top-k planar grasps of a network on S images, as world-frame grasps.
 
     Args:
@@ -104,14 +105,24 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
       poses: (S, 4, 4) camera-to-world transforms of the images.
       camera: the camera's intrinsics (`Camera`; its placement is not used).
       k: peaks per image. mode: "top_down" or "straight_in".
-      batch: images per `predict_grasp` call (bounds memory; one compile per size).
-      predict_kw: passed to `gg.nets.predict_grasp` (threshold, sigmas...).
+      batch: images per `predict_grasp` call (bounds memory; one compile per size: the last
+        batch is padded with copies of its last image).
+      check_table: a usable slot's gripper must clear the table (`usable`); False keeps every
+        finite peak above the threshold, as the thesis's own evaluation effectively did.
+      gripper: the gripper that executes the grasps (its maximum opening and, for the table
+        check, its boxes).
+      predict_kw: passed to `gg.nets.predict_grasp` (threshold, min_distance, sigmas...).
+
+    Returns:
+      `PlanarResult`; grasp widths are clipped to [0, gripper.max_opening] metres.
     """
     from gg.nets.postprocess import predict_grasp  # pylint: disable=import-outside-toplevel
 
     depth_m = np.asarray(depth_m, np.float32)
-    if depth_m.ndim != 3:
-        raise GGError(f"planar_grasps needs (S, H, W) depth, got shape {depth_m.shape}")
+    if depth_m.ndim != 3 or depth_m.shape[0] == 0:
+        raise GGError(f"planar_grasps needs (S, H, W) depth with S >= 1, got shape {depth_m.shape}")
+    if int(k) != k or k < 1 or int(batch) != batch or batch < 1:
+        raise GGError(f"planar_grasps needs integers k >= 1 and batch >= 1, got k={k!r}, batch={batch!r}")
     s = depth_m.shape[0]
     parts = []
     for start in range(0, s, batch):
@@ -121,18 +132,113 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
         parts.append(Grasps(*(np.asarray(x)[:len(idx)] for x in g)))
     pixels = Grasps(*(np.concatenate([p[i] for p in parts]) for i in range(len(Grasps._fields))))
     grasp = execute_pixels(depth_m, poses, pixels.row, pixels.col, pixels.angle, pixels.width_px, camera, mode=mode)
-    grasp = Grasp(*(np.asarray(x) for x in grasp))
-    found = usable(grasp, pixels.valid)
-    return PlanarResult(pixels=pixels, grasp=grasp, found=found, choice=first_usable(found))
+    pos, rot, width = (np.asarray(x) for x in grasp)
+    grasp = Grasp(pos, rot, np.clip(width, 0.0, gripper.max_opening).astype(np.float32))
+    valid = np.asarray(pixels.valid, bool)
+    found = usable(grasp, valid, check_table=check_table, gripper=gripper)
+    finite = usable(grasp, valid, check_table=False)
+    choice = first_usable(found)
+    reason = np.array(["" if c >= 0 else REASON_NO_PEAK if not v.any() else REASON_NONFINITE if not f.any()
+                       else REASON_TABLE for c, v, f in zip(choice, valid, finite)], dtype=object).astype(str)
+    return PlanarResult(pixels=pixels, grasp=grasp, found=found, choice=choice, reason=reason)
+
+
+def scene_grasps(result: PlanarResult) -> SceneGrasps:
+    """The planar pipeline's one grasp per image (its first usable slot) as `SceneGrasps` (view -1)."""
+    grasp, found, _ = choose(result)
+    return SceneGrasps(grasp, found, np.asarray(result.reason), np.full(len(found), -1))
+
+
+def ortho_to_grasp(result, *, gripper: GripperSpec = DEFAULT_GRIPPER) -> tuple[Grasp, np.ndarray, np.ndarray]:
+    """`gg.ortho.OrthoResult` (one scene, or a leading (S,) axis) -> (Grasp, found, reason).
+
+    A scene has a grasp when its status is OK and its position, rotation and width are finite.
+    The pose is re-orthonormalised (`gg.sim.grasp_from_pose`, as `run_trials` checks it) and the
+    opening clipped to [0, gripper.max_opening]; scenes without a grasp get a placeholder top-down pose at the
+    origin, width 0.
+
+    Args:
+      result: reads `position` (..., 3) m, `rotation` (..., 3, 3) (column 0 closing, column 2
+        approach), `width_m` (...) m and `status` (...) int, world frame.
+
+    Returns:
+      `Grasp` with float32 (...)-leading fields, found (...) bool, reason (...) str: "" where
+      found, else the status name (`gg.ortho.STATUS_NAMES`) or `REASON_NONFINITE`.
+    """
+    from gg.ortho import OK, STATUS_NAMES  # pylint: disable=import-outside-toplevel
+
+    pos, rot, width = (np.asarray(x) for x in (result.position, result.rotation, result.width_m))
+    status = np.asarray(result.status).astype(int)
+    finite = np.isfinite(pos).all(-1) & np.isfinite(rot).all((-2, -1)) & np.isfinite(width)
+    found = (status == OK) & finite
+    g = grasp_from_pose(np.where(found[..., None], pos, 0.0),
+                        np.where(found[..., None], rot[..., 2], [0.0, 0.0, -1.0]),
+                        np.where(found[..., None], rot[..., 0], [1.0, 0.0, 0.0]),
+                        np.where(found, np.clip(width, 0.0, gripper.max_opening), 0.0))
+    reason = np.array(["" if f else STATUS_NAMES[st] if st != OK else REASON_NONFINITE
+                       for f, st in zip(found.reshape(-1), status.reshape(-1))], dtype=object)
+    return (Grasp(*(np.asarray(x, np.float32) for x in g)), found, reason.astype(str).reshape(found.shape))
+
+
+def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *, k: int = 5,
+                 view: str = "entropy", padding: int = 80, settings=None, batch: int = 8,
+                 gripper: GripperSpec = DEFAULT_GRIPPER) -> SceneGrasps:
+    """The orthographic 6-DoF pipeline on S images, one world-frame grasp (or a reason) per image.
+
+    Args:
+      arch, params: a GG-CNN-family network.
+      depth_m: (S, H, W) float32 z-depth of `camera`, metres.
+      poses: (S, 4, 4) camera-to-world transforms of the images.
+      camera: the camera's intrinsics (`Camera`; its placement is not used).
+      key: PRNG key; batch i (scenes i·batch ...) runs `predict_grasp_6dof_batch` with
+        `fold_in(key, i)`, so the result depends on `batch`.
+      k, view, padding, settings: as `gg.ortho.predict_grasp_6dof_batch` (settings None: the
+        default `OrthoSettings`).
+      batch: scenes per `predict_grasp_6dof_batch` call (one compile: the last batch is padded
+        with copies of its last scene).
+      gripper: the gripper that executes the grasps (its maximum opening).
+
+    Returns:
+      `SceneGrasps` (see `ortho_to_grasp` for when a scene has a grasp; `view` is the chosen view).
+    """
+    from gg.ortho import OrthoSettings, predict_grasp_6dof_batch  # pylint: disable=import-outside-toplevel
+
+    depth_m = np.asarray(depth_m, np.float32)
+    poses = np.asarray(poses, np.float32)
+    if depth_m.ndim != 3 or depth_m.shape[0] == 0 or poses.shape != (depth_m.shape[0], 4, 4):
+        raise GGError(f"ortho_grasps needs depth (S, H, W) with S >= 1 and poses (S, 4, 4), got "
+                      f"{depth_m.shape} and {poses.shape}")
+    if int(batch) != batch or batch < 1:
+        raise GGError(f"ortho_grasps needs an integer batch >= 1, got {batch!r}")
+    settings = OrthoSettings() if settings is None else settings
+    n = depth_m.shape[0]
+    size = min(int(batch), n)
+    k_int = intrinsics(camera)
+    parts = []
+    for i, start in enumerate(range(0, n, size)):
+        idx = np.minimum(np.arange(start, start + size), n - 1)
+        r = predict_grasp_6dof_batch(arch, params, depth_m[idx], k_int, poses[idx], jax.random.fold_in(key, i),
+                                     view=view, k=k, padding=padding, settings=settings)
+        m = min(size, n - start)
+        grasp, found, reason = ortho_to_grasp(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], r), gripper=gripper)
+        parts.append((grasp, found, reason, np.asarray(r.view)[:m].astype(int)))
+    grasp = Grasp(*(np.concatenate([p[0][f] for p in parts]) for f in range(3)))
+    return SceneGrasps(grasp, *(np.concatenate([p[i] for p in parts]) for i in (1, 2, 3)))
 
 
 def sim_success(scenes: Scenes, grasp: Grasp, found, key: jax.Array, *, backend: str = "c",
                 run_trials_fn=None) -> dict:
     """Simulate grasp i in scene i where `found[i]`; a scene without a grasp is a failure.
 
+    This is where the rule lives: the denominator is always S, and a scene with `found[i]` False
+    is a failure of stage `NO_GRASP` that never reaches the simulator.
+
     Args:
       scenes: S scenes. grasp: `Grasp` with (S,)-leading fields, world frame.
-      found: (S,) bool. key: trial key. backend: `run_trials` backend.
+      found: (S,) bool. key: trial key (one `run_trials_fn` call gets it). backend: `run_trials` backend.
+      run_trials_fn: `fn(scenes, grasps, key, backend=...)` returning `.success` (T,) bool and
+        `.stage` (T,) int (`gg.sim.STAGE_NAMES`), grasp i run in scene i; default
+        `gg.sim.trials.run_trials` (a `functools.partial` sets its protocol or batch size).
 
     Returns:
       {"sim/trials": S, "sim/successes", "sim/success", "sim/wilson95": [lo, hi],
@@ -153,8 +259,12 @@ def sim_success(scenes: Scenes, grasp: Grasp, found, key: jax.Array, *, backend:
     if len(sel):
         sub = Grasp(*(np.asarray(x)[sel] for x in grasp))
         res = run_trials_fn(scenes.take(sel), sub, key, backend=backend)
-        success[sel] = np.asarray(res.success, bool)
-        stage[sel] = [STAGE_NAMES[int(i)] for i in np.asarray(res.stage)]
+        ok, st = np.asarray(res.success, bool).reshape(-1), np.asarray(res.stage).reshape(-1)
+        if ok.shape != sel.shape or st.shape != sel.shape:
+            raise GGError(f"run_trials_fn returned {ok.shape[0]} verdicts and {st.shape[0]} stages "
+                          f"for {len(sel)} trials")
+        success[sel] = ok
+        stage[sel] = [STAGE_NAMES[int(i)] for i in st]
     ok = int(success.sum())
     lo, hi = wilson_interval(ok, n) if n else (0.0, 0.0)
     out = {"sim/trials": n, "sim/successes": ok, "sim/success": ok / n if n else 0.0, "sim/wilson95": [lo, hi]}

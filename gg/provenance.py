@@ -49,7 +49,17 @@ def code_fingerprint(source: str) -> str:
     return ast.dump(tree)
 
 
-SIMULATOR_MODULES = ("gripper", "mjcf", "trials", "colliders")  # gg.sim modules that change a trial's physics
+# gg.sim modules whose code changes a trial's physics or verdict: the trial entry point, the protocol,
+# each backend's runner, the models and the MJX colliders (tests/test_provenance.py requires every
+# gg.sim module that trials.py imports, or that imports mujoco, to be here or in SIMULATOR_EXEMPT)
+SIMULATOR_MODULES = ("gripper", "mjcf", "trials", "colliders", "protocol", "c_runner", "mjx_runner", "warp_runner")
+# gg.sim modules that use mujoco or hold trial inputs without changing how a stored trial comes out
+SIMULATOR_EXEMPT = {
+    "types": "the Grasp / Scenes containers",
+    "scenes": "makes the resting scenes, which are stored data (a trial reads their poses)",
+    "render": "depth images, not trials",
+    "pictures": "draws frames of a trial, its verdict is run_trials'",
+}
 
 
 def simulator_files() -> list[Path]:
@@ -59,8 +69,8 @@ def simulator_files() -> list[Path]:
 
 
 def simulator_digest() -> str:
-    """sha256 of the trial simulator's code (every gg.sim module that changes a trial's physics:
-    gripper, mjcf, trials, colliders; docstrings and comments left out) and the mujoco version.
+    """sha256 of the trial simulator's code (every gg.sim module that changes a trial's physics,
+    SIMULATOR_MODULES; docstrings and comments left out) and the mujoco version.
 
     Stored with simulated results so that a rerun recomputes what another simulator made.
     """

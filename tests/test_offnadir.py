@@ -11,7 +11,13 @@ from __future__ import annotations
 import gg.ortho as ortho_status
 import importlib.util
 import json
+import os
+import shutil
+import signal
+import subprocess
 import sys
+import textwrap
+import time
 from pathlib import Path
 
 import jax
@@ -20,7 +26,8 @@ import pytest
 
 from gg.checkpoint import save_checkpoint
 from gg.nets import load_keras
-from gg.sim import STAGE_NAMES, Grasp
+from gg.pipelines import REASON_NO_PEAK, REASON_TABLE, SceneGrasps
+from gg.sim import STAGE_NAMES, Grasp, camera_poses, hits_table
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,23 +43,22 @@ def _load_module():
 offnadir = _load_module()
 
 
-def test_summarize_row_counts_no_grasp_in_n():
+def test_summarize_row_reports_sim_success_verdicts():
     # 4 scenes: a success, a trial failure (slipped), two without a grasp (one orthographic status,
-    # one "no peak"). n must be 4, not the 2 that reached the simulator.
+    # one "no peak"), whose "no_grasp" stages come from gg.pipelines.sim_success. n is 4.
     from gg.sim import Scenes
     from gg.sim.objects import make_box
 
     sc = Scenes([make_box()], np.zeros(4, int), np.zeros((4, 3)), np.tile([1.0, 0, 0, 0], (4, 1)), np.arange(4))
     zeros = Grasp(np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1)), np.zeros(4))
-    rg = offnadir.RowGrasps(zeros, np.array([True, True, False, False]), ["", "", "no table plane found",
-                                                                           offnadir.REASON_NO_PEAK],
-                            np.array([2, 0, 2, 1]))
-    row = offnadir.summarize_row("ggcnn", "ortho", 60.0, sc, rg, np.array([True, False, True, True]),
-                                 np.array([0, STAGE_NAMES.index("slipped_lift"), 0, 0]))
+    sg = SceneGrasps(zeros, np.array([True, True, False, False]),
+                     np.array(["", "", "no table plane found", REASON_NO_PEAK]), np.array([2, 0, 2, 1]))
+    row = offnadir.summarize_row("ggcnn", "ortho", 60.0, sc, sg, np.array([True, False, False, False]),
+                                 [STAGE_NAMES[0], "slipped_lift", "no_grasp", "no_grasp"])
     assert row["n"] == 4 and row["success"] == 1 and row["rate"] == 0.25
     assert row["stages"]["no_grasp"] == 2 and row["stages"]["slipped_lift"] == 1
     assert sum(row["stages"].values()) + row["success"] == 4
-    assert row["no_grasp_reasons"] == {"no table plane found": 1, offnadir.REASON_NO_PEAK: 1}
+    assert row["no_grasp_reasons"] == {"no table plane found": 1, REASON_NO_PEAK: 1}
     # views count executed grasps only: top (index 2) 1 trial 1 success, front 1 trial 0 successes
     assert row["views"] == {"front": {"n": 1, "success": 0}, "side": {"n": 0, "success": 0},
                             "top": {"n": 1, "success": 1}}
@@ -60,11 +66,18 @@ def test_summarize_row_counts_no_grasp_in_n():
     assert 0 < lo < 0.25 < hi < 1
 
 
-def test_pick_first():
-    ok = np.array([[False, True, True], [False, False, False], [True, False, True]])
-    choice, has = offnadir.pick_first(ok)
-    np.testing.assert_array_equal(choice, [1, 0, 0])
-    np.testing.assert_array_equal(has, [True, False, True])
+def test_work_files_refuse_other_settings(tmp_path):
+    path = tmp_path / "work" / "trials" / "x.json"
+    settings = dict(what="trials", knobs=dict(k=5, threshold=0.2), backend="c")
+    assert offnadir.load_work_file(path, settings) is None
+    offnadir.save_work_file(path, settings, dict(success=[True]))
+    assert offnadir.load_work_file(path, settings)["success"] == [True]
+    other = dict(settings, knobs=dict(k=3, threshold=0.2), backend="mjx")
+    with pytest.raises(offnadir.GGError, match=r"other settings \(differ: backend, knobs\.k\)"):
+        offnadir.load_work_file(path, other)
+    path.write_text(path.read_text()[:40])  # not a work file (atomic writes never leave one torn)
+    with pytest.raises(offnadir.GGError, match="not a readable offnadir work file"):
+        offnadir.load_work_file(path, settings)
 
 
 def test_bad_config():
@@ -76,6 +89,8 @@ def test_bad_config():
         offnadir.check_config(offnadir.Config(elevations=(60.0,), pipelines=("top_down",)))
     with pytest.raises(offnadir.GGError, match="missing"):
         offnadir.load_model("ggcnn", "/nonexistent/w.hdf5")
+    with pytest.raises(offnadir.GGError, match="trial_chunk=0"):
+        offnadir.check_config(offnadir.Config(trial_chunk=0))
 
 
 @pytest.mark.slow
@@ -88,7 +103,7 @@ def test_tiny_table(shared_weights, tmp_path):
     out = tmp_path / "res" / "offnadir"
     cfg = offnadir.Config(objects=2, scenes_per_object=1, elevations=(60.0,), pipelines=("straight_in", "ortho"),
                           backend="c", weights_ggcnn=str(shared_weights / "ggcnn_rss_epoch29.hdf5"),
-                          weights_ggcnn_plus=str(blind_path), out=str(out))
+                          weights_ggcnn_plus=str(blind_path), out=str(out), trial_chunk=1)
     summary = offnadir.main(cfg)
 
     rows = {r["key"]: r for r in summary["rows"]}
@@ -103,7 +118,7 @@ def test_tiny_table(shared_weights, tmp_path):
         assert rows[key]["success"] == 0 and rows[key]["stages"]["no_grasp"] == 2
         # Wilson 0/2: hi = z²/(n + z²) = 3.8416/5.8416
         assert rows[key]["ci95"][1] == pytest.approx(3.8416 / 5.8416)
-    assert rows["ggcnn_plus_straight_in_e60"]["no_grasp_reasons"] == {offnadir.REASON_NO_PEAK: 2}
+    assert rows["ggcnn_plus_straight_in_e60"]["no_grasp_reasons"] == {REASON_NO_PEAK: 2}
     assert rows["ggcnn_plus_ortho_e60"]["no_grasp_reasons"] == {ortho_status.STATUS_NAMES[ortho_status.NO_GRASP]: 2}
 
     md = out.with_suffix(".md").read_text()
@@ -123,16 +138,17 @@ def test_tiny_table(shared_weights, tmp_path):
     planar, _ = offnadir.cameras(cfg, 60.0)
     depth = offnadir.render_depth(sc, planar)
     model = offnadir.load_model("ggcnn", cfg.weights_ggcnn)
-    kw = dict(camera=planar, targets=offnadir.scene_targets(sc, planar), mode="straight_in")
-    plain = offnadir.planar_grasps(model, depth, cfg=cfg, **kw)
-    checked = offnadir.planar_grasps(model, depth, cfg=offnadir.dataclasses.replace(cfg, clearance_check=True), **kw)
-    assert np.all(checked.has_grasp <= plain.has_grasp)
-    kept = Grasp(*(np.asarray(x)[checked.has_grasp] for x in checked.grasp))
-    assert not np.any(offnadir.hits_table(kept))
-    assert all(r in ("", offnadir.REASON_TABLE, offnadir.REASON_NO_PEAK) for r in checked.reason)
+    args = (model, "straight_in", depth, planar, camera_poses(sc, planar), jax.random.key(0))
+    plain = offnadir.row_grasps(*args, cfg)
+    checked = offnadir.row_grasps(*args, offnadir.dataclasses.replace(cfg, clearance_check=True))
+    assert np.all(checked.found <= plain.found)
+    kept = Grasp(*(np.asarray(x)[checked.found] for x in checked.grasp))
+    assert not np.any(hits_table(kept))
+    assert all(r in ("", REASON_TABLE, REASON_NO_PEAK) for r in checked.reason)
 
     # rerun: nothing recomputed, scenes reused, same numbers; a subset of the rows is a subset of the table
-    scenes_file = out.with_name("offnadir_work") / "scenes.h5"
+    work = out.with_name("offnadir_work")
+    scenes_file = work / "scenes.h5"
     mtime = scenes_file.stat().st_mtime_ns
     again = offnadir.main(offnadir.dataclasses.replace(cfg, models=("ggcnn",)))
     assert again["computed"] == []
@@ -140,19 +156,79 @@ def test_tiny_table(shared_weights, tmp_path):
     assert {r["key"]: r["success"] for r in again["rows"]} == {
         k: r["success"] for k, r in rows.items() if k.startswith("ggcnn_") and not k.startswith("ggcnn_plus")}
 
-    # an interrupted run (predictions stored, trials not): only the trials are run again
-    work = out.with_name("offnadir_work")
+    # an interrupted run (predictions and one trial chunk stored): only the missing chunks run again
     assert sorted(p.stem for p in (work / "pred").glob("*.json")) == sorted(rows)
-    for f in (work / "rows").glob("*.json"):
+    chunks = sorted((work / "trials").glob("*.json"))
+    assert len(chunks) == 2 * len(rows)  # 2 scenes per row, trial_chunk 1
+    for f in chunks[1:]:
         f.unlink()
 
     def no_predicting(*a, **k):
         raise AssertionError("a stored prediction was made again")
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(offnadir, "planar_grasps", no_predicting)
-        mp.setattr(offnadir, "ortho_grasps", no_predicting)
+        mp.setattr(offnadir, "row_grasps", no_predicting)
         resumed = offnadir.main(cfg)
     assert sorted(resumed["computed"]) == sorted(rows)
     assert {r["key"]: (r["success"], r["stages"]) for r in resumed["rows"]} == {
         k: (r["success"], r["stages"]) for k, r in rows.items()}
+
+    # state made with other settings is refused, not reused or overwritten
+    with pytest.raises(offnadir.GGError, match=r"other settings \(differ: knobs\.k\)"):
+        offnadir.main(offnadir.dataclasses.replace(cfg, k=3))
+    with pytest.raises(offnadir.GGError, match="other settings"):
+        offnadir.main(offnadir.dataclasses.replace(cfg, trial_chunk=2))
+    with pytest.raises(offnadir.GGError, match="holds other scenes"):
+        offnadir.main(offnadir.dataclasses.replace(cfg, objects=1))
+    assert scenes_file.stat().st_mtime_ns == mtime
+
+
+def _work_payloads(work: Path) -> dict:
+    """Every prediction and trial-chunk file of a work folder, without its timings and dates."""
+    out = {}
+    for f in sorted(list((work / "pred").glob("*.json")) + list((work / "trials").glob("*.json"))):
+        d = json.loads(f.read_text())
+        out[f"{f.parent.name}/{f.name}"] = {k: v for k, v in d.items() if k not in ("times", "trials_s", "date")}
+    return out
+
+
+@pytest.mark.slow
+def test_kill_9_mid_run_loses_no_finished_chunk(shared_weights, tmp_path):
+    # A real SIGKILL at a random point after the first trial chunk landed; the rerun finishes the
+    # table and every stored grasp and verdict is bit for bit that of the uninterrupted run.
+    kw = dict(objects=5, scenes_per_object=1, elevations=(60.0,), models=("ggcnn",), pipelines=("straight_in",),
+              backend="c", trial_chunk=1, weights_ggcnn=str(shared_weights / "ggcnn_rss_epoch29.hdf5"))
+    full = tmp_path / "full" / "offnadir"
+    reference = offnadir.main(offnadir.Config(**kw, out=str(full)))
+    killed = tmp_path / "killed" / "offnadir"
+    work = killed.with_name("offnadir_work")
+    work.mkdir(parents=True)
+    shutil.copy(full.with_name("offnadir_work") / "scenes.h5", work / "scenes.h5")  # the same drops, made once
+    script = textwrap.dedent(f"""
+        import importlib.util, sys
+        spec = importlib.util.spec_from_file_location("offnadir", {str(REPO / "experiments" / "offnadir.py")!r})
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["offnadir"] = mod
+        spec.loader.exec_module(mod)
+        mod.main(mod.Config(**{dict(kw, out=str(killed))!r}))
+    """)
+    log = tmp_path / "killed.log"
+    with open(log, "w") as err:
+        proc = subprocess.Popen([sys.executable, "-c", script], env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                                stdout=subprocess.DEVNULL, stderr=err)
+    t0 = time.time()
+    while not list((work / "trials").glob("*.json")) and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.02)
+    time.sleep(float(np.random.default_rng().uniform(0, 0.1)))
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL, log.read_text()[-2000:]  # killed, not finished or crashed
+    done_before = len(list((work / "trials").glob("*.json")))
+    assert 1 <= done_before < 5
+    resumed = offnadir.main(offnadir.Config(**kw, out=str(killed)))
+    assert resumed["computed"] == ["ggcnn_straight_in_e60"]
+    assert _work_payloads(work) == _work_payloads(full.with_name("offnadir_work"))
+    strip = lambda summary: [{k: v for k, v in r.items() if k not in ("times", "date")}  # noqa: E731
+                             for r in summary["rows"]]
+    assert strip(resumed) == strip(reference)
+    assert (json.loads(killed.with_suffix(".json").read_text())["per_scene"]
+            == json.loads(full.with_suffix(".json").read_text())["per_scene"])

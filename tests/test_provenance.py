@@ -1,6 +1,11 @@
 """gg.provenance: the simulator digest ignores documentation, not code."""
 
-from gg.provenance import code_fingerprint, simulator_digest
+import ast
+from pathlib import Path
+
+from gg.provenance import SIMULATOR_EXEMPT, SIMULATOR_MODULES, code_fingerprint, simulator_digest
+
+SIM = Path(__file__).resolve().parents[1] / "gg" / "sim"
 
 CODE = '''"""Module doc."""
 
@@ -30,7 +35,8 @@ def test_simulator_digest_covers_every_physics_module(tmp_path, monkeypatch):
     from gg import provenance
 
     files = provenance.simulator_files()
-    assert {p.name for p in files} == {"gripper.py", "mjcf.py", "trials.py", "colliders.py"}
+    assert {p.name for p in files} == {"gripper.py", "mjcf.py", "trials.py", "colliders.py", "protocol.py",
+                                       "c_runner.py", "mjx_runner.py", "warp_runner.py"}
     copies = []
     for p in files:
         copies.append(tmp_path / p.name)
@@ -47,3 +53,42 @@ def test_simulator_digest_covers_every_physics_module(tmp_path, monkeypatch):
         if original.startswith('"""'):
             assert provenance.simulator_digest() == base, c.name
         c.write_text(original)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module `path` imports, at any depth (function-level imports included)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+            out |= {f"{node.module}.{a.name}" for a in node.names}
+    return out
+
+
+def _sim_modules(imports: set[str]) -> set[str]:
+    return {m.split(".")[2] for m in imports if m.startswith("gg.sim.") and (SIM / f"{m.split('.')[2]}.py").is_file()}
+
+
+def test_every_mujoco_module_is_digested_or_exempt():
+    # A new gg.sim module that imports mujoco (directly or inside a function) either changes trials,
+    # and must be in the digest, or is listed as exempt with its reason.
+    users = {p.stem for p in SIM.glob("*.py") if any(m == "mujoco" or m.startswith("mujoco.") for m in _imports(p))}
+    assert users, "no gg.sim module imports mujoco: the scan is broken"
+    missing = users - set(SIMULATOR_MODULES) - set(SIMULATOR_EXEMPT)
+    assert not missing, f"add {sorted(missing)} to gg.provenance.SIMULATOR_MODULES (or SIMULATOR_EXEMPT, with a reason)"
+
+
+def test_everything_run_trials_imports_is_digested():
+    # The closure of gg.sim modules reachable from trials.py: each is digested, or exempt.
+    seen, todo = set(), ["trials"]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += sorted(_sim_modules(_imports(SIM / f"{m}.py")))
+    assert {"protocol", "c_runner", "mjx_runner", "warp_runner", "colliders"} <= seen
+    missing = seen - set(SIMULATOR_MODULES) - set(SIMULATOR_EXEMPT)
+    assert not missing, f"add {sorted(missing)} to gg.provenance.SIMULATOR_MODULES"
+    assert set(SIMULATOR_MODULES) <= {p.stem for p in SIM.glob("*.py")}  # no stale names

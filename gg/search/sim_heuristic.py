@@ -5,18 +5,18 @@ works in the simulator. The validation set is fixed when the scorer is made:
 
 1. The depth image of every scene is rendered once by `camera` (`gg.sim.render_depth`; optional
    keyed sensor noise, drawn once) and kept.
-2. For each candidate, `gg.nets.postprocess.predict_grasp` gives its top-k pixel grasps on all
-   images (fixed-size batches, so one compilation per architecture: `predict_grasp` is jitted
-   with the `Arch` static, and architectures recur across the beam and across lookahead rounds),
-   and the top-down executor (`gg.sim.grasps_from_pixels`) makes them world-frame grasps.
-3. The grasps of ALL candidates × scenes × k go into ONE `run_trials` call (the scenes repeated
-   per candidate), so a beam level is one batched MJX run rather than one run per child.
-4. A candidate's score is successes / (S · k). A slot without a grasp (no quality peak above the
-   threshold, or a non-finite prediction) is not simulated and counts as a failure: it is never
-   dropped from the denominator.
+2. For each candidate, `gg.pipelines.planar_grasps` gives its top-k grasps on all images as
+   world-frame grasps (fixed-size batches, so one compilation per architecture: `predict_grasp`
+   is jitted with the `Arch` static, and architectures recur across the beam and across
+   lookahead rounds). Every finite peak above the threshold is a grasp (no table check, as the
+   thesis's heuristic); openings are clipped to the gripper's range [0, max_opening].
+3. The grasps of ALL candidates × scenes × k go into ONE `gg.pipelines.sim_success` call, hence
+   one `run_trials` call (the scenes repeated per candidate), so a beam level is one batched MJX
+   run rather than one run per child.
+4. A candidate's score is successes / (S · k). A slot without a grasp is a failure
+   (`gg.pipelines.sim_success`): it is never dropped from the denominator.
 
 With k > 1 each of a scene's top-k grasps is an independent trial from the scene's resting pose.
-Predicted widths below 0 (the width head is linear) are clipped to 0 m.
 
 Validation scenes. The test split (random_urdfs folders ending in 0) is for final evaluation
 only. `validation_objects(n)` holds out the last n objects of the train split in sorted folder
@@ -41,9 +41,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from gg.nets.arch import Arch
-from gg.nets.postprocess import predict_grasp
-from gg.sim.camera import Camera, scene_targets
-from gg.sim.executors import MODES, grasps_from_pixels
+from gg.pipelines import planar_grasps, sim_success
+from gg.sim.camera import Camera, camera_poses
+from gg.sim.executors import MODES
 from gg.sim.noise import DepthNoise, add_depth_noise
 from gg.sim.objects import load_objects, random_urdfs_paths
 from gg.sim.render import render_depth
@@ -97,18 +97,6 @@ def _validation_depth(scenes: Scenes, camera: Camera, noise: DepthNoise | None, 
     return np.asarray(_noisy_images(key, depth, noise=noise, far=camera.far), np.float32)
 
 
-def _predict_batched(arch: Arch, params: Params, depth: np.ndarray, batch_size: int, *, k: int,
-                     threshold: float, min_distance: int):
-    # Fixed batch shape (the last batch padded with copies of the last image): one compile per arch.
-    n = depth.shape[0]
-    out = []
-    for start in range(0, n, batch_size):
-        idx = np.minimum(np.arange(start, start + batch_size), n - 1)
-        g = predict_grasp(arch, params, depth[idx], k=k, threshold=threshold, min_distance=min_distance)
-        out.append([np.asarray(x)[: min(batch_size, n - start)] for x in g])
-    return [np.concatenate(f) for f in zip(*out)]  # row, col, angle, width_px, quality, valid; each (S, k)
-
-
 def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, backend: str = "mjx", k: int = 1,
                             mode: str = "top_down", threshold: float = 0.2, min_distance: int = 20,
                             noise: DepthNoise | None = None, batch_size: int = 64,
@@ -130,8 +118,8 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
       noise: optional depth sensor noise, drawn once for the fixed validation images.
       batch_size: images per `predict_grasp` call (bounds device memory for wide nets).
       run_trials_fn: `fn(scenes, grasps, key, backend=...) -> TrialResults`-like with
-        `.success` (T,) bool, grasp i run in scene i; default `gg.sim.run_trials` (pass a
-        `functools.partial` to set its protocol, gripper or world).
+        `.success` (T,) bool and `.stage` (T,) int, grasp i run in scene i; default
+        `gg.sim.run_trials` (pass a `functools.partial` to set its protocol, gripper or world).
 
     Returns:
       `score_batch_fn(models) -> (C,) float64 success rates in [0, 1]`, models a list of C
@@ -148,46 +136,27 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
         raise GGError(f"the top-down executor needs a nadir camera (elevation 90), got {camera.elevation_deg}")
     if int(k) != k or k < 1 or int(batch_size) != batch_size or batch_size < 1:
         raise GGError(f"need integers k >= 1 and batch_size >= 1, got k={k!r}, batch_size={batch_size!r}")
-    if run_trials_fn is None:
-        from gg.sim.trials import run_trials as run_trials_fn  # pylint: disable=import-outside-toplevel
     k, batch_size = int(k), int(min(batch_size, n_scenes))
     k_noise, k_trials = jax.random.split(key)
     depth = _validation_depth(scenes, camera, noise, k_noise)  # (S, H, W) metres, rendered once
-    depth_k = np.repeat(depth, k, axis=0)  # (S·k, H, W): slot j of scene s at s·k + j
-    targets_k = np.repeat(scene_targets(scenes, camera), k, axis=0)
-    scene_of_slot = np.repeat(np.arange(n_scenes), k)
+    poses = camera_poses(scenes, camera)
+    scene_of_slot = np.repeat(np.arange(n_scenes), k)  # slot j of scene s at s·k + j
 
     def candidate_grasps(arch: Arch, params: Params) -> tuple[Grasp, np.ndarray]:
-        row, col, angle, width_px, _, valid = _predict_batched(arch, params, depth, batch_size, k=k,
-                                                               threshold=float(threshold),
-                                                               min_distance=int(min_distance))
-        row, col, angle, width_px, valid = (x.reshape(-1) for x in (row, col, angle, width_px, valid))
-        valid = valid & np.isfinite(row) & np.isfinite(col) & np.isfinite(angle) & np.isfinite(width_px)
-        clean = lambda x: np.where(valid, x, 0.0).astype(np.float32)  # noqa: E731
-        g = grasps_from_pixels(depth_k, clean(row), clean(col), clean(angle), np.maximum(clean(width_px), 0.0),
-                               camera, targets=targets_k, mode=mode)
-        g = Grasp(*(np.asarray(x) for x in g))
-        valid = valid & np.all(np.isfinite(g.position), 1) & np.all(np.isfinite(g.rotation), (1, 2))
-        valid = valid & np.isfinite(g.width)
-        return g, valid
+        res = planar_grasps(arch, params, depth, poses, camera, k=k, mode=mode, batch=batch_size, check_table=False,
+                            threshold=float(threshold), min_distance=int(min_distance))
+        return Grasp(*(np.asarray(x).reshape((n_scenes * k,) + np.shape(x)[2:]) for x in res.grasp)), \
+            res.found.reshape(-1)
 
     def score_batch_fn(models: Sequence[Model]) -> np.ndarray:
         models = list(models)
         if not models:
             return np.zeros((0,), np.float64)
-        grasps, valid = zip(*(candidate_grasps(a, p) for a, p in models))
-        valid = np.stack(valid)  # (C, S·k)
-        success = np.zeros(valid.shape, bool)
-        cand, slot = np.nonzero(valid)
-        if len(cand):
-            run = Grasp(*(np.concatenate([np.asarray(g[f])[valid[c]] for c, g in enumerate(grasps)])
-                          for f in range(3)))
-            results = run_trials_fn(repeat_scenes(scenes, scene_of_slot[slot]), run, k_trials, backend=backend)
-            ok = np.asarray(results.success, bool).reshape(-1)
-            if ok.shape != cand.shape:
-                raise GGError(f"run_trials_fn returned {ok.shape[0]} verdicts for {len(cand)} trials")
-            success[cand, slot] = ok
-        return success.mean(axis=1).astype(np.float64)
+        grasps, found = zip(*(candidate_grasps(a, p) for a, p in models))
+        grasp = Grasp(*(np.concatenate([g[f] for g in grasps]) for f in range(3)))
+        metrics = sim_success(repeat_scenes(scenes, np.tile(scene_of_slot, len(models))), grasp,
+                              np.concatenate(found), k_trials, backend=backend, run_trials_fn=run_trials_fn)
+        return metrics["per_scene/success"].reshape(len(models), -1).mean(axis=1).astype(np.float64)
 
     return score_batch_fn
 

@@ -8,7 +8,7 @@
   on the object's thin side, where an antipodal pair is most tolerant of position error.
 - `random_choice`: the first usable candidate (candidates are in random draw order).
 
-Both pick among usable candidates only (`gg.pipelines.usable`: the gripper clears the table).
+Both pick among usable candidates only (`gg.sim.executors.usable`: the gripper clears the table).
 
 Both are the candidates of `gg.sim.dataset.sample_candidates` (antipodal test on the depth
 silhouette, friction cone of the gripper's pads), so the baselines differ only in the pick.
@@ -24,6 +24,7 @@ import numpy as np
 
 from gg.sim.camera import Camera, intrinsics
 from gg.sim.dataset import Candidates, _sample_batch
+from gg.sim.executors import execute_pixels, usable
 from gg.sim.gripper import DEFAULT_GRIPPER
 from gg.sim.types import Grasp
 
@@ -82,8 +83,6 @@ def analytic_scores(depth_m, poses, camera: Camera, cand: Candidates) -> np.ndar
 
 
 def _all_grasps(depth_m, poses, camera, cand: Candidates):
-    from gg.pipelines import execute_pixels, usable  # pylint: disable=import-outside-toplevel
-
     grasp = execute_pixels(depth_m, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
     grasp = Grasp(*(np.asarray(x) for x in grasp))
     return grasp, usable(grasp, cand.valid)
@@ -96,7 +95,7 @@ def _pick(grasp: Grasp, ok: np.ndarray, pick: np.ndarray):
 
 def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates):
     """(grasp (S, 1), found (S, 1), score (S, 1)): the best-scoring usable candidate of each image
-    (usable: its gripper clears the table, `gg.pipelines.usable`)."""
+    (usable: its gripper clears the table, `gg.sim.executors.usable`)."""
     grasp, ok = _all_grasps(depth_m, poses, camera, cand)
     scores = np.where(ok, analytic_scores(depth_m, poses, camera, cand), -np.inf)
     pick = np.argmax(scores, axis=1)

@@ -35,16 +35,25 @@ method; trials of experiments/sim_agreement.py's GG-CNN+ set, mujoco-mjx 3.17.0 
   takes the exact least-overlap axis over box faces, hull faces and edge pairs, its supporting
   features, and then C's MultiCCD steps (face-face, then edge-in-face, else one point).
 
-`install()` puts the three colliders into MJX's collision table (`mujoco.mjx._src.collision_driver`, a
-private module: tests/sim/test_colliders.py checks each against MuJoCo C, so that an MJX change
-that breaks them fails loudly). It must run before the first MJX step is traced; `put_model`,
-with which gg.sim.mjcf builds the trials' MJX models, calls it. Setting the
-environment variable GG_STOCK_MJX_COLLIDERS=1 leaves MJX's own colliders and hull faces in place
-(benchmarks/sim_throughput.py measures what the replacements cost that way).
+Installing them patches MJX's collision table (`mujoco.mjx._src.collision_driver._COLLISION_FUNC`,
+a private module: tests/sim/test_colliders.py checks each collider against MuJoCo C, so that an
+MJX change that breaks them fails loudly). The table is process-wide and read when an MJX step
+is traced, so the patch is explicit and reversible:
+
+- `install()` puts the three colliders in (idempotent) and keeps the entries it replaced;
+- `uninstall()` puts those entries back (idempotent), leaving MJX's table as it was;
+- `installed()` is a context manager doing both around a block.
+
+Functions already traced keep the colliders they were traced with. The MJX trial runner
+(gg.sim.mjx_runner.MjxRunner) calls `install()` before it traces a trial; other code that steps
+a `put_model` model with these hull arrays (benchmarks, experiments) installs them itself. Setting
+the environment variable GG_STOCK_MJX_COLLIDERS=1 leaves MJX's own colliders and hull faces in
+place (`install` does nothing; benchmarks/sim_throughput.py measures what the replacements cost).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import jax
@@ -518,12 +527,11 @@ def c_hull(m, data_id: int):
 
 
 def put_model(m):
-    """`mjx.put_model(m)` with every mesh's hull arrays from MuJoCo C's polygons (`c_hull`), and
-    gg's colliders installed (`install`), which read those arrays."""
+    """`mjx.put_model(m)` with every mesh's hull arrays from MuJoCo C's polygons (`c_hull`), which
+    gg's colliders read: step the model with them installed (`install` / `installed`)."""
     mx = mjx_put_model(m)
     if using_stock():
         return mx
-    install()
     hulls = tuple(c_hull(m, i) for i in range(m.nmesh))
     return mx.tree_replace({"_impl.mesh_convex": hulls})
 
@@ -551,18 +559,73 @@ def using_stock() -> bool:
     return os.environ.get("GG_STOCK_MJX_COLLIDERS") == "1"
 
 
-_INSTALLED: dict = {}  # (geom type, geom type) -> the collider put into MJX's table
+_INSTALLED: dict = {}  # (geom type, geom type) -> gg's collider, while installed
+_REPLACED: dict = {}  # (geom type, geom type) -> MJX's entry that install() replaced (absent: none was there)
+_MISSING = object()
+
+
+def _colliders() -> dict:
+    """gg's three colliders, keyed by MJX geom-type pair (made once, so that each keeps its identity)."""
+    if not _COLLIDERS:
+        from mujoco.mjx._src.collision_convex import collider  # pylint: disable=import-outside-toplevel
+        from mujoco.mjx._src.types import GeomType  # pylint: disable=import-outside-toplevel
+
+        _COLLIDERS[(GeomType.SPHERE, GeomType.MESH)] = collider(ncon=1)(_sphere_convex)
+        _COLLIDERS[(GeomType.BOX, GeomType.MESH)] = collider(ncon=4)(_box_convex)
+        _COLLIDERS[(GeomType.PLANE, GeomType.MESH)] = collider(ncon=4)(_plane_convex)
+    return _COLLIDERS
+
+
+_COLLIDERS: dict = {}
 
 
 def install() -> None:
-    """Put gg's sphere–mesh, box–mesh and plane–mesh colliders into MJX's collision table (idempotent)."""
+    """Put gg's sphere–mesh, box–mesh and plane–mesh colliders into MJX's collision table.
+
+    Idempotent; a no-op under GG_STOCK_MJX_COLLIDERS=1. Functions traced afterwards use them;
+    `uninstall` restores the entries replaced here.
+    """
     if _INSTALLED or using_stock():
         return
     from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel
-    from mujoco.mjx._src.collision_convex import collider  # pylint: disable=import-outside-toplevel
-    from mujoco.mjx._src.types import GeomType  # pylint: disable=import-outside-toplevel
 
-    _INSTALLED[(GeomType.SPHERE, GeomType.MESH)] = collider(ncon=1)(_sphere_convex)
-    _INSTALLED[(GeomType.BOX, GeomType.MESH)] = collider(ncon=4)(_box_convex)
-    _INSTALLED[(GeomType.PLANE, GeomType.MESH)] = collider(ncon=4)(_plane_convex)
-    collision_driver._COLLISION_FUNC.update(_INSTALLED)  # pylint: disable=protected-access
+    table = collision_driver._COLLISION_FUNC  # pylint: disable=protected-access
+    ours = _colliders()
+    _REPLACED.clear()
+    _REPLACED.update({k: table.get(k, _MISSING) for k in ours})
+    table.update(ours)
+    _INSTALLED.update(ours)
+
+
+def uninstall() -> None:
+    """Put back the MJX collision-table entries `install` replaced (idempotent)."""
+    if not _INSTALLED:
+        return
+    from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel
+
+    table = collision_driver._COLLISION_FUNC  # pylint: disable=protected-access
+    for k, old in _REPLACED.items():
+        if old is _MISSING:
+            table.pop(k, None)
+        else:
+            table[k] = old
+    _REPLACED.clear()
+    _INSTALLED.clear()
+
+
+def is_installed() -> bool:
+    """Whether gg's colliders are in MJX's collision table now."""
+    return bool(_INSTALLED)
+
+
+@contextlib.contextmanager
+def installed():
+    """`install()` for the block, then back to the table as it was before it (uninstalled only if it was not
+    installed on entry)."""
+    was = is_installed()
+    install()
+    try:
+        yield
+    finally:
+        if not was:
+            uninstall()

@@ -232,7 +232,8 @@ def simulate_chunk(scenes: Scenes, index: np.ndarray, views: np.ndarray, cfg: En
     Padded to `pad_to` scenes (copies of the last) for rendering and sampling so that every
     chunk has one shape; the copies are not simulated. Returns the chunk's arrays (no digest).
     """
-    from gg.sim.dataset import _execute, _sample_batch  # pylint: disable=import-outside-toplevel
+    from gg.sim.dataset import _sample_batch  # pylint: disable=import-outside-toplevel
+    from gg.sim.executors import execute_pixels  # pylint: disable=import-outside-toplevel
     from gg.sim.gripper import DEFAULT_GRIPPER  # pylint: disable=import-outside-toplevel
 
     if run_trials_fn is None:
@@ -252,7 +253,7 @@ def simulate_chunk(scenes: Scenes, index: np.ndarray, views: np.ndarray, cfg: En
     cand = _sample_batch(keys, depth, poses, camera=camera, n=cfg.candidates, max_width_m=float(max_width),
                          max_steps=max_steps, sampler=cfg.sampler, friction=float(DEFAULT_GRIPPER.pad_friction),
                          min_height_m=0.005, margin_px=2.0, oversample=cfg.oversample)
-    executed = _execute(depth, poses, cand.row, cand.col, cand.angle, cand.width_px, camera=camera)
+    executed = execute_pixels(depth, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
     cand = [np.asarray(x)[:n_real] for x in cand]
     executed = Grasp(*(np.asarray(x)[:n_real] for x in executed))
     valid = cand[4].astype(bool)

@@ -43,7 +43,7 @@ from gg.data.h5 import DatasetWriter
 from gg.data.rect import Rect, rect_to_corners
 from gg.provenance import simulator_digest
 from gg.sim.camera import Camera, camera_poses, depth_to_points, intrinsics
-from gg.sim.executors import grasp_from_pixel
+from gg.sim.executors import execute_pixels
 from gg.sim.gripper import DEFAULT_GRIPPER
 from gg.sim.render import make_depth_renderer
 from gg.sim.types import Grasp, Scenes
@@ -179,14 +179,6 @@ def _sample_batch(keys, depth, poses, *, camera, n, max_width_m, max_steps, samp
     return jax.vmap(one)(keys, depth, poses)
 
 
-@functools.partial(jax.jit, static_argnames=("camera",))
-def _execute(depth, poses, row, col, angle, width_px, *, camera):
-    def scene(d, pose, r, c, a, w):
-        return jax.vmap(lambda *x: grasp_from_pixel(d, *x, pose, camera=camera, mode="top_down"))(r, c, a, w)
-
-    return jax.vmap(scene)(depth, poses, row, col, angle, width_px)
-
-
 def _scenes_digest(scenes: Scenes) -> str:
     h = hashlib.sha256()
     for a in (scenes.object_index, scenes.position, scenes.quaternion, scenes.seed):
@@ -281,7 +273,7 @@ def generate_dataset(scenes: Scenes, camera: Camera, out_path: str | Path, key: 
         cand = _sample_batch(keys, depth, poses, camera=camera, n=n_candidates, max_width_m=float(max_width_m),
                              max_steps=max_steps, sampler=sampler, friction=float(friction),
                              min_height_m=float(min_height_m), margin_px=float(margin_px), oversample=oversample)
-        executed = _execute(depth, poses, cand.row, cand.col, cand.angle, cand.width_px, camera=camera)
+        executed = execute_pixels(depth, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
         n_real = len(index)
         cand = Candidates(*(np.asarray(x)[:n_real] for x in cand))
         executed = Grasp(*(np.asarray(x)[:n_real] for x in executed))

@@ -38,8 +38,8 @@ from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.types import Grasp
 from gg.types import GGError
 
-__all__ = ["MODES", "grasp_from_pixel", "grasps_from_pixels", "grasp_from_pose", "table_clearance",
-           "hits_table"]
+__all__ = ["MODES", "grasp_from_pixel", "grasps_from_pixels", "execute_pixels", "usable", "grasp_from_pose",
+           "table_clearance", "hits_table"]
 
 MODES = ("top_down", "straight_in")
 
@@ -149,6 +149,44 @@ def grasps_from_pixels(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle
     return jax.tree.map(lambda x: x[0], grasp) if single else grasp
 
 
+@functools.partial(jax.jit, static_argnames=("camera", "mode"))
+def _execute_pixels(depth_m, poses, row, col, angle, width_px, *, camera, mode):
+    def scene(d, pose, r, c, a, w):
+        return jax.vmap(lambda *x: grasp_from_pixel(d, *x, pose, camera=camera, mode=mode))(r, c, a, w)
+
+    return jax.vmap(scene)(depth_m, poses, row, col, angle, width_px)
+
+
+def execute_pixels(depth_m, poses, row, col, angle, width_px, camera: Camera, *, mode: str = "top_down") -> Grasp:
+    """The executor for k pixel grasps on each of S images seen from known camera poses.
+
+    Grasp (s, j) is read from image s; see the module docstring for the frames and modes.
+
+    Args:
+      depth_m: (S, H, W) z-depth images of `camera`, metres.
+      poses: (S, 4, 4) camera-to-world transform of each image (OpenCV camera frame).
+      row, col, angle, width_px: (S, k) (or (S,), taken as k = 1) pixel grasps, image frame:
+        centre in pixels, angle in radians, opening in pixels.
+      camera: the camera's intrinsics (its placement is not used: `poses` give it).
+      mode: "top_down" (approach = world -z) or "straight_in" (approach = the optical axis).
+
+    Returns:
+      `Grasp(position (S, k, 3), rotation (S, k, 3, 3), width (S, k))`, world frame, metres.
+    """
+    if mode not in MODES:
+        raise GGError(f"executor mode must be one of {MODES}, got {mode!r}")
+    depth_m = jnp.asarray(depth_m, jnp.float32)
+    poses = jnp.asarray(poses, jnp.float32)
+    s = depth_m.shape[0] if depth_m.ndim else 0
+    if depth_m.ndim != 3 or depth_m.shape[1:] != camera.shape or poses.shape != (s, 4, 4):
+        raise GGError(f"execute_pixels needs depth (S, {camera.height}, {camera.width}) and poses (S, 4, 4), "
+                      f"got {tuple(depth_m.shape)} and {tuple(poses.shape)}")
+    fields = [jnp.asarray(a, jnp.float32).reshape(s, -1) for a in (row, col, angle, width_px)]
+    if len({f.shape for f in fields}) != 1:
+        raise GGError(f"row, col, angle and width_px must have one shape (S, k), got {[f.shape for f in fields]}")
+    return _execute_pixels(depth_m, poses, *fields, camera=camera, mode=mode)
+
+
 def grasp_from_pose(position: jax.Array, approach: jax.Array, closing: jax.Array, width_m: jax.Array) -> Grasp:
     """A 6-DoF grasp from a pose (the orthographic pipeline's output), any leading shape (...).
 
@@ -212,3 +250,22 @@ def hits_table(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip_dept
     """(...) bool: the gripper at the grasp pose comes closer than `margin_m` to the ground plane
     (see `table_clearance` for the geometry and `tip_depth`)."""
     return table_clearance(grasp, gripper=gripper, tip_depth=tip_depth) < margin_m
+
+
+def usable(grasp: Grasp, valid, *, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER) -> np.ndarray:
+    """(...) bool: `valid` slots whose pose is finite and (with `check_table`) whose gripper clears the table.
+
+    Args:
+      grasp: `Grasp` with (...)-leading fields, world frame.
+      valid: (...) bool, e.g. the peaks above the quality threshold.
+      check_table: also require `not gg.sim.executors.hits_table(grasp, gripper=gripper)`.
+      gripper: the gripper whose boxes are checked.
+    """
+    pos, rot, width = (np.asarray(x) for x in grasp)
+    finite = np.isfinite(pos).all(-1) & np.isfinite(rot).all((-2, -1)) & np.isfinite(width)
+    ok = np.asarray(valid, bool) & finite
+    if not check_table:
+        return ok
+    safe = Grasp(np.where(finite[..., None], pos, 0.0), np.where(finite[..., None, None], rot, np.eye(3)),
+                 np.where(finite, width, 0.0))
+    return ok & ~np.asarray(hits_table(safe, gripper=gripper))

@@ -36,6 +36,7 @@ from gg.sim import mjcf, trials
 from gg.sim.camera import Camera
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
+from gg.sim.protocol import check_trial_inputs
 from gg.sim.trials import DEFAULT_PROTOCOL, Protocol
 from gg.sim.types import Grasp, Scenes
 from gg.types import GGError
@@ -172,12 +173,12 @@ def trial_frames(
     Raises:
         GLUnavailable: no offscreen OpenGL. GGError: bad index or inputs.
     """
-    trials._check_inputs(scenes, grasps)
+    check_trial_inputs(scenes, grasps, gripper)
     if not 0 <= index < len(scenes):
         raise GGError(f"trial index {index} out of range of {len(scenes)} trials")
     if n_frames is not None and n_frames < 2:
         raise GGError(f"n_frames must be >= 2, got {n_frames}")
-    prep = trials._prepare(grasps, key, protocol, gripper, world)
+    prep = trials.prepare(grasps, key, protocol=protocol, gripper=gripper, world=world)
     controls = prep.controls[index]
     n_steps = len(controls)
     m = mjcf.build_model(scenes.objects[int(scenes.object_index[index])], gripper=gripper, world=world)
@@ -187,7 +188,7 @@ def trial_frames(
         prep.q_open[index],
     )
     d.mocap_pos[0], d.mocap_quat[0], d.ctrl[:] = controls[0, 2:5], controls[0, 5:9], controls[0, :2]
-    rec_idx = trials._record_index(m)
+    rec_idx = trials.record_index(m)
     record = np.zeros((n_steps, 8), np.float32)
     bounds = np.cumsum(trials.phase_steps(protocol, world.timestep))
     if n_frames is None:
@@ -219,8 +220,8 @@ def trial_frames(
                 shot(k + 1)
     finally:
         renderer.close()
-    res = trials._summarize_batch(record[None], np.asarray(scenes.position[index:index + 1], np.float32),
-                                  prep.tool[index:index + 1], protocol, world)
+    res = trials.summarize_records(record[None], np.asarray(scenes.position[index:index + 1], np.float32),
+                                   prep.tool[index:index + 1], protocol=protocol, world=world)
     labels = []
     for s in steps:
         phase = PHASES[min(int(np.searchsorted(bounds, s, side="left")), len(PHASES) - 1)] if s else "start"

@@ -55,7 +55,8 @@ class FakeTrials:
         width = np.asarray(grasps.width)
         self.calls.append(types.SimpleNamespace(seed=np.asarray(scenes.seed).copy(), width=width.copy(),
                                                 backend=backend, key=key))
-        return types.SimpleNamespace(success=np.array([self.verdict(s, w) for s, w in zip(scenes.seed, width)]))
+        success = np.array([self.verdict(s, w) for s, w in zip(scenes.seed, width)], bool)
+        return types.SimpleNamespace(success=success, stage=np.where(success, 0, 1))
 
 
 def test_one_trial_batch_per_call_and_rates_go_to_the_right_candidates(scenes):

@@ -15,6 +15,13 @@ from gg.sim import colliders
 RADIUS = 0.005  # m, a pad sphere
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _gg_colliders():
+    """MJX steps in this module use gg's colliders (as the MJX trial runner installs them)."""
+    with colliders.installed():
+        yield
+
+
 RANDOM_HULL = np.random.default_rng(0).normal(size=(24, 3)) * [0.03, 0.02, 0.015]  # about 6 x 4 x 3 cm, m
 
 

@@ -88,7 +88,7 @@ def test_control_table_waypoints():
 
 
 def test_initial_qpos_batched_equals_one_at_a_time():
-    m = trials._c_model(objects.make_box((0.025, 0.02, 0.03)), trials.DEFAULT_GRIPPER, trials.DEFAULT_WORLD)
+    m = trials.runner("c").model(objects.make_box((0.025, 0.02, 0.03)))
     rng = np.random.default_rng(0)
     pos, quat, pre, gq = (rng.normal(size=(5, k)) for k in (3, 4, 3, 4))
     q_open = rng.uniform(0, 0.07, 5)
@@ -145,9 +145,9 @@ def six_c():
 
 @pytest.fixture(scope="module")
 def mjx_results():
-    n_compiles = len(trials.COMPILE_LOG)
+    n_compiles = len(trials.compile_log())
     r = trials.run_trials(*six_box_trials(), jax.random.key(0), backend="mjx")
-    assert len(trials.COMPILE_LOG) <= n_compiles + 1  # one structure, one shape: at most one compile
+    assert len(trials.compile_log()) <= n_compiles + 1  # one structure, one shape: at most one compile
     return r
 
 
@@ -196,9 +196,9 @@ def test_warp_agrees_with_c(warp_results, six_c):
 @pytest.mark.parametrize("backend", ["mjx", "warp"])
 def test_second_call_does_not_recompile(backend, request):
     first = request.getfixturevalue(f"{backend}_results")
-    n_compiles = len(trials.COMPILE_LOG)
+    n_compiles = len(trials.compile_log())
     again = trials.run_trials(*six_box_trials(), jax.random.key(0), backend=backend)
-    assert len(trials.COMPILE_LOG) == n_compiles
+    assert len(trials.compile_log()) == n_compiles
     for a, b in zip(again, first):
         np.testing.assert_array_equal(a, b)
 

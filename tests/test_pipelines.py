@@ -1,0 +1,191 @@
+"""gg.pipelines: the no-grasp rule, the planar choice and its reasons, the orthographic adapter and pipeline."""
+
+from __future__ import annotations
+
+import sys
+import types
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gg import pipelines
+from gg.nets.arch import Arch, Layer
+from gg.ortho import EMPTY_OBJECT, NO_PLANE, OK, STATUS_NAMES, predict_grasp_6dof_batch
+from gg.sim import Camera, Grasp, Scenes, camera_poses, grasps_from_pixels, intrinsics, make_scenes, objects, \
+    render_depth, scene_targets
+from gg.sim.trials import STAGE_NAMES
+from gg.types import GGError
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "ortho"))
+from ortho_scenes import BOX, CYLINDER  # noqa: E402
+from ortho_scenes import camera as ortho_camera  # noqa: E402
+from ortho_scenes import render as ortho_render  # noqa: E402
+
+# Nadir camera 0.5 m above a 4 cm cube, 96 px; the hand-made "network" of
+# tests/search/test_sim_heuristic.py: quality peaks on the cube's top face (gain > 0), θ = 0,
+# width head = width_px / 150.
+CAMERA = Camera(distance_m=0.5, height=96, width=96)
+HAND = Arch((Layer("conv", 1, 1),), head_kernel=1, name="hand")
+
+
+def hand(width_px, quality_gain=1.0):
+    return {"layers": [{"kernel": jnp.full((1, 1, 1, 1), -10.0), "bias": jnp.zeros(1)}],
+            "head": {"kernel": jnp.array([quality_gain, 0.0, 0.0, 0.0]).reshape(1, 1, 1, 4),
+                     "bias": jnp.array([0.0, 1.0, 0.0, width_px / 150.0])}}
+
+
+@pytest.fixture(scope="module")
+def cube_scenes():
+    cube = objects.make_box((0.02, 0.02, 0.02), name="cube")
+    sc = make_scenes([cube], 2, jax.random.key(0), nthread=2)
+    return sc, np.asarray(render_depth(sc, CAMERA), np.float32), camera_poses(sc, CAMERA)
+
+
+class FakeTrials:
+    """run_trials stand-in: records the call; grasp i succeeds when its width exceeds 3 cm, stage
+    index 1 (the first failure stage) otherwise."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, scenes, grasps, key, *, backend):
+        w = np.asarray(grasps.width)
+        self.calls.append(types.SimpleNamespace(seed=np.asarray(scenes.seed).copy(), width=w.copy(), backend=backend))
+        return types.SimpleNamespace(success=w > 0.03, stage=np.where(w > 0.03, 0, 1))
+
+
+def _box_scenes(n):
+    return Scenes([objects.make_box()], np.zeros(n, int), np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)),
+                  np.arange(10, 10 + n))
+
+
+def test_sim_success_counts_no_grasp_as_failure_and_never_simulates_it():
+    sc = _box_scenes(5)
+    width = np.array([0.05, 0.01, 0.06, 0.07, 0.02])
+    grasp = Grasp(np.zeros((5, 3)), np.tile(np.eye(3), (5, 1, 1)), width)
+    found = np.array([True, True, False, True, False])
+    fake = FakeTrials()
+    m = pipelines.sim_success(sc, grasp, found, jax.random.key(0), backend="c", run_trials_fn=fake)
+    (call,) = fake.calls  # one call, only the scenes with a grasp, in scene order
+    np.testing.assert_array_equal(call.seed, [10, 11, 13])
+    np.testing.assert_array_equal(call.width, [0.05, 0.01, 0.07])
+    # scenes 0 and 3 succeed; 1 fails in the simulator; 2 and 4 have no grasp: 2/5, not 2/3
+    assert m["sim/trials"] == 5 and m["sim/successes"] == 2 and m["sim/success"] == 0.4
+    np.testing.assert_array_equal(m["per_scene/success"], [True, False, False, True, False])
+    assert list(m["per_scene/stage"]) == [STAGE_NAMES[0], STAGE_NAMES[1], "no_grasp", STAGE_NAMES[0], "no_grasp"]
+    assert m["sim/stage/no_grasp"] == 2 and m[f"sim/stage/{STAGE_NAMES[1]}"] == 1
+    lo, hi = m["sim/wilson95"]
+    assert lo < 0.4 < hi
+    # nothing found: no simulator call at all, every scene a no_grasp failure
+    fake = FakeTrials()
+    m = pipelines.sim_success(sc, grasp, np.zeros(5, bool), jax.random.key(0), run_trials_fn=fake)
+    assert fake.calls == [] and m["sim/success"] == 0.0 and m["sim/stage/no_grasp"] == 5
+    with pytest.raises(GGError, match="found must be"):
+        pipelines.sim_success(sc, grasp, found[:3], jax.random.key(0), run_trials_fn=fake)
+    short = lambda s, g, k, backend: types.SimpleNamespace(success=np.ones(1, bool), stage=np.zeros(1, int))  # noqa: E731
+    with pytest.raises(GGError, match="verdicts"):
+        pipelines.sim_success(sc, grasp, found, jax.random.key(0), run_trials_fn=short)
+
+
+def test_usable_finite_and_table_check():
+    eye = np.eye(3)
+    down = np.stack([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]], 1)  # approach -z
+    pos = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, -0.05], [np.nan, 0.0, 0.05], [0.0, 0.0, 0.05]])
+    g = Grasp(pos, np.stack([down, down, down, eye]), np.array([0.05, 0.05, 0.05, 0.05]))
+    valid = np.array([True, True, True, False])
+    # 1: fingertips 5 cm under the ground; 2: NaN; 3: no peak
+    np.testing.assert_array_equal(pipelines.usable(g, valid), [True, False, False, False])
+    np.testing.assert_array_equal(pipelines.usable(g, valid, check_table=False), [True, True, False, False])
+    np.testing.assert_array_equal(pipelines.first_usable([[False, True], [False, False], [True, True]]), [1, -1, 0])
+
+
+def test_planar_grasps_choice_reasons_and_width_clip(cube_scenes):
+    sc, depth, poses = cube_scenes
+    res = pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2)
+    assert res.found.shape == (2, 2) and res.grasp.position.shape == (2, 2, 3)
+    np.testing.assert_array_equal(res.choice, [0, 0])
+    assert list(res.reason) == ["", ""]
+    # the executor is the one of gg.sim: slot 0 equals grasps_from_pixels on the same pixels
+    ref = grasps_from_pixels(depth, res.pixels.row[:, 0], res.pixels.col[:, 0], res.pixels.angle[:, 0],
+                             res.pixels.width_px[:, 0], CAMERA, targets=scene_targets(sc, CAMERA))
+    np.testing.assert_allclose(res.grasp.position[:, 0], ref.position, atol=1e-6)
+    np.testing.assert_allclose(res.grasp.width[:, 0], ref.width, atol=1e-7)
+    sg = pipelines.scene_grasps(res)
+    np.testing.assert_array_equal(sg.found, [True, True])
+    np.testing.assert_array_equal(sg.view, [-1, -1])
+    np.testing.assert_array_equal(sg.grasp.position, res.grasp.position[:, 0])
+    # a flat quality map has no peak above the threshold
+    flat = pipelines.planar_grasps(HAND, hand(18.0, quality_gain=0.0), depth, poses, CAMERA)
+    assert not flat.found.any() and list(flat.reason) == [pipelines.REASON_NO_PEAK] * 2
+    np.testing.assert_array_equal(flat.choice, [-1, -1])
+    # a negative predicted opening (the width head is linear) is clipped to 0 m, still a grasp
+    neg = pipelines.planar_grasps(HAND, hand(-12.0), depth, poses, CAMERA)
+    assert neg.found.all() and np.all(neg.grasp.width == 0.0)
+    with pytest.raises(GGError, match="S >= 1"):
+        pipelines.planar_grasps(HAND, hand(18.0), depth[:0], poses[:0], CAMERA)
+
+
+def test_execute_pixels_is_the_one_executor(cube_scenes):
+    from gg.sim import dataset, executors
+
+    assert pipelines.execute_pixels is executors.execute_pixels
+    _, depth, poses = cube_scenes
+    rng = np.random.default_rng(0)
+    row, col = rng.uniform(30, 60, (2, 2, 3)).astype(np.float32)
+    angle, width = rng.uniform(-1.5, 1.5, (2, 3)).astype(np.float32), np.full((2, 3), 10.0, np.float32)
+    a = executors.execute_pixels(depth, poses, row, col, angle, width, CAMERA)
+    b = dataset._execute(jnp.asarray(depth), jnp.asarray(poses), row, col, angle, width, camera=CAMERA)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert a.rotation.shape == (2, 3, 3, 3)
+    with pytest.raises(GGError, match="poses"):
+        executors.execute_pixels(depth, poses[:1], row, col, angle, width, CAMERA)
+
+
+def test_ortho_to_grasp_statuses_and_placeholders():
+    c, s = np.cos(0.3), np.sin(0.3)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])  # approach -z
+    r = types.SimpleNamespace(position=np.array([[0.1, 0.0, 0.02]] * 4), rotation=np.stack([rot * 1.01] * 4),
+                              width_m=np.array([0.04, -0.01, 0.04, np.nan]),
+                              status=np.array([OK, OK, NO_PLANE, OK]))
+    g, found, reason = pipelines.ortho_to_grasp(r)
+    np.testing.assert_array_equal(found, [True, True, False, False])
+    assert list(reason) == ["", "", STATUS_NAMES[NO_PLANE], pipelines.REASON_NONFINITE]
+    np.testing.assert_allclose(g.rotation[0], rot, atol=1e-6)  # re-orthonormalised
+    np.testing.assert_allclose(g.width, [0.04, 0.0, 0.0, 0.0], atol=1e-7)  # clipped, placeholders 0
+    np.testing.assert_array_equal(g.position[2:], 0.0)
+    assert g.position.dtype == np.float32
+    # one scene (no leading axis), as gg.predict_grasp_6dof returns it
+    g1, f1, r1 = pipelines.ortho_to_grasp(types.SimpleNamespace(position=r.position[0], rotation=r.rotation[0],
+                                                                width_m=r.width_m[0], status=r.status[0]))
+    assert bool(f1) and str(r1) == "" and g1.position.shape == (3,)
+    np.testing.assert_array_equal(g1.rotation, g.rotation[0])
+
+
+def test_ortho_grasps_batches_keys_and_keeps_failed_scenes():
+    size = 200
+    cam = Camera(elevation_deg=60.0, height=size, width=size)  # only its intrinsics are used
+    k = intrinsics(cam)
+    exts = np.stack([ortho_camera(e, size=size)[1] for e in (30, 60, 60)]).astype(np.float32)
+    depth = np.stack([ortho_render(k, exts[0], size, (BOX,)), ortho_render(k, exts[1], size, (CYLINDER,)),
+                      ortho_render(k, exts[2], size, ())]).astype(np.float32)
+    params = {"layers": [{"kernel": -jnp.ones((1, 1, 1, 1)), "bias": jnp.full((1,), 0.5)}],
+              "head": {"kernel": jnp.array([1.0, 0, 0, 0]).reshape(1, 1, 1, 4),
+                       "bias": jnp.array([-0.3, 1.0, 0.0, 0.2])}}
+    toy = Arch((Layer("conv", 1, 1),), head_kernel=1, name="toy")
+    key = jax.random.key(3)
+    sg = pipelines.ortho_grasps(toy, params, depth, exts, cam, key, batch=2)
+    np.testing.assert_array_equal(sg.found, [True, True, False])  # the empty scene is kept, flagged
+    assert list(sg.reason) == ["", "", STATUS_NAMES[EMPTY_OBJECT]]
+    # batch i runs with fold_in(key, i); the last batch is padded with copies of its last scene
+    first = jax.device_get(predict_grasp_6dof_batch(toy, params, depth[:2], k, exts[:2], jax.random.fold_in(key, 0)))
+    np.testing.assert_array_equal(sg.grasp.position[:2], np.asarray(first.position, np.float32))
+    np.testing.assert_array_equal(sg.view[:2], first.view)
+    again = pipelines.ortho_grasps(toy, params, depth, exts, cam, key, batch=2)
+    for a, b in zip(sg.grasp, again.grasp):
+        np.testing.assert_array_equal(a, b)  # same key, same bits
+    with pytest.raises(GGError, match="poses"):
+        pipelines.ortho_grasps(toy, params, depth, exts[:2], cam, key)
