@@ -14,13 +14,13 @@ grasped once per scene, model and pipeline in the MuJoCo grasp trial (gg.sim.run
 The pipelines are `gg.pipelines.planar_grasps` and `gg.pipelines.ortho_grasps`, and the trials
 `gg.pipelines.sim_success`. The planar pipelines execute the best valid peak, as the thesis
 describes its straight-in baseline (and as its code effectively did: its table-collision check
-always passed, ORIGINAL_CODE.md §9.2 item 4c). With `--clearance-check` they instead take the
+always passed, docs/original_code.md §9.2 item 4c). With `--clearance-check` they instead take the
 first of the k best peaks whose gripper clears the table (gg.sim.hits_table), the check that code
 meant to make; the orthographic pipeline always makes that choice with its own jaw check.
 
 Every scene counts: a scene for which a pipeline gives no grasp is a failure of stage
 "no_grasp" (`gg.pipelines.sim_success`; the thesis's evaluation dropped such scenes,
-ORIGINAL_CODE.md §9.2 items 4e and 5).
+docs/original_code.md §9.2 items 4e and 5).
 
 Outputs: `<out>.md` (table with Wilson 95 % intervals and the failure-stage breakdown, headed by
 the command, date, git commit, machine and weights), `<out>.json`, `<out>.png` (success vs

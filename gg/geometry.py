@@ -109,7 +109,7 @@ def rotate_directions(transform: jax.Array, directions: jax.Array) -> jax.Array:
     """Apply only the rotation of a (4, 4) transform to directions (..., 3).
 
     Directions (approach, closing axis, normals) are never translated: the original code added the
-    object centroid to them (ORIGINAL_CODE.md §9.2.3), tilting every approach.
+    object centroid to them (docs/original_code.md §9.2.3), tilting every approach.
     """
     return directions @ transform[:3, :3].T
 

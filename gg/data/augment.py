@@ -1,6 +1,6 @@
 """Keyed data augmentation: rotation about the grasp centre, zoom, crop, on depth and rectangles.
 
-The RSS2018 dataset generator (ORIGINAL_CODE.md §2.1) rotates the depth image about the mean of
+The RSS2018 dataset generator (docs/original_code.md §2.1) rotates the depth image about the mean of
 all ground-truth corners, crops 300 × 300 around that centre (clamped to the image), then zooms
 in by a factor f ~ U(0.4, 1.0) (central fraction f of the crop resized back) and scales the boxes
 by 1/f about the crop centre. Here the three steps are one inverse map, sampled once bilinearly

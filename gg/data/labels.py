@@ -1,6 +1,6 @@
 """Training targets: label maps from grasp rectangles (as the original), and training batches.
 
-The original (`BoundingBoxes.draw` + the dataset code, ORIGINAL_CODE.md §2.1) fills, for every
+The original (`BoundingBoxes.draw` + the dataset code, docs/original_code.md §2.1) fills, for every
 ground-truth rectangle in file order, the central third of the rectangle along the opening axis
 (full jaw extent) with quality 1, angle = the rectangle's angle and width = its full length in
 pixels; later rectangles overwrite earlier ones. The targets are cos 2θ, sin 2θ and

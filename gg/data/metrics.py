@@ -4,7 +4,7 @@ A predicted grasp matches the ground truth when its rectangle has IoU > 0.25 (st
 ground-truth rectangle whose angle differs by at most 30° (`gg`'s fixed π wrap, dougsm/ggcnn PR
 #15); an image succeeds when any of its top-n predictions matches (`evaluation.calculate_iou_match`
 of the original). `legacy_angle=True` reproduces the RSS2018 / thesis test `|a - b| mod π > π/6`,
-which wrongly rejects e.g. 1.57 vs -1.57 (ORIGINAL_CODE.md §4).
+which wrongly rejects e.g. 1.57 vs -1.57 (docs/original_code.md §4).
 
 `iou` is the exact area IoU of two convex polygons (Sutherland–Hodgman clipping with fixed-size
 buffers); `iou_raster` counts pixel centres as the original does (skimage.draw.polygon fill on a

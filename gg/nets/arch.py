@@ -179,7 +179,7 @@ def T(features: int, kernel: int, stride: int = 1) -> Layer:
     return Layer("conv_transpose", features, kernel, stride, "SAME")
 
 
-# GG-CNN, RSS 2018 (ORIGINAL_CODE.md §1.1): Keras 'same' padding throughout, 2×2 linear heads.
+# GG-CNN, RSS 2018 (docs/original_code.md §1.1): Keras 'same' padding throughout, 2×2 linear heads.
 GGCNN = Arch((C(32, 9, 3), C(16, 5, 2), C(8, 3, 2), T(8, 3, 2), T(16, 5, 2), T(32, 9, 3)), name="ggcnn")
 # GG-CNN+ of the thesis (§5.2.1): deeper(3), deeper(4), wider(3), deeper(3) from GG-CNN.
 GGCNN_PLUS = Arch((C(32, 9, 3), C(16, 5, 2), C(16, 3, 2), C(16, 3), C(8, 3), C(8, 3),
@@ -189,7 +189,7 @@ GGCNN2 = Arch((C(16, 11), C(16, 5), Layer("max_pool", stride=2), C(16, 5), C(16,
                Layer("max_pool", stride=2), C(32, 5, dilation=2), C(32, 5, dilation=4),
                Layer("upsample", stride=2), C(16, 3), Layer("upsample", stride=2), C(16, 3)),
               head_kernel=1, name="ggcnn2")
-# The thesis's "narrow" start point (ORIGINAL_CODE.md §1.3), GG-CNN strides.
+# The thesis's "narrow" start point (docs/original_code.md §1.3), GG-CNN strides.
 NARROW = Arch((C(8, 9, 3), C(4, 5, 2), C(2, 3, 2), T(2, 3, 2), T(4, 5, 2), T(8, 9, 3)), name="narrow")
 # "Shallow": C5x5x4 C3x3x2 T3x3x2 T5x5x4; the thesis does not give strides, we use 2 throughout.
 SHALLOW = Arch((C(4, 5, 2), C(2, 3, 2), T(2, 3, 2), T(4, 5, 2)), name="shallow")

@@ -1,6 +1,6 @@
 """From a depth image to grasps: preprocessing, the network, smoothing and peak picking.
 
-The pipeline of the original GG-CNN (ORIGINAL_CODE.md §2–3, PyTorch master
+The pipeline of the original GG-CNN (docs/original_code.md §2–3, PyTorch master
 `models/common.py:post_process_output` and `skimage.feature.peak_local_max`), in JAX so
 that one `jax.jit` covers it end to end and `jax.vmap` batches it:
 
@@ -27,7 +27,7 @@ from gg.checks import as_array, as_float, as_int, check_float_dtype, check_image
 from gg.nets.arch import Arch, apply, check_params, init
 from gg.types import GGError, GraspMaps, Grasps, Params
 
-WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (ORIGINAL_CODE.md §2.1)
+WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (docs/original_code.md §2.1)
 FILL_SMOOTH_ITERATIONS = 16
 MAX_SIGMA_PX = 50.0  # Gaussian σ cap: the kernel's radius is 4σ and its trace grows with it
 MAX_K = 1000  # peaks per image: each costs one pass over the image

@@ -1,6 +1,6 @@
 """Training: summed per-head MSE, RMSProp, jitted steps, validation IoU, resumable runs.
 
-As the Keras original (ORIGINAL_CODE.md §2.1): the loss is the pixel-wise MSE of each of
+As the Keras original (docs/original_code.md §2.1): the loss is the pixel-wise MSE of each of
 the four heads summed with equal weights, the optimizer RMSProp with the Keras defaults
 recorded in the RSS weights file (lr 1e-3, rho 0.9, eps 1e-8 added outside the square
 root), batch size 4.
@@ -114,7 +114,7 @@ def check_settings(**settings) -> dict:
 # ----------------------------------------------------------------------------- loss and step
 
 def loss_fn(arch: Arch, params: Params, x: jax.Array, targets: GraspMaps) -> tuple[jax.Array, dict]:
-    """Summed pixel-wise MSE of the four heads (ORIGINAL_CODE.md §2.1).
+    """Summed pixel-wise MSE of the four heads (docs/original_code.md §2.1).
 
     Args:
       arch: the architecture.
@@ -381,7 +381,7 @@ _RESUMABLE = {"epochs", "out_dir"}
 
 
 def _split(data: Any, val_fraction: float, key: PRNGKey) -> tuple[Data, Data | None]:
-    """Image-wise seeded split, as the original's per-image 80/20 (ORIGINAL_CODE.md §2.1)."""
+    """Image-wise seeded split, as the original's per-image 80/20 (docs/original_code.md §2.1)."""
     full = as_data(data)
     n = full.depth.shape[0]
     n_val = int(round(n * val_fraction))

@@ -1,4 +1,4 @@
-"""From a pixel grasp in a synthetic view back to a 6-DoF grasp (thesis §4.3, ORIGINAL_CODE.md §6).
+"""From a pixel grasp in a synthetic view back to a 6-DoF grasp (thesis §4.3, docs/original_code.md §6).
 
 Grasp frame (as `gg.sim.types.Grasp`): column 0 = the jaws' closing axis, column 2 = the approach
 direction (gripper -> object), column 1 = column 2 × column 0. The grasp position is the visible
@@ -17,7 +17,7 @@ from gg.geometry import gripper_lowest_z
 try:  # the simulator's gripper, when present, sets the default jaw size
     from gg.sim.gripper import DEFAULT_GRIPPER as _G
     _FINGER_LENGTH, _FINGER_THICKNESS, _FINGER_WIDTH = _G.finger_length, _G.finger_thickness, _G.finger_width
-except ImportError:  # pragma: no cover - the thesis's jaw boxes (ORIGINAL_CODE.md §7)
+except ImportError:  # pragma: no cover - the thesis's jaw boxes (docs/original_code.md §7)
     _FINGER_LENGTH, _FINGER_THICKNESS, _FINGER_WIDTH = 0.05, 0.01, 0.02
 
 

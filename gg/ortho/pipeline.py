@@ -198,7 +198,7 @@ def select_view(entropy: jax.Array, mass: jax.Array, view: str) -> tuple[jax.Arr
     """Chosen view index () int32 and the criterion's scores (3,).
 
     "entropy" / "mass": the view with the highest score (§4.3.3; the original code's selection
-    ignored its scores, ORIGINAL_CODE.md §9.2.2); "front" / "side" / "top": forced.
+    ignored its scores, docs/original_code.md §9.2.2); "front" / "side" / "top": forced.
     """
     if view == "mass":
         return jnp.argmax(mass).astype(jnp.int32), mass
@@ -458,7 +458,7 @@ def predict_grasp_6dof_batch(arch: Arch, params: Params, depth_m, intrinsics: An
 
     Returns:
       OrthoResult with a leading S axis; failed scenes keep their status (never dropped or raised:
-      the original silently excluded failing scenes from its accuracy, ORIGINAL_CODE.md §9.2.5).
+      the original silently excluded failing scenes from its accuracy, docs/original_code.md §9.2.5).
 
     Raises:
       GGError: bad input, as `predict_grasp_6dof`.

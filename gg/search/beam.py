@@ -334,7 +334,7 @@ class _Search:
         return tuple(levels)
 
     def child_towards(self, root: str, leaf: str) -> str:
-        """The child of `root` on the path to `leaf` (the fixed trace-back, ORIGINAL_CODE §5.3)."""
+        """The child of `root` on the path to `leaf` (the fixed trace-back, docs/original_code.md §5.3)."""
         node = leaf
         while self.nodes[node].parent != root:
             node = self.nodes[node].parent

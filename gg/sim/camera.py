@@ -9,7 +9,7 @@ Pixels. Pixel (row, col) has its centre at image coordinates (u, v) = (col, row)
 point of the symmetric frustum is ((W - 1) / 2, (H - 1) / 2). Depth images are z-depth (distance
 along the optical axis, the thesis's linearised OpenGL depth), not Euclidean range.
 
-Placement (thesis §4.4, ORIGINAL_CODE.md §6/§7): the camera sits `distance_m` away at
+Placement (thesis §4.4, docs/original_code.md §6/§7): the camera sits `distance_m` away at
 `elevation_deg` above the ground and `azimuth_deg` about world z, looking at a target point. With
 the default azimuth 90° the camera is at target + d·(0, cos e, sin e), the thesis's
 [0, cos(a)·1.5, sin(a)·1.5] when the object rests at the origin.
@@ -21,7 +21,7 @@ continuously as the elevation goes to 90°. For an oblique camera the image is u
 far side at the top). For the nadir camera with the default azimuth 90°, image right is world -x
 and image down is world +y. (The thesis's PyBullet look-at with up = +y instead flipped its
 oblique images upside down, and at 90° its straight-in executor's reference direction was
-arbitrary: ORIGINAL_CODE.md §9.2 item 4b.)
+arbitrary: docs/original_code.md §9.2 item 4b.)
 """
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ class Camera:
 def intrinsics(camera: Camera) -> Intrinsics:
     """Pinhole intrinsics of `camera` (square pixels).
 
-    fy = (H / 2) / tan(fov_y / 2): 412.1 px for 300 px and 40°, 686.9 px for 500 px (ORIGINAL_CODE.md §7).
+    fy = (H / 2) / tan(fov_y / 2): 412.1 px for 300 px and 40°, 686.9 px for 500 px (docs/original_code.md §7).
     """
     return intrinsics_from_fov(camera.height, camera.width, camera.fov_y_deg)
 

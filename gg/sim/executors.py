@@ -12,10 +12,10 @@ Modes of `grasps_from_pixels`:
 - "top_down" (nadir camera, the thesis's top-down baseline): approach = world -z; closing = the
   image direction of θ in the world, made horizontal (exact for the nadir camera, whose image
   plane is horizontal).
-- "straight_in" (oblique camera, the thesis's straight-in baseline, ORIGINAL_CODE.md §7): approach
+- "straight_in" (oblique camera, the thesis's straight-in baseline, docs/original_code.md §7): approach
   = the camera's optical axis (as the thesis; not the pixel's ray); closing = the image direction
   of θ in the world, which lies in the image plane and so is orthogonal to the approach. This
-  fixes both bugs of ORIGINAL_CODE.md §9.2 item 4: (a) the thesis rotated x0 = (z_y, -z_x, 0)
+  fixes both bugs of docs/original_code.md §9.2 item 4: (a) the thesis rotated x0 = (z_y, -z_x, 0)
   ≈ -(image right) by +θ about the optical axis, which executes the mirrored angle -θ; (b) at 90°
   its reference direction was arbitrary. Here the closing axis projects back onto the image
   direction of θ at every elevation (tests/sim/test_executors.py checks it).
@@ -233,7 +233,7 @@ def table_clearance(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip
 
     tip_depth = 0 (the default) checks the jaws with their tips level with the grasp point: it
     rejects grasps whose closing axis puts a jaw or the palm into the table (the oblique-view
-    failure the thesis meant to guard against, ORIGINAL_CODE.md §9.2 item 4c) without rejecting
+    failure the thesis meant to guard against, docs/original_code.md §9.2 item 4c) without rejecting
     every top-down grasp of a flat object, which the fingers reach by stopping on the table.
 
     Returns:

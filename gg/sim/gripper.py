@@ -7,7 +7,7 @@ z in [-finger_length, 0], the palm sits behind them, z in [-finger_length - palm
 -finger_length]. Each finger slides along x; its joint value q is the distance of its inner
 (pad) face from the centre line, so the opening is 2 q.
 
-Why not the thesis gripper as the default (ORIGINAL_CODE.md §7). The PyBullet gripper has a
+Why not the thesis gripper as the default (docs/original_code.md §7). The PyBullet gripper has a
 0.32 m palm, 0.05 × 0.01 × 0.02 m jaws and a 0.30 m maximum opening, driven by 1000 N
 position servos, with jaw–object μ ≈ 0.5. Its 30 cm opening and 32 cm palm are large next to
 the ~5–10 cm random_urdfs objects (a 32 cm palm collides with the ground on most side grasps),
@@ -130,7 +130,7 @@ class GripperSpec:
 
 DEFAULT_GRIPPER = GripperSpec()
 
-# ORIGINAL_CODE.md §7: palm 0.32 × 0.01 × 0.02 m (0.01 along the approach), jaws
+# docs/original_code.md §7: palm 0.32 × 0.01 × 0.02 m (0.01 along the approach), jaws
 # 0.05 × 0.01 × 0.02 m, 0.30 m opening, 1000 N servos, μ ≈ 0.5, 1 kg links.
 THESIS_GRIPPER = GripperSpec(
     max_opening=0.30,

@@ -7,7 +7,7 @@ import pytest
 import gg.nets as nets
 from gg.types import GGError
 
-# Pinned parameter counts (ORIGINAL_CODE.md §1, thesis Table I). Shallow: conv 5*5*1*4+4 = 104,
+# Pinned parameter counts (docs/original_code.md §1, thesis Table I). Shallow: conv 5*5*1*4+4 = 104,
 # 3*3*4*2+2 = 74, T 3*3*2*2+2 = 38, T 5*5*2*4+4 = 204, heads 4*(2*2*4+1) = 68 -> 488.
 # Big: 2,624 + 32,832 + 131,200 + 10 * 147,584 + T 131,136 + 32,800 + 82,976 + heads 4*(2*2*32+1) = 1,889,924.
 PINNED = {"ggcnn": 62_420, "ggcnn2": 66_676, "ggcnn_plus": 67_644, "narrow": 4_508, "shallow": 488,

@@ -1,6 +1,6 @@
 """Analytic test scenes: a pinhole camera ray-casting boxes and cylinders on the plane z = 0 (numpy).
 
-World frame: z up, table z = 0, metres. Cameras follow the thesis (ORIGINAL_CODE.md §6): distance
+World frame: z up, table z = 0, metres. Cameras follow the thesis (docs/original_code.md §6): distance
 1.5 m from the target, elevation e, azimuth 90° (camera at target + d·(0, cos e, sin e)), 40°
 vertical field of view, OpenCV camera frame (x right, y down, z forward), image right = world -x.
 """

@@ -134,7 +134,7 @@ def test_lookahead_follows_the_best_leaf_and_ends_on_the_best_child(tmp_path):
 
 
 def _original_final_traceback(ranked_children):
-    """ORIGINAL_CODE.md §5.3: the thesis's `run()` at d = 1. nodes = [root] + top-k children,
+    """docs/original_code.md §5.3: the thesis's `run()` at d = 1. nodes = [root] + top-k children,
     the loop starts at the root's index 0 and parents_idx[0] = -1 sends it to nodes[-1]."""
     nodes = [START] + list(ranked_children)
     parents_idx = [-1] + [0] * len(ranked_children)

@@ -14,7 +14,7 @@ from gg.types import GGError
 
 
 def test_intrinsics_match_the_thesis_focal_lengths():
-    # f = (H/2) / tan(20°): 150 / 0.363970 = 412.12 px, 250 / 0.363970 = 686.87 px (ORIGINAL_CODE.md §7).
+    # f = (H/2) / tan(20°): 150 / 0.363970 = 412.12 px, 250 / 0.363970 = 686.87 px (docs/original_code.md §7).
     k = intrinsics(Camera())
     assert k.fx == pytest.approx(412.12, abs=5e-3) and k.fy == k.fx
     assert (k.cx, k.cy) == (149.5, 149.5)

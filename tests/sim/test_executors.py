@@ -73,7 +73,7 @@ def test_width_of_the_rendered_box_in_metres(nadir):
 
 
 def _thesis_closing(approach, angle):
-    # ORIGINAL_CODE.md §7 / §9.2 4a: x0 = (z_y, -z_x, 0) / |.|, rotated about z (the optical axis) by +θ.
+    # docs/original_code.md §7 / §9.2 4a: x0 = (z_y, -z_x, 0) / |.|, rotated about z (the optical axis) by +θ.
     x0 = np.array([approach[1], -approach[0], 0.0])
     x0 /= np.linalg.norm(x0)
     return x0 * math.cos(angle) + np.cross(approach, x0) * math.sin(angle)
