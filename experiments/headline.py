@@ -50,6 +50,9 @@ class Config:
     out: str = "results/headline"
     weights_dir: str = ""  # "" = the packaged weights (gg.nets.load_pretrained)
     rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
+    # (model, reference distance m): run that network on images resampled by distance / reference
+    # (gg.nets.scale), as chosen on validation objects by experiments/scale_select.py; others as they are
+    scale_reference_m: tuple[tuple[str, float], ...] = ()
 
 
 PRESETS = {
@@ -105,6 +108,7 @@ def main(argv=None) -> int:
 
 
 def run(cfg: Config, command: str) -> dict:
+    from gg.nets.scale import scale_for_distance
     from gg.pipelines import planar_grasps, sim_success
     from gg.provenance import machine as provenance_machine
     from gg.provenance import simulator_digest
@@ -138,6 +142,9 @@ def run(cfg: Config, command: str) -> dict:
                      "peaks": cfg.peaks if model in LEARNED and model != "rss" else 1}
             if model in nets:
                 ident["params"] = params_digest(nets[model][1])
+                ref = dict(cfg.scale_reference_m).get(model, 0.0)
+                if ref:
+                    ident["scale_reference_m"] = ref
             k_peaks = ident["peaks"]
             rows = []  # per chunk: {"success": (m, k), "stage": (m, k), "found", "quality"}
             for c0 in range(0, n, cfg.chunk):
@@ -154,7 +161,9 @@ def run(cfg: Config, command: str) -> dict:
                 key = jax.random.fold_in(jax.random.key(cfg.seed), c0)
                 if model in nets:
                     arch, params = nets[model]
-                    res = planar_grasps(arch, params, depth[idx], poses[idx], camera, k=k_peaks)
+                    ref = dict(cfg.scale_reference_m).get(model, 0.0)
+                    res = planar_grasps(arch, params, depth[idx], poses[idx], camera, k=k_peaks,
+                                        scale=scale_for_distance(distance, ref) if ref else None)
                     grasp, found, choice = res.grasp, res.found, res.choice
                     quality = np.asarray(res.pixels.quality, float)
                 else:
@@ -288,6 +297,9 @@ def markdown(result: dict, calib: dict) -> str:
         "- cameras: nadir, 300 px, 40° vertical field of view, at " + ", ".join(
             f"{n} {d:g} m" for n, d in cfg["cameras"]) + "; simulator sha256 " + result["simulator"][:12],
         "- every scene counts; a scene without a grasp is a failure (`no_grasp`). Intervals: Wilson 95 %.",
+        "- inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`): "
+        + (", ".join(f"{LABELS[m]}: images resampled by distance / {r:g} m" for m, r in cfg["scale_reference_m"])
+           if cfg["scale_reference_m"] else "none (every network sees the images as they are)"),
         "",
         "| model | " + " | ".join(f"{c}: success | 95 % CI" for c in cams) + " |",
         "|---|" + "---|---|" * len(cams),

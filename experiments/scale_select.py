@@ -4,12 +4,12 @@
     python experiments/scale_select.py --preset ci       # a smoke run
 
 A planar network grasps best at the object sizes, in pixels, that it was trained on
-(`gg.nets.scale`). This runs the packaged GG-CNN and GG-CNN+ (or `--weights-dir`) top-down on
-the data engine's validation scenes (train-split objects whose folder number ends in 5, never
-the test split) with the headline's two nadir cameras, once on the image as it is and once per
-reference distance r, resampled by distance / r. It simulates the top-1 grasp of each (MuJoCo C)
-and writes `<out>/scale_select.json` and `.md`; the reference with the best mean success over
-both cameras is the one to use, per model.
+(`gg.nets.scale`). This runs the published RSS weights and the packaged GG-CNN and GG-CNN+
+(or `--weights-dir`) top-down on the data engine's validation scenes (train-split objects whose
+folder number ends in 5, never the test split) with the headline's two nadir cameras, once on
+the image as it is and once per reference distance r, resampled by distance / r. It simulates
+the top-1 grasp of each (MuJoCo C) and writes `<out>/scale_select.json` and `.md`; the
+reference with the best mean success over both cameras is the one to use, per model.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ import numpy as np
 from gg.checkpoint import write_bytes_atomic
 from gg.types import GGError
 
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
 
 @dataclasses.dataclass(frozen=True)
 class Config:
@@ -39,8 +41,9 @@ class Config:
     scenes: int = 450
     cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
     references_m: tuple[float, ...] = (0.0, 0.75, 1.0)
-    models: tuple[str, ...] = ("ggcnn", "ggcnn_plus")
+    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus")
     weights_dir: str = ""
+    rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
     seed: int = 0
     out: str = "results/scale"
 
@@ -58,7 +61,8 @@ def main(argv=None) -> int:
 
     try:
         cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"weights-dir": "weights_dir", "data": "data", "out": "out"})
+                              aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights", "data": "data",
+                                       "out": "out"})
         run(cfg)
     except GGError as e:
         print(f"scale_select: error: {e}", file=sys.stderr)
@@ -68,15 +72,14 @@ def main(argv=None) -> int:
 
 def run(cfg: Config) -> dict:
     from gg.checkpoint import load_checkpoint
+    from gg.nets import load_keras
     from gg.nets.pretrained import load_pretrained
-    from gg.nets.postprocess import predict_grasp
-    from gg.nets.scale import predict_grasp_scaled, scale_for_distance
-    from gg.pipelines import execute_pixels, first_usable, sim_success, usable
+    from gg.nets.scale import scale_for_distance
+    from gg.pipelines import choose, planar_grasps, sim_success
     from gg.provenance import machine
     from gg.sim.camera import Camera
     from gg.sim.datagen import EngineConfig, read_scenes, render_nadir, spaced_indices
     from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
-    from gg.sim.types import Grasp
 
     t0 = time.perf_counter()
     man = json.loads((Path(cfg.data) / "manifest.json").read_text())
@@ -95,7 +98,12 @@ def run(cfg: Config) -> dict:
     log(f"{n} validation scenes of {len(set(scenes.object_index.tolist()))} objects")
     nets = {}
     for m in cfg.models:
-        if cfg.weights_dir:
+        if m == "rss":  # the published Keras weights
+            path = Path(cfg.rss_weights) if cfg.rss_weights else SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
+            if not path.is_file():
+                raise GGError(f"the RSS weights are not at {path}; give --rss-weights or leave 'rss' out")
+            nets[m] = load_keras(path)
+        elif cfg.weights_dir:
             ck = load_checkpoint(Path(cfg.weights_dir) / f"{m}.msgpack")
             nets[m] = (ck.arch, ck.params)
         else:
@@ -107,20 +115,10 @@ def run(cfg: Config) -> dict:
         depth, poses = render_nadir(scenes, distance, camera)
         for m, (arch, params) in nets.items():
             for ref in cfg.references_m:
-                parts = []
-                for s in range(0, n, 50):
-                    d = depth[s:s + 50]
-                    g = (predict_grasp(arch, params, d, k=5) if ref == 0 else
-                         predict_grasp_scaled(arch, params, d, scale=scale_for_distance(distance, ref), k=5))
-                    parts.append(g)
-                px = type(parts[0])(*(np.concatenate([np.asarray(p[i]) for p in parts]) for i in range(6)))
-                grasp = execute_pixels(depth, poses, px.row, px.col, px.angle, px.width_px, camera)
-                grasp = Grasp(*(np.asarray(x) for x in grasp))
-                found = usable(grasp, px.valid)
-                choice = first_usable(found)
-                rows = np.arange(n)
-                top = Grasp(*(np.asarray(x)[rows, np.maximum(choice, 0)] for x in grasp))
-                res = sim_success(scenes, top, choice >= 0, jax.random.fold_in(key, 1))
+                scale = None if ref == 0 else scale_for_distance(distance, ref)
+                res = planar_grasps(arch, params, depth, poses, camera, k=5, scale=scale)
+                grasp, found, _ = choose(res)
+                res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
                 cell = {k: v for k, v in res.items() if k.startswith("sim/")}
                 cells[f"{cam_name}/{m}/{ref}"] = cell
                 log(f"{cam_name} {m} reference {ref or 'none'}: {res['sim/successes']}/{n} = {res['sim/success']:.3f}")

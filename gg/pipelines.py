@@ -96,7 +96,7 @@ def choose(result: PlanarResult) -> tuple[Grasp, np.ndarray, np.ndarray]:
 
 def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, mode: str = "top_down",
                   batch: int = 64, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER,
-                  **predict_kw) -> PlanarResult:
+                  scale: float | None = None, **predict_kw) -> PlanarResult:
     """Top-k planar grasps of a network on S images, as world-frame grasps.
 
     Args:
@@ -111,12 +111,16 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
         finite peak above the threshold, as the thesis's own evaluation effectively did.
       gripper: the gripper that executes the grasps (its maximum opening and, for the table
         check, its boxes).
+      scale: None, or run the network on the images resampled by this factor
+        (`gg.nets.scale.predict_grasp_scaled`; e.g. `scale_for_distance(distance, reference)`);
+        pixel grasps are returned in the input images' pixels either way.
       predict_kw: passed to `gg.nets.predict_grasp` (threshold, min_distance, sigmas...).
 
     Returns:
       `PlanarResult`; grasp widths are clipped to [0, gripper.max_opening] metres.
     """
     from gg.nets.postprocess import predict_grasp  # pylint: disable=import-outside-toplevel
+    from gg.nets.scale import predict_grasp_scaled  # pylint: disable=import-outside-toplevel
 
     depth_m = np.asarray(depth_m, np.float32)
     if depth_m.ndim != 3 or depth_m.shape[0] == 0:
@@ -128,7 +132,8 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
     for start in range(0, s, batch):
         idx = np.arange(start, min(start + batch, s))
         pad = np.concatenate([idx, np.full(min(batch, s) - len(idx), idx[-1])]) if s > batch else idx
-        g = predict_grasp(arch, params, depth_m[pad], k=k, **predict_kw)
+        g = (predict_grasp(arch, params, depth_m[pad], k=k, **predict_kw) if scale is None else
+             predict_grasp_scaled(arch, params, depth_m[pad], scale=scale, k=k, **predict_kw))
         parts.append(Grasps(*(np.asarray(x)[:len(idx)] for x in g)))
     pixels = Grasps(*(np.concatenate([p[i] for p in parts]) for i in range(len(Grasps._fields))))
     grasp = execute_pixels(depth_m, poses, pixels.row, pixels.col, pixels.angle, pixels.width_px, camera, mode=mode)
