@@ -91,8 +91,8 @@ def _read_raw(path: Path, suffix: str) -> np.ndarray:
         if suffix == ".npy":
             return np.load(path, allow_pickle=False)
         if suffix in (".tif", ".tiff"):
-            import tifffile
-            return tifffile.imread(path)
+            from gg.data.tiff import read_tiff
+            return read_tiff(path, "depth image")
         if suffix == ".exr":
             return _read_exr(path)
         import imageio.v3 as iio
@@ -416,14 +416,15 @@ def read_extrinsics(path: str | Path) -> np.ndarray:
 OVERLAY_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 
 
-def check_out_path(path: str | Path, flag: str = "--out") -> Path:
+def check_out_path(path: str | Path, flag: str = "--out", suffixes: tuple[str, ...] = OVERLAY_SUFFIXES,
+                   kind: str = "picture") -> Path:
     """Check before any work that a file can be written at `path`: its folder exists and is
-    writable, it is not a folder, and its suffix is a picture format. Raises GGError."""
+    writable, it is not a folder, and its suffix is one of `suffixes`. Raises GGError."""
     path = Path(path)
     if path.is_dir():
-        raise _error(f"{flag} {path} is a folder; give a file name such as {path / 'overlay.png'}")
-    if path.suffix.lower() not in OVERLAY_SUFFIXES:
-        raise _error(f"{flag} {path}: unknown picture type {path.suffix!r}; use one of {', '.join(OVERLAY_SUFFIXES)}")
+        raise _error(f"{flag} {path} is a folder; give a file name such as {path / ('out' + suffixes[0])}")
+    if path.suffix.lower() not in suffixes:
+        raise _error(f"{flag} {path}: unknown {kind} type {path.suffix!r}; use one of {', '.join(suffixes)}")
     folder = path.parent
     if not folder.is_dir():
         raise _error(f"{flag} {path}: folder {folder} does not exist; create it first (mkdir -p {folder})")
@@ -454,14 +455,16 @@ def load_weights(path: str | Path, arch_name: str | None = None):
 
     path = Path(path)
     if not path.is_file():
-        raise _error(f"weights file not found: {path}")
+        raise _error(f"weights file not found: {path} (or give a packaged model name: ggcnn, ggcnn_plus)")
     suffix = path.suffix.lower()
     if suffix == ".msgpack":
         arch, params = load_checkpoint(path)[:2]
     elif suffix in (".hdf5", ".h5"):
         arch, params = _load_keras(path)
     else:
-        raise _error(f"{path}: unknown weights format {suffix!r} (expected .msgpack or .hdf5)")
+        from gg.nets.pretrained import PRETRAINED
+        raise _error(f"{path}: unknown weights format {suffix!r}; give a gg checkpoint (.msgpack), a Keras GG-CNN "
+                     f"(.hdf5/.h5) or a packaged model name ({', '.join(PRETRAINED)})")
     if arch_name is not None:
         want = get_arch(arch_name)
         check_params(want, params)
@@ -473,24 +476,57 @@ def load_weights(path: str | Path, arch_name: str | None = None):
 
 # ----------------------------------------------------------------------------- predict
 
-def _predict_args(p: argparse.ArgumentParser) -> None:
+WEIGHTS_HELP = ("a packaged model name (ggcnn, ggcnn_plus), a gg checkpoint (.msgpack) or a Keras GG-CNN (.hdf5, "
+                "e.g. the RSS ggcnn_rss_epoch29.hdf5); default: the packaged ggcnn_plus")
+
+
+def _add_depth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("depth", help="depth image of any size: .png/.tif (16-bit, mm), .tif/.exr/.npy (float, m)")
     units = p.add_mutually_exclusive_group()
     units.add_argument("--scale", type=float, help="metres per stored unit (e.g. 0.001 for millimetres)")
     units.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
                        help="units of the stored depth (default auto: integer images mm, float images m)")
-    p.add_argument("--weights", help="gg checkpoint (.msgpack) or Keras GG-CNN (.hdf5); "
-                   "default: the packaged sim-trained weights of --arch (ggcnn_plus)")
+
+
+def _add_intrinsics_args(p: argparse.ArgumentParser, needed: str) -> None:
+    p.add_argument("--intrinsics", metavar="FILE", help=f"camera intrinsics file: {INTRINSICS_HELP}")
+    for name in ("fx", "fy", "cx", "cy"):
+        p.add_argument(f"--{name}", type=float, help=f"camera intrinsics in pixels ({needed})")
+
+
+def _add_weights_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", help=WEIGHTS_HELP)
     p.add_argument("--arch", help="check the weights against this architecture name (e.g. ggcnn)")
+
+
+def _predict_args(p: argparse.ArgumentParser) -> None:
+    _add_depth_args(p)
+    _add_weights_args(p)
     p.add_argument("--k", type=int, default=1, help="number of grasps (top-k quality peaks, default 1)")
     p.add_argument("--crop", type=int, help="run on the centred SIZE x SIZE crop only (e.g. 300 for a 640x480 "
                                             "camera, as the original GG-CNN); default: the whole frame")
-    p.add_argument("--intrinsics", metavar="FILE", help=f"camera intrinsics file: {INTRINSICS_HELP}")
-    for name in ("fx", "fy", "cx", "cy"):
-        p.add_argument(f"--{name}", type=float, help="camera intrinsics in pixels (all four for metric poses)")
+    _add_intrinsics_args(p, "all four for metric poses")
     p.add_argument("--extrinsics", metavar="FILE", help="JSON 4x4 camera-to-world transform (metres); poses "
                                                         "are then in the world frame")
     p.add_argument("--out", required=True, help="overlay picture to write (.png); its folder must exist")
+
+
+def network_from_args(weights: str | None, arch_name: str | None):
+    """(arch, params, weights file) for `--weights` / `--arch`.
+
+    `weights` None: the packaged weights of `arch_name` (default ggcnn_plus); a packaged name
+    (`gg.nets.pretrained.PRETRAINED`): those weights; otherwise a file for `load_weights`.
+    """
+    from gg.nets.pretrained import PRETRAINED, load_pretrained, pretrained_path
+
+    if weights is None or weights in PRETRAINED:
+        name = weights or arch_name or "ggcnn_plus"
+        arch, params = load_pretrained(name)
+        if arch_name is not None and weights is not None and arch_name != weights:
+            raise _error(f"--weights {weights} is the packaged {weights} model; it does not fit --arch {arch_name}")
+        return arch, params, str(pretrained_path(name))
+    arch, params = load_weights(weights, arch_name)
+    return arch, params, str(weights)
 
 
 def stride_multiple(arch) -> int:
@@ -690,14 +726,7 @@ def _predict(args: argparse.Namespace) -> int:
     if cam is not None:
         check_intrinsics(cam, depth.shape)
     box = _crop_box(depth.shape, args.crop)
-    if args.weights is None:  # the packaged sim-trained weights (gg/weights/MODEL_CARD.md)
-        from gg.nets.pretrained import load_pretrained, pretrained_path
-        name = args.arch or "ggcnn_plus"
-        arch, params = load_pretrained(name)
-        weights = str(pretrained_path(name))
-    else:
-        arch, params = load_weights(args.weights, args.arch)
-        weights = str(args.weights)
+    arch, params, weights = network_from_args(args.weights, args.arch)  # packaged: gg/weights/MODEL_CARD.md
 
     from gg.data.rect import grasps_to_corners
 
@@ -767,8 +796,235 @@ def _import_keras(args: argparse.Namespace) -> int:
 
 register("predict", "predict grasps on one depth image, print JSON, write an overlay picture",
          _predict_args, _predict)
+
+
+# ----------------------------------------------------------------------------- predict6d
+
+SCHEMA_6D = "gg.predict6d/1"
+
+
+def _predict6d_args(p: argparse.ArgumentParser) -> None:
+    _add_depth_args(p)
+    _add_intrinsics_args(p, "all four, or --intrinsics FILE: required")
+    pose = p.add_mutually_exclusive_group()
+    pose.add_argument("--extrinsics", metavar="FILE", help="JSON 4x4 camera-to-world transform (metres); the "
+                                                           "pose is then in the world frame")
+    pose.add_argument("--camera-elevation", type=float, metavar="DEG",
+                      help="the camera looks DEG below the horizon (90 = straight down), no roll: the pose is in "
+                           "the table frame (z up, origin where the optical axis meets the table)")
+    pose.add_argument("--table-auto", action="store_true",
+                      help="recover the camera pose from the table plane (RANSAC fit): the pose is in the table "
+                           "frame; default without any of these three: the camera optical frame")
+    p.add_argument("--camera-height", type=float, metavar="M",
+                   help="with --camera-elevation: camera height above the table, metres (default: from the "
+                        "table plane fit)")
+    _add_weights_args(p)
+    p.add_argument("--view", choices=("entropy", "mass", "front", "side", "top"), default="entropy",
+                   help="view selection: entropy (default, thesis Eq. 4.5) or mass score, or force one view")
+    p.add_argument("--k", type=int, default=5, help="candidates tried in the chosen view, best first (default 5)")
+    p.add_argument("--view-size", type=int, default=300, help="synthetic view side, pixels (default 300)")
+    p.add_argument("--padding", type=int, default=80, help="synthetic view padding, pixels (default 80, Eq. 4.4)")
+    p.add_argument("--seed", type=int, default=0, help="RANSAC seed (same seed, same result)")
+    p.add_argument("--out", required=True, help="overlay picture to write (.png): the input with the grasp and "
+                                                "the three views with their scores; its folder must exist")
+
+
+def _vector(x) -> list:
+    return np.asarray(x, np.float64).tolist()
+
+
+def _predict6d(args: argparse.Namespace) -> int:
+    if args.k < 1:
+        raise _error(f"--k must be >= 1, got {args.k}")
+    if args.camera_height is not None and args.camera_elevation is None:
+        raise _error("--camera-height goes with --camera-elevation; give both, or use --table-auto / --extrinsics")
+    out = check_out_path(args.out)
+    cam = _intrinsics_from_args(args)
+    if cam is None:
+        raise _error("gg predict6d needs the camera intrinsics: add --intrinsics FILE or --fx --fy --cx --cy")
+    depth, scale = read_depth_scaled(args.depth, scale=_scale(args))
+    check_intrinsics(cam, depth.shape)
+    extrinsics = None if args.extrinsics is None else read_extrinsics(args.extrinsics)
+    arch, params, weights = network_from_args(args.weights, args.arch)
+
+    import jax
+
+    from gg.geometry import Intrinsics
+    from gg.ortho import STATUS_NAMES, VIEW_NAMES, OrthoSettings
+    from gg.predict6d import (camera_height_m, elevation_extrinsics, predict_6dof_frame, table_extrinsics,
+                              write_views_overlay)
+
+    k = Intrinsics(cam.fx, cam.fy, cam.cx, cam.cy)
+    key = jax.random.key(args.seed)
+    settings = OrthoSettings(size=args.view_size)
+    if args.table_auto:
+        extrinsics, frame, source = table_extrinsics(depth, k, key, settings), "table", "table-auto"
+    elif args.camera_elevation is not None:
+        height = args.camera_height if args.camera_height is not None else camera_height_m(depth, k, key, settings)
+        extrinsics, frame = elevation_extrinsics(args.camera_elevation, height), "table"
+        source = f"camera-elevation {args.camera_elevation:g} deg, height {height:.4g} m" + (
+            "" if args.camera_height is not None else " (table plane fit)")
+    elif extrinsics is not None:
+        frame, source = "world", str(args.extrinsics)
+    else:
+        extrinsics, frame, source = np.eye(4), "camera_optical", None
+    pred = predict_6dof_frame(arch, params, depth, k, extrinsics, key, view=args.view, k=args.k,
+                              padding=args.padding, view_size=args.view_size)
+    r = pred.result
+    grasps = []
+    if pred.ok:
+        c = int(r.choice)
+        item = {"view": VIEW_NAMES[int(r.view)], "row": int(r.grasps.row[c]), "col": int(r.grasps.col[c]),
+                "angle_rad": float(r.grasps.angle[c]), "width_px": float(r.grasps.width_px[c]),
+                "quality": float(r.grasps.quality[c]), "clearance_m": float(r.clearance[c])}
+        item.update({f: (_vector(v) if np.ndim(v) else float(v)) for f, v in pred.pose.items()})
+        item["frame"] = frame
+        grasps.append(item)
+    result = {"schema": SCHEMA_6D, "image": str(args.depth), "shape": list(depth.shape), "depth_scale_m": scale,
+              "arch": arch.name or str(arch), "weights": weights, "frame": frame, "extrinsics_source": source,
+              "intrinsics": cam._asdict(), "extrinsics": _vector(extrinsics),
+              "status": pred.status, "status_code": int(r.status), "status_names": list(STATUS_NAMES),
+              "view_selection": args.view, "view": VIEW_NAMES[int(r.view)],
+              "scores": dict(zip(VIEW_NAMES, _vector(r.scores))),
+              "entropy": dict(zip(VIEW_NAMES, _vector(r.entropy))), "mass": dict(zip(VIEW_NAMES, _vector(r.mass))),
+              "view_size": args.view_size, "padding": args.padding, "pixel_size_m": float(r.pixel_size),
+              "n_object_points": int(r.n_object), "plane_normal": _vector(r.plane_normal),
+              "object_to_frame": _vector(r.object_to_world), "seed": args.seed, "grasps": grasps}
+    write_views_overlay(out, depth, pred, k, extrinsics)
+    result["overlay"] = str(out)
+    print(json.dumps(json_safe(result), indent=2, allow_nan=False))
+    return 0
+
+
+register("predict6d", "6-DoF grasp on one depth frame by the orthographic pipeline (table plane, three views); "
+         "print JSON, write an overlay picture",
+         _predict6d_args, _predict6d)
 register("train", "train a grasp network on an HDF5 dataset (resumes automatically)", _train_args, _train)
 register("import-keras", "convert a Keras GG-CNN HDF5 file to a gg checkpoint", _import_keras_args, _import_keras)
+
+
+# ----------------------------------------------------------------------------- convert
+
+def _convert_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", choices=("cornell", "jacquard"), help="the source dataset's format")
+    p.add_argument("src", help="the dataset folder (searched recursively: Cornell pcd*cpos.txt, Jacquard "
+                               "*_grasps.txt with *_perfect_depth.tiff beside each)")
+    p.add_argument("dst", help="HDF5 dataset to write (.h5), the input of gg train and gg search; an "
+                               "interrupted conversion to the same file resumes")
+    p.add_argument("--size", type=int, default=300, help="output image side, pixels (default 300)")
+    p.add_argument("--max-rects", type=int, help="rectangles stored per image (default: the most in the folder)")
+    p.add_argument("--source", choices=("pcd", "tiff"), default="pcd",
+                   help="Cornell depth from the point clouds (pcd, default) or GG-CNN's pcdXXXXd.tiff (range)")
+    p.add_argument("--depth", choices=("z", "range"), default="z",
+                   help="Cornell point-cloud depth: z-depth of the fitted camera (default) or the original's range")
+    p.add_argument("--crop", choices=("center", "gt"), default="center",
+                   help="Cornell crop: image centre (default) or the original's ground-truth centre (leaks labels)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def _convert(args: argparse.Namespace) -> int:
+    if not 8 <= args.size <= 4096:
+        raise _error(f"--size must be in [8, 4096] pixels, got {args.size}")
+    if args.max_rects is not None and args.max_rects < 1:
+        raise _error(f"--max-rects must be >= 1, got {args.max_rects}")
+    dst = check_out_path(args.dst, "DST", (".h5", ".hdf5"), "dataset file")
+    if not Path(args.src).is_dir():
+        raise _error(f"{args.dataset} folder not found: {args.src}")
+    from gg.data.convert import convert_cornell, convert_jacquard
+    from gg.data.h5 import read_dataset
+
+    command = (f"gg convert {args.dataset} {args.src} {args.dst} --size {args.size}"
+               + ("" if args.max_rects is None else f" --max-rects {args.max_rects}")
+               + (f" --source {args.source} --depth {args.depth} --crop {args.crop}" if args.dataset == "cornell"
+                  else ""))
+    progress = not args.no_progress
+    if args.dataset == "cornell":
+        if args.source == "tiff" and args.depth != "z":
+            raise _error("--depth applies to --source pcd only (GG-CNN's TIFFs hold the range)")
+        out = convert_cornell(args.src, dst, size=args.size, crop=args.crop, source=args.source, depth=args.depth,
+                              max_rects=args.max_rects, command=command, progress=progress)
+    else:
+        out = convert_jacquard(args.src, dst, size=args.size, max_rects=args.max_rects, command=command,
+                               progress=progress)
+    ds = read_dataset(out)
+    print(json.dumps({"out": str(out), "dataset": args.dataset, "images": int(len(ds.depth)),
+                      "shape": list(ds.depth.shape[1:]), "max_rects": int(ds.rects.shape[1]),
+                      "bytes": out.stat().st_size}))
+    return 0
+
+
+register("convert", "convert a Cornell or Jacquard folder into a gg HDF5 dataset (for gg train / gg search)",
+         _convert_args, _convert)
+
+
+# ----------------------------------------------------------------------------- export
+
+def _export_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("format", choices=("onnx",), help="export format")
+    _add_weights_args(p)
+    p.add_argument("--out", required=True, help="model file to write (.onnx); its folder must exist")
+    p.add_argument("--size", type=int, nargs=2, default=(300, 300), metavar=("H", "W"),
+                   help="input height and width, pixels, fixed in the graph (default 300 300; multiples of the "
+                        "network's stride)")
+    p.add_argument("--batch", type=int, help="fixed batch size (default: dynamic)")
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime parity check")
+    p.epilog = ("The graph is the network (input net_input (B, H, W, 1): preprocessed depth; outputs quality, cos2, "
+                "sin2, width (B, H, W)); the batch is dynamic unless --batch, H and W are fixed. Post-processing "
+                "(hole filling, smoothing, peaks) is not in the graph: see docs/onnx.md. Needs pip install "
+                "'gg[onnx]'.")
+
+
+def _export(args: argparse.Namespace) -> int:
+    out = check_out_path(args.out, suffixes=(".onnx",), kind="model file")
+    if args.batch is not None and args.batch < 1:
+        raise _error(f"--batch must be >= 1, got {args.batch}")
+    arch, params, weights = network_from_args(args.weights, args.arch)
+    h, w = args.size
+    m = stride_multiple(arch)
+    if h < m or w < m or h % m or w % m:
+        raise _error(f"--size {h} {w}: {arch.name or 'this network'} needs multiples of {m} pixels (e.g. 300 300, "
+                     "480 636)")
+
+    from gg.export import PARITY_TOL, export_onnx, parity, sample_input
+
+    export_onnx(arch, params, out, height=h, width=w, batch=args.batch, opset=args.opset)
+    result = {"out": str(out), "format": "onnx", "arch": arch.name or str(arch), "weights": weights,
+              "input": {"name": "net_input", "shape": ["B" if args.batch is None else args.batch, h, w, 1]},
+              "outputs": ["quality", "cos2", "sin2", "width"], "opset": args.opset, "bytes": out.stat().st_size}
+    if not args.no_check:
+        x = sample_input(h, w, batch=2 if args.batch is None else args.batch)
+        err = parity(arch, params, out, x)
+        result["parity_max_abs"] = err
+        result["parity_batch"] = int(x.shape[0])
+        if not err <= PARITY_TOL:
+            raise _error(f"the exported model differs from JAX by {err:.3g} > {PARITY_TOL:g} (written to {out}); "
+                         "report it with the jax2onnx and onnxruntime versions")
+    print(json.dumps(json_safe(result)))
+    return 0
+
+
+register("export", "export a grasp network to ONNX (pip install 'gg[onnx]'), checked against onnxruntime",
+         _export_args, _export)
+
+
+# ----------------------------------------------------------------------------- samples
+
+def _samples_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--copy", metavar="DIR", help="copy the sample files into DIR (created if missing)")
+
+
+def _samples(args: argparse.Namespace) -> int:
+    import gg.samples as samples
+
+    files = samples.files() if args.copy is None else samples.copy_to(args.copy)
+    for f in files:
+        print(f)
+    return 0
+
+
+register("samples", "list the shipped sample depth frames (rendered by gg's simulator), or --copy them to a folder",
+         _samples_args, _samples)
 
 
 def _search_args(p: argparse.ArgumentParser) -> None:

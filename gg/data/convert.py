@@ -92,6 +92,14 @@ def _pad(rects: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
     return out, valid
 
 
+def _bar(prefixes: list, done: int, progress: bool, name: str):
+    """The prefixes still to convert (an interrupted earlier run wrote the first `done`), in a tqdm bar."""
+    from tqdm import tqdm  # pylint: disable=import-outside-toplevel
+
+    return tqdm(prefixes[done:], total=len(prefixes), initial=done, disable=not progress, unit="img",
+                desc=f"convert {name}", dynamic_ncols=True)
+
+
 class _Buffer:
     def __init__(self, writer: DatasetWriter):
         self.writer, self.items = writer, []
@@ -110,7 +118,8 @@ class _Buffer:
 
 def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300,
                     crop: Literal["center", "gt"] = "center", source: Literal["pcd", "tiff"] = "pcd",
-                    depth: DepthKind = "z", max_rects: int | None = None, command: str = "") -> Path:
+                    depth: DepthKind = "z", max_rects: int | None = None, command: str = "",
+                    progress: bool = False) -> Path:
     """Converts a Cornell folder into a gg dataset file (resumable).
 
     Args:
@@ -121,6 +130,7 @@ def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300
       source, depth: see `gg.data.cornell.iter_cornell`.
       max_rects: R; default the largest count in the folder.
       command: the command line that ran this, for the provenance.
+      progress: show a tqdm progress bar on stderr.
 
     Returns:
       `out_path`.
@@ -135,7 +145,7 @@ def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300
             "image_shape": list(CORNELL_SHAPE)}
     writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
     buf = _Buffer(writer)
-    for prefix in prefixes[writer.n_written:]:  # skips what an interrupted earlier run wrote
+    for prefix in _bar(prefixes, writer.n_written, progress, "cornell"):
         sample = read_cornell_sample(folder, prefix, source=source, depth=depth)
         if len(sample.rects) > max_rects:
             raise GGError(f"{sample.id}: {len(sample.rects)} rectangles exceed max_rects={max_rects}")
@@ -152,7 +162,7 @@ def resize_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
 
 
 def convert_jacquard(folder: str | Path, out_path: str | Path, *, size: int = 300,
-                     max_rects: int | None = None, command: str = "") -> Path:
+                     max_rects: int | None = None, command: str = "", progress: bool = False) -> Path:
     """Converts a Jacquard folder into a gg dataset file (resumable), resized to `size` × `size`.
 
     Args:
@@ -161,6 +171,7 @@ def convert_jacquard(folder: str | Path, out_path: str | Path, *, size: int = 30
       size: output side, pixels.
       max_rects: R; default the largest count in the folder.
       command: the command line that ran this, for the provenance.
+      progress: show a tqdm progress bar on stderr.
 
     Returns:
       `out_path`.
@@ -173,7 +184,7 @@ def convert_jacquard(folder: str | Path, out_path: str | Path, *, size: int = 30
             "command": command, "size": size, "depth": "z", "resize": "linear-antialias"}
     writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
     buf = _Buffer(writer)
-    for prefix in prefixes[writer.n_written:]:  # skips what an interrupted earlier run wrote
+    for prefix in _bar(prefixes, writer.n_written, progress, "jacquard"):
         sample = read_jacquard_sample(folder, prefix)
         if len(sample.rects) > max_rects:
             raise GGError(f"{sample.id}: {len(sample.rects)} rectangles exceed max_rects={max_rects}")

@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Iterator, Literal, NamedTuple
 
 import numpy as np
-import tifffile
 
+from gg.data.tiff import read_tiff
 from gg.types import GGError
 
 CORNELL_SHAPE = (480, 640)
@@ -168,17 +168,13 @@ def read_pcd(path: str | Path, *, depth: DepthKind = "z", shape: tuple[int, int]
 def read_depth_tiff(path: str | Path) -> np.ndarray:
     """A single-channel float depth TIFF (GG-CNN's pcdXXXXd.tiff, Jacquard's *_perfect_depth.tiff).
 
+    LZW-compressed files (real Jacquard depth) need `imagecodecs` (`gg.data.tiff.read_tiff`).
+
     Returns:
       (H, W) float32, in the file's units (metres for both of those).
     """
     path = Path(path)
-    try:
-        img = tifffile.imread(path)
-    except FileNotFoundError:
-        raise GGError(f"depth TIFF not found: {path}") from None
-    except Exception as e:  # tifffile raises several types for corrupt files
-        raise GGError(f"cannot read depth TIFF {path}: {e}") from None
-    img = np.squeeze(np.asarray(img))
+    img = np.squeeze(read_tiff(path))
     if img.ndim != 2:
         raise GGError(f"{path}: depth TIFF must be one (H, W) channel, got shape {img.shape}")
     return img.astype(np.float32)

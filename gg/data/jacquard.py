@@ -18,7 +18,7 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from gg.data.cornell import read_depth_tiff
-from gg.data.rect import Rect, corners_to_rect, rect_to_corners
+from gg.data.rect import corners_to_rect
 from gg.types import GGError
 
 JACQUARD_SHAPE = (1024, 1024)
@@ -45,7 +45,8 @@ def read_jacquard_grasps(path: str | Path) -> np.ndarray:
     """Grasp rectangles of a Jacquard `*_grasps.txt` file.
 
     Returns:
-      (R, 4, 2) float32 corners, [row, col] pixels (R may be 0 for an empty file).
+      (R, 4, 2) float32 corners, [row, col] pixels (R may be 0 for an empty file), as
+      `gg.data.rect.rect_to_corners` (computed in NumPy: no compile per rectangle count).
     """
     path = Path(path)
     try:
@@ -66,8 +67,19 @@ def read_jacquard_grasps(path: str | Path) -> np.ndarray:
     if not params:
         return np.zeros((0, 4, 2), np.float32)
     x, y, theta, w, h = np.asarray(params, np.float32).T
-    rect = Rect(center=np.stack([y, x], -1), angle=-np.deg2rad(theta), length=w, width=h)
-    return np.asarray(rect_to_corners(rect), np.float32)
+    return _corners(y, x, -np.deg2rad(theta), w, h)
+
+
+def _corners(row, col, angle, length, width) -> np.ndarray:
+    # `gg.data.rect.rect_to_corners` in NumPy: the JAX version recompiles for every new
+    # rectangle count (one per file), which made a Jacquard conversion take ~1 s a file.
+    co, si = np.cos(angle), np.sin(angle)
+    hl, hw = length / 2, width / 2
+    r1, c1 = row + hl * si, col - hl * co
+    r2, c2 = row - hl * si, col + hl * co
+    rows = np.stack([r1 - hw * co, r2 - hw * co, r2 + hw * co, r1 + hw * co], axis=-1)
+    cols = np.stack([c1 - hw * si, c2 - hw * si, c2 + hw * si, c1 + hw * si], axis=-1)
+    return np.stack([rows, cols], axis=-1).astype(np.float32)
 
 
 def write_jacquard_grasps(path: str | Path, rects: np.ndarray) -> None:
