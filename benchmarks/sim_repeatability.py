@@ -20,7 +20,7 @@ import json
 import jax
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.sim import trials
 from sim_throughput import _object, _tile, top_down_set  # benchmarks/ is on sys.path when this script runs
 

@@ -24,7 +24,7 @@ import jax
 import mujoco
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg import parallel
 from gg.sim import scenes, trials
 from sim_throughput import _object, _tile, _top_down  # noqa: E402  (same folder)

@@ -38,7 +38,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 import sim_throughput  # noqa: E402  (the same object and grasp as the throughput benchmark)
 
-from gg.checkpoint import write_bytes_atomic  # noqa: E402
+from gg.io import write_bytes_atomic  # noqa: E402
 from gg.sim import colliders, trials  # noqa: E402
 
 

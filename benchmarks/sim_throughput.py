@@ -25,7 +25,7 @@ import jax
 import mujoco
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.sim import Grasp, Scenes, colliders, mjcf, objects, scenes, trials
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.types import GGError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -71,7 +71,7 @@ def log(msg: str) -> None:
 
 def load_model(name: str, weights_dir: str, rss_weights: str = ""):
     from gg.nets import load_keras
-    from gg.checkpoint import load_checkpoint
+    from gg.nets.checkpoint import load_checkpoint
     from gg.nets.pretrained import load_pretrained
 
     if name == "rss":

@@ -15,7 +15,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from gg.checkpoint import load_checkpoint, write_bytes_atomic
+from gg.io import write_bytes_atomic
+from gg.nets.checkpoint import load_checkpoint
 
 
 def pct(x) -> str:
@@ -112,6 +113,12 @@ def main(argv=None) -> int:
                          f"{pct(c['success'])} | {pct(c['wilson95'][0])} – {pct(c['wilson95'][1])} | "
                          f"{c.get('max_quality_median', float('nan')):.3f} | "
                          f"{pct(c.get('share_max_quality_ge_0.8'))} |")
+    refs = dict(head["config"].get("scale_reference_m") or [])
+    lines += ["", "Inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`, "
+              "`results/scale/scale_select.md`): " + (", ".join(
+                  f"{m}: resample the image by camera distance / {r:g} m "
+                  f"(`planar_grasps(..., scale=gg.nets.scale.scale_for_distance(distance_m, {r:g}))`)"
+                  for m, r in refs.items()) if refs else "none: the networks see the images as they are.")]
     lines += [
         "", "## What the quality score means", "",
         "The quality map is trained to be the probability that a top-down grasp centred on that pixel, with the "
@@ -123,7 +130,8 @@ def main(argv=None) -> int:
         "## Caveats", "",
         "- Simulated depth only (no sensor noise), one object per scene, our parallel-jaw gripper and trial protocol "
         "(`gg.sim.trials`).",
-        "- The dataset of this card is the part of the full-scale engine run that had finished; see the data line.",
+        *(["- The dataset of this card is the part of the full-scale engine run that had finished; see the data line."]
+          if n_img < len(rec.scenes) else []),
         "",
     ]
     text = "\n".join(lines)

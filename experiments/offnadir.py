@@ -55,8 +55,9 @@ import numpy as np
 # runnable as a script from the repository root
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gg.checkpoint import load_checkpoint, write_bytes_atomic  # noqa: E402
+from gg.io import write_bytes_atomic  # noqa: E402
 from gg.nets import load_keras  # noqa: E402
+from gg.nets.checkpoint import load_checkpoint  # noqa: E402
 from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
 from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, scene_grasps, sim_success  # noqa: E402
 from gg.provenance import machine, simulator_digest  # noqa: E402

@@ -23,7 +23,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.types import GGError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -71,12 +71,13 @@ def main(argv=None) -> int:
 
 
 def run(cfg: Config) -> dict:
-    from gg.checkpoint import load_checkpoint
+    from gg.nets.checkpoint import load_checkpoint
     from gg.nets import load_keras
     from gg.nets.pretrained import load_pretrained
     from gg.nets.scale import scale_for_distance
     from gg.pipelines import choose, planar_grasps, sim_success
-    from gg.provenance import machine
+    from gg.provenance import machine, simulator_digest
+    from gg.rundir import RunDir, tree_digest
     from gg.sim.camera import Camera
     from gg.sim.datagen import EngineConfig, read_scenes, render_nadir, spaced_indices
     from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
@@ -109,19 +110,29 @@ def run(cfg: Config) -> dict:
         else:
             nets[m] = load_pretrained(m)
     key = jax.random.key(cfg.seed)
+    run_dir = RunDir(cfg.out)
+    base = {"scenes": tree_digest((scenes.object_index, scenes.position, scenes.quaternion)),
+            "simulator": simulator_digest(), "seed": cfg.seed, "k": 5}
     cells = {}
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)
-        depth, poses = render_nadir(scenes, distance, camera)
+        depth = poses = None
         for m, (arch, params) in nets.items():
             for ref in cfg.references_m:
-                scale = None if ref == 0 else scale_for_distance(distance, ref)
-                res = planar_grasps(arch, params, depth, poses, camera, k=5, scale=scale)
-                grasp, found, _ = choose(res)
-                res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
-                cell = {k: v for k, v in res.items() if k.startswith("sim/")}
+                ident = {**base, "camera": [cam_name, distance], "params": tree_digest(params), "reference_m": ref}
+                name = f"cells/{cam_name}_{m}_{ref:g}.json"
+                cell = run_dir.cached(name, ident)
+                if cell is None:
+                    if depth is None:
+                        depth, poses = render_nadir(scenes, distance, camera)
+                    scale = None if ref == 0 else scale_for_distance(distance, ref)
+                    res = planar_grasps(arch, params, depth, poses, camera, k=5, scale=scale)
+                    grasp, found, _ = choose(res)
+                    res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
+                    cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
                 cells[f"{cam_name}/{m}/{ref}"] = cell
-                log(f"{cam_name} {m} reference {ref or 'none'}: {res['sim/successes']}/{n} = {res['sim/success']:.3f}")
+                log(f"{cam_name} {m} reference {ref or 'none'}: {cell['sim/successes']}/{n} = "
+                    f"{cell['sim/success']:.3f}")
     best = {}
     for m in cfg.models:
         mean = {ref: float(np.mean([cells[f"{c}/{m}/{ref}"]["sim/success"] for c, _ in cfg.cameras]))

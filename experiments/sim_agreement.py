@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 
 from gg.sim import DEFAULT_GRIPPER, Grasp, GripperSpec, mjcf, objects, scenes, trials
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.provenance import cpu_model
 
 # 2-piece (13, 46, 49, 95), 3-piece (17) and 4-piece (8, 14, 22, 25, 34) test objects

@@ -27,7 +27,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.checkpoint import load_checkpoint, save_checkpoint, write_bytes_atomic
+from gg.io import write_bytes_atomic
+from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.sim.objects import is_validation_object
 from gg.types import GGError
 

@@ -433,47 +433,6 @@ def check_out_path(path: str | Path, flag: str = "--out", suffixes: tuple[str, .
     return path
 
 
-# ----------------------------------------------------------------------------- weights
-
-def _load_keras(path: Path):
-    from gg.nets import load_keras
-
-    try:
-        return load_keras(path)
-    except (KeyError, IndexError, TypeError) as e:  # an HDF5 file whose model config is not a GG-CNN chain
-        raise _error(f"{path} is not a Keras GG-CNN model file ({type(e).__name__}: {e})") from None
-
-
-def load_weights(path: str | Path, arch_name: str | None = None):
-    """(arch, params) from a gg `.msgpack` checkpoint or a Keras `.hdf5`/`.h5` file.
-
-    Raises GGError when the file is missing or unreadable, or when `arch_name` is given and
-    the weights do not fit that architecture.
-    """
-    from gg.checkpoint import load_checkpoint
-    from gg.nets import check_params, get_arch
-
-    path = Path(path)
-    if not path.is_file():
-        raise _error(f"weights file not found: {path} (or give a packaged model name: ggcnn, ggcnn_plus)")
-    suffix = path.suffix.lower()
-    if suffix == ".msgpack":
-        arch, params = load_checkpoint(path)[:2]
-    elif suffix in (".hdf5", ".h5"):
-        arch, params = _load_keras(path)
-    else:
-        from gg.nets.pretrained import PRETRAINED
-        raise _error(f"{path}: unknown weights format {suffix!r}; give a gg checkpoint (.msgpack), a Keras GG-CNN "
-                     f"(.hdf5/.h5) or a packaged model name ({', '.join(PRETRAINED)})")
-    if arch_name is not None:
-        want = get_arch(arch_name)
-        check_params(want, params)
-        if (want.layers, want.head_kernel, want.head_padding) != (arch.layers, arch.head_kernel, arch.head_padding):
-            raise _error(f"weights in {path} are for architecture {arch}, not {want.name} ({want})")
-        arch = want
-    return arch, params
-
-
 # ----------------------------------------------------------------------------- predict
 
 WEIGHTS_HELP = ("a packaged model name (ggcnn, ggcnn_plus), a gg checkpoint (.msgpack) or a Keras GG-CNN (.hdf5, "
@@ -515,9 +474,10 @@ def network_from_args(weights: str | None, arch_name: str | None):
     """(arch, params, weights file) for `--weights` / `--arch`.
 
     `weights` None: the packaged weights of `arch_name` (default ggcnn_plus); a packaged name
-    (`gg.nets.pretrained.PRETRAINED`): those weights; otherwise a file for `load_weights`.
+    (`gg.nets.pretrained.PRETRAINED`): those weights; otherwise a file for `gg.nets.weights.load_weights`.
     """
     from gg.nets.pretrained import PRETRAINED, load_pretrained, pretrained_path
+    from gg.nets.weights import load_weights
 
     if weights is None or weights in PRETRAINED:
         name = weights or arch_name or "ggcnn_plus"
@@ -781,11 +741,12 @@ def _import_keras_args(p: argparse.ArgumentParser) -> None:
 
 
 def _import_keras(args: argparse.Namespace) -> int:
-    from gg.checkpoint import save_checkpoint
     from gg.nets import count_params
+    from gg.nets.checkpoint import save_checkpoint
+    from gg.nets.weights import load_keras_weights
 
     src = Path(args.file)
-    arch, params = _load_keras(src)
+    arch, params = load_keras_weights(src)
     meta = {"source": src.name, "source_sha256": hashlib.sha256(src.read_bytes()).hexdigest(),
             "imported_by": "gg import-keras"}
     out = save_checkpoint(args.out, arch=arch, params=params, meta=meta)

@@ -178,7 +178,7 @@ def _network(cfg: DemoConfig):
 
         return load_keras(cfg.weights)
     if cfg.weights.endswith(".msgpack"):
-        from gg.checkpoint import load_checkpoint
+        from gg.nets.checkpoint import load_checkpoint
 
         ck = load_checkpoint(cfg.weights)
         return ck.arch, ck.params

@@ -120,6 +120,15 @@ def normalize(v: jax.Array, eps: float = 1e-12) -> jax.Array:
     return v / jnp.maximum(n, eps)
 
 
+# The default gripper's jaw boxes, metres (the thesis jaw size, docs/original_code.md §7): the defaults of
+# gg.ortho's table check. gg.sim.gripper.DEFAULT_GRIPPER has the same finger_length / finger_thickness /
+# finger_width (written out there, since its code is part of the simulator digest); tests/test_layers.py
+# checks that they agree.
+FINGER_LENGTH = 0.05
+FINGER_THICKNESS = 0.01
+FINGER_WIDTH = 0.02
+
+
 def gripper_lowest_z(position: jax.Array, rotation: jax.Array, width_m: jax.Array, *, finger_length: float,
                      finger_thickness: float, finger_width: float, tip_depth: float = 0.0,
                      palm: tuple[float, float, float] | None = None) -> jax.Array:

@@ -198,15 +198,16 @@ def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *
       key: PRNG key; batch i (scenes i·batch ...) runs `predict_grasp_6dof_batch` with
         `fold_in(key, i)`, so the result depends on `batch`.
       k, view, padding, settings: as `gg.ortho.predict_grasp_6dof_batch` (settings None: the
-        default `OrthoSettings`).
+        default `OrthoSettings` with `gripper`'s jaws for the table check).
       batch: scenes per `predict_grasp_6dof_batch` call (one compile: the last batch is padded
         with copies of its last scene).
-      gripper: the gripper that executes the grasps (its maximum opening).
+      gripper: the gripper that executes the grasps (its maximum opening and, when `settings` is
+        None, its jaw sizes).
 
     Returns:
       `SceneGrasps` (see `ortho_to_grasp` for when a scene has a grasp; `view` is the chosen view).
     """
-    from gg.ortho import OrthoSettings, predict_grasp_6dof_batch  # pylint: disable=import-outside-toplevel
+    from gg.ortho import Jaws, OrthoSettings, predict_grasp_6dof_batch  # pylint: disable=import-outside-toplevel
 
     depth_m = np.asarray(depth_m, np.float32)
     poses = np.asarray(poses, np.float32)
@@ -215,7 +216,10 @@ def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *
                       f"{depth_m.shape} and {poses.shape}")
     if int(batch) != batch or batch < 1:
         raise GGError(f"ortho_grasps needs an integer batch >= 1, got {batch!r}")
-    settings = OrthoSettings() if settings is None else settings
+    if settings is None:
+        jaws = Jaws(finger_length=gripper.finger_length, finger_thickness=gripper.finger_thickness,
+                    finger_width=gripper.finger_width)
+        settings = OrthoSettings(jaws=jaws)
     n = depth_m.shape[0]
     size = min(int(batch), n)
     k_int = intrinsics(camera)

@@ -6,7 +6,7 @@
         cell = run.store("cells/close_ggcnn_00000.json", ident, compute())
     run.write_json("headline.json", {**run.provenance(), "cells": ...})
 
-- Every file is written by `gg.checkpoint.write_bytes_atomic` (a unique temporary file, then
+- Every file is written by `gg.io.write_bytes_atomic` (a unique temporary file, then
   `os.replace`), so a kill -9 leaves the old file or the new one, never half of one.
 - A cached file holds the sha256 of its `ident` (every input that changes the result: weights,
   scenes, simulator, settings); a file made with another ident is recomputed, never reused.
@@ -23,15 +23,29 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.types import GGError
 
-__all__ = ["RunDir", "fingerprint", "git_commit"]
+__all__ = ["RunDir", "fingerprint", "git_commit", "tree_digest"]
 
 
 def fingerprint(ident: Any) -> str:
     """sha256 of `ident` as canonical JSON (sorted keys)."""
     return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def tree_digest(tree: Any) -> str:
+    """The first 16 hex digits of the sha256 of a pytree's leaves (arrays: dtype, shape and bytes), in
+    leaf order: an identity for params or scene arrays inside a cache ident."""
+    import jax  # pylint: disable=import-outside-toplevel
+    import numpy as np  # pylint: disable=import-outside-toplevel
+
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(tree):
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
 
 
 def git_commit(root: str | Path | None = None) -> str:

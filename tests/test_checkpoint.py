@@ -5,7 +5,7 @@ import optax
 import pytest
 
 import gg.nets as nets
-from gg.checkpoint import load_checkpoint, save_checkpoint
+from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.types import GGError
 
 

@@ -12,7 +12,7 @@ import pytest
 import tifffile
 
 from gg import cli
-from gg.checkpoint import load_checkpoint
+from gg.nets.checkpoint import load_checkpoint
 from gg.types import GGError
 from helpers import box_images
 

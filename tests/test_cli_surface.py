@@ -76,8 +76,8 @@ print("OK")
 
 
 def test_checkpoint_imported_before_nets():
-    # gg.checkpoint and gg.nets import each other; importing gg.checkpoint first must work too.
-    r = _python("from gg.checkpoint import load_checkpoint\nimport gg.search.beam, gg.nets.pretrained as p\n"
+    # importing gg.nets.checkpoint before the rest of gg.nets must work too.
+    r = _python("from gg.nets.checkpoint import load_checkpoint\nimport gg.search.beam, gg.nets.pretrained as p\n"
                 "arch, params = p.load_pretrained('ggcnn')\nprint('OK')")
     assert r.stdout.strip() == "OK", r.stderr
 

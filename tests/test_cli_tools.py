@@ -307,10 +307,10 @@ sys.meta_path.insert(0, Block())
 
 def test_import_gg_and_predict_need_no_sim_extras(tmp_path):
     # A base install has no simulator, imagecodecs or jax2onnx: gg predict must not touch gg.sim;
-    # gg.ortho / gg.predict6d must import (gg.ortho.grasp falls back to its own jaw sizes).
+    # gg.ortho / gg.predict6d must import (gg.ortho.grasp takes its default jaw sizes from gg.geometry).
     sample, k = gg.samples.path("nadir_300_b"), gg.samples.path("nadir_300_b.json")
     code = BLOCK_SIM + f"""
-import gg, gg.nets, gg.data, gg.export, gg.samples, gg.checkpoint, gg.nets.train
+import gg, gg.nets, gg.data, gg.export, gg.samples, gg.nets.checkpoint, gg.nets.train
 from gg import cli
 rc = cli.main(['predict', {str(sample)!r}, '--intrinsics', {str(k)!r}, '--out', {str(tmp_path / 'o.png')!r}])
 print('RESULT', rc, sorted(m for m in sys.modules if m.split('.')[0] in BLOCKED or m.startswith('gg.sim')))

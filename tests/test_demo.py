@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from gg import cli, demo
-from gg.checkpoint import load_checkpoint
+from gg.nets.checkpoint import load_checkpoint
 from gg.nets import pretrained
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 import gg.nets as nets
 from gg import checks
-from gg.checkpoint import load_checkpoint, save_checkpoint
+from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.data.h5 import read_dataset, write_dataset
 from gg.geometry import Intrinsics
 from gg.nets import postprocess as pp

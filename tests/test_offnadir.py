@@ -24,7 +24,7 @@ import jax
 import numpy as np
 import pytest
 
-from gg.checkpoint import save_checkpoint
+from gg.nets.checkpoint import save_checkpoint
 from gg.nets import load_keras
 from gg.pipelines import REASON_NO_PEAK, REASON_TABLE, SceneGrasps
 from gg.sim import STAGE_NAMES, Grasp, camera_poses, hits_table

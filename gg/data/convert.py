@@ -24,6 +24,7 @@ import numpy as np
 from gg.data.cornell import CORNELL_SHAPE, DepthKind, cornell_prefixes, read_cornell_sample, read_cpos
 from gg.data.h5 import DatasetWriter
 from gg.data.jacquard import jacquard_prefixes, read_jacquard_grasps, read_jacquard_sample
+from gg.image import fill_holes as _fill_holes
 from gg.types import GGError
 
 _CHUNK = 16  # images per DatasetWriter chunk
@@ -32,7 +33,7 @@ _CHUNK = 16  # images per DatasetWriter chunk
 def fill_holes(depth_m: np.ndarray) -> np.ndarray:
     """Replaces missing depth (NaN, inf or <= 0) the way `predict_grasp` does at inference.
 
-    A NumPy-in, NumPy-out front of `gg.nets.postprocess.fill_holes` (push-pull fill + Laplace
+    A NumPy-in, NumPy-out front of `gg.image.fill_holes` (push-pull fill + Laplace
     smoothing), so that stored training images and network inputs are filled alike.
 
     Args:
@@ -41,8 +42,6 @@ def fill_holes(depth_m: np.ndarray) -> np.ndarray:
     Returns:
       (H, W) float32 without holes.
     """
-    from gg.nets.postprocess import fill_holes as fill  # pylint: disable=import-outside-toplevel
-
     depth_m = np.asarray(depth_m, np.float32)
     if depth_m.ndim != 2:
         raise GGError(f"depth image must be (H, W), got shape {depth_m.shape}")
@@ -51,7 +50,7 @@ def fill_holes(depth_m: np.ndarray) -> np.ndarray:
         raise GGError("depth image has no valid pixel")
     if not holes.any():
         return depth_m
-    return np.asarray(fill(jnp.asarray(np.where(holes, 0.0, depth_m)), jnp.asarray(holes)))
+    return np.asarray(_fill_holes(jnp.asarray(np.where(holes, 0.0, depth_m)), jnp.asarray(holes)))
 
 
 def crop_cornell(depth_m: np.ndarray, rects: np.ndarray, *, size: int = 300,

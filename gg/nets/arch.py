@@ -122,7 +122,7 @@ def _check_keys(what: str, d, fields: tuple[str, ...], optional: tuple[str, ...]
     if missing or unknown:
         raise GGError(f"{what} dict is incomplete or foreign (missing {missing}, unknown {unknown}); it needs "
                       f"{', '.join(fields)} as Arch.to_dict() writes them: re-save it with "
-                      "gg.checkpoint.save_checkpoint")
+                      "gg.nets.checkpoint.save_checkpoint")
 
 
 def _layer_from_dict(i: int, d) -> Layer:
@@ -351,7 +351,7 @@ def check_params(arch: Arch, params: Params, in_channels: int = 1) -> None:
     if (not isinstance(params, dict) or not isinstance(params.get("layers"), (list, tuple))
             or not isinstance(params.get("head"), dict)):
         raise GGError(f"params must be a gg param pytree {{'layers': [...], 'head': {{...}}}}, got "
-                      f"{type(params).__name__}; build it with gg.nets.init or load it with gg.checkpoint")
+                      f"{type(params).__name__}; build it with gg.nets.init or load it with gg.nets.checkpoint")
     want, n_leaves = _template(arch, in_channels)
     if len(params["layers"]) != len(arch.layers):
         raise GGError(f"params have {len(params['layers'])} layers, arch {arch.name or arch} has "
@@ -367,4 +367,4 @@ def check_params(arch: Arch, params: Params, in_channels: int = 1) -> None:
                 raise GGError(f"weights do not match the architecture: {where} {name} {problem}")
     if len(jax.tree_util.tree_leaves(params)) != n_leaves:
         raise GGError("params hold entries besides each layer's kernel and bias; pass only the param pytree "
-                      "(gg.nets.init or gg.checkpoint.load_checkpoint(...).params)")
+                      "(gg.nets.init or gg.nets.checkpoint.load_checkpoint(...).params)")

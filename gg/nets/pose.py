@@ -25,8 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from gg.geometry import Intrinsics
-from gg.nets.postprocess import fill_holes as _fill_holes
-from gg.nets.postprocess import invalid_mask
+from gg.image import fill_holes as _fill_holes, invalid_mask
 
 
 class GripperPose(NamedTuple):
@@ -109,7 +108,7 @@ def grasps_to_poses(depth_m: jax.Array, grasps, intrinsics: Intrinsics,
       grasps: Grasps with fields (k,); invalid slots give poses too (check grasps.valid).
       intrinsics: pixels, of the camera that took `depth_m` (the grasps' row/col are its pixels).
       extrinsics: optional (4, 4) camera-to-world; None gives poses in the camera optical frame.
-      fill_holes: fill the holes first (`gg.nets.postprocess.fill_holes`, as the network's
+      fill_holes: fill the holes first (`gg.image.fill_holes`, as the network's
         preprocessing does), so a grasp whose pixel is a hole still gets the depth of the
         surface around it instead of a NaN pose. False reads the raw pixels.
 

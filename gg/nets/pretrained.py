@@ -12,6 +12,7 @@ from importlib import resources
 from pathlib import Path
 
 from gg.nets.arch import Arch
+from gg.nets.checkpoint import load_checkpoint
 from gg.types import GGError, Params
 
 PRETRAINED = ("ggcnn", "ggcnn_plus")
@@ -30,8 +31,6 @@ def pretrained_path(name: str = "ggcnn_plus") -> Path:
 
 @functools.lru_cache(maxsize=len(PRETRAINED))
 def _load(path: str) -> tuple[Arch, Params]:
-    from gg.checkpoint import load_checkpoint  # pylint: disable=import-outside-toplevel  (gg.checkpoint imports gg.nets)
-
     ck = load_checkpoint(path)
     return ck.arch, ck.params
 

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from gg.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from gg.nets.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from gg.checks import as_float, as_int
 from gg.data.augment import augment as augment_example
 from gg.data.h5 import read_dataset

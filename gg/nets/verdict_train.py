@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from gg.checkpoint import load_checkpoint, save_checkpoint
+from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.data.labels import net_input, verdict_label_maps
 from gg.data.rect import Rect, rect_to_corners
 from gg.nets.arch import Arch, init

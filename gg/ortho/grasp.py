@@ -12,17 +12,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gg.geometry import gripper_lowest_z
-
-try:  # the simulator's gripper, when present, sets the default jaw size
-    from gg.sim.gripper import DEFAULT_GRIPPER as _G
-    _FINGER_LENGTH, _FINGER_THICKNESS, _FINGER_WIDTH = _G.finger_length, _G.finger_thickness, _G.finger_width
-except ImportError:  # pragma: no cover - the thesis's jaw boxes (docs/original_code.md §7)
-    _FINGER_LENGTH, _FINGER_THICKNESS, _FINGER_WIDTH = 0.05, 0.01, 0.02
+from gg.geometry import FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH, gripper_lowest_z
 
 
 class Jaws(NamedTuple):
     """Jaw geometry for the table collision check, metres.
+
+    The defaults are the default gripper's jaws (`gg.geometry.FINGER_*`); a caller that executes
+    grasps with another gripper passes its sizes (`gg.pipelines.ortho_grasps` does).
 
     finger_length: jaw extent along the approach.
     finger_thickness: jaw extent along the closing axis.
@@ -35,9 +32,9 @@ class Jaws(NamedTuple):
     margin: the lowest jaw point must be at least this high above the table.
     """
 
-    finger_length: float = _FINGER_LENGTH
-    finger_thickness: float = _FINGER_THICKNESS
-    finger_width: float = _FINGER_WIDTH
+    finger_length: float = FINGER_LENGTH
+    finger_thickness: float = FINGER_THICKNESS
+    finger_width: float = FINGER_WIDTH
     tip_depth: float = 0.0
     margin: float = 0.0
 

@@ -31,8 +31,9 @@ from typing import Any, Callable, Literal, NamedTuple, Sequence
 import jax
 import numpy as np
 
-from gg.checkpoint import load_checkpoint, save_checkpoint, write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.nets.arch import Arch, check_params, count_params
+from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.search.net2net import Op, apply_op, child_arch, expansion_ops, map_opt_state
 from gg.types import GGError, Params, PRNGKey
 

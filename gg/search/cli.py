@@ -80,7 +80,7 @@ def _sim_score_batch_fn(args: argparse.Namespace, out: Path, image_shape: tuple[
     import jax
     import numpy as np
 
-    from gg.checkpoint import write_bytes_atomic
+    from gg.io import write_bytes_atomic
     from gg.search.sim_heuristic import make_sim_score_batch_fn, validation_objects
     from gg.sim import Camera, load_scenes, make_scenes
 
@@ -123,7 +123,7 @@ def run_search_cli(args: argparse.Namespace) -> int:
     from gg.search.report import plot_search, search_table
 
     if args.weights:
-        from gg.cli import load_weights
+        from gg.nets.weights import load_weights
 
         arch, params = load_weights(args.weights, None)
     else:

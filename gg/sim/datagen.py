@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.sim.camera import Camera, intrinsics, look_at
 from gg.sim.types import Grasp, Scenes
 from gg.types import GGError

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gg.checkpoint import write_bytes_atomic
+from gg.io import write_bytes_atomic
 from gg.sim import golden as golden_mod
 from gg.types import GGError
 

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from gg.checkpoint import load_checkpoint
+from gg.nets.checkpoint import load_checkpoint
 from gg.nets import GGCNN, GGCNN_PLUS, check_params, load_pretrained
 from gg.nets import pretrained
 from gg.nets.postprocess import predict_grasp

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gg.checkpoint import load_checkpoint
+from gg.nets.checkpoint import load_checkpoint
 from gg.data.h5 import write_dataset
 from gg.data.rect import grasps_to_corners
 from gg.nets import train as T

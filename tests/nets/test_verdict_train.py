@@ -108,7 +108,7 @@ def test_run_resumes_and_refuses_other_settings(tmp_path):
     resumed = run(GGCNN, data, tmp_path / "b", epochs=2, **kw)
     assert [h["train/loss"] for h in resumed["history"]] == [h["train/loss"] for h in full["history"]]
     assert full["best_epoch"] == 1  # the select metric is highest at epoch 1
-    from gg.checkpoint import load_checkpoint
+    from gg.nets.checkpoint import load_checkpoint
 
     a = load_checkpoint(tmp_path / "a" / "last.msgpack").params
     b = load_checkpoint(tmp_path / "b" / "last.msgpack").params
@@ -132,7 +132,7 @@ def test_kill_9_mid_training_resumes_to_the_same_bits(tmp_path):
     import time
     from pathlib import Path
 
-    from gg.checkpoint import load_checkpoint
+    from gg.nets.checkpoint import load_checkpoint
 
     root = Path(__file__).resolve().parents[2]
     script = textwrap.dedent(f"""

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gg.checkpoint import save_checkpoint
+from gg.nets.checkpoint import save_checkpoint
 from gg.data.h5 import write_dataset
 from gg.nets.arch import Arch, Layer, init
 from gg.search.beam import START, load_search

@@ -178,7 +178,7 @@ def test_bad_inputs_are_gg_errors(scenes):
 def test_cli_search_with_sim_heuristic(scenes, tmp_path, capsys):
     import json
 
-    from gg.checkpoint import save_checkpoint
+    from gg.nets.checkpoint import save_checkpoint
     from gg.data.h5 import write_dataset
     from gg.search.beam import load_search
     from gg.search.cli import search_main

@@ -15,8 +15,6 @@ format, without the optimizer state, holds shipped default weights.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -25,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from gg.io import write_bytes_atomic
 from gg.nets.arch import Arch, check_params, init
 from gg.types import GGError, Params
 
@@ -67,28 +66,6 @@ def _json_default(x: Any) -> Any:
     if isinstance(x, Path):
         return str(x)
     raise TypeError(f"cannot store {type(x).__name__} in checkpoint JSON")
-
-
-def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` via a temporary file in the same folder and `os.replace`.
-
-    A reader (or a resumed run) sees either the old file or the new one, never half of one.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a result file should read like any other
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_checkpoint(path: str | Path, *, arch: Arch, params: Params, opt_state: Any = None,
@@ -190,7 +167,7 @@ def _json_entry(path: Path, state: dict, key: str, *, default: Any) -> Any:
 def _stored_arch(path: Path, state: dict) -> Arch:
     if state.get("arch") is None:
         raise GGError(f"{path} has no 'arch' entry (params are meaningless without their architecture); "
-                      "re-save it with gg.checkpoint.save_checkpoint(path, arch=..., params=...)")
+                      "re-save it with gg.nets.checkpoint.save_checkpoint(path, arch=..., params=...)")
     d = _json_entry(path, state, "arch", default=None)
     try:
         return Arch.from_dict(d)
@@ -200,7 +177,7 @@ def _stored_arch(path: Path, state: dict) -> Arch:
 
 def _stored_params(path: Path, state: dict, arch: Arch) -> Params:
     if not isinstance(state.get("params"), dict):
-        raise GGError(f"{path} has no 'params' entry; re-save it with gg.checkpoint.save_checkpoint")
+        raise GGError(f"{path} has no 'params' entry; re-save it with gg.nets.checkpoint.save_checkpoint")
     template = jax.eval_shape(lambda: init(jax.random.key(0), arch))
     try:
         params = serialization.from_state_dict(template, state["params"])

@@ -1,0 +1,45 @@
+"""Weights from a file: a gg `.msgpack` checkpoint or a Keras GG-CNN `.hdf5`/`.h5` model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gg.nets.arch import Arch, check_params, get_arch
+from gg.nets.checkpoint import load_checkpoint
+from gg.nets.keras_import import load_keras
+from gg.nets.pretrained import PRETRAINED
+from gg.types import GGError, Params
+
+
+def load_keras_weights(path: str | Path) -> tuple[Arch, Params]:
+    """(arch, params) of a Keras GG-CNN model file; GGError when it is not a GG-CNN chain."""
+    try:
+        return load_keras(path)
+    except (KeyError, IndexError, TypeError) as e:  # an HDF5 file whose model config is not a GG-CNN chain
+        raise GGError(f"{path} is not a Keras GG-CNN model file ({type(e).__name__}: {e})") from None
+
+
+def load_weights(path: str | Path, arch_name: str | None = None) -> tuple[Arch, Params]:
+    """(arch, params) from a gg `.msgpack` checkpoint or a Keras `.hdf5`/`.h5` file.
+
+    Raises GGError when the file is missing or unreadable, or when `arch_name` is given and
+    the weights do not fit that architecture.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise GGError(f"weights file not found: {path} (or give a packaged model name: {', '.join(PRETRAINED)})")
+    suffix = path.suffix.lower()
+    if suffix == ".msgpack":
+        arch, params = load_checkpoint(path)[:2]
+    elif suffix in (".hdf5", ".h5"):
+        arch, params = load_keras_weights(path)
+    else:
+        raise GGError(f"{path}: unknown weights format {suffix!r}; give a gg checkpoint (.msgpack), a Keras GG-CNN "
+                      f"(.hdf5/.h5) or a packaged model name ({', '.join(PRETRAINED)})")
+    if arch_name is not None:
+        want = get_arch(arch_name)
+        check_params(want, params)
+        if (want.layers, want.head_kernel, want.head_padding) != (arch.layers, arch.head_kernel, arch.head_padding):
+            raise GGError(f"weights in {path} are for architecture {arch}, not {want.name} ({want})")
+        arch = want
+    return arch, params
