@@ -114,12 +114,12 @@ def test_demo_rejects_bad_settings(tmp_path):
 
 def test_demo_known_verdict_and_pose_on_a_fixed_scene(tmp_path):
     # Regression pin (shipped GG-CNN+, test object 010, seed 0, nadir 0.5 m, MuJoCo C): the demo ran
-    # this scene to SUCCESS with the grasp point at (+0.020, -0.009, +0.075) m and a 6.9 cm opening.
+    # this scene to SUCCESS with the grasp point at (+0.018, -0.011, +0.074) m and a 7.5 cm opening.
     # Shipping new weights changes these: rerun `gg demo --objects 1` and update the pin.
     _require_weights("ggcnn_plus")
     r = demo.run_demo(demo.DemoConfig(objects=(1,), out=str(tmp_path), frames=False))
     (o,) = r.objects
     assert o.object_name == "random_urdfs/010" and o.success and o.stage == "ok"
-    np.testing.assert_allclose(o.position, [0.020, -0.009, 0.075], atol=1.5e-3)  # printed to 1 mm
-    assert abs(100 * o.width_m - 6.9) < 0.15
+    np.testing.assert_allclose(o.position, [0.0182, -0.0110, 0.0744], atol=1.5e-3)  # printed to 0.1 mm
+    assert abs(100 * o.width_m - 7.49) < 0.15
     np.testing.assert_allclose(o.approach, [0.0, 0.0, -1.0], atol=1e-6)
