@@ -55,6 +55,9 @@ class DemoConfig:
     view_size, padding: synthetic view side and padding, pixels, of the orthographic pipeline
         (`gg.ortho.OrthoSettings.size`, Eq. 4.4); thesis 300 and 80.
     k: peaks tried per image, best first.
+    scale_reference_m: "top-down" only: run the network on the image resampled by distance /
+        this (`gg.nets.scale`; 1 m was chosen on validation objects for the shipped weights,
+        `results/scale/scale_select.md`); 0 = the image as it is.
     frames: write the trial frame strip when there is one object (needs offscreen OpenGL).
     """
 
@@ -72,6 +75,7 @@ class DemoConfig:
     view_size: int = 300
     padding: int = 80
     k: int = 5
+    scale_reference_m: float = 1.0
     frames: bool = True
 
     def image_size(self) -> int:
@@ -128,6 +132,8 @@ def check_config(cfg: DemoConfig) -> DemoConfig:
     """Raise GGError naming the first bad setting."""
     if cfg.pipeline not in PIPELINES:
         raise GGError(f"pipeline must be one of {', '.join(PIPELINES)}, got {cfg.pipeline!r}")
+    if not (cfg.scale_reference_m == 0 or 0.05 <= cfg.scale_reference_m <= 10):
+        raise GGError(f"scale reference must be 0 (off) or a distance in [0.05, 10] m, got {cfg.scale_reference_m}")
     if cfg.model not in MODELS:
         raise GGError(f"model must be one of {', '.join(MODELS)}, got {cfg.model!r}")
     if not cfg.mesh:
@@ -208,11 +214,14 @@ def _ortho(arch, params, depth, camera, pose, key, cfg: DemoConfig):
 def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
     """Straight-in / top-down on (S, H, W) images -> [(grasp (1,) or None, info dict)] per image,
     `gg.pipelines.planar_grasps`' choice (the best of `k` peaks whose gripper clears the table)."""
+    from gg.nets.scale import scale_for_distance
     from gg.pipelines import choose, planar_grasps
     from gg.sim import Grasp
 
     mode = "top_down" if cfg.pipeline == "top-down" else "straight_in"
-    res = planar_grasps(arch, params, depth, poses, camera, k=cfg.k, mode=mode)
+    scale = (scale_for_distance(camera.distance_m, cfg.scale_reference_m)
+             if mode == "top_down" and cfg.scale_reference_m else None)
+    res = planar_grasps(arch, params, depth, poses, camera, k=cfg.k, mode=mode, scale=scale)
     grasp, found, quality = choose(res)
     out = []
     for i in range(len(depth)):
@@ -448,6 +457,9 @@ def add_demo_args(p) -> None:
     p.add_argument("--backend", default=d.backend,
                    help="trial backend: c (MuJoCo C, default), mjx (MJX in JAX) or warp (MJX's Warp implementation)")
     p.add_argument("--size", type=int, help="camera image side, px (default 500 ortho, 300 otherwise)")
+    p.add_argument("--scale-reference", type=float, default=d.scale_reference_m, metavar="M",
+                   help="top-down: resample the image by distance / M before the network (default 1.0, chosen on "
+                        "validation objects; 0 = as it is)")
     p.add_argument("--no-frames", action="store_true", help="skip the trial frame strip")
 
 
@@ -455,7 +467,8 @@ def run_demo_cli(args) -> int:
     """Run `gg demo` from parsed arguments and print its report."""
     cfg = DemoConfig(objects=tuple(args.objects), mesh=args.mesh, distance_m=args.distance,
                      elevation_deg=args.elevation, model=args.model, weights=args.weights, pipeline=args.pipeline,
-                     seed=args.seed, out=args.out, backend=args.backend, size=args.size, frames=not args.no_frames)
+                     seed=args.seed, out=args.out, backend=args.backend, size=args.size,
+                     scale_reference_m=args.scale_reference, frames=not args.no_frames)
     result = run_demo(cfg)
     for line in report_lines(cfg, result):
         print(line, flush=True)
