@@ -129,17 +129,21 @@ def test_planar_grasps_choice_reasons_and_width_clip(cube_scenes):
 
 
 def test_execute_pixels_is_the_one_executor(cube_scenes):
-    from gg.sim import dataset, executors
+    from gg.sim import baselines, executors
 
-    assert pipelines.execute_pixels is executors.execute_pixels
+    # the pipelines and the baselines run the same function object (the data engine imports it too)
+    assert pipelines.execute_pixels is executors.execute_pixels is baselines.execute_pixels
+    assert pipelines.usable is executors.usable is baselines.usable
     _, depth, poses = cube_scenes
     rng = np.random.default_rng(0)
     row, col = rng.uniform(30, 60, (2, 2, 3)).astype(np.float32)
     angle, width = rng.uniform(-1.5, 1.5, (2, 3)).astype(np.float32), np.full((2, 3), 10.0, np.float32)
     a = executors.execute_pixels(depth, poses, row, col, angle, width, CAMERA)
-    b = dataset._execute(jnp.asarray(depth), jnp.asarray(poses), row, col, angle, width, camera=CAMERA)
+    # the batched executor is the one-example executor vmapped over scenes and grasps
+    b = executors.grasp_from_pixel(jnp.asarray(depth[1]), row[1, 2], col[1, 2], angle[1, 2], width[1, 2],
+                                   jnp.asarray(poses[1]), camera=CAMERA)
     for x, y in zip(a, b):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_allclose(np.asarray(x)[1, 2], np.asarray(y), rtol=1e-6, atol=1e-7)
     assert a.rotation.shape == (2, 3, 3, 3)
     with pytest.raises(GGError, match="poses"):
         executors.execute_pixels(depth, poses[:1], row, col, angle, width, CAMERA)
