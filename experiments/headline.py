@@ -69,23 +69,6 @@ def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def load_model(name: str, weights_dir: str, rss_weights: str = ""):
-    from gg.nets import load_keras
-    from gg.nets.checkpoint import load_checkpoint
-    from gg.nets.pretrained import load_pretrained
-
-    if name == "rss":
-        path = Path(rss_weights) if rss_weights else SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
-        if not path.is_file():
-            raise GGError(f"the RSS weights are not at {path}; put ../shared/weights next to the repo "
-                          "or leave 'rss' out of the models")
-        return load_keras(path)
-    if weights_dir:
-        ck = load_checkpoint(Path(weights_dir) / f"{name}.msgpack")
-        return ck.arch, ck.params
-    return load_pretrained(name)
-
-
 def params_digest(params) -> str:
     h = hashlib.sha256()
     for leaf in jax.tree_util.tree_leaves(params):
@@ -109,6 +92,7 @@ def main(argv=None) -> int:
 
 def run(cfg: Config, command: str) -> dict:
     from gg.nets.scale import scale_for_distance
+    from gg.nets.weights import load_model
     from gg.pipelines import planar_grasps, sim_success
     from gg.provenance import machine as provenance_machine
     from gg.provenance import simulator_digest
@@ -130,7 +114,8 @@ def run(cfg: Config, command: str) -> dict:
     sim_digest = simulator_digest()
     scenes_digest = hashlib.sha256(np.ascontiguousarray(scenes.position).tobytes()
                                    + np.ascontiguousarray(scenes.quaternion).tobytes()).hexdigest()[:16]
-    nets = {m: load_model(m, cfg.weights_dir, cfg.rss_weights) for m in cfg.models if m in LEARNED}
+    rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
+    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path) for m in cfg.models if m in LEARNED}
     cells, calib = {}, {}
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)

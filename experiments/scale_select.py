@@ -71,10 +71,8 @@ def main(argv=None) -> int:
 
 
 def run(cfg: Config) -> dict:
-    from gg.nets.checkpoint import load_checkpoint
-    from gg.nets import load_keras
-    from gg.nets.pretrained import load_pretrained
     from gg.nets.scale import scale_for_distance
+    from gg.nets.weights import load_model
     from gg.pipelines import choose, planar_grasps, sim_success
     from gg.provenance import machine, simulator_digest
     from gg.rundir import RunDir, tree_digest
@@ -97,18 +95,8 @@ def run(cfg: Config) -> dict:
     scenes = scenes.take(val)
     n = len(scenes)
     log(f"{n} validation scenes of {len(set(scenes.object_index.tolist()))} objects")
-    nets = {}
-    for m in cfg.models:
-        if m == "rss":  # the published Keras weights
-            path = Path(cfg.rss_weights) if cfg.rss_weights else SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
-            if not path.is_file():
-                raise GGError(f"the RSS weights are not at {path}; give --rss-weights or leave 'rss' out")
-            nets[m] = load_keras(path)
-        elif cfg.weights_dir:
-            ck = load_checkpoint(Path(cfg.weights_dir) / f"{m}.msgpack")
-            nets[m] = (ck.arch, ck.params)
-        else:
-            nets[m] = load_pretrained(m)
+    rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
+    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path) for m in cfg.models}
     key = jax.random.key(cfg.seed)
     run_dir = RunDir(cfg.out)
     base = {"scenes": tree_digest((scenes.object_index, scenes.position, scenes.quaternion)),

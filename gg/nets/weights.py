@@ -43,3 +43,23 @@ def load_weights(path: str | Path, arch_name: str | None = None) -> tuple[Arch, 
             raise GGError(f"weights in {path} are for architecture {arch}, not {want.name} ({want})")
         arch = want
     return arch, params
+
+
+def load_model(name: str, *, weights_dir: str | Path = "", rss_path: str | Path) -> tuple[Arch, Params]:
+    """(arch, params) of a model row of the experiments.
+
+    "rss": the published Keras GG-CNN at `rss_path`; any other name: `<weights_dir>/<name>.msgpack`
+    when `weights_dir` is given, else the packaged weights (`gg.nets.load_pretrained(name)`).
+    """
+    from gg.nets.pretrained import load_pretrained  # pylint: disable=import-outside-toplevel
+
+    if name == "rss":
+        path = Path(rss_path)
+        if not path.is_file():
+            raise GGError(f"the RSS weights are not at {path}; put ../shared/weights next to the repo, give "
+                          "--rss-weights, or leave 'rss' out of the models")
+        return load_keras(path)
+    if weights_dir:
+        ck = load_checkpoint(Path(weights_dir) / f"{name}.msgpack")
+        return ck.arch, ck.params
+    return load_pretrained(name)
