@@ -716,6 +716,7 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--augment", action="store_true", help="random rotation/zoom per example (gg.data.augment)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -728,7 +729,9 @@ def _train(args: argparse.Namespace) -> int:
     config = TrainConfig(data=args.data, out_dir=args.out, arch=args.arch, epochs=args.epochs, seed=args.seed,
                          batch_size=args.batch_size, augment=args.augment)
     config.resolved_arch()  # unknown names fail before any work
-    ck = train(config, callback=lambda m: print(json.dumps(m), flush=True))
+    from gg.progress import emit
+
+    ck = train(config, callback=lambda m: emit(json.dumps(m)), progress=not args.no_progress)
     print(json.dumps({"out": args.out, "epoch": ck.meta["epoch"], "best_val_iou": ck.meta.get("best_val_iou")}))
     return 0
 

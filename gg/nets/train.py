@@ -197,7 +197,8 @@ def _order_fn(n: int, batch_size: int):
 
 
 def train_epoch(arch: Arch, params: Params, opt_state: Any, data: Data, key: PRNGKey, *,
-                batch_size: int = 4, lr: float = 1e-3, augment: bool = False) -> tuple[Params, Any, jax.Array]:
+                batch_size: int = 4, lr: float = 1e-3, augment: bool = False,
+                progress: Callable[[int, int], None] | None = None) -> tuple[Params, Any, jax.Array]:
     """One shuffled pass over `data`: N // batch_size jitted RMSProp steps.
 
     The batches are a host loop over one jitted step (gather, optional augmentation, label
@@ -212,6 +213,7 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: Data, key: PRN
         from `key`, the remainder of the permutation is skipped this epoch.
       key: this epoch's key (callers pass `fold_in(run_key, epoch)`).
       augment: apply `gg.data.augment.augment` per example with keys folded from `key`.
+      progress: called as `progress(steps_done, steps)` after each step is dispatched (a bar).
 
     Returns:
       (params, opt_state, losses (N // batch_size,) per-batch losses before each update).
@@ -223,9 +225,12 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: Data, key: PRN
     order, k_aug = _order_fn(n, batch_size)(key)
     step_fn = _batch_step_fn(arch, float(lr), bool(augment))
     losses = []
-    for i, idx in enumerate(np.asarray(order)):
+    order = np.asarray(order)
+    for i, idx in enumerate(order):
         params, opt_state, loss = step_fn(params, opt_state, data, idx, k_aug, np.int32(i))
         losses.append(loss)
+        if progress is not None:
+            progress(i + 1, len(order))
     return params, opt_state, jnp.stack(losses)
 
 
@@ -286,12 +291,22 @@ def evaluate(arch: Arch, params: Params, data: Any, *, n_grasps: int = 1, chunk:
 
 # ----------------------------------------------------------------------------- fit
 
+def _epoch_bar(e: int, epochs: int, steps: int):
+    from gg.progress import make_bar  # pylint: disable=import-outside-toplevel
+
+    return make_bar(enabled=True, desc=f"epoch {e + 1}/{epochs}", unit="step", total=steps, leave=False)
+
+
 def _epochs(arch: Arch, params: Params, opt_state: Any, data: Data, val: Data | None, *, key: PRNGKey,
             start: int, epochs: int, batch_size: int, lr: float, augment: bool,
-            n_grasps: int) -> Iterator[tuple[Params, Any, dict]]:
+            n_grasps: int, progress: bool = False) -> Iterator[tuple[Params, Any, dict]]:
     for e in range(start, epochs):
+        bar = _epoch_bar(e, epochs, data.depth.shape[0] // batch_size) if progress else None
         params, opt_state, losses = train_epoch(arch, params, opt_state, data, jax.random.fold_in(key, e),
-                                                batch_size=batch_size, lr=lr, augment=augment)
+                                                batch_size=batch_size, lr=lr, augment=augment,
+                                                progress=None if bar is None else lambda i, n: bar.update(1))
+        if bar is not None:
+            bar.close()
         metrics = {"epoch": e + 1, "train/loss": float(jnp.mean(losses))}
         if not math.isfinite(metrics["train/loss"]):
             raise GGError(f"training diverged at epoch {e + 1}: loss {metrics['train/loss']}")
@@ -393,7 +408,8 @@ def _split(data: Any, val_fraction: float, key: PRNGKey) -> tuple[Data, Data | N
     return take(tr), (take(va) if len(va) else None)
 
 
-def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None) -> Checkpoint:
+def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None,
+          progress: bool = False) -> Checkpoint:
     """Run (or resume) a full training run with a checkpoint after every epoch.
 
     If `config.out_dir` holds `last.msgpack` from a run with the same settings, training
@@ -404,6 +420,8 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
       config: the run's settings.
       callback: called with each epoch's metrics dict after its checkpoint is written
         (progress printing; an exception raised here stops the run resumably).
+      progress: a bar per epoch over its steps on stderr (`gg.progress.make_bar`: drawn only when
+        stderr is a terminal).
 
     Returns:
       The final Checkpoint (arch, params, opt_state, config, meta with "epoch", "history").
@@ -444,7 +462,8 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
     train_data, val_data = _split(data, config.val_fraction, k_split)
     for params, opt_state, metrics in _epochs(arch, params, opt_state, train_data, val_data, key=run_key,
                                               start=start, epochs=config.epochs, batch_size=config.batch_size,
-                                              lr=config.lr, augment=config.augment, n_grasps=config.n_grasps):
+                                              lr=config.lr, augment=config.augment, n_grasps=config.n_grasps,
+                                              progress=progress):
         meta = {**meta, "epoch": metrics["epoch"], "history": meta["history"] + [metrics]}
         iou = metrics.get("val/iou")
         if iou is not None and (meta["best_val_iou"] is None or iou > meta["best_val_iou"]):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -60,6 +61,7 @@ def add_search_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
 def _split(n: int, val_fraction: float, seed: int):
@@ -112,6 +114,24 @@ def _sim_score_batch_fn(args: argparse.Namespace, out: Path, image_shape: tuple[
     return make_sim_score_batch_fn(scenes, camera, k_score, backend=args.sim_backend)
 
 
+def _node_bar(out: Path, *, enabled: bool):
+    """A bar over the search's scored nodes (those of an interrupted run count as done) and the best score."""
+    from gg.progress import make_bar
+    from gg.search.beam import INDEX, load_search
+
+    scores = []
+    if (out / INDEX).is_file():
+        try:
+            scores = [n.score for n in load_search(out).nodes.values() if n.score is not None]
+        except (GGError, ValueError, KeyError, TypeError):
+            pass  # an unreadable index is beam_search's to report
+    best = max(scores, default=-math.inf)
+    bar = make_bar(enabled=enabled, desc="search", unit="node", initial=len(scores))
+    if scores:
+        bar.set_postfix(best=f"{best:.4g}", refresh=False)
+    return bar, best
+
+
 def run_search_cli(args: argparse.Namespace) -> int:
     """Run `gg search` from parsed arguments; prints one JSON line per node and a summary."""
     import jax
@@ -120,6 +140,7 @@ def run_search_cli(args: argparse.Namespace) -> int:
     from gg.nets import get_arch, init
     from gg.nets.train import Data
     from gg.search.beam import SearchConfig, beam_search, make_trainer
+    from gg.progress import emit
     from gg.search.report import plot_search, search_table
 
     if args.weights:
@@ -139,15 +160,25 @@ def run_search_cli(args: argparse.Namespace) -> int:
                        lookahead=args.lookahead, expand_transpose=args.expand_transpose, heuristic=args.heuristic,
                        factor=args.factor, noise=args.noise, opt_state=args.opt_state, seed=args.seed)
 
-    def progress(node):
-        print(json.dumps({"node": node.id, "depth": node.depth, "score": node.score, "params": node.n_params,
-                          "arch": str(node.arch)}), flush=True)
-
     out = Path(args.out)
+
+    def progress(node):
+        nonlocal best_score
+        emit(json.dumps({"node": node.id, "depth": node.depth, "score": node.score, "params": node.n_params,
+                         "arch": str(node.arch)}))
+        best_score = max(best_score, node.score)
+        bar.set_postfix(depth=node.depth, best=f"{best_score:.4g}", refresh=False)
+        bar.update(1)
+
     score_batch_fn = None
     if args.heuristic == "sim":
         score_batch_fn = _sim_score_batch_fn(args, out, tuple(ds.depth.shape[1:]), ds.object_names)
-    res = beam_search(arch, params, trainer, args.out, config=cfg, callback=progress, score_batch_fn=score_batch_fn)
+    bar, best_score = _node_bar(out, enabled=not args.no_progress)
+    try:
+        res = beam_search(arch, params, trainer, args.out, config=cfg, callback=progress,
+                          score_batch_fn=score_batch_fn)
+    finally:
+        bar.close()
     tmp = out / "report.md.tmp"
     tmp.write_text(f"# Search {out.name}\n\nSettings: `{cfg}`\n\n## Chosen path\n\n"
                    + search_table(res, chosen_only=True) + "\n## All nodes\n\n" + search_table(res))
