@@ -27,15 +27,20 @@ agreement on them apart (disagreements there are the engines', not the trials' c
 `--mjx-impl warp` compares MJX's Warp implementation (run_trials backend "warp", MuJoCo Warp's
 own collision detection; needs `mujoco-mjx[warp]`) with C instead of its JAX implementation.
 Physics overrides (`--timestep`, `--impratio`, ...) apply to scene generation and to both
-backends; a negative value keeps the WorldSpec default.
+backends; an unset one (None) keeps the WorldSpec / DEFAULT_GRIPPER / DEFAULT_PROTOCOL value.
+
+Settings are the `Config` fields, parsed by `gg.config.parse_config`: `--preset cpu|net|gpu`,
+`--set field=value` for any field, and `--field-name value` for every field (the flags of the
+earlier parser; their old "negative keeps the default" values still mean that, see
+`LEGACY_UNSET`).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
+import sys
 import time
 
 import jax
@@ -45,6 +50,7 @@ import numpy as np
 from gg.sim import DEFAULT_GRIPPER, Grasp, GripperSpec, mjcf, objects, scenes, trials
 from gg.io import write_bytes_atomic
 from gg.provenance import cpu_model
+from gg.types import GGError
 
 # 2-piece (13, 46, 49, 95), 3-piece (17) and 4-piece (8, 14, 22, 25, 34) test objects
 CPU_OBJECTS = "13,46,49,95,17,8,14,22,25,34"
@@ -52,62 +58,140 @@ CPU_OBJECTS = "13,46,49,95,17,8,14,22,25,34"
 
 @dataclasses.dataclass
 class Config:
-    """Settings of one agreement run (see the module docstring for the command)."""
+    """Settings of one agreement run (see the module docstring for the command).
+
+    None in a physics, gripper or protocol field keeps the WorldSpec / DEFAULT_GRIPPER /
+    DEFAULT_PROTOCOL value; `max_geom_pairs` / `max_contact_points` None disables that MJX
+    contact cull (WorldSpec's meaning of None).
+    """
 
     n_trials: int = 200
     grasps: str = "random"  # "random" (the stress set below) or a shipped model: "ggcnn_plus" | "ggcnn"
     grasps_per_scene: int = 1  # network grasps: the top-k peaks of each scene's nadir image (k > 1 often adds none)
-    objects: str = CPU_OBJECTS
+    objects: str = CPU_OBJECTS  # comma list of test-split indices, or "all"
     scenes_per_object: int = 5
-    offset: float = 0.02
-    min_width: float = 0.03
+    offset: float = 0.02  # m, random grasps: uniform offset from the centre of mass in x and y
+    min_width: float = 0.03  # m, random grasps: opening range
     max_width: float = 0.12
     seed: int = 0
-    timestep: float = -1.0
-    iterations: int = -1
-    ls_iterations: int = -1
-    impratio: float = -1.0
-    cone: str = ""  # "elliptic" | "pyramidal"; "" keeps the WorldSpec default
-    max_geom_pairs: int = mjcf.DEFAULT_WORLD.max_geom_pairs  # MJX contact culls (WorldSpec); -1 disables
-    max_contact_points: int = mjcf.DEFAULT_WORLD.max_contact_points
-    max_batch: int = 0  # MJX trials per call, 0 = a whole bucket
+    timestep: float | None = None  # s
+    iterations: int | None = None
+    ls_iterations: int | None = None
+    impratio: float | None = None
+    cone: str | None = None  # "elliptic" | "pyramidal"
+    max_geom_pairs: int | None = mjcf.DEFAULT_WORLD.max_geom_pairs  # MJX contact culls (WorldSpec)
+    max_contact_points: int | None = mjcf.DEFAULT_WORLD.max_contact_points
+    max_batch: int | None = None  # MJX trials per call; None: a whole bucket
     mjx_impl: str = "jax"  # MJX's implementation: "jax" (run_trials backend "mjx") or "warp" (backend "warp")
-    pad_spheres: str = ""  # gripper pads "ROWSxCOLS" ("0x0": flat box pads); "" keeps DEFAULT_GRIPPER's
-    pad_protrusion: float = -1.0  # m; negative keeps DEFAULT_GRIPPER's
-    pad_backstop: int = -1  # 1 / 0; negative keeps DEFAULT_GRIPPER's
-    close_time: float = -1.0  # s, trial protocol's close phase; negative keeps DEFAULT_PROTOCOL's
-    close_ramp: float = -1.0  # fraction of the close over which the finger targets ramp; negative keeps it
+    pad_spheres: str | None = None  # gripper pads "ROWSxCOLS" ("0x0": flat box pads)
+    pad_protrusion: float | None = None  # m
+    pad_backstop: bool | None = None
+    close_time: float | None = None  # s, the trial protocol's close phase
+    close_ramp: float | None = None  # fraction of the close over which the finger targets ramp
     c_perturb: str = "1e-6,1e-5,1e-4,1e-3"  # m, stds of the grasp-position noise of the C-vs-C noise-floor runs
     c_replicas: int = 5  # nudged C runs per std
     out: str = "results/sim_agreement_cpu"
 
 
+# The three runs of the module docstring; "cpu" (the default) is the plain command.
+PRESETS = {
+    "cpu": {},
+    "net": {"grasps": "ggcnn_plus", "scenes_per_object": 20, "out": "results/sim_agreement_net_cpu"},
+    "gpu": {"objects": "all", "n_trials": 2000, "out": "results/sim_agreement_gpu"},
+}
+
+# The earlier parser's "keep the default" values, per flag: a flag given one of them is unset (None).
+# For the culls the old -1 meant "disabled", which is None as well.
+LEGACY_UNSET = {
+    **{f: "negative" for f in ("timestep", "iterations", "ls_iterations", "impratio", "pad_protrusion",
+                               "pad_backstop", "close_time", "close_ramp", "max_geom_pairs", "max_contact_points")},
+    "cone": "empty", "pad_spheres": "empty", "max_batch": "zero",
+}
+
+
+def _is_legacy_unset(rule: str, text: str) -> bool:
+    if rule == "empty":
+        return text.strip() == ""
+    try:
+        v = float(text)
+    except ValueError:
+        return False
+    return v < 0 if rule == "negative" else v == 0
+
+
+def legacy_argv(argv: list[str]) -> list[str]:
+    """`argv` with the old sentinel values of `LEGACY_UNSET`'s flags spelled "none" (unset)."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        flag, eq, val = a.partition("=")
+        field = flag[2:].replace("-", "_") if flag.startswith("--") else ""
+        if field in LEGACY_UNSET:
+            if eq:
+                a = flag + "=none" if _is_legacy_unset(LEGACY_UNSET[field], val) else a
+            elif i + 1 < len(argv) and _is_legacy_unset(LEGACY_UNSET[field], argv[i + 1]):
+                out += [a, "none"]
+                i += 2
+                continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def check(cfg: Config) -> Config:
+    """`cfg` if its values are usable, else a GGError naming the field."""
+    if cfg.mjx_impl not in ("jax", "warp"):
+        raise GGError(f"mjx_impl must be jax or warp, got {cfg.mjx_impl!r}")
+    for name in ("timestep", "impratio", "close_time", "pad_protrusion", "close_ramp"):
+        v, positive = getattr(cfg, name), name in ("timestep", "impratio", "close_time")
+        if v is not None and not (v > 0 if positive else v >= 0):
+            raise GGError(f"{name} must be {'>' if positive else '>='} 0 or none (the default), got {v}")
+    for name in ("iterations", "ls_iterations", "max_geom_pairs", "max_contact_points", "max_batch"):
+        v = getattr(cfg, name)
+        if v is not None and v < (1 if name == "max_batch" else 0):
+            raise GGError(f"{name} must be >= {1 if name == 'max_batch' else 0} or none, got {v}")
+    if cfg.n_trials < 1 or cfg.scenes_per_object < 1 or cfg.c_replicas < 0:
+        raise GGError(f"need n_trials >= 1, scenes_per_object >= 1, c_replicas >= 0; got {cfg.n_trials}, "
+                      f"{cfg.scenes_per_object}, {cfg.c_replicas}")
+    return cfg
+
+
+def parse_config(cls=Config, doc: str = __doc__, argv: list[str] | None = None, presets=None):
+    """A `cls` config (Config or a script's subclass) from the command line, by `gg.config.parse_config`.
+
+    Every field has its `--field-name` flag (an alias of `--set field=...`), so the earlier
+    parser's command lines give the same settings; `legacy_argv` maps its sentinels.
+    """
+    from gg.config import parse_config as parse
+
+    argv = legacy_argv(list(sys.argv[1:] if argv is None else argv))
+    aliases = {f.name.replace("_", "-"): f.name for f in dataclasses.fields(cls)}
+    cfg, _ = parse(cls, presets or {"default": {}}, argv, description=doc.splitlines()[0], aliases=aliases)
+    return cfg
+
+
 def world_of(cfg: Config) -> mjcf.WorldSpec:
-    w = mjcf.DEFAULT_WORLD
-    over = {
-        k: getattr(cfg, k) for k in ("timestep", "iterations", "ls_iterations", "impratio") if getattr(cfg, k) >= 0
-    }
-    if cfg.cone:
-        over["cone"] = cfg.cone
-    return dataclasses.replace(
-        w, **over,
-        max_geom_pairs=None if cfg.max_geom_pairs < 0 else cfg.max_geom_pairs,
-        max_contact_points=None if cfg.max_contact_points < 0 else cfg.max_contact_points,
-    )
+    over = {k: getattr(cfg, k) for k in ("timestep", "iterations", "ls_iterations", "impratio", "cone")
+            if getattr(cfg, k) is not None}
+    return dataclasses.replace(mjcf.DEFAULT_WORLD, **over, max_geom_pairs=cfg.max_geom_pairs,
+                               max_contact_points=cfg.max_contact_points)
 
 
 def protocol_of(cfg: Config) -> trials.Protocol:
-    over = {k: getattr(cfg, k) for k in ("close_time", "close_ramp") if getattr(cfg, k) >= 0}
+    over = {k: getattr(cfg, k) for k in ("close_time", "close_ramp") if getattr(cfg, k) is not None}
     return dataclasses.replace(trials.DEFAULT_PROTOCOL, **over)
 
 
 def gripper_of(cfg: Config) -> GripperSpec:
     over = {}
-    if cfg.pad_spheres:
-        over["pad_spheres"] = tuple(int(v) for v in cfg.pad_spheres.lower().split("x"))
-    if cfg.pad_protrusion >= 0:
+    if cfg.pad_spheres is not None:
+        try:
+            over["pad_spheres"] = tuple(int(v) for v in cfg.pad_spheres.lower().split("x"))
+        except ValueError:
+            raise GGError(f"pad_spheres must be ROWSxCOLS, e.g. 3x2, got {cfg.pad_spheres!r}") from None
+    if cfg.pad_protrusion is not None:
         over["pad_protrusion"] = cfg.pad_protrusion
-    if cfg.pad_backstop >= 0:
+    if cfg.pad_backstop is not None:
         over["pad_backstop"] = bool(cfg.pad_backstop)
     return dataclasses.replace(DEFAULT_GRIPPER, **over)
 
@@ -257,17 +341,8 @@ def write_report(out: dict, stem: str, markdown_fn) -> None:
     write_bytes_atomic(stem + ".md", markdown_fn(out).encode())
 
 
-def parse_config(cls, doc: str, argv: list[str] | None = None):
-    """A `cls` dataclass from the command line: one `--field-name` flag per field, typed by its default."""
-    p = argparse.ArgumentParser(description=doc.splitlines()[0])
-    for f in dataclasses.fields(cls):
-        p.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
-    return cls(**vars(p.parse_args(argv)))
-
-
 def main(cfg: Config) -> dict:
-    if cfg.mjx_impl not in ("jax", "warp"):
-        raise SystemExit(f"--mjx-impl must be jax or warp, got {cfg.mjx_impl!r}")
+    check(cfg)
     rng = np.random.default_rng(cfg.seed)
     key = jax.random.key(cfg.seed)
     world, gripper, protocol = world_of(cfg), gripper_of(cfg), protocol_of(cfg)
@@ -300,7 +375,7 @@ def main(cfg: Config) -> dict:
         t0 = time.perf_counter()
         res[backend] = trials.run_trials(
             sub, grasps, jax.random.fold_in(key, 1), backend=name,
-            protocol=protocol, gripper=gripper, world=world, max_batch=cfg.max_batch or None,
+            protocol=protocol, gripper=gripper, world=world, max_batch=cfg.max_batch,
         )
         out[f"{backend}/time_s"] = time.perf_counter() - t0
         out[f"{backend}/metrics"] = trials.stage_counts(res[backend])
@@ -344,7 +419,10 @@ def main(cfg: Config) -> dict:
 
 
 if __name__ == "__main__":
-    r = main(parse_config(Config, __doc__))
+    try:
+        r = main(parse_config(Config, __doc__, presets=PRESETS))
+    except GGError as e:
+        sys.exit(f"sim_agreement: error: {e}")
     print(json.dumps({k: v for k, v in r.items() if k != "disagreements"}, indent=1))
     print(f"agreement {r['agreement']:.3f} on {r['config']['n_trials']} trials; disagreements:")
     for d in r["disagreements"]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.util
+import shlex
 import sys
 from pathlib import Path
 
@@ -11,7 +13,8 @@ import jax
 import numpy as np
 import pytest
 
-from gg.sim import scenes, trials
+from gg.sim import mjcf, scenes, trials
+from gg.types import GGError
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "experiments"))  # the scripts import each other as top-level modules
@@ -62,3 +65,68 @@ def test_contact_counts_by_kind():
     # palm-piece1; pad_r1-piece1 touches at distance 0 (inactive), finger_l-pad_l0 is not an
     # object pair, and the last ground-piece0 pair is 2 mm apart.
     assert sd.contact_counts(names, pairs, dist) == {"ground": 2, "finger": 1, "pad": 1, "palm": 1}
+
+
+# ----------------------------------------------------------------------------- the command line
+
+def _suite_strings():
+    """AGREE_ARGS and WARP_AGREE_ARGS of tools/gpu/suite.py, the commands the GPU suite runs."""
+    spec = importlib.util.spec_from_file_location("gpu_suite_for_agreement", REPO / "tools" / "gpu" / "suite.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.AGREE_ARGS, module.WARP_AGREE_ARGS
+
+
+def _parse(argv, cls=None):
+    return sa.check(sa.parse_config(cls or sa.Config, sa.__doc__, argv, presets=sa.PRESETS))
+
+
+def test_suite_command_lines_keep_their_settings():
+    agree, warp = _suite_strings()
+    for line, impl in ((agree, "jax"), (warp, "warp"), (agree + " --iterations 20", "jax")):
+        script, *argv = shlex.split(line)
+        assert script == "experiments/sim_agreement.py"
+        cfg = _parse(argv)
+        assert (cfg.mjx_impl, cfg.c_perturb, cfg.c_replicas) == (impl, "1e-5,1e-3", 2)
+        assert (cfg.n_trials, cfg.objects, cfg.out) == (200, sa.CPU_OBJECTS, "results/sim_agreement_cpu")
+        iterations = 20 if "--iterations 20" in line else mjcf.DEFAULT_WORLD.iterations
+        assert sa.world_of(cfg) == dataclasses.replace(mjcf.DEFAULT_WORLD, iterations=iterations)
+        assert sa.gripper_of(cfg) == sa.DEFAULT_GRIPPER and sa.protocol_of(cfg) == trials.DEFAULT_PROTOCOL
+
+
+def test_old_sentinel_flags_mean_what_they_meant():
+    # The earlier parser: a negative physics / gripper / protocol value kept the default, -1 culls
+    # disabled the cull (WorldSpec None), "" kept the cone and pads, max_batch 0 was a whole bucket.
+    cfg = _parse(["--timestep", "-1", "--iterations=-1", "--close-time", "-1", "--pad-protrusion", "-1",
+                  "--pad-backstop", "-1", "--cone", "", "--pad-spheres=", "--max-batch", "0"])
+    assert sa.world_of(cfg) == mjcf.DEFAULT_WORLD and sa.gripper_of(cfg) == sa.DEFAULT_GRIPPER
+    assert sa.protocol_of(cfg) == trials.DEFAULT_PROTOCOL and cfg.max_batch is None
+    cfg = _parse(["--max-geom-pairs", "-1", "--max-contact-points", "-1"])  # results/sim_agreement_variants "nocull"
+    w = sa.world_of(cfg)
+    assert w.max_geom_pairs is None and w.max_contact_points is None
+    assert dataclasses.replace(w, max_geom_pairs=8, max_contact_points=32) == mjcf.DEFAULT_WORLD
+    cfg = _parse(["--timestep", "0.004", "--close-time", "0.8", "--close-ramp", "0.6", "--pad-backstop", "0",
+                  "--pad-spheres", "3x2"])
+    assert sa.world_of(cfg).timestep == 0.004
+    assert (sa.protocol_of(cfg).close_time, sa.protocol_of(cfg).close_ramp) == (0.8, 0.6)
+    assert sa.gripper_of(cfg).pad_backstop is False and sa.gripper_of(cfg).pad_spheres == (3, 2)
+
+
+def test_presets_set_overrides_and_bad_values():
+    assert _parse(["--preset", "net"]).grasps == "ggcnn_plus" and _parse(["--preset", "net"]).scenes_per_object == 20
+    assert _parse(["--preset", "gpu", "--n-trials", "50"]).n_trials == 50  # an alias wins over the preset
+    assert _parse(["--set", "max_geom_pairs=none"]).max_geom_pairs is None
+    assert sa.world_of(_parse(["--set", "impratio=10"])).impratio == 10
+    with pytest.raises(GGError, match="timestep must be > 0"):
+        _parse(["--set", "timestep=-1"])  # the sentinels are the old flags' only; a --set value means itself
+    with pytest.raises(GGError, match="mjx_impl"):
+        _parse(["--mjx-impl", "cuda"])
+    with pytest.raises(GGError, match="iterations must be an int"):
+        _parse(["--iterations", "many"])
+
+
+def test_divergence_config_parses_through_the_same_flags():
+    cfg = _parse(["--trials", "22,61", "--grasps", "ggcnn_plus", "--timestep", "-1"], cls=sd.Config)
+    assert (cfg.trials, cfg.grasps, cfg.out) == ("22,61", "ggcnn_plus", "results/sim_divergence_cpu")
+    assert sa.world_of(cfg) == mjcf.DEFAULT_WORLD
