@@ -38,7 +38,7 @@ OK, NO_DEPTH, NO_PLANE, EMPTY_OBJECT, OUTSIDE_ROI, NO_GRASP = range(6)
 STATUS_NAMES = ("ok", "no valid depth (all NaN, inf or <= 0)", "no table plane found",
                 "no object points above the table", "object outside the ROI",
                 "no grasp on the object whose jaws clear the table")
-VIEWS = ("entropy", "mass") + VIEW_NAMES
+VIEWS = ("entropy", "mass", "quality") + VIEW_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,7 +232,9 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
       intrinsics: fx, fy, cx, cy in pixels.
       extrinsics: (4, 4) camera-to-world transform.
       key: PRNG key (RANSAC).
-      view: "entropy" | "mass" | "front" | "side" | "top" (static).
+      view: "entropy" | "mass" | "quality" | "front" | "side" | "top" (static). "quality" runs
+        the network on all three views and takes the view whose usable grasp the network rates
+        highest (`select_view_by_quality`).
       k: peaks tried, best first; the first centred on the object whose jaws clear the table is
         taken (static).
       padding: synthetic image padding, pixels (static).
@@ -243,7 +245,72 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
     """
     s = settings
     sc = ortho_scene(depth_m, intrinsics, key, padding=padding, settings=s)
+    if view == "quality":
+        every = jax.vmap(lambda v: _view_candidates(arch, params, sc, v, k, s))(jnp.arange(3, dtype=jnp.int32))
+        quality, usable = _taken_quality(every)
+        v, scores = select_view_by_quality(quality, usable, sc.entropy)
+        return _assemble(sc, v, scores, jax.tree.map(lambda a: a[v], every), extrinsics, s)
     v, scores = select_view(sc.entropy, sc.mass, view)
+    return _assemble(sc, v, scores, _view_candidates(arch, params, sc, v, k, s), extrinsics, s)
+
+
+def grasp_6dof_views(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, extrinsics: jax.Array,
+                     key: PRNGKey, *, k: int = 5, padding: int = 80,
+                     settings: OrthoSettings = OrthoSettings()) -> OrthoResult:
+    """Every canonical view forced in turn, on one shared scene geometry (traceable).
+
+    Element i of the result is the pipeline with `view=VIEW_NAMES[i]` forced (the same key gives
+    the same table, object frame and synthetic images, so it equals `grasp_6dof(...,
+    view=VIEW_NAMES[i])` to float tolerance): what a view-selection study needs, at the cost of
+    one scene geometry and three network runs.
+
+    Args: as `grasp_6dof` (no `view`).
+
+    Returns:
+      OrthoResult whose fields all have a leading (3,) view axis (front, side, top); `scores`
+      holds the quality of each view's grasp taken, -inf where the view has no usable grasp.
+    """
+    s = settings
+    sc = ortho_scene(depth_m, intrinsics, key, padding=padding, settings=s)
+    views = jnp.arange(3, dtype=jnp.int32)
+    every = jax.vmap(lambda v: _view_candidates(arch, params, sc, v, k, s))(views)
+    quality, usable = _taken_quality(every)
+    scores = jnp.where(usable, quality, -jnp.inf)
+    return jax.vmap(lambda v, c: _assemble(sc, v, scores, c, extrinsics, s))(views, every)
+
+
+def select_view_by_quality(quality: jax.Array, usable: jax.Array, entropy: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The view whose grasp the network rates highest among those that pass the checks.
+
+    Args:
+      quality: (3,) the smoothed quality of the grasp each view would execute (its first peak
+        that is on the object and whose jaws clear the table).
+      usable: (3,) bool, the view has such a grasp.
+      entropy: (3,) the views' entropy scores, the fallback when no view is usable.
+
+    Returns:
+      (view () int32, scores (3,)): scores are `quality` with -inf where not usable; the view is
+      their argmax, exact ties going to the top view, then front, then side (the top view is the
+      network's training view); the entropy view when no view is usable (the scene then has
+      status NO_GRASP whichever view is named).
+    """
+    scores = jnp.where(usable, quality, -jnp.inf)
+    order = jnp.asarray([2, 0, 1], jnp.int32)  # tie-break preference: top, front, side
+    best = order[jnp.argmax(scores[order])]
+    return jnp.where(jnp.any(usable), best, jnp.argmax(entropy)).astype(jnp.int32), scores
+
+
+class _Candidates(NamedTuple):
+    grasps: Grasps
+    position: jax.Array
+    rotation: jax.Array
+    width_m: jax.Array
+    clearance: jax.Array
+    ok: jax.Array
+    choice: jax.Array
+
+
+def _view_candidates(arch, params, sc: OrthoScene, v, k: int, s: OrthoSettings) -> _Candidates:
     g = view_grasps(arch, params, sc.images[v], k=k, settings=s)
     axes = sc.axes[v]
 
@@ -257,12 +324,23 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
     # a centre on the fill has no surface to aim at; a jaw below the table collides
     ok = g.valid & on_object & (clearance >= s.jaws.margin)
     choice = jnp.argmax(ok).astype(jnp.int32)  # first True, 0 when none
+    return _Candidates(g, p, r, w, clearance, ok, choice)
+
+
+def _taken_quality(every: _Candidates) -> tuple[jax.Array, jax.Array]:
+    """(quality (V,), usable (V,)) of the grasp each of V views would take."""
+    q = jnp.take_along_axis(every.grasps.quality, every.choice[:, None], axis=1)[:, 0]
+    return q, jnp.any(every.ok, axis=1)
+
+
+def _assemble(sc: OrthoScene, v, scores, c: _Candidates, extrinsics, s: OrthoSettings) -> OrthoResult:
     t_ow = jnp.asarray(extrinsics, jnp.float32) @ sc.plane_to_camera @ sc.object_to_plane
-    status = jnp.where((sc.status == OK) & ~jnp.any(ok), NO_GRASP, sc.status).astype(jnp.int32)
+    status = jnp.where((sc.status == OK) & ~jnp.any(c.ok), NO_GRASP, sc.status).astype(jnp.int32)
     normal_world = rotate_directions(jnp.asarray(extrinsics, jnp.float32), sc.plane_normal)
-    return OrthoResult(position=transform_points(t_ow, p[choice]), rotation=t_ow[:3, :3] @ r[choice],
-                       width_m=w[choice], view=v, images=sc.images, scores=scores, entropy=sc.entropy,
-                       mass=sc.mass, grasps=g, choice=choice, clearance=clearance, pixel_size=sc.pixel_size,
+    return OrthoResult(position=transform_points(t_ow, c.position[c.choice]),
+                       rotation=t_ow[:3, :3] @ c.rotation[c.choice], width_m=c.width_m[c.choice], view=v,
+                       images=sc.images, scores=scores, entropy=sc.entropy, mass=sc.mass, grasps=c.grasps,
+                       choice=c.choice, clearance=c.clearance, pixel_size=sc.pixel_size,
                        plane_normal=normal_world, object_to_world=t_ow, n_object=sc.n_object, status=status)
 
 
@@ -273,6 +351,12 @@ _STATIC = ("arch", "view", "k", "padding", "settings")
 def _grasp_6dof_jit(arch, params, depth_m, intrinsics, extrinsics, key, *, view, k, padding, settings):
     return grasp_6dof(arch, params, depth_m, intrinsics, extrinsics, key, view=view, k=k, padding=padding,
                       settings=settings)
+
+
+@functools.partial(jax.jit, static_argnames=("arch", "k", "padding", "settings"))
+def _grasp_6dof_views_batch_jit(arch, params, depth_m, intrinsics, extrinsics, key, *, k, padding, settings):
+    one = functools.partial(grasp_6dof_views, arch, params, k=k, padding=padding, settings=settings)
+    return jax.vmap(one, in_axes=(0, None, 0, 0))(depth_m, intrinsics, extrinsics, key)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
@@ -416,7 +500,9 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
       intrinsics: fx, fy, cx, cy in pixels (`gg.geometry.Intrinsics`).
       extrinsics: (4, 4) camera-to-world transform (p_world = R p_cam + t).
       key: PRNG key for RANSAC; the same key gives the same result.
-      view: "entropy" (default, Eq. 4.5) or "mass" selection, or "front" / "side" / "top" forced.
+      view: "entropy" (default, Eq. 4.5), "mass" or "quality" selection (the view whose usable
+        grasp the network rates highest, `select_view_by_quality`), or "front" / "side" / "top"
+        forced.
       k: peaks tried in order of quality; the first whose jaws clear the table is taken.
       padding: synthetic image padding, pixels (thesis evaluation: 80).
       settings: OrthoSettings (thresholds, ROI, jaws, post-processing).
@@ -470,3 +556,28 @@ def predict_grasp_6dof_batch(arch: Arch, params: Params, depth_m, intrinsics: An
     check_values(params, d, batched=True, check_depth=bool(check_depth))
     return _grasp_6dof_batch_jit(arch, params, d, cam, jnp.asarray(e), keys, view=view, k=k, padding=padding,
                                  settings=settings)
+
+
+def predict_grasp_6dof_views_batch(arch: Arch, params: Params, depth_m, intrinsics: Any, extrinsics, key: PRNGKey, *,
+                                   k: int = 5, padding: int = 80, settings: OrthoSettings = OrthoSettings(),
+                                   check_depth: bool = True) -> OrthoResult:
+    """`grasp_6dof_views` over S scenes: every view forced, per scene (vmapped, jitted once).
+
+    Args: as `predict_grasp_6dof_batch` (no `view`); the key is split into one per scene the
+      same way, so element [:, i] is `predict_grasp_6dof_batch(..., view=VIEW_NAMES[i])` to
+      float tolerance.
+
+    Returns:
+      OrthoResult with leading (S, 3) axes (scene, view); `scores` [s, i] is the quality of view
+      i's grasp taken, -inf where it has none. Failed scenes keep their status.
+
+    Raises:
+      GGError: bad input, as `predict_grasp_6dof`.
+    """
+    d, k, padding = _check_common(arch, params, depth_m, "top", k, padding, settings, batched=True)
+    e = _check_extrinsics(extrinsics, d.shape[0])
+    cam, keys = _as_intrinsics(intrinsics), jax.random.split(check_key(key), d.shape[0])
+    d = jnp.asarray(d, jnp.float32)
+    check_values(params, d, batched=True, check_depth=bool(check_depth))
+    return _grasp_6dof_views_batch_jit(arch, params, d, cam, jnp.asarray(e), keys, k=k, padding=padding,
+                                       settings=settings)
