@@ -4,8 +4,8 @@ from gg.search.beam import (NodeInfo, SearchConfig, SearchResult, Trainer, beam_
                             make_trainer, node_key)
 from gg.search.net2net import (Op, WidenMap, apply_op, child_arch, deepen, expansion_ops, map_opt_state, widen,
                                widen_map)
-from gg.search.report import plot_search, search_table
+from gg.search.report import plot_search, plot_tree, search_table
 
 __all__ = ["NodeInfo", "Op", "SearchConfig", "SearchResult", "Trainer", "WidenMap", "apply_op", "beam_search",
            "child_arch", "deepen", "expansion_ops", "load_node", "load_search", "make_trainer", "map_opt_state",
-           "node_key", "plot_search", "search_table", "widen", "widen_map"]
+           "node_key", "plot_search", "plot_tree", "search_table", "widen", "widen_map"]

@@ -68,3 +68,48 @@ def plot_search(result: SearchResult, path: str | Path, *, title: str | None = N
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+def plot_tree(result: SearchResult, path: str | Path, *, title: str | None = None) -> Path:
+    """The search tree as a PNG: every node at (depth, score), an edge from each node to its parent,
+    the chosen path in red and each node's operator code beside it; retrained nodes are squares.
+
+    Args:
+      result: a search (finished or not; unscored nodes are left out).
+      path: output file (.png).
+      title: plot title; default names the settings.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg = result.config
+    nodes = {i: n for i, n in result.nodes.items() if n.score is not None}
+    on_path = set(result.path)
+    # a retrained node sits a third of a step right of the node it retrains, so both stay visible
+    x = {i: n.depth + (0.33 if n.kind == "retrain" else 0.0) for i, n in nodes.items()}
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for i, n in nodes.items():
+        if n.parent in nodes:
+            chosen = i in on_path and n.parent in on_path
+            ax.plot([x[n.parent], x[i]], [nodes[n.parent].score, n.score], "-", c="C3" if chosen else "0.75",
+                    lw=1.6 if chosen else 0.7, zorder=3 if chosen else 1)
+    for i, n in nodes.items():
+        ax.scatter([x[i]], [n.score], s=22, marker="s" if n.kind == "retrain" else "o",
+                   c="C3" if i in on_path else "C0", zorder=4)
+        label = n.op.code if n.op is not None else ("r" if n.kind == "retrain" else "start")
+        ax.annotate(label, (x[i], n.score), textcoords="offset points", xytext=(3, 2), fontsize=6)
+    ax.set_xlabel("depth (operators from the start model; squares: retrained)")
+    ax.set_ylabel({"iou": "validation IoU accuracy", "loss": "− validation loss",
+                   "sim": "validation simulated success"}.get(cfg.heuristic, "score"))
+    ax.set_xticks(range(cfg.depth + 1))
+    ax.set_title(title or f"search tree: k={cfg.k}, depth={cfg.depth}", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gg.nets.arch import Arch
-from gg.pipelines import planar_grasps, sim_success
+from gg.pipelines import choose, planar_grasps, sim_success
 from gg.sim.camera import Camera, camera_poses
 from gg.sim.executors import MODES
 from gg.sim.noise import DepthNoise, add_depth_noise
@@ -100,7 +100,8 @@ def _validation_depth(scenes: Scenes, camera: Camera, noise: DepthNoise | None, 
 def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, backend: str = "mjx", k: int = 1,
                             mode: str = "top_down", threshold: float = 0.2, min_distance: int = 20,
                             noise: DepthNoise | None = None, batch_size: int = 64,
-                            run_trials_fn: Callable | None = None
+                            run_trials_fn: Callable | None = None, scale: float | None = None,
+                            pick: str = "each", check_table: bool = False
                             ) -> Callable[[Sequence[Model]], np.ndarray]:
     """A batched "simulated grasp success" heuristic for `gg.search.beam_search(score_batch_fn=...)`.
 
@@ -120,6 +121,12 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
       run_trials_fn: `fn(scenes, grasps, key, backend=...) -> TrialResults`-like with
         `.success` (T,) bool and `.stage` (T,) int, grasp i run in scene i; default
         `gg.sim.run_trials` (pass a `functools.partial` to set its protocol, gripper or world).
+      scale: None, or run the candidates on images resampled by this factor (`gg.pipelines.planar_grasps`
+        `scale`, e.g. `gg.nets.scale.scale_for_distance(camera.distance_m, 1.0)`).
+      pick: "each" (each of the top-k peaks is a trial, score = successes / (S·k)) or
+        "first_usable" (one trial per scene: the best usable of the k peaks, as the headline's
+        top-1; score = successes / S).
+      check_table: a usable peak's gripper must clear the table (`gg.pipelines.planar_grasps`).
 
     Returns:
       `score_batch_fn(models) -> (C,) float64 success rates in [0, 1]`, models a list of C
@@ -136,15 +143,22 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
         raise GGError(f"the top-down executor needs a nadir camera (elevation 90), got {camera.elevation_deg}")
     if int(k) != k or k < 1 or int(batch_size) != batch_size or batch_size < 1:
         raise GGError(f"need integers k >= 1 and batch_size >= 1, got k={k!r}, batch_size={batch_size!r}")
+    if pick not in ("each", "first_usable"):
+        raise GGError(f"pick must be 'each' or 'first_usable', got {pick!r}")
     k, batch_size = int(k), int(min(batch_size, n_scenes))
     k_noise, k_trials = jax.random.split(key)
     depth = _validation_depth(scenes, camera, noise, k_noise)  # (S, H, W) metres, rendered once
     poses = camera_poses(scenes, camera)
-    scene_of_slot = np.repeat(np.arange(n_scenes), k)  # slot j of scene s at s·k + j
+    # slot j of scene s at s·k + j ("each"), or one slot per scene ("first_usable")
+    scene_of_slot = np.repeat(np.arange(n_scenes), k) if pick == "each" else np.arange(n_scenes)
 
     def candidate_grasps(arch: Arch, params: Params) -> tuple[Grasp, np.ndarray]:
-        res = planar_grasps(arch, params, depth, poses, camera, k=k, mode=mode, batch=batch_size, check_table=False,
-                            threshold=float(threshold), min_distance=int(min_distance))
+        res = planar_grasps(arch, params, depth, poses, camera, k=k, mode=mode, batch=batch_size,
+                            check_table=check_table, scale=scale, threshold=float(threshold),
+                            min_distance=int(min_distance))
+        if pick == "first_usable":
+            grasp, found, _ = choose(res)
+            return grasp, found
         return Grasp(*(np.asarray(x).reshape((n_scenes * k,) + np.shape(x)[2:]) for x in res.grasp)), \
             res.found.reshape(-1)
 

@@ -1,0 +1,604 @@
+"""The architecture search of issue 21 (thesis §4.2, Fig 5.2 and 5.5) on the sim-validated dataset.
+
+    nice -n 19 python experiments/search_runs.py --preset cpu --variant ggcnn_iou    # 2 CPU cores
+    nice -n 19 python experiments/search_runs.py --preset cpu --variant ggcnn_sim
+    nice -n 19 python experiments/search_runs.py --preset cpu --stage evaluate       # test table + report
+    python experiments/search_runs.py --preset gpu --variant ggcnn_iou               # the thesis's setting, a GPU
+    python experiments/search_runs.py --preset ci --variant ggcnn_iou                # seconds
+
+Stage `search` (default) runs one variant (`VARIANTS`: start model, heuristic, lookahead, retrain
+on/off, transposed-conv expansion on/off) with `gg.search.beam_search` into
+`<out>/<variant>/`. Children are trained on `gg.nets.verdict_train` crops of data/simgrasp's
+training objects (`gg.search.verdict.make_verdict_trainer`); validation is by OBJECT (folders
+ending in 5, `gg.sim.objects.is_validation_object`): the IoU heuristic scores the top-1 grasp on
+held-out-object images, the sim heuristic simulates the top-1 usable grasp (of 5 peaks, table
+check, as the headline) on held-out-object scenes seen by nadir cameras, every new node of a
+beam level in one `sim_success` call per camera, at the inference scale
+`scale_for_distance(distance, scale_reference_m)`.
+
+Resumable: each node is written when trained (checkpoint, then the atomic index), so a kill -9
+loses at most the node in flight (a level's pending simulation for the sim heuristic); rerun the
+same command. `<out>/<variant>/identity.json` holds the dataset fingerprint, the heuristic, the
+settings and the code version; a rerun with any of them changed is refused with a message naming
+what differs.
+
+Stage `evaluate` trains the best node on each finished variant's chosen path (best validation
+score) `final_epochs` more epochs, likewise the start GG-CNN as a control, and scores them with the
+shipped GG-CNN and GG-CNN+ on test scenes (the stored scenes of results/headline, the first
+`test_scenes_per_object` of each of the 100 test objects), top-down, with Wilson intervals; plus
+parameters and CPU latency (`predict_grasp`, one 300×300 image, interleaved). It writes
+`<out>/search.md`, `search.json` and the tree and score-vs-depth plots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from gg.io import write_bytes_atomic
+from gg.types import GGError
+
+HEADLINE_SCENES = "results/headline"
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One search campaign. Command: `python experiments/search_runs.py --preset cpu --variant ggcnn_iou`.
+
+    data: the data-engine folder. out: results folder (one subfolder per variant).
+    variant: a `VARIANTS` name (stage search). evaluate: the variants the evaluate stage scores.
+    k, depth, epochs, retrain: beam size, operators, epochs after each operator (e), epochs for
+        each chosen node (r; used when the variant retrains).
+    train_images: training images (evenly spaced over the training objects' rows; 0 = all).
+    val_images: held-out-object images for the IoU heuristic. val_scenes: held-out-object
+        scenes for the sim heuristic. sim_distances: nadir cameras of the sim heuristic, metres.
+    scale_reference_m: inference scale reference (`gg.nets.scale.scale_for_distance`).
+    peaks: peaks per image of the sim heuristic and the test (top-1 = the first usable).
+    batch_size, lr, crop, max_shift: training (`gg.nets.verdict_train.train_epoch`).
+    pretrain_epochs: training of a narrow / shallow start from scratch before its search.
+    final_epochs, final_images: the evaluate stage's extra training of each best node (and of the
+        GG-CNN control) on that many training images (0 = all).
+    test_scenes_per_object, test_distances: the test table. latency_reps: interleaved timings.
+    """
+
+    data: str = "data/simgrasp"
+    out: str = "results/search"
+    variant: str = "ggcnn_iou"
+    evaluate: tuple[str, ...] = ("ggcnn_iou", "ggcnn_sim")
+    k: int = 2
+    depth: int = 2
+    epochs: int = 1
+    retrain: int = 1
+    train_images: int = 160
+    val_images: int = 100
+    val_scenes: int = 100
+    sim_distances: tuple[float, ...] = (1.5,)
+    scale_reference_m: float = 1.0
+    peaks: int = 5
+    sim_backend: str = "c"
+    batch_size: int = 16
+    lr: float = 1e-3
+    crop: int = 120
+    max_shift: int = 24
+    pretrain_epochs: int = 2
+    final_epochs: int = 2
+    final_images: int = 320
+    test_scenes_per_object: int = 2
+    test_distances: tuple[float, ...] = (1.5, 0.5)
+    latency_reps: int = 30
+    seed: int = 0
+
+
+PRESETS = {
+    "cpu": dict(),
+    "gpu": dict(k=3, depth=5, epochs=2, retrain=8, train_images=0, val_images=450, val_scenes=450,
+                sim_distances=(1.5, 0.5), crop=240, max_shift=30, pretrain_epochs=10, final_epochs=10,
+                final_images=0, test_scenes_per_object=10, out="results/search_gpu",
+                evaluate=tuple(["ggcnn_iou", "ggcnn_sim", "ggcnn_iou_nolookahead", "ggcnn_iou_noretrain",
+                                "ggcnn_iou_transpose", "ggcnn_sim_nolookahead", "narrow_iou", "narrow_sim",
+                                "shallow_iou", "shallow_sim"])),
+    "ci": dict(data="runs/search_ci_data", out="runs/search_ci", k=1, depth=1, epochs=1, retrain=1, train_images=3,
+               val_images=1, val_scenes=1, batch_size=1, crop=72, max_shift=6, pretrain_epochs=1, final_epochs=1,
+               final_images=3, test_scenes_per_object=1, test_distances=(1.5,), latency_reps=2,
+               evaluate=("ggcnn_iou",)),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One search of Fig 5.2 / 5.5: start model, heuristic, lookahead, retrain on/off, transposed convs."""
+
+    start: str = "ggcnn"
+    heuristic: str = "iou"
+    lookahead: bool = True
+    retrain: bool = True
+    transpose: bool = False
+
+
+VARIANTS = {
+    "ggcnn_iou": Variant(),
+    "ggcnn_sim": Variant(heuristic="sim"),
+    "ggcnn_iou_nolookahead": Variant(lookahead=False),
+    "ggcnn_sim_nolookahead": Variant(heuristic="sim", lookahead=False),
+    "ggcnn_iou_noretrain": Variant(retrain=False),
+    "ggcnn_iou_transpose": Variant(transpose=True),
+    "narrow_iou": Variant(start="narrow"),
+    "narrow_sim": Variant(start="narrow", heuristic="sim"),
+    "shallow_iou": Variant(start="shallow"),
+    "shallow_sim": Variant(start="shallow", heuristic="sim"),
+    "ci_tiny": Variant(start="tiny"),  # tests only: a 2-layer start, 2 children a node
+}
+
+# the code that decides a node: training, Net2Net, the search loop, inference, the trial pipeline
+CODE = ("gg.search.beam", "gg.search.net2net", "gg.search.verdict", "gg.search.sim_heuristic", "gg.nets.arch",
+        "gg.nets.train", "gg.nets.verdict_train", "gg.data.labels", "gg.nets.postprocess", "gg.nets.scale",
+        "gg.pipelines", "gg.data.metrics")
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def digest(*arrays) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def spaced(rows: np.ndarray, n: int) -> np.ndarray:
+    """n rows evenly spaced over `rows` (all when n is 0 or at least len(rows))."""
+    from gg.sim.datagen import spaced_indices
+
+    rows = np.asarray(rows)
+    if n <= 0 or n >= len(rows):
+        return rows
+    return rows[np.asarray(spaced_indices(n, len(rows)))]
+
+
+class Dataset:
+    """data/simgrasp split by object: training rows, IoU validation rows, sim validation scenes, depth."""
+
+    def __init__(self, cfg: Config):
+        from gg.sim.datagen import EngineConfig, load_records, manifest_digest
+        from gg.sim.objects import is_validation_object
+
+        t0 = time.perf_counter()
+        self.records = rec = load_records(cfg.data)
+        man = json.loads((Path(cfg.data) / "manifest.json").read_text())
+        self.engine = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+        names = [o.name for o in rec.scenes.objects]
+        scene_val = np.array([is_validation_object(names[o]) for o in rec.scenes.object_index])
+        if scene_val.all() or not scene_val.any():  # a tiny set (ci): hold out the last object
+            scene_val = rec.scenes.object_index == rec.scenes.object_index.max()
+        row_val = scene_val[rec.scene]
+        self.train_all = np.flatnonzero(~row_val)
+        self.train_rows = spaced(self.train_all, cfg.train_images)
+        self.val_rows = spaced(np.flatnonzero(row_val), cfg.val_images)
+        self.val_scenes = spaced(np.flatnonzero(scene_val), cfg.val_scenes)
+        self.fingerprint = {"manifest": manifest_digest(man),
+                            "records": digest(rec.scene, rec.view, rec.row, rec.col, rec.angle, rec.width_px,
+                                              rec.valid, rec.success),
+                            "train_rows": digest(self.train_rows)}
+        self._cache_dir = Path(cfg.out) / "cache"
+        log(f"{len(rec.scene)} images of {len(names)} objects loaded in {time.perf_counter() - t0:.0f} s; "
+            f"train {len(self.train_rows)} of {len(self.train_all)} images, IoU validation {len(self.val_rows)} "
+            f"images, sim validation {len(self.val_scenes)} scenes (held-out objects)")
+
+    def depth(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), H, W) z-depth of record rows, rendered once and cached by content."""
+        from gg.sim.datagen import render_records
+
+        rows = np.asarray(rows)
+        path = self._cache_dir / f"depth_{self.fingerprint['records']}_{digest(rows)}.npy"
+        if path.is_file():
+            return np.load(path)
+        rec = self.records
+        sub = rec._replace(**{f: getattr(rec, f)[rows] for f in rec._fields if f != "scenes"})
+        depth = render_records(sub, self.engine)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.npy")
+        np.save(tmp, depth)
+        tmp.replace(path)
+        return depth
+
+    def verdict_data(self, rows: np.ndarray):
+        from gg.nets.verdict_train import make_verdict_data
+
+        r = self.records
+        return make_verdict_data(self.depth(rows), r.row[rows], r.col[rows], r.angle[rows], r.width_px[rows],
+                                 r.valid[rows], r.success[rows])
+
+    def iou_eval_fn(self):
+        from gg.nets.verdict_train import candidate_corners
+        from gg.search.verdict import make_iou_eval_fn
+
+        r, rows = self.records, self.val_rows
+        corners = candidate_corners(r.row[rows], r.col[rows], r.angle[rows], r.width_px[rows])
+        return make_iou_eval_fn(self.depth(rows), corners, r.success[rows] & r.valid[rows])
+
+
+def sim_score_batch_fn(cfg: Config, ds: Dataset):
+    """Mean over `sim_distances` of the top-1 simulated success on the validation scenes."""
+    from gg.nets.scale import scale_for_distance
+    from gg.search.sim_heuristic import make_sim_score_batch_fn
+    from gg.sim.camera import Camera
+
+    scenes = ds.records.scenes.take(ds.val_scenes)
+    fns = [make_sim_score_batch_fn(scenes, Camera(distance_m=d), jax.random.fold_in(jax.random.key(cfg.seed), i),
+                                   backend=cfg.sim_backend, k=cfg.peaks, pick="first_usable", check_table=True,
+                                   scale=scale_for_distance(d, cfg.scale_reference_m))
+           for i, d in enumerate(cfg.sim_distances)]
+
+    def score_batch_fn(models):
+        t = time.perf_counter()
+        scores = np.mean([fn(models) for fn in fns], axis=0)
+        log(f"simulated {len(models)} candidates × {len(scenes)} scenes × {len(fns)} cameras in "
+            f"{time.perf_counter() - t:.0f} s: {np.round(scores, 3).tolist()}")
+        return scores
+
+    return score_batch_fn
+
+
+def identity(cfg: Config, ds: Dataset, variant: Variant) -> dict:
+    from gg.provenance import simulator_digest
+    from gg.search.verdict import code_version
+
+    heuristic = {"name": variant.heuristic}
+    if variant.heuristic == "iou":
+        heuristic.update(val_images=cfg.val_images, val_rows=digest(ds.val_rows),
+                         metric="top-1 grasp_match IoU>0.25, 30°")
+    else:
+        heuristic.update(val_scenes=cfg.val_scenes, scenes=digest(ds.val_scenes),
+                         distances=list(cfg.sim_distances), peaks=cfg.peaks,
+                         backend=cfg.sim_backend, scale_reference_m=cfg.scale_reference_m,
+                         simulator=simulator_digest())
+    settings = {f: getattr(cfg, f) for f in ("k", "depth", "epochs", "retrain", "train_images", "batch_size", "lr",
+                                             "crop", "max_shift", "pretrain_epochs", "seed")}
+    return {"dataset": ds.fingerprint, "heuristic": heuristic, "settings": settings,
+            "variant": dataclasses.asdict(variant), "code": code_version(CODE)}
+
+
+def start_model(cfg: Config, ds: Dataset, variant: Variant, trainer, folder: Path):
+    """The search's start: the shipped GG-CNN, or narrow / shallow trained from scratch (cached)."""
+    from gg.nets import get_arch, init
+    from gg.nets.checkpoint import load_checkpoint, save_checkpoint
+    from gg.nets.weights import load_model
+
+    if variant.start == "ggcnn":
+        return load_model("ggcnn", rss_path="")
+    from gg.nets.arch import Arch, Layer
+
+    archs = {"tiny": Arch((Layer("conv", 4, 5, 2), Layer("conv_transpose", 4, 5, 2)), head_kernel=1, name="tiny")}
+    path = folder / "start.msgpack"
+    if path.is_file():
+        ck = load_checkpoint(path)
+        return ck.arch, ck.params
+    arch = archs.get(variant.start) or get_arch(variant.start)
+    key = jax.random.fold_in(jax.random.key(cfg.seed), 0x57A27)
+    params, _, hist = trainer.train_fn(arch, init(jax.random.fold_in(key, 0), arch), None, cfg.pretrain_epochs,
+                                       jax.random.fold_in(key, 1))
+    save_checkpoint(path, arch=arch, params=params, meta={"pretrain": hist})
+    log(f"{variant.start}: trained from scratch for {cfg.pretrain_epochs} epochs: {hist}")
+    return arch, params
+
+
+def search(cfg: Config, command: str):
+    from gg.provenance import machine
+    from gg.rundir import git_commit
+    from gg.search.beam import SearchConfig, beam_search
+    from gg.search.report import plot_search, plot_tree, search_table
+    from gg.search.verdict import check_identity, make_verdict_trainer
+
+    if cfg.variant not in VARIANTS:
+        raise GGError(f"unknown variant {cfg.variant!r}; one of {', '.join(VARIANTS)}")
+    variant = VARIANTS[cfg.variant]
+    folder = Path(cfg.out) / cfg.variant
+    ds = Dataset(cfg)
+    check_identity(folder, identity(cfg, ds, variant))
+    eval_fn = ds.iou_eval_fn() if variant.heuristic == "iou" else None
+    trainer = make_verdict_trainer(ds.verdict_data(ds.train_rows), batch_size=cfg.batch_size, lr=cfg.lr,
+                                   crop=cfg.crop, max_shift=cfg.max_shift, eval_fn=eval_fn)
+    arch, params = start_model(cfg, ds, variant, trainer, folder)
+    score_batch_fn = sim_score_batch_fn(cfg, ds) if variant.heuristic == "sim" else None
+    scfg = SearchConfig(k=cfg.k, depth=cfg.depth, epochs=cfg.epochs, retrain=cfg.retrain if variant.retrain else 0,
+                        lookahead=variant.lookahead, expand_transpose=variant.transpose, heuristic=variant.heuristic,
+                        seed=cfg.seed)
+    wall_path = folder / "wall.json"
+    sessions = json.loads(wall_path.read_text())["sessions"] if wall_path.is_file() else []
+    t0 = time.perf_counter()
+    session = {"started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "command": command,
+               "commit": git_commit(), "machine": machine(), "seconds": 0.0, "nodes_scored": 0}
+
+    def progress(node):
+        session["seconds"] = time.perf_counter() - t0
+        session["nodes_scored"] += 1
+        write_bytes_atomic(wall_path, json.dumps({"sessions": sessions + [session]}, indent=1).encode())
+        log(f"{cfg.variant}: node {node.id} depth {node.depth} score {node.score:.4f} params {node.n_params:,} "
+            f"({session['seconds']:.0f} s)")
+
+    res = beam_search(arch, params, trainer, folder, config=scfg, score_batch_fn=score_batch_fn, callback=progress)
+    session["seconds"] = time.perf_counter() - t0
+    session["finished"] = True
+    write_bytes_atomic(wall_path, json.dumps({"sessions": sessions + [session]}, indent=1).encode())
+    write_bytes_atomic(folder / "tree.json", json.dumps(tree_json(res), indent=1).encode())
+    write_bytes_atomic(folder / "report.md", (f"# Search {cfg.variant}\n\nSettings: `{scfg}`\n\n## Chosen path\n\n"
+                                              + search_table(res, chosen_only=True) + "\n## All nodes\n\n"
+                                              + search_table(res)).encode())
+    plot_search(res, folder / "score_vs_depth.png", title=f"{cfg.variant}: k={cfg.k}, depth={cfg.depth}")
+    plot_tree(res, folder / "tree.png", title=f"{cfg.variant} search tree")
+    log(f"{cfg.variant}: done, {len(res.nodes)} nodes, best {best_on_path(res).id}, "
+        f"{session['seconds']:.0f} s this session")
+    return res
+
+
+def tree_json(res) -> dict:
+    return {"config": dataclasses.asdict(res.config), "path": list(res.path),
+            "levels": [[list(lv) for lv in rd] for rd in res.levels],
+            "nodes": [{"id": n.id, "parent": n.parent, "op": None if n.op is None else n.op.code, "kind": n.kind,
+                       "depth": n.depth, "epochs": n.epochs, "params": n.n_params, "score": n.score,
+                       "metrics": n.metrics, "arch": str(n.arch)} for n in res.nodes.values()]}
+
+
+def best_on_path(res):
+    """The chosen path's node with the best validation score (the last on ties)."""
+    nodes = [res.nodes[i] for i in res.path if res.nodes[i].score is not None]
+    return max(reversed(nodes), key=lambda n: n.score)
+
+
+# ----------------------------------------------------------------------------- evaluate
+
+def test_scenes(cfg: Config):
+    """The headline's stored test scenes (100 test objects × 10), the first `test_scenes_per_object` of each."""
+    from gg.sim.datagen import read_scenes, spaced_indices
+    from gg.sim.objects import load_objects, random_urdfs_paths
+    from gg.sim.scenes import scene_settings
+
+    objects = load_objects("test", indices=spaced_indices(100, len(random_urdfs_paths("test"))))
+    scenes = read_scenes(Path(HEADLINE_SCENES), objects,
+                         scene_settings(10, jax.random.fold_in(jax.random.key(0), 1000)))
+    if scenes is None:
+        raise GGError(f"{HEADLINE_SCENES}/scenes.npz is missing or made with other settings; run "
+                      "experiments/headline.py --preset full first")
+    oi = np.asarray(scenes.object_index)
+    rank = np.array([np.sum(oi[:i] == o) for i, o in enumerate(oi)])
+    return scenes.take(np.flatnonzero(rank < cfg.test_scenes_per_object))
+
+
+def evaluate(cfg: Config, command: str) -> dict:
+    from gg.nets.arch import count_params
+    from gg.nets.checkpoint import load_checkpoint, save_checkpoint
+    from gg.nets.scale import scale_for_distance
+    from gg.nets.weights import load_model
+    from gg.pipelines import choose, planar_grasps, sim_success
+    from gg.provenance import simulator_digest
+    from gg.rundir import RunDir, tree_digest
+    from gg.search.beam import load_search, load_node
+    from gg.search.verdict import make_verdict_trainer
+    from gg.sim.camera import Camera
+    from gg.sim.datagen import render_nadir
+    from gg.stats import wilson_interval
+
+    run = RunDir(cfg.out, command=command)
+    t0 = time.perf_counter()
+    models = {"ggcnn": load_model("ggcnn", rss_path=""), "ggcnn_plus": load_model("ggcnn_plus", rss_path="")}
+    searches, finals = {}, {}
+    ds = None
+    for v in cfg.evaluate:
+        folder = Path(cfg.out) / v
+        try:
+            res = load_search(folder)
+        except GGError:
+            log(f"{v}: no search in {folder}; skipped")
+            continue
+        if not res.path:
+            log(f"{v}: search in {folder} is not finished; skipped")
+            continue
+        searches[v] = res
+    to_train = {f"{v}_best": (lambda r=r: load_node(r, best_on_path(r).id)) for v, r in searches.items()}
+    to_train["ggcnn_control"] = lambda: type("C", (), {"arch": models["ggcnn"][0], "params": models["ggcnn"][1]})
+    for name, get in to_train.items():
+        path = Path(cfg.out) / "final" / f"{name}.msgpack"
+        if not path.is_file():
+            if ds is None:
+                ds = Dataset(cfg)
+                trainer = make_verdict_trainer(ds.verdict_data(spaced(ds.train_all, cfg.final_images)),
+                                               batch_size=cfg.batch_size, lr=cfg.lr, crop=cfg.crop,
+                                               max_shift=cfg.max_shift)
+            ck = get()
+            t = time.perf_counter()
+            params, _, hist = trainer.train_fn(ck.arch, ck.params, None, cfg.final_epochs,
+                                               jax.random.fold_in(jax.random.key(cfg.seed), 0xF1A1))
+            save_checkpoint(path, arch=ck.arch, params=params, meta={"final": hist, "from": name,
+                                                                     "seconds": time.perf_counter() - t})
+            log(f"{name}: trained {cfg.final_epochs} more epochs in {time.perf_counter() - t:.0f} s: {hist}")
+        ck = load_checkpoint(path)
+        finals[name] = ck
+        models[name] = (ck.arch, ck.params)
+    scenes = test_scenes(cfg)
+    n = len(scenes)
+    log(f"{n} test scenes of {len(set(scenes.object_index.tolist()))} test objects")
+    sim = simulator_digest()
+    scenes_id = digest(scenes.position, scenes.quaternion)
+    cells = {}
+    for d in cfg.test_distances:
+        camera = Camera(distance_m=d)
+        depth, poses = None, None
+        for name, (arch, params) in models.items():
+            ident = {"model": name, "params": tree_digest(params), "arch": str(arch), "distance_m": d,
+                     "scenes": scenes_id, "simulator": sim, "peaks": cfg.peaks, "ref": cfg.scale_reference_m,
+                     "seed": cfg.seed}
+            cell_name = f"test_cells/{name}_{d:g}m.json"
+            cell = run.cached(cell_name, ident)
+            if cell is None:
+                if depth is None:
+                    depth, poses = render_nadir(scenes, d, camera)
+                r = planar_grasps(arch, params, depth, poses, camera, k=cfg.peaks,
+                                  scale=scale_for_distance(d, cfg.scale_reference_m))
+                g, found, _ = choose(r)
+                m = sim_success(scenes, g, found, jax.random.fold_in(jax.random.key(cfg.seed), int(d * 100)),
+                                backend="c")
+                ok = int(m["sim/successes"])
+                cell = run.store(cell_name, ident, {"successes": ok, "trials": n, "success": ok / n,
+                                                    "wilson95": list(wilson_interval(ok, n)),
+                                                    "per_scene": m["per_scene/success"].astype(int).tolist(),
+                                                    "no_grasp": int(m["sim/stage/no_grasp"])})
+                log(f"test {name} {d:g} m: {ok}/{n} = {ok / n:.3f}")
+            cells[f"{name}/{d:g}"] = cell
+    latency = latency_ms(models, scenes, cfg)
+    out = {**run.provenance(), "config": dataclasses.asdict(cfg), "seconds": time.perf_counter() - t0,
+           "test_scenes": n, "cells": cells, "latency_ms": latency,
+           "params": {m: count_params(p) for m, (_, p) in models.items()},
+           "arch": {m: str(a) for m, (a, _) in models.items()},
+           "finals": {m: c.meta for m, c in finals.items()},
+           "searches": {v: search_summary(cfg, v, r) for v, r in searches.items()}}
+    for c in out["cells"].values():
+        c.pop("per_scene", None)
+    run.write_json("search.json", out)
+    plot_depth(searches, Path(cfg.out) / "score_vs_depth.png")
+    for v, r in searches.items():
+        from gg.search.report import plot_tree
+
+        plot_tree(r, Path(cfg.out) / f"tree_{v}.png", title=f"{v} search tree")
+    run.write_text("search.md", markdown(out))
+    log(f"evaluate done in {time.perf_counter() - t0:.0f} s: {Path(cfg.out) / 'search.md'}")
+    return out
+
+
+def search_summary(cfg: Config, v: str, res) -> dict:
+    wall = Path(cfg.out) / v / "wall.json"
+    sessions = json.loads(wall.read_text())["sessions"] if wall.is_file() else []
+    best = best_on_path(res)
+    return {"variant": dataclasses.asdict(VARIANTS[v]), "search_config": dataclasses.asdict(res.config),
+            "nodes": len(res.nodes), "path": list(res.path), "best": best.id, "best_score": best.score,
+            "best_arch": str(best.arch), "best_params": best.n_params,
+            "path_scores": [[res.nodes[i].depth, res.nodes[i].score] for i in res.path],
+            "wall_s": sum(s["seconds"] for s in sessions), "sessions": len(sessions),
+            "machine": sessions[-1]["machine"] if sessions else None}
+
+
+def latency_ms(models: dict, scenes, cfg: Config) -> dict:
+    """Median ms of `predict_grasp` on one 300×300 image per model, the models interleaved in each round."""
+    from gg.nets.postprocess import predict_grasp
+    from gg.sim.datagen import render_nadir
+
+    depth, _ = render_nadir(scenes.take(np.arange(1)), 1.5)
+    img = np.asarray(depth[0], np.float32)
+    for arch, params in models.values():  # compile
+        jax.block_until_ready(predict_grasp(arch, params, img))
+    times = {m: [] for m in models}
+    for _ in range(cfg.latency_reps):
+        for m, (arch, params) in models.items():
+            t = time.perf_counter()
+            jax.block_until_ready(predict_grasp(arch, params, img))
+            times[m].append(1000 * (time.perf_counter() - t))
+    return {m: {"median": float(np.median(t)), "p90": float(np.quantile(t, 0.9)), "reps": len(t)}
+            for m, t in times.items()}
+
+
+def plot_depth(searches: dict, path: Path) -> None:
+    """Score of the chosen path against depth, one panel per heuristic."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    heur = sorted({r.config.heuristic for r in searches.values()}) or ["iou"]
+    fig, axes = plt.subplots(1, len(heur), figsize=(5 * len(heur), 3.8), squeeze=False)
+    for ax, h in zip(axes[0], heur):
+        for v, r in searches.items():
+            if r.config.heuristic != h:
+                continue
+            pts = [(r.nodes[i].depth, r.nodes[i].score) for i in r.path if r.nodes[i].score is not None]
+            ax.plot(*zip(*pts), "o-", label=v)
+            allp = [(n.depth, n.score) for n in r.nodes.values() if n.score is not None and n.kind != "retrain"]
+            ax.scatter(*zip(*allp), s=8, c="0.6", zorder=1)
+        ax.set_xlabel("depth (operators from the start model)")
+        ax.set_ylabel({"iou": "validation IoU (held-out objects)",
+                       "sim": "validation sim success (held-out objects)"}.get(h, h))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def markdown(out: dict) -> str:
+    cfg = out["config"]
+    dists = cfg["test_distances"]
+    lines = ["# Architecture search (issue 21): beam search on the sim-validated dataset", "",
+             f"- command: `{out['command']}`; commit {out['commit']}",
+             f"- machine: {out['machine']} (CPU shared with other jobs: timings are contended); date {out['date']}",
+             f"- reduced settings (preset cpu): start GG-CNN (shipped weights), k {cfg['k']}, depth {cfg['depth']}, "
+             f"e {cfg['epochs']} epoch, r {cfg['retrain']} epoch, {cfg['train_images']} training images (of the "
+             f"training objects), {cfg['crop']} px crops, batch {cfg['batch_size']}; IoU heuristic on "
+             f"{cfg['val_images']} held-out-object images; sim heuristic on {cfg['val_scenes']} held-out-object "
+             f"scenes, nadir camera(s) {', '.join(f'{d:g} m' for d in cfg['sim_distances'])}, top-1 usable of "
+             f"{cfg['peaks']} peaks, MuJoCo C",
+             f"- evaluation: the best-scoring node of each chosen path trained {cfg['final_epochs']} more epochs on "
+             f"{cfg['final_images']} training images; the control is the shipped GG-CNN trained the same way; "
+             f"{out['test_scenes']} TEST scenes (the first {cfg['test_scenes_per_object']} of each of 100 test "
+             "objects in results/headline/scenes.npz), top-down, top-1 usable of "
+             f"{cfg['peaks']} peaks, inference scale distance / {cfg['scale_reference_m']:g} m; Wilson 95 % "
+             "intervals", "", "## Searches", "",
+             "| variant | heuristic | lookahead | retrain | transpose | nodes | wall time | best node (val score) "
+             "| params | architecture |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for v, s in out["searches"].items():
+        var = s["variant"]
+        lines.append(f"| {v} | {var['heuristic']} | {var['lookahead']} | {s['search_config']['retrain']} "
+                     f"| {var['transpose']} | {s['nodes']} | {s['wall_s'] / 60:.0f} min "
+                     f"| `{s['best']}` ({s['best_score']:.3f}) | {s['best_params']:,} | {s['best_arch']} |")
+    lines += ["", "Chosen path (depth: validation score): " + "; ".join(
+        f"{v}: " + ", ".join(f"{d}: {sc:.3f}" for d, sc in s["path_scores"]) for v, s in out["searches"].items()),
+        "", "## Test: top-down simulated success", "",
+        "| model | params | CPU latency, median ms | " + " | ".join(f"{d:g} m: success | 95 % CI" for d in dists)
+        + " |", "|---|---|---|" + "---|---|" * len(dists)]
+    for m in out["params"]:
+        row = [m, f"{out['params'][m]:,}", f"{out['latency_ms'][m]['median']:.1f}"]
+        for d in dists:
+            c = out["cells"][f"{m}/{d:g}"]
+            row += [f"{c['successes']}/{c['trials']} = {pct(c['success'])}",
+                    f"{pct(c['wilson95'][0])} – {pct(c['wilson95'][1])}"]
+        lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Plots: `score_vs_depth.png` (chosen paths; grey: every candidate), `tree_<variant>.png`.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from gg.config import parse_config
+
+    def flags(p):
+        p.add_argument("--stage", choices=("search", "evaluate"), default="search")
+
+    args = list(argv if argv is not None else sys.argv[1:])
+    try:
+        cfg, a = parse_config(Config, PRESETS, args, description=__doc__.split("\n\n")[0],
+                              aliases={"variant": "variant", "out": "out", "data": "data"}, extra=flags)
+        command = "python experiments/search_runs.py " + " ".join(args)
+        if a.stage == "search":
+            search(cfg, command)
+        else:
+            evaluate(cfg, command)
+    except GGError as e:
+        print(f"search_runs: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
