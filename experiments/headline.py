@@ -5,6 +5,8 @@
 
 Rows: the published RSS 2018 weights, the shipped GG-CNN and GG-CNN+, the antipodal sampler's
 best candidate under an analytic score (`gg.sim.baselines`), and a random antipodal candidate.
+Optional rows `<net>_ranked` (e.g. `ggcnn_plus_ranked`): the same antipodal candidates, ranked
+by that network's quality at their centres (`gg.pipelines.scored_candidates`).
 Columns: a nadir camera at the thesis's 1.5 m (objects ~25 px) and a close one at 0.5 m
 (~75 px), both 300 px, 40°. Every scene counts: a scene without a grasp is a failure.
 The learned rows also simulate their 2nd–5th peaks, for the calibration of the quality
@@ -53,6 +55,10 @@ class Config:
     # (model, reference distance m): run that network on images resampled by distance / reference
     # (gg.nets.scale), as chosen on validation objects by experiments/scale_select.py; others as they are
     scale_reference_m: tuple[tuple[str, float], ...] = ()
+    # (model, quality threshold) where it is not predict_grasp's 0.2, and the models run with the
+    # eight-fold test-time augmentation (gg.nets.tta); chosen by experiments/scale_select.py too
+    threshold: tuple[tuple[str, float], ...] = ()
+    tta: tuple[str, ...] = ()
 
 
 PRESETS = {
@@ -60,9 +66,11 @@ PRESETS = {
     "ci": dict(objects=3, scenes_per_object=1, models=("ggcnn", "analytic", "random"), peaks=2, chunk=2,
                out="runs/headline_ci"),
 }
+LEARNED = ("rss", "ggcnn", "ggcnn_plus")
 LABELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
           "analytic": "antipodal + analytic score", "random": "random antipodal candidate"}
-LEARNED = ("rss", "ggcnn", "ggcnn_plus")
+RANKED = {f"{m}_ranked": m for m in LEARNED}  # the sampler's candidates, ranked by the network
+LABELS.update({r: f"antipodal + {LABELS[m].split(' (')[0]} score" for r, m in RANKED.items()})
 
 
 def log(msg: str) -> None:
@@ -93,7 +101,7 @@ def main(argv=None) -> int:
 def run(cfg: Config, command: str) -> dict:
     from gg.nets.scale import scale_for_distance
     from gg.nets.weights import load_model
-    from gg.pipelines import planar_grasps, sim_success
+    from gg.pipelines import planar_grasps, scored_candidates, sim_success
     from gg.provenance import machine as provenance_machine
     from gg.provenance import simulator_digest
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
@@ -115,7 +123,11 @@ def run(cfg: Config, command: str) -> dict:
     scenes_digest = hashlib.sha256(np.ascontiguousarray(scenes.position).tobytes()
                                    + np.ascontiguousarray(scenes.quaternion).tobytes()).hexdigest()[:16]
     rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
-    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path) for m in cfg.models if m in LEARNED}
+    unknown = sorted(set(cfg.models) - set(LABELS))
+    if unknown:
+        raise GGError(f"unknown models {unknown}; use some of {sorted(LABELS)}")
+    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path)
+            for m in {RANKED.get(m, m) for m in cfg.models} if m in LEARNED}
     cells, calib = {}, {}
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)
@@ -125,11 +137,20 @@ def run(cfg: Config, command: str) -> dict:
             ident = {"model": model, "camera": [cam_name, distance], "scenes": scenes_digest, "simulator": sim_digest,
                      "backend": cfg.backend, "seed": cfg.seed, "candidates": cfg.candidates,
                      "peaks": cfg.peaks if model in LEARNED and model != "rss" else 1}
-            if model in nets:
-                ident["params"] = params_digest(nets[model][1])
-                ref = dict(cfg.scale_reference_m).get(model, 0.0)
+            net = RANKED.get(model, model)
+            predict_kw = {}
+            if net in nets:
+                ident["params"] = params_digest(nets[net][1])
+                ref = dict(cfg.scale_reference_m).get(net, 0.0)
                 if ref:
                     ident["scale_reference_m"] = ref
+                if net in dict(cfg.threshold):
+                    predict_kw["threshold"] = ident["threshold"] = float(dict(cfg.threshold)[net])
+                if net in cfg.tta:
+                    predict_kw["tta"] = ident["tta"] = True
+            if model in RANKED:
+                predict_kw.pop("threshold", None)
+                ident.pop("threshold", None)
             k_peaks = ident["peaks"]
             rows = []  # per chunk: {"success": (m, k), "stage": (m, k), "found", "quality"}
             for c0 in range(0, n, cfg.chunk):
@@ -144,13 +165,18 @@ def run(cfg: Config, command: str) -> dict:
                         continue
                     log(f"{path}: made with other weights, scenes or simulator; recomputing")
                 key = jax.random.fold_in(jax.random.key(cfg.seed), c0)
+                ref = dict(cfg.scale_reference_m).get(net, 0.0)
+                scale = scale_for_distance(distance, ref) if ref else None
                 if model in nets:
-                    arch, params = nets[model]
-                    ref = dict(cfg.scale_reference_m).get(model, 0.0)
-                    res = planar_grasps(arch, params, depth[idx], poses[idx], camera, k=k_peaks,
-                                        scale=scale_for_distance(distance, ref) if ref else None)
+                    res = planar_grasps(*nets[model], depth[idx], poses[idx], camera, k=k_peaks, scale=scale,
+                                        **predict_kw)
                     grasp, found, choice = res.grasp, res.found, res.choice
                     quality = np.asarray(res.pixels.quality, float)
+                elif model in RANKED:  # the baselines' candidates (same key), ranked by the network
+                    grasp, found, quality = scored_candidates(*nets[net], depth[idx], poses[idx], camera,
+                                                              jax.random.fold_in(key, 1), n=cfg.candidates,
+                                                              scale=scale, **predict_kw)
+                    choice = np.where(found[:, 0], 0, -1)
                 else:
                     cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1),
                                                    n=cfg.candidates)
@@ -285,6 +311,12 @@ def markdown(result: dict, calib: dict) -> str:
         "- inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`): "
         + (", ".join(f"{LABELS[m]}: images resampled by distance / {r:g} m" for m, r in cfg["scale_reference_m"])
            if cfg["scale_reference_m"] else "none (every network sees the images as they are)"),
+        "- quality threshold (chosen there too): " + ", ".join(
+            [f"{LABELS[m]}: {t:g}" for m, t in cfg.get("threshold", [])] + ["others 0.2 (predict_grasp's default)"])
+        + "; test-time augmentation (`gg.nets.tta`, 8 flips and turns): "
+        + (", ".join(LABELS[m] for m in cfg.get("tta", [])) or "none"),
+        "- `antipodal + <network> score` rows: the analytic row's candidates (same sampler, same key), the "
+        "pick by the network's smoothed quality at each candidate's centre (`gg.pipelines.scored_candidates`)",
         "",
         "| model | " + " | ".join(f"{c}: success | 95 % CI" for c in cams) + " |",
         "|---|" + "---|---|" * len(cams),

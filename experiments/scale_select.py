@@ -1,4 +1,4 @@
-"""Choose the inference scale on validation objects (issue 18): resample, or not, before the network.
+"""Choose the inference settings on validation objects (issue 18): scale, then threshold and TTA.
 
     python experiments/scale_select.py --preset full     # 450 validation scenes × 2 cameras
     python experiments/scale_select.py --preset ci       # a smoke run
@@ -8,8 +8,17 @@ A planar network grasps best at the object sizes, in pixels, that it was trained
 (or `--weights-dir`) top-down on the data engine's validation scenes (train-split objects whose
 folder number ends in 5, never the test split) with the headline's two nadir cameras, once on
 the image as it is and once per reference distance r, resampled by distance / r. It simulates
-the top-1 grasp of each (MuJoCo C) and writes `<out>/scale_select.json` and `.md`; the
-reference with the best mean success over both cameras is the one to use, per model.
+the top-1 grasp of each (MuJoCo C); the reference with the best mean success over both cameras
+is the one to use, per model.
+
+Then, at each model's chosen reference, it tries the other `variants` of `predict_grasp`: the
+quality threshold (0: the best peak is taken however low its quality, so that an image always
+has a grasp when the network sees anything) and the eight-fold test-time augmentation
+(`tta`, `gg.nets.tta`). The variant with the best mean success wins (ties: the earlier one).
+The antipodal sampler's analytic baseline (`gg.sim.baselines`) is simulated on the same scenes
+for reference, and so are the same candidates ranked by each network's quality at their
+centres (`gg.pipelines.scored_candidates`, at the network's chosen reference and TTA).
+Writes `<out>/scale_select.json` and `.md`.
 """
 
 from __future__ import annotations
@@ -42,6 +51,12 @@ class Config:
     cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
     references_m: tuple[float, ...] = (0.0, 0.75, 1.0)
     models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus")
+    # (name, threshold, tta) of `predict_grasp`, tried at each model's chosen reference; the first
+    # is the default the references are compared with
+    variants: tuple[tuple[str, float, bool], ...] = (("default", 0.2, False), ("threshold 0", 0.0, False),
+                                                     ("tta", 0.2, True), ("tta, threshold 0", 0.0, True))
+    baseline: bool = True  # also simulate the analytic baseline on the same scenes
+    candidates: int = 64  # the baseline's antipodal candidates per image
     weights_dir: str = ""
     rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
     seed: int = 0
@@ -49,6 +64,7 @@ class Config:
 
 
 PRESETS = {"full": dict(), "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
+                                      variants=(("default", 0.2, False), ("tta", 0.2, True)),
                                       out="runs/scale_ci")}
 
 
@@ -73,12 +89,13 @@ def main(argv=None) -> int:
 def run(cfg: Config) -> dict:
     from gg.nets.scale import scale_for_distance
     from gg.nets.weights import load_model
-    from gg.pipelines import choose, planar_grasps, sim_success
+    from gg.pipelines import choose, planar_grasps, scored_candidates, sim_success
     from gg.provenance import machine, simulator_digest
     from gg.rundir import RunDir, tree_digest
     from gg.sim.camera import Camera
     from gg.sim.datagen import EngineConfig, read_scenes, render_nadir, spaced_indices
     from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
+    from gg.sim.types import Grasp
 
     t0 = time.perf_counter()
     man = json.loads((Path(cfg.data) / "manifest.json").read_text())
@@ -101,31 +118,85 @@ def run(cfg: Config) -> dict:
     run_dir = RunDir(cfg.out)
     base = {"scenes": tree_digest((scenes.object_index, scenes.position, scenes.quaternion)),
             "simulator": simulator_digest(), "seed": cfg.seed, "k": 5}
-    cells = {}
+    cells, images = {}, {}
+
+    def rendered(cam_name, distance):
+        if cam_name not in images:
+            images[cam_name] = render_nadir(scenes, distance, Camera(distance_m=distance))
+        return images[cam_name]
+
+    def cell_of(cam_name, distance, m, ref, variant):
+        name_v, threshold, tta = variant
+        ident = {**base, "camera": [cam_name, distance], "params": tree_digest(nets[m][1]), "reference_m": ref}
+        if (threshold, tta) != (0.2, False):  # the default's cells keep their ids
+            ident.update(threshold=threshold, tta=tta)
+        suffix = "" if (threshold, tta) == (0.2, False) else f"_t{threshold:g}" + ("_tta" if tta else "")
+        name = f"cells/{cam_name}_{m}_{ref:g}{suffix}.json"
+        cell = run_dir.cached(name, ident)
+        if cell is None:
+            camera = Camera(distance_m=distance)
+            depth, poses = rendered(cam_name, distance)
+            scale = None if ref == 0 else scale_for_distance(distance, ref)
+            res = planar_grasps(*nets[m], depth, poses, camera, k=5, scale=scale, threshold=threshold, tta=tta)
+            grasp, found, _ = choose(res)
+            res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
+            cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
+        log(f"{cam_name} {m} reference {ref or 'none'} {name_v}: {cell['sim/successes']}/{n} = "
+            f"{cell['sim/success']:.3f}")
+        return cell
+
+    default = cfg.variants[0]
     for cam_name, distance in cfg.cameras:
-        camera = Camera(distance_m=distance)
-        depth = poses = None
-        for m, (arch, params) in nets.items():
+        for m in nets:
             for ref in cfg.references_m:
-                ident = {**base, "camera": [cam_name, distance], "params": tree_digest(params), "reference_m": ref}
-                name = f"cells/{cam_name}_{m}_{ref:g}.json"
-                cell = run_dir.cached(name, ident)
-                if cell is None:
-                    if depth is None:
-                        depth, poses = render_nadir(scenes, distance, camera)
-                    scale = None if ref == 0 else scale_for_distance(distance, ref)
-                    res = planar_grasps(arch, params, depth, poses, camera, k=5, scale=scale)
-                    grasp, found, _ = choose(res)
-                    res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
-                    cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
-                cells[f"{cam_name}/{m}/{ref}"] = cell
-                log(f"{cam_name} {m} reference {ref or 'none'}: {cell['sim/successes']}/{n} = "
-                    f"{cell['sim/success']:.3f}")
+                cells[f"{cam_name}/{m}/{ref}"] = cell_of(cam_name, distance, m, ref, default)
+    mean_of = lambda key_of: float(np.mean([cells[key_of(c)]["sim/success"] for c, _ in cfg.cameras]))
     best = {}
     for m in cfg.models:
-        mean = {ref: float(np.mean([cells[f"{c}/{m}/{ref}"]["sim/success"] for c, _ in cfg.cameras]))
-                for ref in cfg.references_m}
-        best[m] = {"reference_m": max(mean, key=lambda r: (mean[r], -r)), "mean_success": mean}
+        mean = {ref: mean_of(lambda c: f"{c}/{m}/{ref}") for ref in cfg.references_m}
+        ref = max(mean, key=lambda r: (mean[r], -r))
+        for v in cfg.variants[1:]:
+            for cam_name, distance in cfg.cameras:
+                cells[f"{cam_name}/{m}/{ref}/{v[0]}"] = cell_of(cam_name, distance, m, ref, v)
+        var_mean = {v[0]: mean_of(lambda c: f"{c}/{m}/{ref}" + ("" if v == default else f"/{v[0]}"))
+                    for v in cfg.variants}
+        v_best = max(cfg.variants, key=lambda v: (var_mean[v[0]], -cfg.variants.index(v)))
+        best[m] = {"reference_m": ref, "mean_success": mean, "variant": v_best[0], "threshold": v_best[1],
+                   "tta": v_best[2], "variant_mean_success": var_mean}
+    if cfg.baseline:
+        from gg.sim.baselines import analytic_choice, sample_image_candidates
+
+        for cam_name, distance in cfg.cameras:
+            ident = {**base, "camera": [cam_name, distance], "model": "analytic", "candidates": cfg.candidates}
+            name = f"cells/{cam_name}_analytic.json"
+            cell = run_dir.cached(name, ident)
+            if cell is None:
+                camera = Camera(distance_m=distance)
+                depth, poses = rendered(cam_name, distance)
+                cand = sample_image_candidates(depth, poses, camera, jax.random.fold_in(key, 2), n=cfg.candidates)
+                grasp, found, _ = analytic_choice(depth, poses, camera, cand)
+                res = sim_success(scenes, Grasp(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
+                                  jax.random.fold_in(key, 1))
+                cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
+            cells[f"{cam_name}/analytic"] = cell
+            log(f"{cam_name} analytic: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
+            for m in cfg.models:  # the same candidates, ranked by the network at its chosen settings
+                b = best[m]
+                ident = {**base, "camera": [cam_name, distance], "model": f"{m}_ranked", "candidates": cfg.candidates,
+                         "params": tree_digest(nets[m][1]), "reference_m": b["reference_m"], "tta": b["tta"]}
+                name = f"cells/{cam_name}_{m}_ranked.json"
+                cell = run_dir.cached(name, ident)
+                if cell is None:
+                    camera = Camera(distance_m=distance)
+                    depth, poses = rendered(cam_name, distance)
+                    scale = None if b["reference_m"] == 0 else scale_for_distance(distance, b["reference_m"])
+                    grasp, found, _ = scored_candidates(*nets[m], depth, poses, camera, jax.random.fold_in(key, 2),
+                                                        n=cfg.candidates, scale=scale, tta=b["tta"])
+                    res = sim_success(scenes, Grasp(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
+                                      jax.random.fold_in(key, 1))
+                    cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
+                cells[f"{cam_name}/{m}_ranked"] = cell
+                log(f"{cam_name} {m} ranking the candidates: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
     result = {"command": "python experiments/scale_select.py " + " ".join(sys.argv[1:]), "machine": machine(),
               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "config": dataclasses.asdict(cfg),
               "n_scenes": n, "cells": cells, "best": best, "seconds": time.perf_counter() - t0}
@@ -139,7 +210,7 @@ def run(cfg: Config) -> dict:
 
 def markdown(result: dict) -> str:
     cfg = result["config"]
-    lines = ["# Inference scale, chosen on validation objects", "",
+    lines = ["# Inference settings (scale, threshold, TTA), chosen on validation objects", "",
              f"- command: `{result['command']}`", f"- machine: {result['machine']}; date: {result['date']}",
              f"- {result['n_scenes']} validation scenes (train-split objects ending in 5), nadir cameras, "
              "top-1 grasp, MuJoCo C; reference 0 = the image as it is", "",
@@ -151,7 +222,34 @@ def markdown(result: dict) -> str:
             cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]" for v in vals]
             mean = result["best"][m]["mean_success"][ref]
             lines.append(f"| {m} | {ref or 'none'} | " + " | ".join(cells) + f" | {mean:.1%} |")
-    lines += ["", "Chosen: " + ", ".join(f"{m}: {b['reference_m'] or 'none'}" for m, b in result["best"].items()), ""]
+    chosen = ", ".join(f"{m}: {b['reference_m'] or 'none'}" for m, b in result["best"].items())
+    lines += ["", "Chosen reference: " + chosen,
+              "", "## Threshold and test-time augmentation, at each model's chosen reference", "",
+              "| model | variant (threshold, tta) | " + " | ".join(f"{c} {d} m" for c, d in cfg["cameras"])
+              + " | mean |",
+              "|---|---|" + "---|" * (len(cfg["cameras"]) + 1)]
+    for m in cfg["models"]:
+        b = result["best"][m]
+        for name, threshold, tta in cfg["variants"]:
+            key = "" if name == cfg["variants"][0][0] else f"/{name}"
+            vals = [result["cells"][f"{c}/{m}/{b['reference_m']}{key}"] for c, _ in cfg["cameras"]]
+            cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]" for v in vals]
+            lines.append(f"| {m} | {name} ({threshold:g}, {'on' if tta else 'off'}) | " + " | ".join(cells)
+                         + f" | {b['variant_mean_success'][name]:.1%} |")
+    if any(k.endswith("/analytic") for k in result["cells"]):
+        vals = [result["cells"][f"{c}/analytic"] for c, _ in cfg["cameras"]]
+        cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]" for v in vals]
+        lines.append("| antipodal + analytic score (reference) | – | " + " | ".join(cells)
+                     + f" | {np.mean([v['sim/success'] for v in vals]):.1%} |")
+        for m in cfg["models"]:
+            vals = [result["cells"].get(f"{c}/{m}_ranked") for c, _ in cfg["cameras"]]
+            if all(vals):
+                cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]"
+                         for v in vals]
+                lines.append(f"| antipodal + {m} score (same candidates) | – | " + " | ".join(cells)
+                             + f" | {np.mean([v['sim/success'] for v in vals]):.1%} |")
+    lines += ["", "Chosen: " + ", ".join(f"{m}: reference {b['reference_m'] or 'none'}, {b['variant']}"
+                                          for m, b in result["best"].items()), ""]
     return "\n".join(lines)
 
 

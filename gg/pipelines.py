@@ -10,6 +10,8 @@
   depth images, one `SceneGrasps` per image; a scene whose status is not OK (or whose pose is not
   finite) has no grasp, with the status name as its reason. `ortho_to_grasp` is its adapter from
   `gg.ortho.OrthoResult` to `gg.sim.Grasp`.
+- `scored_candidates`: the data engine's antipodal candidates (`gg.sim.baselines`), ranked by a
+  planar network's smoothed quality at their centres: the sampler proposes, the network picks.
 - `sim_success`: runs the found grasps as trials and returns namespaced metrics. **A scene
   without a grasp counts as a failure** (stage `no_grasp`): it is never dropped, never simulated.
 
@@ -36,8 +38,8 @@ from gg.sim.types import Grasp, Scenes
 from gg.types import GGError, Grasps
 
 __all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp",
-           "execute_pixels", "usable", "first_usable", "choose", "sim_success", "NO_GRASP", "REASON_NO_PEAK",
-           "REASON_TABLE", "REASON_NONFINITE"]
+           "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "sim_success", "NO_GRASP",
+           "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE"]
 
 NO_GRASP = "no_grasp"
 REASON_NO_PEAK = "no peak above the quality threshold"
@@ -146,6 +148,53 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
     reason = np.array(["" if c >= 0 else REASON_NO_PEAK if not v.any() else REASON_NONFINITE if not f.any()
                        else REASON_TABLE for c, v, f in zip(choice, valid, finite)], dtype=object).astype(str)
     return PlanarResult(pixels=pixels, grasp=grasp, found=found, choice=choice, reason=reason)
+
+
+def scored_candidates(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64,
+                      scale: float | None = None, batch: int = 64, **maps_kw) -> tuple[Grasp, np.ndarray, np.ndarray]:
+    """The antipodal candidate of each image that a planar network scores best, top-down.
+
+    The candidates are `gg.sim.baselines.sample_image_candidates(depth_m, poses, camera, key, n=n)`
+    (the sampler that labelled the training data); a candidate's score is the network's smoothed
+    quality (`gg.nets.predict_maps`, on the image resampled by `scale` if given) at the pixel of its
+    centre, and the pick is `gg.sim.baselines.best_candidate` (usable candidates only). The quality
+    head was trained to predict the success rate of candidates centred at a pixel, so this asks it
+    the question it was trained on, among grasps the sampler already found antipodal.
+
+    Args:
+      arch, params: a GG-CNN-family network.
+      depth_m: (S, H, W) float32 z-depth, metres. poses: (S, 4, 4) camera-to-world.
+      camera: the images' camera. key: the sampler's key (scene s uses fold_in(key, s)).
+      n: candidates per image. scale: as `planar_grasps`. batch: images per network call.
+      maps_kw: passed to `predict_maps` (sigmas, tta...).
+
+    Returns:
+      (Grasp with (S, 1) fields, world frame; found (S, 1) bool; score (S, 1), 0 where not found).
+    """
+    from gg.nets.postprocess import predict_maps  # pylint: disable=import-outside-toplevel
+    from gg.nets.scale import predict_maps_scaled  # pylint: disable=import-outside-toplevel
+    from gg.sim.baselines import best_candidate, sample_image_candidates  # pylint: disable=import-outside-toplevel
+
+    depth_m = np.asarray(depth_m, np.float32)
+    if depth_m.ndim != 3 or depth_m.shape[0] == 0:
+        raise GGError(f"scored_candidates needs (S, H, W) depth with S >= 1, got shape {depth_m.shape}")
+    cand = sample_image_candidates(depth_m, poses, camera, key, n=n)
+    quality = []
+    for start in range(0, len(depth_m), batch):
+        d = depth_m[start:start + batch]
+        if scale is None:
+            maps, factors = predict_maps(arch, params, d, **maps_kw), (1.0, 1.0)
+        else:
+            maps, factors = predict_maps_scaled(arch, params, d, scale=scale, **maps_kw)
+        quality.append((np.asarray(maps.quality), factors))
+    scores = np.full(np.shape(cand.row), -np.inf)
+    for i in range(len(depth_m)):
+        q, (s_row, s_col) = quality[i // batch]
+        q = q[i % batch]
+        r = np.clip(np.rint((np.asarray(cand.row[i]) + 0.5) * s_row - 0.5).astype(int), 0, q.shape[0] - 1)
+        c = np.clip(np.rint((np.asarray(cand.col[i]) + 0.5) * s_col - 0.5).astype(int), 0, q.shape[1] - 1)
+        scores[i] = np.where(np.asarray(cand.valid[i]) & np.isfinite(q[r, c]), q[r, c], -np.inf)
+    return best_candidate(depth_m, poses, camera, cand, scores)
 
 
 def scene_grasps(result: PlanarResult) -> SceneGrasps:

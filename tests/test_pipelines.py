@@ -193,3 +193,36 @@ def test_ortho_grasps_batches_keys_and_keeps_failed_scenes():
         np.testing.assert_array_equal(a, b)  # same key, same bits
     with pytest.raises(GGError, match="poses"):
         pipelines.ortho_grasps(toy, params, depth, exts[:2], cam, key)
+
+
+
+def test_scored_candidates_picks_the_candidate_the_network_scores_best(cube_scenes, monkeypatch):
+    import gg.nets.postprocess as pp
+    from gg.sim.baselines import best_candidate, sample_image_candidates
+
+    sc, depth, poses = cube_scenes
+    key = jax.random.key(3)
+    ramp = np.linspace(0.0, 1.0, 96, dtype=np.float32)  # a quality that grows with the column
+    real = pp.predict_maps
+
+    def ramp_maps(arch, params, d, **kw):
+        m = real(arch, params, d, **kw)
+        return type(m)(np.broadcast_to(ramp, np.shape(m.quality)), m.angle, m.width_px)
+
+    monkeypatch.setattr(pp, "predict_maps", ramp_maps)
+    grasp, found, score = pipelines.scored_candidates(HAND, hand(30), depth, poses, CAMERA, key, n=16)
+    cand = sample_image_candidates(depth, poses, CAMERA, key, n=16)
+    col_q = ramp[np.rint(np.asarray(cand.col)).astype(int).clip(0, 95)]
+    want = best_candidate(depth, poses, CAMERA, cand, np.where(np.asarray(cand.valid), col_q, -np.inf))
+    assert found.all()
+    np.testing.assert_array_equal(found, want[1])
+    np.testing.assert_allclose(score, want[2])
+    np.testing.assert_allclose(np.asarray(grasp.position), np.asarray(want[0].position))
+    assert np.all(score[:, 0] > np.where(np.asarray(cand.valid), col_q, np.inf).min(1))  # not just any candidate
+    monkeypatch.undo()
+    # scale 1 resamples to the same image, so the same pick
+    same = pipelines.scored_candidates(HAND, hand(30), depth, poses, CAMERA, key, n=16, scale=1.0)
+    plain = pipelines.scored_candidates(HAND, hand(30), depth, poses, CAMERA, key, n=16)
+    np.testing.assert_allclose(same[2], plain[2])
+    with pytest.raises(GGError, match="needs \\(S, H, W\\) depth"):
+        pipelines.scored_candidates(HAND, hand(30), depth[0], poses, CAMERA, key)

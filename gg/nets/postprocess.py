@@ -26,6 +26,7 @@ from jax import lax
 from gg.checks import as_array, as_float, as_int, check_float_dtype, check_image_size, check_values
 from gg.image import FILL_SMOOTH_ITERATIONS, fill_holes, invalid_mask
 from gg.nets.arch import Arch, apply, check_params, init
+from gg.nets.tta import dihedral_mean
 from gg.types import GGError, GraspMaps, Grasps, Params
 
 WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (docs/original_code.md §2.1)
@@ -260,9 +261,10 @@ def grasps_from_maps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, 
 # --------------------------------------------------------------------------- entry points
 
 def _maps_batch(arch: Arch, params: Params, depth_m: jax.Array, sigmas: tuple[float, float, float],
-                mode: Mode) -> tuple[SmoothedMaps, jax.Array]:
+                mode: Mode, tta: bool) -> tuple[SmoothedMaps, jax.Array]:
     pre = _preprocess_batch(depth_m)
-    raw = apply(arch, params, pre.net_input[..., None])
+    x = pre.net_input[..., None]
+    raw = dihedral_mean(arch, params, x) if tta else apply(arch, params, x)
     sm = jax.vmap(functools.partial(smooth_maps, sigma_quality=sigmas[0], sigma_angle=sigmas[1],
                                     sigma_width=sigmas[2], mode=mode))(raw)
     nan = jnp.where(pre.ok[:, None, None], 0.0, jnp.nan)
@@ -275,17 +277,17 @@ def _unbatch(tree, batched: bool):
 
 # Batch and unbatch inside jit: eager indexing outside would cost a dispatch per field.
 @functools.partial(jax.jit, static_argnames=("arch", "batched", "k", "sigmas", "mode", "min_distance",
-                                             "threshold", "border"))
-def _predict_grasp_jit(arch, params, depth_m, *, batched, k, sigmas, mode, min_distance, threshold, border):
-    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode)
+                                             "threshold", "border", "tta"))
+def _predict_grasp_jit(arch, params, depth_m, *, batched, k, sigmas, mode, min_distance, threshold, border, tta):
+    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode, tta)
     g = jax.vmap(functools.partial(grasps_from_maps, k=k, min_distance=min_distance, threshold=threshold,
                                    border=border))(sm)
     return _unbatch(g, batched), ok
 
 
-@functools.partial(jax.jit, static_argnames=("arch", "batched", "sigmas", "mode"))
-def _predict_maps_jit(arch, params, depth_m, *, batched, sigmas, mode):
-    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode)
+@functools.partial(jax.jit, static_argnames=("arch", "batched", "sigmas", "mode", "tta"))
+def _predict_maps_jit(arch, params, depth_m, *, batched, sigmas, mode, tta):
+    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode, tta)
     return _unbatch(sm, batched), ok
 
 
@@ -344,6 +346,12 @@ def _check_peaks(k, min_distance, threshold, border, hw: tuple[int, int]) -> dic
                 border=None if border is None else clamp("border", border))
 
 
+def _check_tta(tta) -> bool:
+    if not isinstance(tta, (bool, np.bool_)):
+        raise GGError(f"tta must be True or False, got {tta!r}")
+    return bool(tta)
+
+
 def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
     if not batched and not np.asarray(ok)[0]:
         raise GGError("depth image has no valid pixel (all NaN, inf or <= 0)")
@@ -352,7 +360,7 @@ def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
 def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_quality: float = 2.0,
                   sigma_angle: float = 2.0, sigma_width: float = 1.0, min_distance: int = 20,
                   threshold: float = 0.2, border: int | None = None, mode: Mode = "nearest",
-                  check_depth: bool = True) -> Grasps:
+                  check_depth: bool = True, tta: bool = False) -> Grasps:
     """Top-k planar grasps from depth images, as the original GG-CNN pipeline (jitted once).
 
     preprocess_depth -> network -> smooth_maps -> peak_local_max (see the module docstring).
@@ -375,6 +383,8 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
       check_depth: refuse an image whose median valid depth is above 20 m (millimetres read as
         metres) or below 0.05 m (`gg.checks`); False skips this test for scenes that really are
         that far or close.
+      tta: average the network's maps over the eight flips and quarter turns of the input
+        (`gg.nets.tta.dihedral_mean`) before smoothing; eight network passes.
 
     Returns:
       Grasps with fields (k,) for one image or (B, k) for a batch; valid=False marks slots
@@ -390,13 +400,15 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
     peaks = _check_peaks(k, min_distance, threshold, border, x.shape[-2:])
     x = jnp.asarray(x)
     check_values(params, x, batched=batched, check_depth=bool(check_depth))
-    g, ok = _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode, **peaks)
+    g, ok = _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode, tta=_check_tta(tta),
+                               **peaks)
     _raise_if_empty(ok, batched)
     return g
 
 
 def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 2.0, sigma_angle: float = 2.0,
-                 sigma_width: float = 1.0, mode: Mode = "nearest", check_depth: bool = True) -> SmoothedMaps:
+                 sigma_width: float = 1.0, mode: Mode = "nearest", check_depth: bool = True,
+                 tta: bool = False) -> SmoothedMaps:
     """The smoothed quality / angle / width maps that `predict_grasp` picks peaks from (jitted once).
 
     Args: as `predict_grasp`.
@@ -412,7 +424,7 @@ def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 
     sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
     x = jnp.asarray(x)
     check_values(params, x, batched=batched, check_depth=bool(check_depth))
-    sm, ok = _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode)
+    sm, ok = _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode, tta=_check_tta(tta))
     _raise_if_empty(ok, batched)
     return sm
 

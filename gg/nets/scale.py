@@ -21,13 +21,18 @@ intrinsics.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gg.nets.arch import Arch
 from gg.types import GGError, Grasps, Params
 
-__all__ = ["stride_multiple", "resample_size", "resample_depth", "predict_grasp_scaled", "scale_for_distance"]
+if TYPE_CHECKING:
+    from gg.nets.postprocess import SmoothedMaps
+
+__all__ = ["stride_multiple", "resample_size", "resample_depth", "predict_grasp_scaled", "predict_maps_scaled",
+           "scale_for_distance"]
 
 MIN_SCALE, MAX_SCALE = 0.1, 4.0
 
@@ -66,6 +71,34 @@ def resample_depth(depth_m: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return depth_m[..., rows[:, None], cols[None, :]]
 
 
+def _resampled(arch: Arch, depth_m, scale: float) -> tuple[np.ndarray, tuple[int, int], tuple[float, float]]:
+    """(resampled depth, its (H', W'), the factors (s_row, s_col) = (H' / H, W' / W)), checked."""
+    s = float(scale)
+    if not (math.isfinite(s) and MIN_SCALE <= s <= MAX_SCALE):
+        raise GGError(f"scale must be a finite number in [{MIN_SCALE}, {MAX_SCALE}], got {scale}")
+    depth_m = np.asarray(depth_m, np.float32)
+    if depth_m.ndim not in (2, 3) or 0 in depth_m.shape:
+        raise GGError(f"depth must be a non-empty (H, W) or (B, H, W) array, got shape {depth_m.shape}")
+    h, w = depth_m.shape[-2:]
+    size = resample_size(h, w, s, stride_multiple(arch))
+    return resample_depth(depth_m, size), size, (size[0] / h, size[1] / w)
+
+
+def predict_maps_scaled(arch: Arch, params: Params, depth_m, *, scale: float,
+                        **maps_kw) -> tuple[SmoothedMaps, tuple[float, float]]:
+    """`gg.nets.predict_maps` on depth resampled by `scale`.
+
+    Returns:
+      (maps, (s_row, s_col)): the `SmoothedMaps` of the resampled image, in its pixels, and the
+      exact factors; the input's pixel (row, col) is the maps' ((row + 0.5)·s_row − 0.5,
+      (col + 0.5)·s_col − 0.5), and a width in the maps' pixels is one of width / s in the input's.
+    """
+    from gg.nets.postprocess import predict_maps  # pylint: disable=import-outside-toplevel
+
+    resampled, _, factors = _resampled(arch, depth_m, scale)
+    return predict_maps(arch, params, resampled, **maps_kw), factors
+
+
 def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, **predict_kw) -> Grasps:
     """`gg.nets.predict_grasp` on depth resampled by `scale`, grasps in the input's pixels.
 
@@ -82,16 +115,9 @@ def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, *
     """
     from gg.nets.postprocess import predict_grasp  # pylint: disable=import-outside-toplevel
 
-    s = float(scale)
-    if not (math.isfinite(s) and MIN_SCALE <= s <= MAX_SCALE):
-        raise GGError(f"scale must be a finite number in [{MIN_SCALE}, {MAX_SCALE}], got {scale}")
-    depth_m = np.asarray(depth_m, np.float32)
-    if depth_m.ndim not in (2, 3) or 0 in depth_m.shape:
-        raise GGError(f"depth must be a non-empty (H, W) or (B, H, W) array, got shape {depth_m.shape}")
-    h, w = depth_m.shape[-2:]
-    size = resample_size(h, w, s, stride_multiple(arch))
-    g = predict_grasp(arch, params, resample_depth(depth_m, size), **predict_kw)
-    s_row, s_col = size[0] / h, size[1] / w
+    resampled, _, (s_row, s_col) = _resampled(arch, depth_m, scale)
+    h, w = np.shape(depth_m)[-2:]
+    g = predict_grasp(arch, params, resampled, **predict_kw)
     row = np.clip(np.rint((np.asarray(g.row) + 0.5) / s_row - 0.5), 0, h - 1).astype(np.int32)
     col = np.clip(np.rint((np.asarray(g.col) + 0.5) / s_col - 0.5), 0, w - 1).astype(np.int32)
     width = np.asarray(g.width_px) / (0.5 * (s_row + s_col))

@@ -28,7 +28,7 @@ from gg.sim.executors import execute_pixels, usable
 from gg.sim.gripper import DEFAULT_GRIPPER
 from gg.sim.types import Grasp
 
-__all__ = ["sample_image_candidates", "analytic_scores", "analytic_choice", "random_choice"]
+__all__ = ["sample_image_candidates", "analytic_scores", "best_candidate", "analytic_choice", "random_choice"]
 
 
 def sample_image_candidates(depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64) -> Candidates:
@@ -93,14 +93,21 @@ def _pick(grasp: Grasp, ok: np.ndarray, pick: np.ndarray):
     return Grasp(*(np.asarray(x)[s, pick][:, None] for x in grasp)), ok[s, pick][:, None]
 
 
-def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates):
-    """(grasp (S, 1), found (S, 1), score (S, 1)): the best-scoring usable candidate of each image
-    (usable: its gripper clears the table, `gg.sim.executors.usable`)."""
+def best_candidate(depth_m, poses, camera: Camera, cand: Candidates, scores):
+    """(grasp (S, 1), found (S, 1), score (S, 1)): the usable candidate with the highest of the (S, n)
+    `scores` in each image (usable: its gripper clears the table, `gg.sim.executors.usable`; ties: the
+    earlier candidate); found is False where no candidate is usable."""
     grasp, ok = _all_grasps(depth_m, poses, camera, cand)
-    scores = np.where(ok, analytic_scores(depth_m, poses, camera, cand), -np.inf)
+    scores = np.where(ok, np.asarray(scores, float), -np.inf)
     pick = np.argmax(scores, axis=1)
     g, found = _pick(grasp, ok, pick)
     return g, found, np.where(found, scores[np.arange(len(pick)), pick][:, None], 0.0)
+
+
+def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates):
+    """(grasp (S, 1), found (S, 1), score (S, 1)): the candidate of each image with the best analytic
+    score (`best_candidate`)."""
+    return best_candidate(depth_m, poses, camera, cand, analytic_scores(depth_m, poses, camera, cand))
 
 
 def random_choice(depth_m, poses, camera: Camera, cand: Candidates):
