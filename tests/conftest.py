@@ -1,4 +1,10 @@
-"""Shared test fixtures: where the read-only `shared/` folder beside the checkout lives."""
+"""Shared test fixtures: where the read-only `shared/` folder beside the checkout lives.
+
+Strict warnings: a warning attributed to gg's own code (a module named gg or gg.*: its own
+`warnings.warn`, a deprecation it triggers in a library, a numpy RuntimeWarning of one of its
+operations) fails the test that raised it; expected ones are asserted with `pytest.warns`.
+Third-party warnings attributed to third-party code stay warnings.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +18,14 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("GG_SHARED", REPO.parent / "shared"))
 WEIGHTS = SHARED / "weights"
+
+
+# The module field of a warning filter is a regex matched at the start of the warning's module name.
+GG_WARNINGS_ARE_ERRORS = r"error:::gg(\.|$)"
+
+
+def pytest_configure(config):
+    config.addinivalue_line("filterwarnings", GG_WARNINGS_ARE_ERRORS)
 
 
 @pytest.fixture(scope="session")
