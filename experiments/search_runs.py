@@ -65,7 +65,9 @@ class Config:
     pretrain_epochs: training of a narrow / shallow start from scratch before its search.
     final_epochs, final_images: the evaluate stage's extra training of each best node (and of the
         GG-CNN control) on that many training images (0 = all).
-    test_scenes_per_object, test_distances: the test table. latency_reps: interleaved timings.
+    test_objects, test_scenes_per_object, test_distances: the test table (objects evenly spaced
+        over the headline's 100). latency_reps: interleaved timings.
+    partial: the evaluate stage also scores unfinished searches (their best node so far, marked).
     """
 
     data: str = "data/simgrasp"
@@ -75,10 +77,10 @@ class Config:
     k: int = 2
     depth: int = 2
     epochs: int = 1
-    retrain: int = 1
-    train_images: int = 160
-    val_images: int = 100
-    val_scenes: int = 100
+    retrain: int = 0
+    train_images: int = 96
+    val_images: int = 60
+    val_scenes: int = 60
     sim_distances: tuple[float, ...] = (1.5,)
     scale_reference_m: float = 1.0
     peaks: int = 5
@@ -89,10 +91,12 @@ class Config:
     max_shift: int = 24
     pretrain_epochs: int = 2
     final_epochs: int = 2
-    final_images: int = 320
+    final_images: int = 96
+    test_objects: int = 100
     test_scenes_per_object: int = 2
-    test_distances: tuple[float, ...] = (1.5, 0.5)
+    test_distances: tuple[float, ...] = (1.5,)
     latency_reps: int = 30
+    partial: bool = False
     seed: int = 0
 
 
@@ -100,13 +104,13 @@ PRESETS = {
     "cpu": dict(),
     "gpu": dict(k=3, depth=5, epochs=2, retrain=8, train_images=0, val_images=450, val_scenes=450,
                 sim_distances=(1.5, 0.5), crop=240, max_shift=30, pretrain_epochs=10, final_epochs=10,
-                final_images=0, test_scenes_per_object=10, out="results/search_gpu",
+                final_images=0, test_scenes_per_object=10, test_distances=(1.5, 0.5), out="results/search_gpu",
                 evaluate=tuple(["ggcnn_iou", "ggcnn_sim", "ggcnn_iou_nolookahead", "ggcnn_iou_noretrain",
                                 "ggcnn_iou_transpose", "ggcnn_sim_nolookahead", "narrow_iou", "narrow_sim",
                                 "shallow_iou", "shallow_sim"])),
     "ci": dict(data="runs/search_ci_data", out="runs/search_ci", k=1, depth=1, epochs=1, retrain=1, train_images=3,
                val_images=1, val_scenes=1, batch_size=1, crop=72, max_shift=6, pretrain_epochs=1, final_epochs=1,
-               final_images=3, test_scenes_per_object=1, test_distances=(1.5,), latency_reps=2,
+               final_images=3, test_objects=2, test_scenes_per_object=1, test_distances=(1.5,), latency_reps=2,
                evaluate=("ggcnn_iou",)),
 }
 
@@ -350,15 +354,20 @@ def tree_json(res) -> dict:
 
 
 def best_on_path(res):
-    """The chosen path's node with the best validation score (the last on ties)."""
-    nodes = [res.nodes[i] for i in res.path if res.nodes[i].score is not None]
+    """The chosen path's node with the best validation score (the last on ties); for an unfinished
+    search (no path yet), the best of the nodes scored so far."""
+    ids = res.path or list(res.nodes)
+    nodes = [res.nodes[i] for i in ids if res.nodes[i].score is not None]
+    if not nodes:
+        raise GGError(f"the search in {res.out_dir} has no scored node yet")
     return max(reversed(nodes), key=lambda n: n.score)
 
 
 # ----------------------------------------------------------------------------- evaluate
 
 def test_scenes(cfg: Config):
-    """The headline's stored test scenes (100 test objects × 10), the first `test_scenes_per_object` of each."""
+    """The headline's stored test scenes (100 test objects × 10): the first `test_scenes_per_object` of
+    each of `test_objects` objects."""
     from gg.sim.datagen import read_scenes, spaced_indices
     from gg.sim.objects import load_objects, random_urdfs_paths
     from gg.sim.scenes import scene_settings
@@ -371,7 +380,8 @@ def test_scenes(cfg: Config):
                       "experiments/headline.py --preset full first")
     oi = np.asarray(scenes.object_index)
     rank = np.array([np.sum(oi[:i] == o) for i, o in enumerate(oi)])
-    return scenes.take(np.flatnonzero(rank < cfg.test_scenes_per_object))
+    keep = np.unique(oi)[np.asarray(spaced_indices(min(cfg.test_objects, len(np.unique(oi))), len(np.unique(oi))))]
+    return scenes.take(np.flatnonzero((rank < cfg.test_scenes_per_object) & np.isin(oi, keep)))
 
 
 def evaluate(cfg: Config, command: str) -> dict:
@@ -400,28 +410,33 @@ def evaluate(cfg: Config, command: str) -> dict:
         except GGError:
             log(f"{v}: no search in {folder}; skipped")
             continue
-        if not res.path:
-            log(f"{v}: search in {folder} is not finished; skipped")
+        if not res.path and not cfg.partial:
+            log(f"{v}: search in {folder} is not finished; skipped (--set partial=true evaluates its best node so far)")
             continue
         searches[v] = res
-    to_train = {f"{v}_best": (lambda r=r: load_node(r, best_on_path(r).id)) for v, r in searches.items()}
-    to_train["ggcnn_control"] = lambda: type("C", (), {"arch": models["ggcnn"][0], "params": models["ggcnn"][1]})
-    for name, get in to_train.items():
+    sources = {f"{v}_best": (lambda r=r: load_node(r, best_on_path(r).id), best_on_path(r).id)
+               for v, r in searches.items()}
+    sources["ggcnn_control"] = (lambda: load_model("ggcnn", rss_path=""), "shipped ggcnn")
+    for name, (get, node_id) in sources.items():
         path = Path(cfg.out) / "final" / f"{name}.msgpack"
-        if not path.is_file():
+        got = get()
+        arch, params = (got.arch, got.params) if hasattr(got, "arch") else got
+        want = {"from": name, "node": node_id, "source": tree_digest(params), "final_epochs": cfg.final_epochs,
+                "final_images": cfg.final_images, "seed": cfg.seed}
+        ck = load_checkpoint(path) if path.is_file() else None
+        if ck is None or {k: ck.meta.get(k) for k in want} != want:
             if ds is None:
                 ds = Dataset(cfg)
                 trainer = make_verdict_trainer(ds.verdict_data(spaced(ds.train_all, cfg.final_images)),
                                                batch_size=cfg.batch_size, lr=cfg.lr, crop=cfg.crop,
                                                max_shift=cfg.max_shift)
-            ck = get()
             t = time.perf_counter()
-            params, _, hist = trainer.train_fn(ck.arch, ck.params, None, cfg.final_epochs,
+            params, _, hist = trainer.train_fn(arch, params, None, cfg.final_epochs,
                                                jax.random.fold_in(jax.random.key(cfg.seed), 0xF1A1))
-            save_checkpoint(path, arch=ck.arch, params=params, meta={"final": hist, "from": name,
-                                                                     "seconds": time.perf_counter() - t})
+            save_checkpoint(path, arch=arch, params=params,
+                            meta={**want, "final": hist, "seconds": time.perf_counter() - t})
             log(f"{name}: trained {cfg.final_epochs} more epochs in {time.perf_counter() - t:.0f} s: {hist}")
-        ck = load_checkpoint(path)
+            ck = load_checkpoint(path)
         finals[name] = ck
         models[name] = (ck.arch, ck.params)
     scenes = test_scenes(cfg)
@@ -479,9 +494,13 @@ def search_summary(cfg: Config, v: str, res) -> dict:
     sessions = json.loads(wall.read_text())["sessions"] if wall.is_file() else []
     best = best_on_path(res)
     return {"variant": dataclasses.asdict(VARIANTS[v]), "search_config": dataclasses.asdict(res.config),
-            "nodes": len(res.nodes), "path": list(res.path), "best": best.id, "best_score": best.score,
+            "nodes": len(res.nodes), "finished": bool(res.path), "path": list(res.path), "best": best.id,
+            "best_score": best.score,
             "best_arch": str(best.arch), "best_params": best.n_params,
             "path_scores": [[res.nodes[i].depth, res.nodes[i].score] for i in res.path],
+            "scored_per_depth": {str(d): sorted((n.score for n in res.nodes.values() if n.depth == d
+                                                 and n.score is not None), reverse=True)
+                                 for d in sorted({n.depth for n in res.nodes.values()})},
             "wall_s": sum(s["seconds"] for s in sessions), "sessions": len(sessions),
             "machine": sessions[-1]["machine"] if sessions else None}
 
@@ -561,7 +580,8 @@ def markdown(out: dict) -> str:
     for v, s in out["searches"].items():
         var = s["variant"]
         lines.append(f"| {v} | {var['heuristic']} | {var['lookahead']} | {s['search_config']['retrain']} "
-                     f"| {var['transpose']} | {s['nodes']} | {s['wall_s'] / 60:.0f} min "
+                     f"| {var['transpose']} | {s['nodes']}{'' if s['finished'] else ' (UNFINISHED)'} "
+                     f"| {s['wall_s'] / 60:.0f} min "
                      f"| `{s['best']}` ({s['best_score']:.3f}) | {s['best_params']:,} | {s['best_arch']} |")
     lines += ["", "Chosen path (depth: validation score): " + "; ".join(
         f"{v}: " + ", ".join(f"{d}: {sc:.3f}" for d, sc in s["path_scores"]) for v, s in out["searches"].items()),
@@ -576,6 +596,16 @@ def markdown(out: dict) -> str:
                     f"{pct(c['wilson95'][0])} – {pct(c['wilson95'][1])}"]
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "Plots: `score_vs_depth.png` (chosen paths; grey: every candidate), `tree_<variant>.png`.", ""]
+    missing = [v for v in VARIANTS if v not in out["searches"] and v != "ci_tiny"]
+    lines += ["## Not run here", "",
+              "Every run of the thesis's setting (preset `gpu`: depth 5, k 3, e 2, r 8, all training images, "
+              "240 px crops, 450 validation images / scenes, both cameras; final training 10 epochs; the full "
+              "1,000 test scenes at both cameras) needs a GPU and has not been made. Commands (each resumable):", "",
+              "```"]
+    lines += [f"python experiments/search_runs.py --preset gpu --variant {v}" for v in VARIANTS if v != "ci_tiny"]
+    lines += ["python experiments/search_runs.py --preset gpu --stage evaluate", "```", "",
+              "Variants not run at the reduced setting either: " + (", ".join(missing) if missing else "none") + ".",
+              ""]
     return "\n".join(lines)
 
 

@@ -67,18 +67,23 @@ def test_search_killed_with_sigkill_resumes_and_refuses_other_settings(ci_data, 
     folder = tmp_path / "ci_tiny"
     # 1. start, and SIGKILL as soon as the start node and one child are stored
     proc = subprocess.Popen(_cmd(tmp_path), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 80
-    while len([n for n in _nodes(folder) if n["score"] is not None]) < 2 and proc.poll() is None:
-        assert time.monotonic() < deadline, "the search stored no child in time"
-        time.sleep(0.2)
-    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    try:
+        deadline = time.monotonic() + 1200  # generous: a contended 2-core machine compiles each arch slowly
+        while len([n for n in _nodes(folder) if n["score"] is not None]) < 2 and proc.poll() is None:
+            assert time.monotonic() < deadline, "the search stored no child in time"
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
     before = {n["id"]: n for n in _nodes(folder)}
-    assert "s" in before and len(before) >= 2 and not json.loads((folder / "index.json").read_text())["meta"].get("done")
+    assert "s" in before and len(before) >= 2
+    assert not json.loads((folder / "index.json").read_text())["meta"].get("done")
     mtimes = {i: (folder / n["file"]).stat().st_mtime_ns for i, n in before.items()}
     # 2. the same command resumes: the stored nodes are loaded, not retrained
-    done = subprocess.run(_cmd(tmp_path), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(_cmd(tmp_path), cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-2000:]
     idx = json.loads((folder / "index.json").read_text())
     after = {n["id"]: n for n in idx["nodes"]}
@@ -95,6 +100,6 @@ def test_search_killed_with_sigkill_resumes_and_refuses_other_settings(ci_data, 
     assert (folder / "tree.png").stat().st_size > 1000 and (folder / "tree.json").is_file()
     # 3. another setting on the same folder is refused, naming it
     bad = subprocess.run(_cmd(tmp_path, "--set", "epochs=2"), cwd=ROOT, capture_output=True, text=True,
-                         timeout=120)
+                         timeout=1800)
     assert bad.returncode == 2
     assert "another settings" in bad.stderr and '"epochs": 2' in bad.stderr, bad.stderr[-1000:]
