@@ -717,6 +717,9 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--augment", action="store_true", help="random rotation/zoom per example (gg.data.augment)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--allow-changed", default="", metavar="NAME,...",
+                   help="resume although these settings differ from the stored run's (data_digest: the dataset's "
+                        "content)")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -731,7 +734,8 @@ def _train(args: argparse.Namespace) -> int:
     config.resolved_arch()  # unknown names fail before any work
     from gg.progress import emit
 
-    ck = train(config, callback=lambda m: emit(json.dumps(m)), progress=not args.no_progress)
+    allow = [n.strip() for n in args.allow_changed.split(",") if n.strip()]
+    ck = train(config, callback=lambda m: emit(json.dumps(m)), progress=not args.no_progress, allow_changed=allow)
     print(json.dumps({"out": args.out, "epoch": ck.meta["epoch"], "best_val_iou": ck.meta.get("best_val_iou")}))
     return 0
 

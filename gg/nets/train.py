@@ -19,7 +19,7 @@ import functools
 import json
 import math
 from pathlib import Path
-from typing import Any, Callable, Iterator, NamedTuple
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +36,7 @@ from gg.data.rect import grasps_to_corners
 from gg.nets.arch import Arch, check_params, get_arch, init
 from gg.nets.arch import apply
 from gg.nets.postprocess import predict_grasp
+from gg.rundir import tree_digest
 from gg.types import GGError, GraspMaps, Params, PRNGKey
 
 HEADS = GraspMaps._fields  # quality, cos2, sin2, width
@@ -391,8 +392,9 @@ class TrainConfig:
         return json.loads(json.dumps(d))
 
 
-# Settings that may change between an interrupted run and its resumption.
-_RESUMABLE = {"epochs", "out_dir"}
+# Settings that may change between an interrupted run and its resumption. The dataset's path may
+# too: its content is what is compared ("data_digest", stored with the run's config).
+_RESUMABLE = {"epochs", "out_dir", "data"}
 
 
 def _split(data: Any, val_fraction: float, key: PRNGKey) -> tuple[Data, Data | None]:
@@ -409,10 +411,11 @@ def _split(data: Any, val_fraction: float, key: PRNGKey) -> tuple[Data, Data | N
 
 
 def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None,
-          progress: bool = False) -> Checkpoint:
+          progress: bool = False, allow_changed: Sequence[str] = ()) -> Checkpoint:
     """Run (or resume) a full training run with a checkpoint after every epoch.
 
-    If `config.out_dir` holds `last.msgpack` from a run with the same settings, training
+    If `config.out_dir` holds `last.msgpack` from a run with the same settings and a dataset of
+    the same content (`gg.rundir.tree_digest` of depth, rects and rect_valid), training
     continues from it (params, optimizer state, RNG key, history) and reaches the same final
     params as an uninterrupted run. Checkpoints are written atomically (tmp + os.replace).
 
@@ -422,13 +425,15 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
         (progress printing; an exception raised here stops the run resumably).
       progress: a bar per epoch over its steps on stderr (`gg.progress.make_bar`: drawn only when
         stderr is a terminal).
+      allow_changed: settings (TrainConfig fields, or "data_digest" for the dataset's content) that
+        a resume may change: an explicit override of the refusal.
 
     Returns:
       The final Checkpoint (arch, params, opt_state, config, meta with "epoch", "history").
 
     Raises:
       GGError: bad settings (`check_settings`), an unreadable dataset, a resume folder holding
-        another run, or a diverged loss.
+        another run (other settings or other data content, each named), or a diverged loss.
     """
     if not isinstance(config, TrainConfig):
         raise GGError(f"config must be a gg.nets.train.TrainConfig, got {type(config).__name__}")
@@ -436,17 +441,20 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
                    val_fraction=config.val_fraction)
     arch = config.resolved_arch()
     out = Path(config.out_dir)
-    cfg = config.to_dict()
+    data = read_dataset(config.data)
+    cfg = {**config.to_dict(), "data_digest": tree_digest((data.depth, data.rects, data.rect_valid))}
     opt = make_optimizer(config.lr)
     last = out / LAST
     k_init, k_split, run_key = jax.random.split(jax.random.key(config.seed), 3)
     if last.is_file():
         ck = load_checkpoint(last, optimizer=opt)
         old = ck.config or {}
-        diff = sorted(k for k in cfg.keys() - _RESUMABLE if old.get(k) != cfg[k])
+        diff = sorted(k for k in (cfg.keys() | old.keys()) - _RESUMABLE - set(allow_changed)
+                      if old.get(k) != cfg.get(k))
         if diff:
-            raise GGError(f"{out} holds a run with different settings ({', '.join(diff)}); "
-                          f"use a new output folder or the same settings to resume")
+            raise GGError(f"{out} holds a run with different settings ({', '.join(diff)}; data_digest is the "
+                          f"dataset's content); use a new output folder, the same settings, or allow the change "
+                          f"by name (--allow-changed {','.join(diff)})")
         if ck.arch.layers != arch.layers or ck.arch.head_kernel != arch.head_kernel:
             raise GGError(f"{last} holds architecture {ck.arch}, not {arch}")
         params, opt_state, meta = ck.params, ck.opt_state, ck.meta
@@ -457,8 +465,6 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
         meta = {"epoch": 0, "history": [], "best_val_iou": None,
                 "rng_key": np.asarray(jax.random.key_data(run_key)).tolist()}
     start = int(meta["epoch"])
-
-    data = read_dataset(config.data)
     train_data, val_data = _split(data, config.val_fraction, k_split)
     for params, opt_state, metrics in _epochs(arch, params, opt_state, train_data, val_data, key=run_key,
                                               start=start, epochs=config.epochs, batch_size=config.batch_size,

@@ -8,7 +8,10 @@ and its key, and every key is `fold_in(key(seed), crc32(id))`, never a call coun
 - the same seed gives the same tree;
 - the search is resumable: every node is written (params file, then the JSON index, each by
   temporary file + `os.replace`) as soon as it is trained, and a rerun with the same out dir
-  replays the algorithm, loading finished nodes instead of training them;
+  replays the algorithm, loading finished nodes instead of training them. A rerun must have the
+  same `SearchConfig`, the same `settings` (what the caller's trainer depends on: the data's
+  content, lr, batch size, validation split ...) and the same search code (`search_code_digest`);
+  any difference is refused, naming what differs, unless the caller allows it by name;
 - a node reached again (with lookahead and no retraining, each round's root was a node of the
   previous round, and its children keep their ids) is trained once.
 
@@ -22,6 +25,7 @@ children are trained one after another: different shapes cannot share one vmappe
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import zlib
@@ -39,6 +43,8 @@ from gg.types import GGError, Params, PRNGKey
 
 INDEX = "index.json"
 START = "s"
+# The code that decides a search's nodes (operators, the beam, training); `search_code_digest` hashes it.
+SEARCH_CODE = ("search/beam.py", "search/net2net.py", "nets/train.py")
 TrainFn = Callable[[Arch, Params, Any, int, PRNGKey], tuple[Params, Any, Any]]
 EvalFn = Callable[[Arch, Params], dict]
 
@@ -150,6 +156,23 @@ class SearchResult(NamedTuple):
         return self.nodes[self.path[-1]]
 
 
+def search_code_digest() -> str:
+    """The first 16 hex digits of the sha256 of `SEARCH_CODE` (gg/ paths), docstrings and comments left
+    out (`gg.provenance.code_fingerprint`): a resume under other code is refused."""
+    from gg.provenance import code_fingerprint  # pylint: disable=import-outside-toplevel
+
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for name in SEARCH_CODE:
+        h.update(code_fingerprint((root / name).read_text()).encode())
+    return h.hexdigest()[:16]
+
+
+def changed_settings(old: dict, new: dict, *, prefix: str = "") -> list[str]:
+    """Names (`prefix` + key) of the entries that differ between two settings dicts, a missing entry included."""
+    return sorted(prefix + k for k in set(old) | set(new) if k not in old or k not in new or old[k] != new[k])
+
+
 def node_key(seed: int, node_id: str) -> PRNGKey:
     """The key of a node: a function of the seed and the node's id only."""
     return jax.random.fold_in(jax.random.key(seed), zlib.crc32(node_id.encode()) & 0x7FFFFFFF)
@@ -183,9 +206,11 @@ class _Search:
     """The host loop's state: the out dir, the trainer and the loaded nodes."""
 
     def __init__(self, out_dir: Path, config: SearchConfig, trainer: Trainer, score_fn, score_batch_fn,
-                 callback):
+                 callback, settings: dict, allow_changed: frozenset):
         self.out = out_dir
         self.cfg = config
+        self.settings = settings
+        self.allow_changed = allow_changed
         self.trainer = trainer
         self.score_fn = score_fn
         self.score_batch_fn = score_batch_fn
@@ -199,18 +224,31 @@ class _Search:
         path = self.out / INDEX
         if not path.is_file():
             return False
-        idx = json.loads(path.read_text())
-        if idx.get("config") != dataclasses.asdict(self.cfg):
-            raise GGError(f"{self.out} holds a search with other settings ({idx.get('config')}); "
-                          "use a new --out or the same settings")
+        try:
+            idx = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise GGError(f"{path} is not a readable search index ({e}); use a new --out") from None
+        if not isinstance(idx, dict):
+            raise GGError(f"{path} is not a search index (a JSON object); use a new --out")
+        diff = changed_settings(idx.get("config") or {}, dataclasses.asdict(self.cfg))
+        diff += changed_settings(idx.get("settings") or {}, self.settings)
+        refused = [d for d in diff if d not in self.allow_changed]
+        if refused:
+            old = {**(idx.get("config") or {}), **(idx.get("settings") or {})}
+            raise GGError(f"{self.out} holds a search with other settings: "
+                          + ", ".join(f"{d} ({old.get(d, 'not stored')!r} there)" for d in refused)
+                          + "; use a new --out, the same settings, or allow the change by name (--allow-changed "
+                          + ",".join(refused) + ")")
         self.meta = idx.get("meta", {})
+        if diff:  # allowed by name: the index takes the new values and remembers the change
+            self.meta["changed_on_resume"] = self.meta.get("changed_on_resume", []) + [diff]
         self.nodes = {n["id"]: NodeInfo.from_json(n) for n in idx["nodes"]}
         return True
 
     def write_index(self, extra: dict | None = None) -> None:
         self.meta.update(extra or {})
-        idx = {"format": "gg-search", "version": 1, "config": dataclasses.asdict(self.cfg), "meta": self.meta,
-               "nodes": [n.to_json() for n in self.nodes.values()]}
+        idx = {"format": "gg-search", "version": 1, "config": dataclasses.asdict(self.cfg),
+               "settings": self.settings, "meta": self.meta, "nodes": [n.to_json() for n in self.nodes.values()]}
         write_bytes_atomic(self.out / INDEX, json.dumps(_jsonable(idx), indent=1).encode())
 
     def put(self, info: NodeInfo, params: Params | None = None, opt_state: Any = None) -> None:
@@ -347,7 +385,8 @@ class _Search:
 def beam_search(start_arch: Arch, start_params: Params, trainer: Trainer, out_dir: str | Path, *,
                 config: SearchConfig = SearchConfig(), score_fn: Callable[[Arch, Params], float] | None = None,
                 score_batch_fn: Callable[[list[tuple[Arch, Params]]], Sequence[float]] | None = None,
-                callback: Callable[[NodeInfo], None] | None = None) -> SearchResult:
+                callback: Callable[[NodeInfo], None] | None = None, settings: dict | None = None,
+                allow_changed: Sequence[str] = ()) -> SearchResult:
     """Grow `start_arch` by Net2Net operators, guided by a beam search (thesis §4.2).
 
     Without lookahead (Listing 4.1): one beam pass of `depth` levels; each level expands every
@@ -370,9 +409,18 @@ def beam_search(start_arch: Arch, start_params: Params, trainer: Trainer, out_di
         per beam level with every new node of the level (for "sim", one batched MJX run of grasp
         trials: `gg.search.sim_heuristic.make_sim_score_batch_fn`).
       callback: called with each node once it is scored (progress output).
+      settings: JSON-able facts outside `config` that change the result (the trainer's data
+        content digest, lr, batch size, validation split ...). Stored in the index with the
+        search code's digest (key "code", `search_code_digest`).
+      allow_changed: names of config fields or settings keys that a resume may change (an
+        explicit override; the index then takes the new values and records the change).
 
     Returns:
       SearchResult (path of chosen node ids, per-round beams, every node).
+
+    Raises:
+      GGError: bad settings, or an out dir holding a search whose config, settings or code differ
+        in a name not in `allow_changed` (the message names each).
     """
     cfg = config
     if cfg.k < 1 or cfg.depth < 1 or cfg.epochs < 0 or cfg.retrain < 0:
@@ -387,7 +435,8 @@ def beam_search(start_arch: Arch, start_params: Params, trainer: Trainer, out_di
         raise GGError("opt_state='map' needs Trainer.optimizer (to store and restore optimizer states)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    s = _Search(out, cfg, trainer, score_fn, score_batch_fn, callback)
+    run_settings = json.loads(json.dumps(_jsonable({**(settings or {}), "code": search_code_digest()})))
+    s = _Search(out, cfg, trainer, score_fn, score_batch_fn, callback, run_settings, frozenset(allow_changed))
     s.load_index()
     s.start(start_arch, start_params)
 

@@ -6,7 +6,9 @@
     gg search ... --heuristic sim [--sim-objects 20 --sim-scenes 5 | --sim-scenes-file S.h5] \
         [--sim-backend mjx|c]
 
-Rerunning the same command resumes an interrupted search. Writes `index.json` (the tree),
+Rerunning the same command resumes an interrupted search; a rerun whose data (its content, not
+its path), settings or search code differ is refused with the names of what differs, unless
+`--allow-changed NAME,...` allows those names. Writes `index.json` (the tree),
 one checkpoint per node, `report.md` (the table) and `search.png` (score vs depth).
 
 Heuristic "sim" (simulated grasp success, `gg.search.sim_heuristic`): every new node of a beam
@@ -62,6 +64,8 @@ def add_search_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--allow-changed", default="", metavar="NAME,...",
+                   help="resume although these settings differ from the stored search's (e.g. data,lr)")
 
 
 def _split(n: int, val_fraction: float, seed: int):
@@ -141,6 +145,7 @@ def run_search_cli(args: argparse.Namespace) -> int:
     from gg.nets.train import Data
     from gg.search.beam import SearchConfig, beam_search, make_trainer
     from gg.progress import emit
+    from gg.rundir import tree_digest
     from gg.search.report import plot_search, search_table
 
     if args.weights:
@@ -156,6 +161,8 @@ def run_search_cli(args: argparse.Namespace) -> int:
     val_d = Data(ds.depth[va], ds.rects[va], ds.rect_valid[va])
     trainer = make_trainer(train_d, val_d, batch_size=args.batch_size, lr=args.lr,
                            keep_opt_state=args.opt_state == "map")
+    settings = {"data": tree_digest((ds.depth, ds.rects, ds.rect_valid)), "lr": args.lr,
+                "batch_size": args.batch_size, "val_fraction": args.val_fraction, "start_arch": arch.to_dict()}
     cfg = SearchConfig(k=args.k, depth=args.depth, epochs=args.epochs, retrain=args.retrain,
                        lookahead=args.lookahead, expand_transpose=args.expand_transpose, heuristic=args.heuristic,
                        factor=args.factor, noise=args.noise, opt_state=args.opt_state, seed=args.seed)
@@ -176,7 +183,8 @@ def run_search_cli(args: argparse.Namespace) -> int:
     bar, best_score = _node_bar(out, enabled=not args.no_progress)
     try:
         res = beam_search(arch, params, trainer, args.out, config=cfg, callback=progress,
-                          score_batch_fn=score_batch_fn)
+                          score_batch_fn=score_batch_fn, settings=settings,
+                          allow_changed=[n.strip() for n in args.allow_changed.split(",") if n.strip()])
     finally:
         bar.close()
     tmp = out / "report.md.tmp"
