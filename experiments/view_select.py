@@ -380,7 +380,9 @@ def run(cfg: Config, command: str) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     scenes, scene_text = scene_set(cfg, out)
     n = len(scenes)
-    scenes_digest = tree_digest((scenes.object_index, scenes.position, scenes.quaternion))
+    # canonical dtypes: settled scenes and the same scenes read back from scenes.npz digest alike
+    scenes_digest = tree_digest((np.asarray(scenes.object_index, np.int64), np.asarray(scenes.position, np.float64),
+                                 np.asarray(scenes.quaternion, np.float64)))
     log(f"{scene_text} ready ({time.perf_counter() - t0:.0f} s)")
     rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
     nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path) for m in cfg.models}
@@ -502,6 +504,13 @@ def train_learned(path: str, own_scenes_digest) -> tuple[np.ndarray, str]:
 # Report
 
 
+def best_selector(row: dict) -> tuple[str, float]:
+    """(name, share of the oracle's rate) of the best non-oracle selector of a result row."""
+    shares = {k: v["share_of_oracle"] or 0.0 for k, v in row["selectors"].items() if k != "oracle"}
+    name = max(shares, key=lambda k: (shares[k], -SELECTORS.index(k)))
+    return name, shares[name]
+
+
 def _pct(x) -> str:
     return "–" if x is None else f"{100 * x:.1f} %"
 
@@ -522,7 +531,7 @@ def markdown(s: dict) -> str:
     lines += ["", "Every scene counts: a view without a usable grasp is a `no_grasp` failure. Rates with "
               "Wilson 95 % intervals; (·) the share of the oracle's rate.", ""]
     sel = [k for k in SELECTORS if any(k in r["selectors"] for r in s["results"].values())]
-    lines += ["| model | elev. | n | " + " | ".join(LABELS[k] for k in sel) + " | best new / oracle |",
+    lines += ["| model | elev. | n | " + " | ".join(LABELS[k] for k in sel) + " | best selector / oracle |",
               "|---|---|---|" + "---|" * (len(sel) + 1)]
     for r in s["results"].values():
         cells = []
@@ -530,12 +539,18 @@ def markdown(s: dict) -> str:
             x = r["selectors"][k]
             share = "" if k == "oracle" else f" ({_pct(x['share_of_oracle'])})"
             cells.append(f"{_pct(x['rate'])} [{_pct(x['ci95'][0])}, {_pct(x['ci95'][1])}]{share}")
-        new = [r["selectors"][k]["share_of_oracle"] or 0.0 for k in ("quality", "quality_margin", "learned")
-               if k in r["selectors"]]
-        best = max(new) if new else None
-        flag = "" if best is None else (" ≥ 90 %" if best >= 0.9 else " < 90 %")
+        name, best = best_selector(r)
         lines.append(f"| {MODEL_LABELS.get(r['model'], r['model'])} | {r['elevation']:g}° | "
-                     f"{r['selectors']['oracle']['n']} | " + " | ".join(cells) + f" | {_pct(best)}{flag} |")
+                     f"{r['selectors']['oracle']['n']} | " + " | ".join(cells)
+                     + f" | {LABELS[name]}: {_pct(best)}{' ≥ 90 %' if best >= 0.9 else ' < 90 %'} |")
+    lines += [""]
+    for m in dict.fromkeys(r["model"] for r in s["results"].values()):
+        rs = [r for r in s["results"].values() if r["model"] == m]
+        met = all(best_selector(r)[1] >= 0.9 for r in rs)
+        lines.append(f"- Target for {MODEL_LABELS.get(m, m)} (the best selector ≥ 90 % of the oracle's rate at every "
+                     f"elevation): **{'met' if met else 'not met'}** (point estimates; see the intervals)."
+                     + "".join(f" {r['elevation']:g}°: {LABELS[best_selector(r)[0]]} {_pct(best_selector(r)[1])}."
+                               for r in rs))
     lines += ["", f"Thesis Table 5.3 ({MODEL_LABELS[THESIS['model']]}, {THESIS['elevation']:g}° camera, 5 drops "
               f"per object): oracle {_pct(THESIS['oracle'])}, entropy {_pct(THESIS['entropy'])}, mass "
               f"{_pct(THESIS['mass'])}."]

@@ -122,6 +122,7 @@ def test_stale_cell_is_recomputed_with_a_message(tmp_path, capsys):
     assert "unreadable file" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_ci_preset_runs_and_resumes(tmp_path):
     out = tmp_path / "vs"
     assert vs.main(["--preset", "ci", "--out", str(out)]) == 0
