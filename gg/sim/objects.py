@@ -2,17 +2,15 @@
 
 Every object becomes a `SimObject`: a tuple of convex hulls (vertices, faces) in a body frame
 centred at the object's centre of mass, plus its mass. MJX collides mesh pieces as convex hulls
-and is fast only for small hulls (docs: keep them under ~32 vertices), so each piece is
-re-hulled and, if it has more than `max_hull_vertices` vertices, reduced by greedy
+and is fast only for small hulls (MJX's documentation: keep them under ~32 vertices), so each
+piece is re-hulled and, if it has more than `max_hull_vertices` vertices, reduced by greedy
 farthest-point selection (keep the vertices that add most to the hull; the volume kept is
-recorded in `notes`). In random_urdfs (1,000 objects, 1–127 pieces, median 6) 27 % of the pieces
-have more than 32 hull vertices (at most 64); the reduction keeps >= 97 % of their volume.
-Objects with more than `max_pieces` (default 8) pieces are merged greedily, always merging the
-neighbouring pair whose joint hull adds the least volume, because every piece costs MJX a full
-set of contact slots every step and its compile time grows with the piece count (a 16-slot
-model took > 8 min to compile on 2 CPU cores). 842 of the 1,000 objects have <= 8 pieces,
-927 <= 12. Object 168's OBJ holds only NaN
-vertices and is skipped.
+recorded in `notes`). Objects with more than `max_pieces` (default 8) pieces are merged
+greedily, always merging the neighbouring pair whose joint hull adds the least volume, because
+every piece costs MJX a full set of contact slots every step and its compile time grows with the
+piece count. An object whose mesh holds non-finite vertices is skipped. How the random_urdfs set
+fares under these defaults (pieces per object, hull sizes, volume kept) is in docs/simulator.md,
+"The object set".
 """
 
 from __future__ import annotations
