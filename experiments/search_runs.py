@@ -384,7 +384,7 @@ def test_scenes(cfg: Config):
     return scenes.take(np.flatnonzero((rank < cfg.test_scenes_per_object) & np.isin(oi, keep)))
 
 
-def evaluate(cfg: Config, command: str) -> dict:
+def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> dict:
     from gg.nets.arch import count_params
     from gg.nets.checkpoint import load_checkpoint, save_checkpoint
     from gg.nets.scale import scale_for_distance
@@ -410,13 +410,17 @@ def evaluate(cfg: Config, command: str) -> dict:
         except GGError:
             log(f"{v}: no search in {folder}; skipped")
             continue
-        if not res.path and not cfg.partial:
+        if not any(n.score is not None for n in res.nodes.values()):
+            log(f"{v}: search in {folder} has no scored node yet; skipped")
+            continue
+        if not res.path and not cfg.partial and test:
             log(f"{v}: search in {folder} is not finished; skipped (--set partial=true evaluates its best node so far)")
             continue
         searches[v] = res
     sources = {f"{v}_best": (lambda r=r: load_node(r, best_on_path(r).id), best_on_path(r).id)
-               for v, r in searches.items()}
-    sources["ggcnn_control"] = (lambda: load_model("ggcnn", rss_path=""), "shipped ggcnn")
+               for v, r in searches.items()} if test else {}
+    if test:
+        sources["ggcnn_control"] = (lambda: load_model("ggcnn", rss_path=""), "shipped ggcnn")
     for name, (get, node_id) in sources.items():
         path = Path(cfg.out) / "final" / f"{name}.msgpack"
         got = get()
@@ -439,13 +443,15 @@ def evaluate(cfg: Config, command: str) -> dict:
             ck = load_checkpoint(path)
         finals[name] = ck
         models[name] = (ck.arch, ck.params)
-    scenes = test_scenes(cfg)
-    n = len(scenes)
-    log(f"{n} test scenes of {len(set(scenes.object_index.tolist()))} test objects")
-    sim = simulator_digest()
-    scenes_id = digest(scenes.position, scenes.quaternion)
     cells = {}
-    for d in cfg.test_distances:
+    if not test:
+        models = {}
+    scenes = test_scenes(cfg) if test else None
+    n = len(scenes) if test else 0
+    log(f"{n} test scenes" if test else "report only: no final training, no test")
+    sim = simulator_digest()
+    scenes_id = digest(scenes.position, scenes.quaternion) if test else None
+    for d in cfg.test_distances if test else ():
         camera = Camera(distance_m=d)
         depth, poses = None, None
         for name, (arch, params) in models.items():
@@ -469,8 +475,9 @@ def evaluate(cfg: Config, command: str) -> dict:
                                                     "no_grasp": int(m["sim/stage/no_grasp"])})
                 log(f"test {name} {d:g} m: {ok}/{n} = {ok / n:.3f}")
             cells[f"{name}/{d:g}"] = cell
-    latency = latency_ms(models, scenes, cfg)
-    out = {**run.provenance(), "config": dataclasses.asdict(cfg), "seconds": time.perf_counter() - t0,
+    latency = latency_ms(models, scenes, cfg) if test else {}
+    out = {**run.provenance(), "preset": preset, "stage": "evaluate" if test else "report",
+           "config": dataclasses.asdict(cfg), "seconds": time.perf_counter() - t0,
            "test_scenes": n, "cells": cells, "latency_ms": latency,
            "params": {m: count_params(p) for m, (_, p) in models.items()},
            "arch": {m: str(a) for m, (a, _) in models.items()},
@@ -563,7 +570,8 @@ def markdown(out: dict) -> str:
     lines = ["# Architecture search (issue 21): beam search on the sim-validated dataset", "",
              f"- command: `{out['command']}`; commit {out['commit']}",
              f"- machine: {out['machine']} (CPU shared with other jobs: timings are contended); date {out['date']}",
-             f"- reduced settings (preset cpu): start GG-CNN (shipped weights), k {cfg['k']}, depth {cfg['depth']}, "
+             f"- settings (preset {out['preset']}): start GG-CNN (shipped weights), k {cfg['k']}, "
+             f"depth {cfg['depth']}, "
              f"e {cfg['epochs']} epoch, r {cfg['retrain']} epoch, {cfg['train_images']} training images (of the "
              f"training objects), {cfg['crop']} px crops, batch {cfg['batch_size']}; IoU heuristic on "
              f"{cfg['val_images']} held-out-object images; sim heuristic on {cfg['val_scenes']} held-out-object "
@@ -585,9 +593,13 @@ def markdown(out: dict) -> str:
                      f"| `{s['best']}` ({s['best_score']:.3f}) | {s['best_params']:,} | {s['best_arch']} |")
     lines += ["", "Chosen path (depth: validation score): " + "; ".join(
         f"{v}: " + ", ".join(f"{d}: {sc:.3f}" for d, sc in s["path_scores"]) for v, s in out["searches"].items()),
+        "", "Validation scores per depth, every scored node (best first): " + "; ".join(
+            f"{v}: " + ", ".join(f"depth {d}: " + "/".join(f"{x:.3f}" for x in sc) for d, sc in
+                                 s["scored_per_depth"].items()) for v, s in out["searches"].items()),
         "", "## Test: top-down simulated success", "",
-        "| model | params | CPU latency, median ms | " + " | ".join(f"{d:g} m: success | 95 % CI" for d in dists)
-        + " |", "|---|---|---|" + "---|---|" * len(dists)]
+        *(["| model | params | CPU latency, median ms | " + " | ".join(f"{d:g} m: success | 95 % CI" for d in dists)
+           + " |", "|---|---|---|" + "---|---|" * len(dists)] if out["params"] else
+          ["Not run (`--stage report`: the searches are reported as they stand).", ""])]
     for m in out["params"]:
         row = [m, f"{out['params'][m]:,}", f"{out['latency_ms'][m]['median']:.1f}"]
         for d in dists:
@@ -613,7 +625,9 @@ def main(argv=None) -> int:
     from gg.config import parse_config
 
     def flags(p):
-        p.add_argument("--stage", choices=("search", "evaluate"), default="search")
+        p.add_argument("--stage", choices=("search", "evaluate", "report"), default="search",
+                       help="search one variant; evaluate the finished ones on test scenes; or only report the "
+                            "searches as they stand (no training, no test)")
 
     args = list(argv if argv is not None else sys.argv[1:])
     try:
@@ -623,7 +637,7 @@ def main(argv=None) -> int:
         if a.stage == "search":
             search(cfg, command)
         else:
-            evaluate(cfg, command)
+            evaluate(cfg, command, a.preset, test=a.stage == "evaluate")
     except GGError as e:
         print(f"search_runs: error: {e}", file=sys.stderr)
         return 2
