@@ -491,6 +491,7 @@ def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> di
         from gg.search.report import plot_tree
 
         plot_tree(r, Path(cfg.out) / f"tree_{v}.png", title=f"{v} search tree")
+        write_bytes_atomic(Path(cfg.out) / v / "tree.json", json.dumps(tree_json(r), indent=1).encode())
     run.write_text("search.md", markdown(out))
     log(f"evaluate done in {time.perf_counter() - t0:.0f} s: {Path(cfg.out) / 'search.md'}")
     return out
