@@ -93,8 +93,12 @@ def load_params(weights: str | None):
 
 # --------------------------------------------------------------------------- reference
 
-def make_reference(params):
-    """The original pipeline in PyTorch + scipy/skimage, or None if torch is missing."""
+def make_reference(params, device: str = "cpu"):
+    """The original pipeline in PyTorch + scipy/skimage, or None if torch is missing.
+
+    The network runs on `device` (a torch device name); the post-processing on the CPU, one
+    image at a time, as the original evaluation loop.
+    """
     try:
         import torch
         import torch.nn as nn
@@ -139,6 +143,7 @@ def make_reference(params):
         for i, m in enumerate([net.pos_output, net.cos_output, net.sin_output, net.width_output]):
             m.weight.copy_(torch.from_numpy(hk[..., i:i + 1].transpose(3, 2, 0, 1).copy()))
             m.bias.copy_(torch.from_numpy(hb[i:i + 1].copy()))
+    net = net.to(device)
 
     def post_process_output(q_img, cos_img, sin_img, width_img):
         # dougsm/ggcnn models/common.py
@@ -154,7 +159,7 @@ def make_reference(params):
         grasps = []
         with torch.no_grad():
             d = depth_batch - depth_batch.mean(axis=(1, 2), keepdims=True)
-            x = torch.from_numpy(np.clip(d, -1, 1)[:, None].astype(np.float32))
+            x = torch.from_numpy(np.clip(d, -1, 1)[:, None].astype(np.float32)).to(device)
             pos, cos, sin, width = net(x)
             for i in range(len(depth_batch)):
                 q, ang, w = post_process_output(pos[i], cos[i], sin[i], width[i])
@@ -162,7 +167,7 @@ def make_reference(params):
                 grasps.append([(int(r), int(c), float(ang[r, c]), float(w[r, c])) for r, c in peaks])
         return grasps
 
-    return reference, f"torch {torch.__version__} on cpu, {torch.get_num_threads()} threads"
+    return reference, f"torch {torch.__version__} on {device}, {torch.get_num_threads()} threads"
 
 
 # --------------------------------------------------------------------------- main

@@ -127,6 +127,12 @@ PARTS: dict[str, Part] = {p.name: p for p in (
         py(80, f"benchmarks/ortho_latency.py --weights {W} --batch 1 64 --repeats 10", "ortho_gpu.json", tail=12),
         py(85, "benchmarks/search_cost.py --measure-depth 1", "search_gpu.json", tail=12),
     ), wall="about 4.5 min"),
+    Part("torch", "gg against the PyTorch reference (GPU net, CPU post-processing) and a strong PyTorch (GPU"
+         " post-processing, cudnn.benchmark, TF32, torch.compile) in one process: batch 1, 64, 256, 1024, parity,"
+         " FLOPs and bytes an image", (
+        py(480, f"benchmarks/torch_compare.py --weights {W} --batches 1 64 256 1024 --rounds 5",
+           "torch_compare.json", tail=12),
+    )),
     Part("quick", "those of `mini` and the MJX box trial throughput", (
         py(110, PREDICT, "predict_gpu.json", tail=20),
         py(50, f"benchmarks/ortho_latency.py --weights {W} --batch 1 8 64 --repeats 20", "ortho_gpu.json", tail=12),
