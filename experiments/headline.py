@@ -167,15 +167,16 @@ def run(cfg: Config, command: str) -> dict:
                 key = jax.random.fold_in(jax.random.key(cfg.seed), c0)
                 ref = dict(cfg.scale_reference_m).get(net, 0.0)
                 scale = scale_for_distance(distance, ref) if ref else None
+                batch = 16 if predict_kw.get("tta") else 64  # eight passes: a smaller batch bounds the memory
                 if model in nets:
                     res = planar_grasps(*nets[model], depth[idx], poses[idx], camera, k=k_peaks, scale=scale,
-                                        **predict_kw)
+                                        batch=batch, **predict_kw)
                     grasp, found, choice = res.grasp, res.found, res.choice
                     quality = np.asarray(res.pixels.quality, float)
                 elif model in RANKED:  # the baselines' candidates (same key), ranked by the network
                     grasp, found, quality = scored_candidates(*nets[net], depth[idx], poses[idx], camera,
                                                               jax.random.fold_in(key, 1), n=cfg.candidates,
-                                                              scale=scale, **predict_kw)
+                                                              scale=scale, batch=batch, **predict_kw)
                     choice = np.where(found[:, 0], 0, -1)
                 else:
                     cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1),

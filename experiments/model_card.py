@@ -107,25 +107,40 @@ def main(argv=None) -> int:
               "| model | camera | success | Wilson 95 % | median top-1 quality | top-1 quality ≥ 0.8 |",
               "|---|---|---|---|---|---|"]
     for key, c in head["cells"].items():
-        cam, model = key.split("/")
-        if model in ("ggcnn", "ggcnn_plus", "rss"):
-            lines.append(f"| {model} | {cam} ({c['distance_m']} m) | {c['successes']}/{c['trials']} = "
-                         f"{pct(c['success'])} | {pct(c['wilson95'][0])} – {pct(c['wilson95'][1])} | "
-                         f"{c.get('max_quality_median', float('nan')):.3f} | "
-                         f"{pct(c.get('share_max_quality_ge_0.8'))} |")
+        cam, model = key.split("/")  # every row of the headline, the baselines included
+        lines.append(f"| {model} | {cam} ({c['distance_m']} m) | {c['successes']}/{c['trials']} = "
+                     f"{pct(c['success'])} | {pct(c['wilson95'][0])} – {pct(c['wilson95'][1])} | "
+                     + (f"{c['max_quality_median']:.3f}" if "max_quality_median" in c else "–") + " | "
+                     f"{pct(c.get('share_max_quality_ge_0.8'))} |")
+    lines += ["", "## How to run them", "",
+              "Each network has inference settings chosen on validation objects by `experiments/scale_select.py` "
+              "(`results/scale/scale_select.md`) and stored in its checkpoint's meta; "
+              "`gg.nets.inference_settings(name)` returns them and `gg demo` uses them:", ""]
+    for name in ("ggcnn", "ggcnn_plus"):
+        path = Path(a.weights_dir) / f"{name}.msgpack"
+        inf = (load_checkpoint(path).meta or {}).get("inference") if path.is_file() else None
+        if inf:
+            ref = inf.get("scale_reference_m")
+            lines.append(f"- {name}: " + (f"resample the image by camera distance / {ref:g} m (`gg.nets.scale`), "
+                                          if ref else "the image as it is, ")
+                         + f"quality threshold {inf['threshold']:g}, test-time augmentation "
+                         f"{'on (`predict_grasp(..., tta=True)`, 8 network passes)' if inf['tta'] else 'off'}.")
     refs = dict(head["config"].get("scale_reference_m") or [])
-    lines += ["", "Inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`, "
-              "`results/scale/scale_select.md`): " + (", ".join(
-                  f"{m}: resample the image by camera distance / {r:g} m "
-                  f"(`planar_grasps(..., scale=gg.nets.scale.scale_for_distance(distance_m, {r:g}))`)"
-                  for m, r in refs.items()) if refs else "none: the networks see the images as they are.")]
+    lines += ["", "The headline above ran each network so: scale " + (", ".join(
+        f"{m} distance / {r:g} m" for m, r in refs.items()) or "none") + "; threshold " + (", ".join(
+        f"{m} {t:g}" for m, t in head["config"].get("threshold") or []) or "0.2 for all") + "; TTA " + (
+        ", ".join(head["config"].get("tta") or []) or "none") + "."]
     lines += [
         "", "## What the quality score means", "",
-        "The quality map is trained to be the probability that a top-down grasp centred on that pixel, with the "
-        "predicted angle and opening, lifts the object and carries it to the bin in our simulator. The calibration "
-        "plot below bins every simulated peak of the test scenes by its predicted quality; a calibrated score lies on "
-        "the diagonal. Use it to rank grasps and to threshold (e.g. 0.5) with that meaning; it is not calibrated for "
-        "real sensors or grippers.", "",
+        "The quality head is trained (mean squared error, linear output) towards the success rate of the "
+        "simulated candidates whose centre covers a pixel: the chance that a top-down grasp centred there, with the "
+        "predicted angle and opening, lifts the object and carries it to the bin in our simulator. It is a "
+        "regression, not a bounded probability: GG-CNN+ often predicts values above 1. The calibration plot below "
+        "bins every simulated peak of the test scenes by its predicted quality; a calibrated score would lie on the "
+        "diagonal. Read it as a ranking score (the headline's `antipodal + network score` rows measure how well it "
+        "ranks the sampler's candidates against the analytic score), and threshold it with the measured table in "
+        "`results/headline/headline.md`, not as a probability. It is not calibrated for real sensors or grippers.",
+        "",
         "![calibration](../../results/headline/calibration.png)", "",
         "## Caveats", "",
         "- Simulated depth only (no sensor noise), one object per scene, our parallel-jaw gripper and trial protocol "

@@ -16,7 +16,7 @@ quality threshold (0: the best peak is taken however low its quality, so that an
 has a grasp when the network sees anything) and the eight-fold test-time augmentation
 (`tta`, `gg.nets.tta`). The variant with the best mean success wins (ties: the earlier one).
 The antipodal sampler's analytic baseline (`gg.sim.baselines`) is simulated on the same scenes
-for reference, and so are the same candidates ranked by each network's quality at their
+for reference, and so are the same candidates ranked by the `ranked` networks' quality at their
 centres (`gg.pipelines.scored_candidates`, at the network's chosen reference and TTA).
 Writes `<out>/scale_select.json` and `.md`.
 """
@@ -56,6 +56,7 @@ class Config:
     variants: tuple[tuple[str, float, bool], ...] = (("default", 0.2, False), ("threshold 0", 0.0, False),
                                                      ("tta", 0.2, True), ("tta, threshold 0", 0.0, True))
     baseline: bool = True  # also simulate the analytic baseline on the same scenes
+    ranked: tuple[str, ...] = ("ggcnn_plus",)  # and these networks ranking the same candidates
     candidates: int = 64  # the baseline's antipodal candidates per image
     weights_dir: str = ""
     rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
@@ -64,7 +65,7 @@ class Config:
 
 
 PRESETS = {"full": dict(), "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
-                                      variants=(("default", 0.2, False), ("tta", 0.2, True)),
+                                      variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
                                       out="runs/scale_ci")}
 
 
@@ -75,11 +76,17 @@ def log(msg: str) -> None:
 def main(argv=None) -> int:
     from gg.config import parse_config
 
+    def flags(p):
+        p.add_argument("--ship", action="store_true",
+                       help="store each chosen setting in the meta of the weights it was chosen for (not RSS)")
+
     try:
-        cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+        cfg, a = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
                               aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights", "data": "data",
-                                       "out": "out"})
-        run(cfg)
+                                       "out": "out"}, extra=flags)
+        result = run(cfg)
+        if a.ship:
+            ship(cfg, result)
     except GGError as e:
         print(f"scale_select: error: {e}", file=sys.stderr)
         return 2
@@ -137,7 +144,8 @@ def run(cfg: Config) -> dict:
             camera = Camera(distance_m=distance)
             depth, poses = rendered(cam_name, distance)
             scale = None if ref == 0 else scale_for_distance(distance, ref)
-            res = planar_grasps(*nets[m], depth, poses, camera, k=5, scale=scale, threshold=threshold, tta=tta)
+            res = planar_grasps(*nets[m], depth, poses, camera, k=5, scale=scale, threshold=threshold, tta=tta,
+                                batch=16 if tta else 64)  # eight passes: a smaller batch bounds the memory
             grasp, found, _ = choose(res)
             res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
             cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
@@ -162,7 +170,7 @@ def run(cfg: Config) -> dict:
                     for v in cfg.variants}
         v_best = max(cfg.variants, key=lambda v: (var_mean[v[0]], -cfg.variants.index(v)))
         best[m] = {"reference_m": ref, "mean_success": mean, "variant": v_best[0], "threshold": v_best[1],
-                   "tta": v_best[2], "variant_mean_success": var_mean}
+                   "tta": v_best[2], "variant_mean_success": var_mean, "params": tree_digest(nets[m][1])}
     if cfg.baseline:
         from gg.sim.baselines import analytic_choice, sample_image_candidates
 
@@ -180,7 +188,7 @@ def run(cfg: Config) -> dict:
                 cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
             cells[f"{cam_name}/analytic"] = cell
             log(f"{cam_name} analytic: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
-            for m in cfg.models:  # the same candidates, ranked by the network at its chosen settings
+            for m in (m for m in cfg.ranked if m in nets):  # the same candidates, ranked by the network
                 b = best[m]
                 ident = {**base, "camera": [cam_name, distance], "model": f"{m}_ranked", "candidates": cfg.candidates,
                          "params": tree_digest(nets[m][1]), "reference_m": b["reference_m"], "tta": b["tta"]}
@@ -191,7 +199,8 @@ def run(cfg: Config) -> dict:
                     depth, poses = rendered(cam_name, distance)
                     scale = None if b["reference_m"] == 0 else scale_for_distance(distance, b["reference_m"])
                     grasp, found, _ = scored_candidates(*nets[m], depth, poses, camera, jax.random.fold_in(key, 2),
-                                                        n=cfg.candidates, scale=scale, tta=b["tta"])
+                                                        n=cfg.candidates, scale=scale, tta=b["tta"],
+                                                        batch=16 if b["tta"] else 64)
                     res = sim_success(scenes, Grasp(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
                                       jax.random.fold_in(key, 1))
                     cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
@@ -206,6 +215,28 @@ def run(cfg: Config) -> dict:
     write_bytes_atomic(out / "scale_select.md", markdown(result).encode())
     log(f"done in {result['seconds']:.0f} s: {out / 'scale_select.md'}")
     return result
+
+
+def ship(cfg: Config, result: dict) -> None:
+    """Write the chosen `gg.nets.InferenceSettings` into the meta of the checkpoints they were chosen
+    for (`--weights-dir`, else the packaged ones), refusing a file whose params are not the evaluated ones."""
+    from gg.nets.checkpoint import load_checkpoint, save_checkpoint
+    from gg.nets.pretrained import PRETRAINED, pretrained_path
+    from gg.rundir import tree_digest
+
+    for m in cfg.models:
+        if m not in PRETRAINED:
+            continue
+        path = Path(cfg.weights_dir) / f"{m}.msgpack" if cfg.weights_dir else pretrained_path(m)
+        ck = load_checkpoint(path)
+        if result["best"][m]["params"] != tree_digest(ck.params):
+            raise GGError(f"{path} holds other params than the ones evaluated; rerun scale_select on it first")
+        b = result["best"][m]
+        settings = {"scale_reference_m": b["reference_m"] or None, "threshold": b["threshold"], "tta": b["tta"],
+                    "chosen_by": result["command"], "date": result["date"]}
+        save_checkpoint(path, arch=ck.arch, params=ck.params, config=ck.config,
+                        meta={**(ck.meta or {}), "inference": settings})
+        log(f"{path}: inference settings {settings}")
 
 
 def markdown(result: dict) -> str:
@@ -241,7 +272,7 @@ def markdown(result: dict) -> str:
         cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]" for v in vals]
         lines.append("| antipodal + analytic score (reference) | – | " + " | ".join(cells)
                      + f" | {np.mean([v['sim/success'] for v in vals]):.1%} |")
-        for m in cfg["models"]:
+        for m in cfg.get("ranked", ()):
             vals = [result["cells"].get(f"{c}/{m}_ranked") for c, _ in cfg["cameras"]]
             if all(vals):
                 cells = [f"{v['sim/success']:.1%} [{v['sim/wilson95'][0]:.1%}, {v['sim/wilson95'][1]:.1%}]"

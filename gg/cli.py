@@ -464,6 +464,15 @@ def _predict_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k", type=int, default=1, help="number of grasps (top-k quality peaks, default 1)")
     p.add_argument("--crop", type=int, help="run on the centred SIZE x SIZE crop only (e.g. 300 for a 640x480 "
                                             "camera, as the original GG-CNN); default: the whole frame")
+    p.add_argument("--scale-reference", type=float, metavar="M",
+                   help="resample the frame by camera distance / M before the network (0: as it is; default: the "
+                        "packaged model's setting, chosen on validation objects; none for other weights)")
+    p.add_argument("--camera-distance", type=float, metavar="M",
+                   help="camera distance to the table, m, for --scale-reference (default: the median depth)")
+    p.add_argument("--tta", action=argparse.BooleanOptionalAction, default=None,
+                   help="average the network over 8 flips and turns (default: the packaged model's setting)")
+    p.add_argument("--threshold", type=float, help="quality threshold of the peaks (default: the packaged "
+                                                   "model's setting, else 0.2)")
     _add_intrinsics_args(p, "all four for metric poses")
     p.add_argument("--extrinsics", metavar="FILE", help="JSON 4x4 camera-to-world transform (metres); poses "
                                                         "are then in the world frame")
@@ -487,17 +496,6 @@ def network_from_args(weights: str | None, arch_name: str | None):
         return arch, params, str(pretrained_path(name))
     arch, params = load_weights(weights, arch_name)
     return arch, params, str(weights)
-
-
-def stride_multiple(arch) -> int:
-    """The step of input sizes the network maps onto themselves: the product of its
-    down-sampling strides (strided convs and max-pools), 12 for GG-CNN and GG-CNN+ (3·2·2),
-    4 for GG-CNN2. H and W must be multiples of it."""
-    m = 1
-    for layer in arch.layers:
-        if layer.kind in ("conv", "max_pool") and layer.stride > 1:
-            m *= layer.stride
-    return m
 
 
 def pad_to_multiple(depth: np.ndarray, multiple: int) -> tuple[np.ndarray, tuple[int, int, int, int]]:
@@ -540,11 +538,14 @@ class FramePrediction(NamedTuple):
     net_shape: tuple[int, int]
 
 
-def predict_frame(arch, params, depth: np.ndarray, box: tuple[int, int, int, int], *, k: int) -> FramePrediction:
-    """Run the network on any frame size: crop to `box`, edge-pad to a size its strides
-    divide (`stride_multiple`), predict and smooth the maps, cut them back to the crop, and
-    take the top-k peaks there. Peaks can therefore never lie in the padding, and the
-    border exclusion is measured from the crop's own edges, as for a frame of the right size.
+def predict_frame(arch, params, depth: np.ndarray, box: tuple[int, int, int, int], *, k: int,
+                  scale: float | None = None, tta: bool = False, threshold: float = 0.2) -> FramePrediction:
+    """Run the network on any frame size: crop to `box`, resample by `scale` (`gg.nets.scale`,
+    nearest neighbour; None: as it is), edge-pad to a size its strides divide, predict and smooth
+    the maps (`tta`: averaged over the 8 flips and turns), cut them back to the crop, take the top-k
+    peaks above `threshold` there and map them back to the frame's pixels. Peaks can never lie in
+    the padding; the peak spacing and border are measured in the resampled crop, as for a frame of
+    the right size seen at the network's training scale.
 
     Args:
       depth: (H, W) float32 metres, NaN holes.
@@ -552,17 +553,58 @@ def predict_frame(arch, params, depth: np.ndarray, box: tuple[int, int, int, int
       k: number of grasps.
     """
     from gg.nets.postprocess import find_grasps, predict_maps
+    from gg.nets.scale import resample_depth, stride_multiple
 
     top, left, ch, cw = box
     region = depth[top:top + ch, left:left + cw]
+    size = (ch, cw) if scale is None else (max(1, round(ch * scale)), max(1, round(cw * scale)))
+    s_row, s_col = size[0] / ch, size[1] / cw
+    region = region if scale is None else resample_depth(region, size)
     padded, pad = pad_to_multiple(region, stride_multiple(arch))
-    maps = predict_maps(arch, params, padded)
-    maps = type(maps)(*(m[pad[0]:pad[0] + ch, pad[2]:pad[2] + cw] for m in maps))
-    grasps = find_grasps(maps, k=k)
-    grasps = grasps._replace(row=grasps.row + top, col=grasps.col + left)  # full-frame pixels
+    maps = predict_maps(arch, params, padded, tta=tta)
+    maps = type(maps)(*(m[pad[0]:pad[0] + size[0], pad[2]:pad[2] + size[1]] for m in maps))
+    g = find_grasps(maps, k=k, threshold=threshold)
+    row = np.clip(np.rint((np.asarray(g.row) + 0.5) / s_row - 0.5), 0, ch - 1).astype(np.int32) + top
+    col = np.clip(np.rint((np.asarray(g.col) + 0.5) / s_col - 0.5), 0, cw - 1).astype(np.int32) + left
+    grasps = g._replace(row=row, col=col, width_px=np.asarray(g.width_px) / (0.5 * (s_row + s_col)))
     quality = np.full(depth.shape, np.nan, np.float32)
-    quality[top:top + ch, left:left + cw] = np.asarray(maps.quality)
+    q = np.asarray(maps.quality)
+    quality[top:top + ch, left:left + cw] = q if scale is None else resample_depth(q, (ch, cw))
     return FramePrediction(grasps, quality, pad, padded.shape)
+
+
+def frame_inference(args: argparse.Namespace, depth: np.ndarray, box) -> dict:
+    """The inference settings of `gg predict`: the packaged model's stored ones
+    (`gg.nets.inference_settings`) or predict_grasp's defaults for other weights, then the flags.
+
+    The resampling factor is camera distance / reference; the distance is `--camera-distance`, else
+    the median valid depth of the crop (about the table's distance for a camera looking down on it).
+    """
+    from gg.nets.pretrained import PRETRAINED, InferenceSettings, inference_settings
+
+    packaged = args.weights is None or args.weights in PRETRAINED
+    base = inference_settings(args.weights or args.arch or "ggcnn_plus") if packaged else InferenceSettings()
+    ref = base.scale_reference_m if args.scale_reference is None else (args.scale_reference or None)
+    if ref is not None and not (math.isfinite(ref) and 0.05 <= ref <= 10):
+        raise _error(f"--scale-reference must be 0 (off) or a distance in [0.05, 10] m, got {ref}")
+    distance = args.camera_distance
+    if distance is not None and not (math.isfinite(distance) and distance > 0):
+        raise _error(f"--camera-distance must be a positive number of metres, got {distance}")
+    scale = None
+    if ref is not None:
+        top, left, ch, cw = box
+        region = depth[top:top + ch, left:left + cw]
+        if distance is None:
+            finite = region[np.isfinite(region) & (region > 0)]
+            distance = float(np.median(finite)) if finite.size else None
+        if distance is not None:
+            scale = float(np.clip(distance / ref, 0.1, 4.0))
+            if round(box[2] * scale) < 12 or round(box[3] * scale) < 12:
+                raise _error(f"resampling the {box[2]}x{box[3]} region by {scale:.3g} (distance {distance:.3g} m / "
+                             f"reference {ref:g} m) leaves too few pixels; pass --scale-reference 0")
+    return {"scale_reference_m": ref, "camera_distance_m": distance, "scale": scale,
+            "threshold": base.threshold if args.threshold is None else float(args.threshold),
+            "tta": base.tta if args.tta is None else bool(args.tta)}
 
 
 def write_overlay(path: str | Path, depth_m: np.ndarray, quality: np.ndarray, corners: np.ndarray) -> Path:
@@ -690,11 +732,16 @@ def _predict(args: argparse.Namespace) -> int:
 
     from gg.data.rect import grasps_to_corners
 
-    pred = predict_frame(arch, params, depth, box, k=args.k)
+    inference = frame_inference(args, depth, box)
+    if not math.isfinite(inference["threshold"]):
+        raise _error(f"--threshold must be a finite number, got {inference['threshold']}")
+    pred = predict_frame(arch, params, depth, box, k=args.k, scale=inference["scale"], tta=inference["tta"],
+                         threshold=inference["threshold"])
     frame = None if cam is None else ("camera_optical" if extrinsics is None else "world")
     poses = None if cam is None else standard_poses(depth, pred.grasps, cam, extrinsics)
     result = {"schema": SCHEMA, "image": str(args.depth), "shape": list(depth.shape), "depth_scale_m": scale,
               "crop": list(box), "pad": list(pred.pad), "net_input_shape": list(pred.net_shape),
+              "inference": inference,
               "arch": arch.name or str(arch), "weights": weights, "frame": frame,
               "intrinsics": None if cam is None else cam._asdict(),
               "extrinsics": None if extrinsics is None else extrinsics.tolist(),
@@ -948,6 +995,8 @@ def _export(args: argparse.Namespace) -> int:
     if args.batch is not None and args.batch < 1:
         raise _error(f"--batch must be >= 1, got {args.batch}")
     arch, params, weights = network_from_args(args.weights, args.arch)
+    from gg.nets.scale import stride_multiple
+
     h, w = args.size
     m = stride_multiple(arch)
     if h < m or w < m or h % m or w % m:

@@ -21,6 +21,7 @@ The README's first command, CPU only, about 30 s:
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import time
 from pathlib import Path
@@ -56,8 +57,12 @@ class DemoConfig:
         (`gg.ortho.OrthoSettings.size`, Eq. 4.4); thesis 300 and 80.
     k: peaks tried per image, best first.
     scale_reference_m: "top-down" only: run the network on the image resampled by distance /
-        this (`gg.nets.scale`; 1 m was chosen on validation objects for the shipped weights,
-        `results/scale/scale_select.md`); 0 = the image as it is.
+        this (`gg.nets.scale`); 0 = the image as it is.
+    tta: "top-down" only: average the network over the eight flips and turns (`gg.nets.tta`).
+    threshold: "top-down" only: the peaks' quality threshold.
+        For each of these None means the setting stored with the shipped `model`
+        (`gg.nets.inference_settings`, chosen on validation objects), or `predict_grasp`'s own
+        default for `weights`.
     frames: write the trial frame strip when there is one object (needs offscreen OpenGL).
     """
 
@@ -75,8 +80,19 @@ class DemoConfig:
     view_size: int = 300
     padding: int = 80
     k: int = 5
-    scale_reference_m: float = 1.0
+    scale_reference_m: float | None = None
+    tta: bool | None = None
+    threshold: float | None = None
     frames: bool = True
+
+    def inference(self):
+        """The `gg.nets.InferenceSettings` of the top-down pipeline: the stored ones, then the overrides."""
+        from gg.nets.pretrained import InferenceSettings, inference_settings
+
+        base = InferenceSettings() if self.weights else inference_settings(self.model)
+        ref = base.scale_reference_m if self.scale_reference_m is None else (self.scale_reference_m or None)
+        return InferenceSettings(ref, base.threshold if self.threshold is None else float(self.threshold),
+                                 base.tta if self.tta is None else bool(self.tta))
 
     def image_size(self) -> int:
         return self.size if self.size is not None else (500 if self.pipeline == "ortho" else 300)
@@ -132,7 +148,7 @@ def check_config(cfg: DemoConfig) -> DemoConfig:
     """Raise GGError naming the first bad setting."""
     if cfg.pipeline not in PIPELINES:
         raise GGError(f"pipeline must be one of {', '.join(PIPELINES)}, got {cfg.pipeline!r}")
-    if not (cfg.scale_reference_m == 0 or 0.05 <= cfg.scale_reference_m <= 10):
+    if cfg.scale_reference_m is not None and not (cfg.scale_reference_m == 0 or 0.05 <= cfg.scale_reference_m <= 10):
         raise GGError(f"scale reference must be 0 (off) or a distance in [0.05, 10] m, got {cfg.scale_reference_m}")
     if cfg.model not in MODELS:
         raise GGError(f"model must be one of {', '.join(MODELS)}, got {cfg.model!r}")
@@ -219,9 +235,12 @@ def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
     from gg.sim import Grasp
 
     mode = "top_down" if cfg.pipeline == "top-down" else "straight_in"
-    scale = (scale_for_distance(camera.distance_m, cfg.scale_reference_m)
-             if mode == "top_down" and cfg.scale_reference_m else None)
-    res = planar_grasps(arch, params, depth, poses, camera, k=cfg.k, mode=mode, scale=scale)
+    kw = {}
+    if mode == "top_down":
+        inf = cfg.inference()
+        kw = dict(scale=scale_for_distance(camera.distance_m, inf.scale_reference_m) if inf.scale_reference_m else None,
+                  threshold=inf.threshold, tta=inf.tta)
+    res = planar_grasps(arch, params, depth, poses, camera, k=cfg.k, mode=mode, **kw)
     grasp, found, quality = choose(res)
     out = []
     for i in range(len(depth)):
@@ -420,6 +439,11 @@ def report_lines(cfg: DemoConfig, r: DemoResult) -> list[str]:
              else f"{cam.elevation_deg:.0f}° elevation, {cam.distance_m:g} m")
     lines = [f"camera: {where}, {cam.height}x{cam.width} px, {cam.fov_y_deg:g}° fov; "
              f"model {Path(cfg.weights).name if cfg.weights else cfg.model}; pipeline {cfg.pipeline}; seed {cfg.seed}"]
+    if cfg.pipeline == "top-down":
+        inf = cfg.inference()
+        lines.append("inference: " + (f"image resampled to a {inf.scale_reference_m:g} m view" if inf.scale_reference_m
+                                      else "image as it is") + f", threshold {inf.threshold:g}, test-time "
+                     f"augmentation {'on' if inf.tta else 'off'}")
     for o in r.objects:
         verdict = "SUCCESS" if o.success else "FAILURE"
         if o.has_grasp:
@@ -458,8 +482,12 @@ def add_demo_args(p) -> None:
                    help="trial backend: c (MuJoCo C, default), mjx (MJX in JAX) or warp (MJX's Warp implementation)")
     p.add_argument("--size", type=int, help="camera image side, px (default 500 ortho, 300 otherwise)")
     p.add_argument("--scale-reference", type=float, default=d.scale_reference_m, metavar="M",
-                   help="top-down: resample the image by distance / M before the network (default 1.0, chosen on "
-                        "validation objects; 0 = as it is)")
+                   help="top-down: resample the image by distance / M before the network (0 = as it is; default: "
+                        "the shipped model's setting, chosen on validation objects)")
+    p.add_argument("--tta", action=argparse.BooleanOptionalAction, default=d.tta,
+                   help="top-down: average the network over 8 flips and turns (default: the shipped model's setting)")
+    p.add_argument("--threshold", type=float, default=d.threshold,
+                   help="top-down: quality threshold of the peaks (default: the shipped model's setting)")
     p.add_argument("--no-frames", action="store_true", help="skip the trial frame strip")
 
 
@@ -468,7 +496,8 @@ def run_demo_cli(args) -> int:
     cfg = DemoConfig(objects=tuple(args.objects), mesh=args.mesh, distance_m=args.distance,
                      elevation_deg=args.elevation, model=args.model, weights=args.weights, pipeline=args.pipeline,
                      seed=args.seed, out=args.out, backend=args.backend, size=args.size,
-                     scale_reference_m=args.scale_reference, frames=not args.no_frames)
+                     scale_reference_m=args.scale_reference, tta=args.tta, threshold=args.threshold,
+                     frames=not args.no_frames)
     result = run_demo(cfg)
     for line in report_lines(cfg, result):
         print(line, flush=True)

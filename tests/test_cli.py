@@ -330,17 +330,37 @@ def test_predict_any_size_and_crop(capsys, tmp_path, camera):
     # 640×480 frame: grasps on the box, in the full frame's pixels.
     depth = _frame_mm(301, 307, rows=(120, 190), cols=(140, 175)).astype(np.float32) / 1000
     np.save(tmp_path / "odd.npy", depth)
-    r = _predict_strict(capsys, [tmp_path / "odd.npy", "--out", tmp_path / "odd.png"])
+    r = _predict_strict(capsys, [tmp_path / "odd.npy", "--scale-reference", 0, "--out", tmp_path / "odd.png"])
     assert r["shape"] == [301, 307] and r["net_input_shape"] == [312, 312] and r["pad"] == [5, 6, 2, 3]
     assert r["depth_scale_m"] == 1.0 and r["frame"] is None and "pose_matrix" not in r["grasps"][0]
     assert _on_box(r["grasps"][0], (120, 190), (140, 175)), r["grasps"][0]
     c = _predict_strict(capsys, [camera / "frame.png", "--crop", 300, "--intrinsics", camera / "cam.json",
-                                 "--out", tmp_path / "crop.png"])
+                                 "--scale-reference", 0, "--out", tmp_path / "crop.png"])
     assert c["crop"] == [90, 170, 300, 300] and c["pad"] == [0, 0, 0, 0]
     assert _on_box(c["grasps"][0]), c["grasps"][0]
     # The pose uses the full frame's intrinsics at full-frame pixels.
     g = c["grasps"][0]
     assert g["position"][0] == pytest.approx((g["col"] - CX) * 0.65 / FX, abs=1e-6)
+
+
+def test_predict_scale_reference_resamples_and_maps_back(capsys, tmp_path, camera):
+    # The frame seen as from 1 m: resampled by 0.70 / 1 (median depth: the table), grasps still on the
+    # box in the frame's pixels; scale 1 (distance = reference) is the frame as it is.
+    args = [camera / "frame.png", "--intrinsics", camera / "cam.json", "--no-tta", "--threshold", 0.2]
+    r = _predict_strict(capsys, [*args, "--scale-reference", 1.0, "--out", tmp_path / "s.png"])
+    inf = r["inference"]
+    assert inf["camera_distance_m"] == pytest.approx(0.70) and inf["scale"] == pytest.approx(0.70)
+    assert r["net_input_shape"] == [336, 456]  # 480×640 · 0.7 = 336×448, padded to multiples of 12
+    assert _on_box(r["grasps"][0]), r["grasps"][0]
+    same = _predict_strict(capsys, [*args, "--scale-reference", 0.7, "--camera-distance", 0.7,
+                                    "--out", tmp_path / "t.png"])
+    plain = _predict_strict(capsys, [*args, "--scale-reference", 0, "--out", tmp_path / "u.png"])
+    assert same["inference"]["scale"] == 1.0 and plain["inference"]["scale"] is None
+    assert same["grasps"] == plain["grasps"]
+    tta = _predict_strict(capsys, [*args[:3], "--tta", "--scale-reference", 0, "--out", tmp_path / "v.png"])
+    assert tta["inference"]["tta"] is True and _on_box(tta["grasps"][0]) and tta["grasps"] != plain["grasps"]
+    rc = cli.main(["predict", str(camera / "frame.png"), "--scale-reference", "-1", "--out", str(tmp_path / "w.png")])
+    assert rc == 2 and "--scale-reference must be 0 (off) or a distance" in capsys.readouterr().err
 
 
 def test_predict_hole_at_the_grasp_pixel_gets_a_finite_pose(capsys, tmp_path, camera):
@@ -458,8 +478,9 @@ def test_stride_multiple_and_padding():
     import jax
 
     from gg.nets import ARCHS, apply, init
+    from gg.nets.scale import stride_multiple as scale_stride_multiple
 
-    assert {name: cli.stride_multiple(a) for name, a in ARCHS.items()} == {
+    assert {name: scale_stride_multiple(a) for name, a in ARCHS.items()} == {
         "ggcnn": 12, "ggcnn_plus": 12, "ggcnn2": 4, "narrow": 12, "shallow": 4, "big": 4}
     d = np.arange(5 * 7, dtype=np.float32).reshape(5, 7)
     p, pad = cli.pad_to_multiple(d, 4)
@@ -470,7 +491,7 @@ def test_stride_multiple_and_padding():
     assert cli.pad_to_multiple(d, 1)[1] == (0, 0, 0, 0)
     # Every architecture maps its padded 480×640 input onto itself.
     for arch in ARCHS.values():
-        shape = cli.pad_to_multiple(np.zeros((480, 640), np.float32), cli.stride_multiple(arch))[0].shape
+        shape = cli.pad_to_multiple(np.zeros((480, 640), np.float32), scale_stride_multiple(arch))[0].shape
         params = jax.eval_shape(lambda: init(jax.random.key(0), arch))
         out = jax.eval_shape(lambda p, x: apply(arch, p, x), params, jax.ShapeDtypeStruct((1, *shape, 1), np.float32))
         assert out.quality.shape[1:] == shape, arch.name

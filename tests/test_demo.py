@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from gg import cli, demo
-from gg.nets.checkpoint import load_checkpoint
+from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.nets import pretrained
+from gg.types import GGError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,6 +56,21 @@ def test_engine_train_headline_ci_end_to_end_and_resume(tmp_path, capsys):
     capsys.readouterr()
     assert hl.main(["--preset", "ci", "--weights-dir", str(tmp_path / "w"), "--out", str(head)]) == 0
     assert "rows 0-1: top-1" not in capsys.readouterr().out
+    # inference settings chosen on the validation object and shipped into the weights' meta
+    ss = _script("scale_select")
+    w = tmp_path / "w"
+    assert ss.main(["--preset", "ci", "--data", str(data), "--weights-dir", str(w), "--out", str(tmp_path / "ss"),
+                    "--ship"]) == 0
+    chosen = json.loads((tmp_path / "ss" / "scale_select.json").read_text())["best"]["ggcnn"]
+    stored = load_checkpoint(w / "ggcnn.msgpack").meta["inference"]
+    assert {k: stored[k] for k in ("threshold", "tta")} == {"threshold": chosen["threshold"], "tta": chosen["tta"]}
+    assert stored["scale_reference_m"] == (chosen["reference_m"] or None)
+    # weights that are not the evaluated ones are refused
+    plus = load_checkpoint(w / "ggcnn_plus.msgpack")
+    save_checkpoint(w / "ggcnn.msgpack", arch=plus.arch, params=plus.params)
+    result = json.loads((tmp_path / "ss" / "scale_select.json").read_text())
+    with pytest.raises(GGError, match="other params than the ones evaluated"):
+        ss.ship(ss.Config(models=("ggcnn",), weights_dir=str(w)), result)
 
 
 def _require_weights(name: str):
