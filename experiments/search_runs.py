@@ -52,7 +52,8 @@ HEADLINE_SCENES = "results/headline"
 class Config:
     """One search campaign. Command: `python experiments/search_runs.py --preset cpu --variant ggcnn_iou`.
 
-    data: the data-engine folder. out: results folder (one subfolder per variant).
+    data: the data-engine folder. out: results folder (one subfolder per variant). cache: rendered
+        depth images, keyed by content (not results: tens of MB).
     variant: a `VARIANTS` name (stage search). evaluate: the variants the evaluate stage scores.
     k, depth, epochs, retrain: beam size, operators, epochs after each operator (e), epochs for
         each chosen node (r; used when the variant retrains).
@@ -72,6 +73,7 @@ class Config:
 
     data: str = "data/simgrasp"
     out: str = "results/search"
+    cache: str = "runs/search_cache"
     variant: str = "ggcnn_iou"
     evaluate: tuple[str, ...] = ("ggcnn_iou", "ggcnn_sim")
     k: int = 2
@@ -193,7 +195,7 @@ class Dataset:
                             "records": digest(rec.scene, rec.view, rec.row, rec.col, rec.angle, rec.width_px,
                                               rec.valid, rec.success),
                             "train_rows": digest(self.train_rows)}
-        self._cache_dir = Path(cfg.out) / "cache"
+        self._cache_dir = Path(cfg.cache)
         log(f"{len(rec.scene)} images of {len(names)} objects loaded in {time.perf_counter() - t0:.0f} s; "
             f"train {len(self.train_rows)} of {len(self.train_all)} images, IoU validation {len(self.val_rows)} "
             f"images, sim validation {len(self.val_scenes)} scenes (held-out objects)")
