@@ -133,6 +133,11 @@ PARTS: dict[str, Part] = {p.name: p for p in (
         py(480, f"benchmarks/torch_compare.py --weights {W} --batches 1 64 256 1024 --rounds 5",
            "torch_compare.json", tail=12),
     )),
+    Part("orthoprofile", "the orthographic pipeline's stages (plane fit, segmentation, views, network, peaks,"
+         " clearance), interleaved, on the GPU and the host's CPU", (
+        py(240, f"benchmarks/ortho_latency.py --profile --weights {W} --repeats 30", "ortho_profile_gpu.json",
+           tail=30),
+    )),
     Part("quick", "those of `mini` and the MJX box trial throughput", (
         py(110, PREDICT, "predict_gpu.json", tail=20),
         py(50, f"benchmarks/ortho_latency.py --weights {W} --batch 1 8 64 --repeats 20", "ortho_gpu.json", tail=12),
