@@ -81,7 +81,7 @@ class Config:
     threshold: float = 0.2
     top_margin: float = 0.0
     top_margins: tuple[float, ...] = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
-    selector_train: str = "results/view_select_val/verdicts.npz"
+    selector_train: str = "results/view_select/val/verdicts.npz"
     chunk: int = 25
     scenes_limit: int = 0  # report the first chunks covering this many scenes only (0: all)
     size_note: str = ""  # why the preset is smaller than the 1,000 trials a cell
@@ -94,10 +94,12 @@ class Config:
 
 
 PRESETS = {
-    "full": dict(size_note="the CPU (2 cores shared with other jobs) could not run 1,000 scenes × 4 elevations × "
+    # top_margin: the best of top_margins on the val preset (results/view_select/val)
+    "full": dict(top_margin=0.05,
+                 size_note="the CPU (2 cores shared with other jobs) could not run 1,000 scenes × 4 elevations × "
                            "2 networks × 3 views in this session's hour"),
     "val": dict(split="val", objects=40, scenes_per_object=1, chunk=20, selector_train="",
-                out="results/view_select_val"),
+                out="results/view_select/val"),
     "ci": dict(objects=2, scenes_per_object=1, elevations=(45.0,), models=("ggcnn",), chunk=1, ortho_batch=2,
                top_margins=(0.0, 0.1), selector_train="", out="runs/view_select_ci"),
 }
