@@ -129,14 +129,15 @@ def test_demo_rejects_bad_settings(tmp_path):
 
 
 def test_demo_known_verdict_and_pose_on_a_fixed_scene(tmp_path):
-    # Regression pin (shipped GG-CNN+, test object 010, seed 0, nadir 0.5 m, image resampled by
-    # 0.5 m / 1 m, MuJoCo C): the demo's grasp point is (+0.008, -0.030, +0.063) m with the opening at
-    # the gripper's 14 cm maximum, and the object is lost in transit (a failure, kept as it is).
-    # Shipping new weights changes these: rerun `gg demo --objects 1` and update the pin.
+    # Regression pin (shipped GG-CNN+ with its stored inference settings: image resampled by
+    # 0.5 m / 1 m, threshold 0.2, test-time augmentation; test object 010, seed 0, nadir 0.5 m,
+    # MuJoCo C): the demo's grasp point is (+0.011, -0.025, +0.065) m with the opening at the
+    # gripper's 14 cm maximum, and the trial succeeds. Shipping new weights or settings changes
+    # these: rerun `gg demo --objects 1` and update the pin.
     _require_weights("ggcnn_plus")
     r = demo.run_demo(demo.DemoConfig(objects=(1,), out=str(tmp_path), frames=False))
     (o,) = r.objects
-    assert o.object_name == "random_urdfs/010" and not o.success and o.stage == "lost_transit"
-    np.testing.assert_allclose(o.position, [0.0081, -0.0300, 0.0633], atol=1.5e-3)  # printed to 0.1 mm
+    assert o.object_name == "random_urdfs/010" and o.success and o.stage == "ok"
+    np.testing.assert_allclose(o.position, [0.011, -0.025, 0.065], atol=1.5e-3)  # printed to 1 mm
     assert abs(100 * o.width_m - 14.0) < 0.15
     np.testing.assert_allclose(o.approach, [0.0, 0.0, -1.0], atol=1e-6)

@@ -63,3 +63,19 @@ def test_missing_file_names_it(monkeypatch, tmp_path):
     monkeypatch.setattr(pretrained, "pretrained_path", lambda name="ggcnn_plus": missing)
     with pytest.raises(GGError, match="not installed"):
         load_pretrained("ggcnn")
+
+
+@pytest.mark.parametrize("name", pretrained.PRETRAINED)
+def test_stored_inference_settings_are_the_ones_chosen_on_validation(name):
+    # results/scale/scale_select.json is the validation run that chose them (`--ship` stores them)
+    import json
+    from pathlib import Path
+
+    from gg.rundir import tree_digest
+
+    _require(name)
+    chosen = json.loads((Path(__file__).resolve().parents[2] / "results" / "scale" / "scale_select.json")
+                        .read_text())["best"][name]
+    got = pretrained.inference_settings(name)
+    assert got == pretrained.InferenceSettings(chosen["reference_m"] or None, chosen["threshold"], chosen["tta"])
+    assert chosen["params"] == tree_digest(load_pretrained(name)[1])  # chosen for these very weights
