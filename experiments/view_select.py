@@ -13,7 +13,7 @@ verdict table each selector's success is read off per scene:
 
 - oracle: any view succeeds (the thesis's "baseline"); entropy, mass (§4.3.3); always-top;
 - quality: the view whose usable grasp (on the object, jaws clear of the table) the network
-  rates highest (`gg.ortho.select_view_by_quality`, the pipeline's `view="quality"`);
+  rates highest (`gg.ortho.select_view_by_quality`);
 - quality+margin: as quality, but the top view is kept unless another view's quality beats it
   by more than `top_margin` (the free setting, chosen on validation objects);
 - learned: a logistic regression over per-view features (quality, usable, entropy and mass

@@ -38,7 +38,7 @@ OK, NO_DEPTH, NO_PLANE, EMPTY_OBJECT, OUTSIDE_ROI, NO_GRASP = range(6)
 STATUS_NAMES = ("ok", "no valid depth (all NaN, inf or <= 0)", "no table plane found",
                 "no object points above the table", "object outside the ROI",
                 "no grasp on the object whose jaws clear the table")
-VIEWS = ("entropy", "mass", "quality") + VIEW_NAMES
+VIEWS = ("entropy", "mass") + VIEW_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -232,9 +232,7 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
       intrinsics: fx, fy, cx, cy in pixels.
       extrinsics: (4, 4) camera-to-world transform.
       key: PRNG key (RANSAC).
-      view: "entropy" | "mass" | "quality" | "front" | "side" | "top" (static). "quality" runs
-        the network on all three views and takes the view whose usable grasp the network rates
-        highest (`select_view_by_quality`).
+      view: "entropy" | "mass" | "front" | "side" | "top" (static).
       k: peaks tried, best first; the first centred on the object whose jaws clear the table is
         taken (static).
       padding: synthetic image padding, pixels (static).
@@ -245,11 +243,6 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
     """
     s = settings
     sc = ortho_scene(depth_m, intrinsics, key, padding=padding, settings=s)
-    if view == "quality":
-        every = jax.vmap(lambda v: _view_candidates(arch, params, sc, v, k, s))(jnp.arange(3, dtype=jnp.int32))
-        quality, usable = _taken_quality(every)
-        v, scores = select_view_by_quality(quality, usable, sc.entropy)
-        return _assemble(sc, v, scores, jax.tree.map(lambda a: a[v], every), extrinsics, s)
     v, scores = select_view(sc.entropy, sc.mass, view)
     return _assemble(sc, v, scores, _view_candidates(arch, params, sc, v, k, s), extrinsics, s)
 
@@ -275,12 +268,16 @@ def grasp_6dof_views(arch: Arch, params: Params, depth_m: jax.Array, intrinsics:
     views = jnp.arange(3, dtype=jnp.int32)
     every = jax.vmap(lambda v: _view_candidates(arch, params, sc, v, k, s))(views)
     quality, usable = _taken_quality(every)
-    scores = jnp.where(usable, quality, -jnp.inf)
+    scores = jnp.where(usable & (sc.status == OK), quality, -jnp.inf)
     return jax.vmap(lambda v, c: _assemble(sc, v, scores, c, extrinsics, s))(views, every)
 
 
 def select_view_by_quality(quality: jax.Array, usable: jax.Array, entropy: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The view whose grasp the network rates highest among those that pass the checks.
+
+    Applied to `grasp_6dof_views`' output (its `scores`, `status == OK` as `usable`) by
+    experiments/view_select.py; not a `view=` option of the pipeline, because on the test split it
+    did worse than always taking the top view (results/view_select).
 
     Args:
       quality: (3,) the smoothed quality of the grasp each view would execute (its first peak
@@ -500,9 +497,7 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
       intrinsics: fx, fy, cx, cy in pixels (`gg.geometry.Intrinsics`).
       extrinsics: (4, 4) camera-to-world transform (p_world = R p_cam + t).
       key: PRNG key for RANSAC; the same key gives the same result.
-      view: "entropy" (default, Eq. 4.5), "mass" or "quality" selection (the view whose usable
-        grasp the network rates highest, `select_view_by_quality`), or "front" / "side" / "top"
-        forced.
+      view: "entropy" (default, Eq. 4.5) or "mass" selection, or "front" / "side" / "top" forced.
       k: peaks tried in order of quality; the first whose jaws clear the table is taken.
       padding: synthetic image padding, pixels (thesis evaluation: 80).
       settings: OrthoSettings (thresholds, ROI, jaws, post-processing).

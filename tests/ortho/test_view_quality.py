@@ -1,4 +1,4 @@
-"""The pipeline's `view="quality"` option and `grasp_6dof_views` (every view forced on one scene)."""
+"""`select_view_by_quality` and `grasp_6dof_views` (every view forced on one scene)."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def batch():
     return depth, k, np.stack([ext30, ext60, ext60])
 
 
-def test_views_equal_forced_views_and_quality_picks_the_best_usable(batch):
+def test_views_equal_forced_views_and_quality_rule_on_them(batch):
     depth, k, exts = batch
     key = jax.random.key(5)
     every = jax.device_get(predict_grasp_6dof_views_batch(TOY, PARAMS, depth, k, exts, key))
@@ -55,17 +55,16 @@ def test_views_equal_forced_views_and_quality_picks_the_best_usable(batch):
         np.testing.assert_array_equal(every.choice[:, i], forced.choice)
         np.testing.assert_allclose(every.position[:, i], forced.position, atol=1e-5)
         np.testing.assert_array_equal(every.view[:, i], i)
-    q = jax.device_get(predict_grasp_6dof_batch(TOY, PARAMS, depth, k, exts, key, view="quality"))
     usable = every.status == OK
     for s in range(2):  # the two scenes with a box
         assert usable[s].any()
-        scores = np.where(usable[s], every.scores[s, 0], -np.inf)
-        np.testing.assert_array_equal(q.scores[s], scores)
-        v = int(q.view[s])
-        assert usable[s, v] and scores[v] == scores.max()
-        np.testing.assert_allclose(q.position[s], every.position[s, v], atol=1e-5)
-        np.testing.assert_allclose(q.rotation[s], every.rotation[s, v], atol=1e-5)
-        # the quality of a view's taken grasp is its peak at `choice`
+        v, scores = select_view_by_quality(every.scores[s, 0], usable[s], every.entropy[s, 0])
+        v = int(v)
+        assert usable[s, v] and scores[v] == np.max(np.asarray(scores))
+        # a view's score is the quality of its taken grasp, -inf where it has none
         g = every.grasps
-        assert scores[v] == pytest.approx(float(g.quality[s, v, every.choice[s, v]]))
-    assert int(q.status[2]) not in (OK, NO_GRASP)  # the empty scene keeps its own failure
+        for i in range(3):
+            want = float(g.quality[s, i, every.choice[s, i]]) if usable[s, i] else -np.inf
+            assert float(every.scores[s, 0, i]) == pytest.approx(want)
+    assert np.all(every.status[2] != OK) and np.all(every.status[2] != NO_GRASP)  # the empty scene's own failure
+    assert np.all(np.isneginf(every.scores[2, 0]))
