@@ -580,12 +580,15 @@ def markdown(out: dict) -> str:
              f"{cfg['val_images']} held-out-object images; sim heuristic on {cfg['val_scenes']} held-out-object "
              f"scenes, nadir camera(s) {', '.join(f'{d:g} m' for d in cfg['sim_distances'])}, top-1 usable of "
              f"{cfg['peaks']} peaks, MuJoCo C",
+             *([] if out["stage"] == "report" else [
              f"- evaluation: the best-scoring node of each chosen path trained {cfg['final_epochs']} more epochs on "
              f"{cfg['final_images']} training images; the control is the shipped GG-CNN trained the same way; "
              f"{out['test_scenes']} TEST scenes (the first {cfg['test_scenes_per_object']} of each of 100 test "
              "objects in results/headline/scenes.npz), top-down, top-1 usable of "
              f"{cfg['peaks']} peaks, inference scale distance / {cfg['scale_reference_m']:g} m; Wilson 95 % "
-             "intervals", "", "## Searches", "",
+             "intervals"]),
+             "- wall time: the search sessions' time after the dataset is loaded and rendered (`wall.json`)",
+             "", "## Searches", "",
              "| variant | heuristic | lookahead | retrain | transpose | nodes | wall time | best node (val score) "
              "| params | architecture |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v, s in out["searches"].items():
