@@ -43,7 +43,7 @@ class Config:
     objects: int = 100
     scenes_per_object: int = 10
     cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
-    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus", "analytic", "random")
+    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus", "ggcnn_plus_ranked", "analytic", "random")
     peaks: int = 5
     candidates: int = 64
     chunk: int = 250
@@ -59,12 +59,15 @@ class Config:
     # eight-fold test-time augmentation (gg.nets.tta); chosen by experiments/scale_select.py too
     threshold: tuple[tuple[str, float], ...] = ()
     tta: tuple[str, ...] = ()
+    # or all three from the validation run that chose them (its "best" per network; refused if it
+    # was made for other weights); "" = the fields above
+    inference_from: str = "results/scale/scale_select.json"
 
 
 PRESETS = {
     "full": dict(),
     "ci": dict(objects=3, scenes_per_object=1, models=("ggcnn", "analytic", "random"), peaks=2, chunk=2,
-               out="runs/headline_ci"),
+               out="runs/headline_ci", inference_from=""),
 }
 LEARNED = ("rss", "ggcnn", "ggcnn_plus")
 LABELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
@@ -98,6 +101,35 @@ def main(argv=None) -> int:
     return 0
 
 
+def inference_from_validation(cfg: Config, nets: dict) -> Config:
+    """`cfg` with scale_reference_m, threshold and tta read from `cfg.inference_from` (the
+    `best` of `experiments/scale_select.py`'s JSON) for the loaded networks."""
+    from gg.rundir import tree_digest
+
+    if cfg.scale_reference_m or cfg.threshold or cfg.tta:
+        raise GGError("give the inference settings either by inference_from or by scale_reference_m / threshold / "
+                      "tta, not both (set inference_from= to use the fields)")
+    path = Path(cfg.inference_from)
+    if not path.is_file():
+        raise GGError(f"{path} (inference_from) is missing: run experiments/scale_select.py --preset full first, "
+                      "or set inference_from= for predict_grasp's defaults")
+    best = json.loads(path.read_text()).get("best", {})
+    refs, thresholds, tta = [], [], []
+    for m, (_, params) in sorted(nets.items()):
+        if m not in best:
+            raise GGError(f"{path} has no settings for {m}; rerun scale_select with it")
+        if best[m].get("params") != tree_digest(params):
+            raise GGError(f"{path} chose the settings of {m} for other weights; rerun scale_select on these")
+        b = best[m]
+        if b["reference_m"]:
+            refs.append((m, float(b["reference_m"])))
+        if b["threshold"] != 0.2:
+            thresholds.append((m, float(b["threshold"])))
+        if b["tta"]:
+            tta.append(m)
+    return dataclasses.replace(cfg, scale_reference_m=tuple(refs), threshold=tuple(thresholds), tta=tuple(tta))
+
+
 def run(cfg: Config, command: str) -> dict:
     from gg.nets.scale import scale_for_distance
     from gg.nets.weights import load_model
@@ -128,6 +160,8 @@ def run(cfg: Config, command: str) -> dict:
         raise GGError(f"unknown models {unknown}; use some of {sorted(LABELS)}")
     nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path)
             for m in {RANKED.get(m, m) for m in cfg.models} if m in LEARNED}
+    if cfg.inference_from:
+        cfg = inference_from_validation(cfg, nets)
     cells, calib = {}, {}
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)
@@ -303,13 +337,15 @@ def markdown(result: dict, calib: dict) -> str:
         "# Headline: top-down grasp success on unseen objects",
         "",
         f"- command: `{result['command']}`",
-        f"- machine: {result['machine']}; date: {result['date']}; wall time {result['seconds'] / 60:.0f} min",
+        f"- machine: {result['machine']}; date: {result['date']}; wall time of this invocation "
+        f"{result['seconds'] / 60:.0f} min (cells finished by earlier runs of the same settings are read back)",
         f"- scenes: {result['n_scenes']} ({cfg['objects']} test-split random_urdfs objects, folders ending in 0, "
         f"× {cfg['scenes_per_object']} resting poses); trials: MuJoCo C (`gg.sim.trials`, backend `{cfg['backend']}`)",
         "- cameras: nadir, 300 px, 40° vertical field of view, at " + ", ".join(
             f"{n} {d:g} m" for n, d in cfg["cameras"]) + "; simulator sha256 " + result["simulator"][:12],
         "- every scene counts; a scene without a grasp is a failure (`no_grasp`). Intervals: Wilson 95 %.",
-        "- inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`): "
+        "- inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`"
+        + (f", read from `{cfg['inference_from']}`" if cfg.get("inference_from") else "") + "): "
         + (", ".join(f"{LABELS[m]}: images resampled by distance / {r:g} m" for m, r in cfg["scale_reference_m"])
            if cfg["scale_reference_m"] else "none (every network sees the images as they are)"),
         "- quality threshold (chosen there too): " + ", ".join(
