@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 
 from gg.search.beam import SearchResult
@@ -61,13 +63,7 @@ def plot_search(result: SearchResult, path: str | Path, *, title: str | None = N
     ax.set_title(title or f"beam search{' with lookahead' if cfg.lookahead else ''}: k={cfg.k}, depth={cfg.depth}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return _save(fig, path)
 
 
 def plot_tree(result: SearchResult, path: str | Path, *, title: str | None = None) -> Path:
@@ -106,9 +102,16 @@ def plot_tree(result: SearchResult, path: str | Path, *, title: str | None = Non
     ax.set_xticks(range(cfg.depth + 1))
     ax.set_title(title or f"search tree: k={cfg.k}, depth={cfg.depth}", fontsize=9)
     ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    """Write the figure atomically (a temporary file, then a rename) and close it."""
+    import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
+
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.png")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{time.monotonic_ns()}.png")  # unique per writer
     fig.savefig(tmp)
     plt.close(fig)
     tmp.replace(path)
