@@ -16,6 +16,13 @@ It prints a table with the machine and writes everything to --out as JSON.
     python benchmarks/predict_latency.py --out results/predict_latency_cpu.json          # CPU
     python benchmarks/predict_latency.py --max-batch 1024 --out predict_latency_gpu.json  # GPU
 
+`--batch-table` instead measures, interleaved in one run, `predict_grasp`'s time per image at each of
+`--table-batches` (shipped GG-CNN+ by default, `--model`), beside the same work on the whole batch at
+once (preprocessing, network, smoothing, peaks, jitted without the input checks: what `predict_grasp`
+did before it ran batches in chunks on the CPU) and the network alone on the whole batch:
+
+    python benchmarks/predict_latency.py --batch-table --note "..." --out results/predict_batch_cpu.json
+
 Without torch installed the JAX part still runs and the reference is reported as skipped.
 """
 
@@ -35,9 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import gg
-from gg.nets import GGCNN, apply, init, load_keras
+from gg.nets import GGCNN, apply, init, load_keras, load_pretrained
+from gg.nets import postprocess as pp
 from gg.nets.postprocess import predict_grasp
-from gg.provenance import cpu_model
+from gg.provenance import cpu_model, machine_info
 
 SHARED_WEIGHTS = Path(__file__).resolve().parents[1].parent / "shared" / "weights"
 
@@ -170,6 +178,92 @@ def make_reference(params, device: str = "cpu"):
     return reference, f"torch {torch.__version__} on {device}, {torch.get_num_threads()} threads"
 
 
+# --------------------------------------------------------------------------- per-image time against batch size
+
+def _whole_batch_fn(arch):
+    """predict_grasp's work (default settings, k=1) on the whole batch in one vmapped step, jitted, no checks."""
+    smooth, peaks = jax.vmap(pp.smooth_maps), jax.vmap(pp.grasps_from_maps)
+
+    def run(params, depth):
+        pre = pp._preprocess_batch(depth)
+        return peaks(smooth(apply(arch, params, pre.net_input[..., None])))
+
+    return jax.jit(run)
+
+
+def batch_table(arch, params, images: np.ndarray, batches: list[int], *, rounds: int, min_call_s: float) -> dict:
+    """ms per image of `predict_grasp` and of the whole-batch network at each batch size, interleaved.
+
+    Every round calls each (variant, batch) in turn; a call is repeated until it has run
+    `min_call_s` and its mean is the round's figure; the medians over rounds are returned with
+    each batch's ratio to batch 1 (above 1: a batch costs more per image than one image).
+    """
+    params = jax.device_put(params)
+    net = jax.jit(lambda p, x: apply(arch, p, x))
+    whole = _whole_batch_fn(arch)
+    fns = {}
+    for b in batches:
+        x = jax.device_put(jnp.asarray(images[0] if b == 1 else images[:b]))
+        xb, xn = jax.device_put(jnp.asarray(images[:b])), jax.device_put(jnp.asarray(images[:b, :, :, None]))
+        fns[("predict_grasp", b)] = lambda x=x: jax.block_until_ready(predict_grasp(arch, params, x))
+        fns[("whole_batch_pipeline", b)] = lambda xb=xb: jax.block_until_ready(whole(params, xb))
+        fns[("network_whole_batch", b)] = lambda xn=xn: jax.block_until_ready(net(params, xn))
+    for fn in fns.values():
+        fn()
+        fn()
+    reps = {}
+    for key, fn in fns.items():
+        t = time.perf_counter()
+        fn()
+        reps[key] = max(1, int(min_call_s / max(time.perf_counter() - t, 1e-6)))
+    times = {key: [] for key in fns}
+    for _ in range(rounds):
+        for key, fn in fns.items():
+            t = time.perf_counter()
+            for _ in range(reps[key]):
+                fn()
+            times[key].append((time.perf_counter() - t) / reps[key] / key[1])
+    table = {}
+    for (name, b), t in times.items():
+        table.setdefault(name, {})[b] = {"ms_per_image": 1e3 * statistics.median(t), "rounds": len(t),
+                                         "calls_per_round": reps[(name, b)]}
+    for rows in table.values():
+        for b in rows:
+            rows[b]["vs_batch1"] = rows[b]["ms_per_image"] / rows[1]["ms_per_image"]
+    return table
+
+
+def run_batch_table(args) -> int:
+    """The --batch-table mode: the per-image table for one model, printed and written to --out."""
+    if args.weights:
+        arch, params, weights = load_params(args.weights)
+    else:
+        arch, params = load_pretrained(args.model)
+        weights = f"gg.nets.load_pretrained({args.model!r})"
+    batches = sorted(set(args.table_batches) | {1})
+    images = depth_images(max(batches), np.random.default_rng(0))
+    table = batch_table(arch, params, images, batches, rounds=args.repeats, min_call_s=args.min_time)
+    results = {"benchmark": "predict_batch", "machine": machine_info(), "note": args.note, "weights": weights,
+               "arch": arch.name, "image": [300, 300], "jax_backend": jax.default_backend(), "table": table}
+    print(f"machine: {results['machine']}; {args.note}")
+    print(f"{weights}: ms per image (median of {args.repeats} interleaved rounds; ratio to batch 1)")
+    for name, rows in table.items():
+        print(f"  {name:<20} " + "  ".join(f"b{b} {r['ms_per_image']:.2f} ({r['vs_batch1']:.2f})"
+                                             for b, r in rows.items()))
+    if args.out:
+        _write_json(args.out, results)
+    return 0
+
+
+def _write_json(path: str, results: dict) -> None:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(json.dumps(results, indent=2))
+    os.replace(tmp, out)
+    print(f"wrote {out}")
+
+
 # --------------------------------------------------------------------------- main
 
 def main(argv=None) -> int:
@@ -182,7 +276,13 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", default=None, help="Keras HDF5 (default: ../shared/weights, else random)")
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--out", default=None, help="write the results as JSON here")
+    ap.add_argument("--batch-table", action="store_true", help="only the per-image time against batch size")
+    ap.add_argument("--table-batches", type=int, nargs="+", default=[1, 2, 4, 8, 16])
+    ap.add_argument("--model", default="ggcnn_plus", help="shipped weights for --batch-table (without --weights)")
+    ap.add_argument("--note", default="", help="free text stored with --batch-table results (e.g. a shared CPU)")
     args = ap.parse_args(argv)
+    if args.batch_table:
+        return run_batch_table(args)
 
     arch, params, weights = load_params(args.weights)
     rng = np.random.default_rng(0)
@@ -271,12 +371,7 @@ def main(argv=None) -> int:
         print(f"{b:>6} {g:>12.1f} {rs:>12} {ratio:>7}")
 
     if args.out:
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(results, indent=2))
-        os.replace(tmp, out)
-        print(f"wrote {out}")
+        _write_json(args.out, results)
     return 0
 
 

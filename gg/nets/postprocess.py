@@ -260,15 +260,44 @@ def grasps_from_maps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, 
 
 # --------------------------------------------------------------------------- entry points
 
-def _maps_batch(arch: Arch, params: Params, depth_m: jax.Array, sigmas: tuple[float, float, float],
-                mode: Mode, tta: bool) -> tuple[SmoothedMaps, jax.Array]:
-    pre = _preprocess_batch(depth_m)
+# Images per step of the CPU scan in `_per_chunk`: XLA's CPU convolutions cost more per image as the
+# batch grows (a batch's activations outgrow the caches), so on the CPU predict_grasp runs a batch
+# image by image (each image then gives its one-image grasps bit for bit).
+CPU_CHUNK = 1
+
+
+def _per_chunk(fn, *xs: jax.Array):
+    # fn over the leading axis of xs, on the CPU in a scan over chunks of CPU_CHUNK rows (each a batch
+    # of its own, as a call with that many images), elsewhere on the whole batch at once.
+    n, c = xs[0].shape[0], CPU_CHUNK
+
+    def chunked(*xs):
+        if n <= c:
+            return fn(*xs)
+        m = n - n % c
+        out = lax.map(lambda a: fn(*a), tuple(x[:m].reshape(m // c, c, *x.shape[1:]) for x in xs))
+        out = jax.tree.map(lambda a: a.reshape(m, *a.shape[2:]), out)
+        if m == n:
+            return out
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), out, fn(*(x[m:] for x in xs)))
+
+    return lax.platform_dependent(*xs, cpu=chunked, default=fn)
+
+
+def _smoothed(arch: Arch, params: Params, pre: Preprocessed, sigmas: tuple[float, float, float], mode: Mode,
+              tta: bool) -> SmoothedMaps:
     x = pre.net_input[..., None]
     raw = dihedral_mean(arch, params, x) if tta else apply(arch, params, x)
     sm = jax.vmap(functools.partial(smooth_maps, sigma_quality=sigmas[0], sigma_angle=sigmas[1],
                                     sigma_width=sigmas[2], mode=mode))(raw)
     nan = jnp.where(pre.ok[:, None, None], 0.0, jnp.nan)
-    return SmoothedMaps(*(m + nan for m in sm)), pre.ok
+    return SmoothedMaps(*(m + nan for m in sm))
+
+
+def _maps_batch(arch: Arch, params: Params, depth_m: jax.Array, sigmas: tuple[float, float, float],
+                mode: Mode, tta: bool) -> tuple[SmoothedMaps, jax.Array]:
+    pre = _preprocess_batch(depth_m)
+    return _smoothed(arch, params, pre, sigmas, mode, tta), pre.ok
 
 
 def _unbatch(tree, batched: bool):
@@ -279,10 +308,12 @@ def _unbatch(tree, batched: bool):
 @functools.partial(jax.jit, static_argnames=("arch", "batched", "k", "sigmas", "mode", "min_distance",
                                              "threshold", "border", "tta"))
 def _predict_grasp_jit(arch, params, depth_m, *, batched, k, sigmas, mode, min_distance, threshold, border, tta):
-    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode, tta)
-    g = jax.vmap(functools.partial(grasps_from_maps, k=k, min_distance=min_distance, threshold=threshold,
-                                   border=border))(sm)
-    return _unbatch(g, batched), ok
+    pre = _preprocess_batch(depth_m if batched else depth_m[None])  # whole batch: one hole-filling cond
+    peaks = jax.vmap(functools.partial(grasps_from_maps, k=k, min_distance=min_distance, threshold=threshold,
+                                       border=border))
+    g = _per_chunk(lambda x, ok: peaks(_smoothed(arch, params, Preprocessed(x, ok), sigmas, mode, tta)),
+                   pre.net_input, pre.ok)
+    return _unbatch(g, batched), pre.ok
 
 
 @functools.partial(jax.jit, static_argnames=("arch", "batched", "sigmas", "mode", "tta"))

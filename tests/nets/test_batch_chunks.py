@@ -1,0 +1,46 @@
+"""predict_grasp on the CPU runs a batch in chunks of CPU_CHUNK images (postprocess._per_chunk): a batch gives
+each image's one-image grasps, with and without a remainder chunk, with and without TTA."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from gg import nets
+from gg.nets import postprocess as pp
+
+
+@pytest.fixture(scope="module")
+def model():
+    return nets.SHALLOW, nets.init(jax.random.key(1), nets.SHALLOW)
+
+
+def _depths(n: int, size: int) -> np.ndarray:
+    rng = np.random.default_rng(n * 1000 + size)
+    return (0.6 + 0.03 * rng.random((n, size, size))).astype(np.float32)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the chunked path is the CPU's")
+@pytest.mark.parametrize("tta", [False, True])
+def test_batch_equals_each_image_alone_bit_for_bit(model, tta):
+    arch, params = model
+    d = _depths(3, 48)
+    g = pp.predict_grasp(arch, params, d, k=2, min_distance=4, tta=tta)
+    for i in range(3):
+        gi = pp.predict_grasp(arch, params, d[i], k=2, min_distance=4, tta=tta)
+        for a, b in zip(g, gi):
+            np.testing.assert_array_equal(np.asarray(a)[i], b)
+
+
+def test_chunks_with_a_remainder_give_the_same_grasps(model, monkeypatch):
+    arch, params = model
+    d = _depths(5, 40)  # a shape of its own: CPU_CHUNK is read when the function is traced
+    monkeypatch.setattr(pp, "CPU_CHUNK", 2)  # chunks of 2, 2 and a remainder of 1
+    chunked = pp.predict_grasp(arch, params, d, k=2, min_distance=4)
+    alone = [pp.predict_grasp(arch, params, d[i], k=2, min_distance=4) for i in range(5)]
+    assert chunked.row.shape == (5, 2)
+    for i in range(5):
+        np.testing.assert_array_equal(np.asarray(chunked.row)[i], alone[i].row)
+        np.testing.assert_array_equal(np.asarray(chunked.col)[i], alone[i].col)
+        np.testing.assert_allclose(np.asarray(chunked.quality)[i], alone[i].quality, atol=1e-6)
