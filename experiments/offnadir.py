@@ -56,6 +56,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gg.io import write_bytes_atomic  # noqa: E402
+from gg.progress import make_bar  # noqa: E402
 from gg.nets import load_keras  # noqa: E402
 from gg.nets.checkpoint import load_checkpoint  # noqa: E402
 from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
@@ -542,6 +543,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
             predicted[s] = got
     _log(f"{len(sc)} scenes; {len(specs)} rows, {len(predicted)} with stored grasps")
     rows, computed = {}, []
+    bar = make_bar(enabled=True, desc="off-nadir rows", unit="row", total=len(specs))  # stderr, terminals only
     for e in cfg.elevations:
         at_e = [s for s in specs if s[2] == e]
         if not at_e:
@@ -574,6 +576,9 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
             rows[s], ran = run_row(cfg, s, sc, sg, preds[s], work, times)
             if fresh or ran:
                 computed.append(row_key(*s))
+            bar.set_postfix_str(row_key(*s), refresh=False)
+            bar.update(1)
+    bar.close()
 
     ordered = [rows[s] for s in sorted(specs, key=lambda s: (cfg.models.index(s[0]), PIPELINES.index(s[1]), s[2]))]
     notes = []
