@@ -278,7 +278,7 @@ def test_predict_native_frame_with_intrinsics_json(capsys, tmp_path, camera):
     # 640×480 is no multiple of 12: the frame is edge-padded to 480×648 and the grasp reported
     # in the frame's own pixels; uint16 is read as millimetres without --units.
     r = _predict_strict(capsys, [camera / "frame.png", "--intrinsics", camera / "cam.json", "--k", "3",
-                                 "--out", tmp_path / "o.png"])
+                                 "--scale-reference", "0", "--out", tmp_path / "o.png"])
     assert r["schema"] == "gg.predict/1" and r["shape"] == [480, 640] and r["depth_scale_m"] == 0.001
     assert r["crop"] == [0, 0, 480, 640] and r["pad"] == [0, 0, 4, 4] and r["net_input_shape"] == [480, 648]
     assert r["frame"] == "camera_optical" and r["extrinsics"] is None

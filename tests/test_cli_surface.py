@@ -141,8 +141,8 @@ def test_out_into_missing_folder_fails_before_any_work(capsys, small_depth, tmp_
 
 def test_subprocess_predict_json_is_strict(small_depth, tmp_path):
     # The output parses without NaN / Infinity even where a value could be missing.
-    r = _gg(["predict", small_depth, "--fx", 100, "--fy", 100, "--cx", 47.5, "--cy", 47.5, "--out", tmp_path / "o.png"],
-            capture_output=True)
+    r = _gg(["predict", small_depth, "--fx", 100, "--fy", 100, "--cx", 47.5, "--cy", 47.5, "--scale-reference", 0,
+             "--out", tmp_path / "o.png"], capture_output=True)
     assert r.returncode == 0, r.stderr
 
     def no_constant(name):
