@@ -2,7 +2,24 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load_script(path: str | Path, name: str | None = None):
+    """The Python file at `path` (relative to the repository root) imported as module `name`
+    (default: its stem), registered in sys.modules first: dataclasses look their module up by name."""
+    path = REPO / path
+    spec = importlib.util.spec_from_file_location(name or path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def box_images(rng: np.random.Generator, n: int, size: int = 64):

@@ -3,7 +3,6 @@ the shell entry work (no GPU: the commands are printed, or are tiny stand-ins)."
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import shutil
 import subprocess
@@ -11,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import load_script  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SUITE_PY = REPO / "tools" / "gpu" / "suite.py"
@@ -18,11 +18,7 @@ ENTRY_SH = REPO / "tools" / "gpu" / "gpu_suite.sh"
 
 
 def _load_suite():
-    spec = importlib.util.spec_from_file_location("gpu_suite", SUITE_PY)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SUITE_PY, "gpu_suite")
 
 
 suite = _load_suite()

@@ -9,7 +9,6 @@ evaluation dropped such scenes). Same architecture, so both slots share one comp
 from __future__ import annotations
 
 import gg.ortho as ortho_status
-import importlib.util
 import json
 import os
 import shutil
@@ -28,19 +27,12 @@ from gg.nets.checkpoint import save_checkpoint
 from gg.nets import load_keras
 from gg.pipelines import REASON_NO_PEAK, REASON_TABLE, SceneGrasps
 from gg.sim import STAGE_NAMES, Grasp, camera_poses, hits_table
+from helpers import load_script  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _load_module():
-    spec = importlib.util.spec_from_file_location("offnadir", REPO / "experiments" / "offnadir.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["offnadir"] = mod  # dataclasses look the module up by name
-    spec.loader.exec_module(mod)
-    return mod
-
-
-offnadir = _load_module()
+offnadir = load_script("experiments/offnadir.py")
 
 
 def test_summarize_row_reports_sim_success_verdicts():

@@ -15,6 +15,7 @@ import pytest
 
 from gg.sim import mjcf, scenes, trials
 from gg.types import GGError
+from helpers import load_script  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "experiments"))  # the scripts import each other as top-level modules
@@ -71,10 +72,7 @@ def test_contact_counts_by_kind():
 
 def _suite_strings():
     """AGREE_ARGS and WARP_AGREE_ARGS of tools/gpu/suite.py, the commands the GPU suite runs."""
-    spec = importlib.util.spec_from_file_location("gpu_suite_for_agreement", REPO / "tools" / "gpu" / "suite.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+    module = load_script("tools/gpu/suite.py", "gpu_suite_for_agreement")
     return module.AGREE_ARGS, module.WARP_AGREE_ARGS
 
 

@@ -3,9 +3,7 @@ function, the parity check holds, and the FLOP count is the hand-derived one."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,16 +13,13 @@ pytest.importorskip("torch", reason="torch_compare needs PyTorch: pip install -e
 pytest.importorskip("skimage", reason="the reference post-processing needs scikit-image")
 
 from gg.nets import GGCNN  # noqa: E402
+from helpers import load_script  # noqa: E402
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "torch_compare.py"
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("torch_compare", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 tc = _load()

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,19 +10,12 @@ import pytest
 
 from gg.rundir import RunDir
 from gg.types import GGError
+from helpers import load_script  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _load_module():
-    spec = importlib.util.spec_from_file_location("view_select", REPO / "experiments" / "view_select.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["view_select"] = mod  # dataclasses look the module up by name
-    spec.loader.exec_module(mod)
-    return mod
-
-
-vs = _load_module()
+vs = load_script("experiments/view_select.py")
 INF = -np.inf
 
 
