@@ -553,7 +553,7 @@ def predict_frame(arch, params, depth: np.ndarray, box: tuple[int, int, int, int
       k: number of grasps.
     """
     from gg.nets.postprocess import find_grasps, predict_maps
-    from gg.nets.scale import resample_depth, stride_multiple
+    from gg.nets.scale import grasps_to_input, resample_depth, stride_multiple
 
     top, left, ch, cw = box
     region = depth[top:top + ch, left:left + cw]
@@ -564,9 +564,8 @@ def predict_frame(arch, params, depth: np.ndarray, box: tuple[int, int, int, int
     maps = predict_maps(arch, params, padded, tta=tta)
     maps = type(maps)(*(m[pad[0]:pad[0] + size[0], pad[2]:pad[2] + size[1]] for m in maps))
     g = find_grasps(maps, k=k, threshold=threshold)
-    row = np.clip(np.rint((np.asarray(g.row) + 0.5) / s_row - 0.5), 0, ch - 1).astype(np.int32) + top
-    col = np.clip(np.rint((np.asarray(g.col) + 0.5) / s_col - 0.5), 0, cw - 1).astype(np.int32) + left
-    grasps = g._replace(row=row, col=col, width_px=np.asarray(g.width_px) / (0.5 * (s_row + s_col)))
+    grasps = grasps_to_input(g, (s_row, s_col), (ch, cw))
+    grasps = grasps._replace(row=grasps.row + top, col=grasps.col + left)  # full-frame pixels
     quality = np.full(depth.shape, np.nan, np.float32)
     q = np.asarray(maps.quality)
     quality[top:top + ch, left:left + cw] = q if scale is None else resample_depth(q, (ch, cw))

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from gg.nets.postprocess import SmoothedMaps
 
 __all__ = ["stride_multiple", "resample_size", "resample_depth", "predict_grasp_scaled", "predict_maps_scaled",
-           "scale_for_distance"]
+           "grasps_to_input", "scale_for_distance"]
 
 MIN_SCALE, MAX_SCALE = 0.1, 4.0
 
@@ -115,9 +115,16 @@ def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, *
     """
     from gg.nets.postprocess import predict_grasp  # pylint: disable=import-outside-toplevel
 
-    resampled, _, (s_row, s_col) = _resampled(arch, depth_m, scale)
-    h, w = np.shape(depth_m)[-2:]
-    g = predict_grasp(arch, params, resampled, **predict_kw)
+    resampled, _, factors = _resampled(arch, depth_m, scale)
+    return grasps_to_input(predict_grasp(arch, params, resampled, **predict_kw), factors, np.shape(depth_m)[-2:])
+
+
+def grasps_to_input(g: Grasps, factors: tuple[float, float], hw: tuple[int, int]) -> Grasps:
+    """Grasps in the pixels of an image resampled by `factors` = (s_row, s_col) -> grasps in the
+    (H, W) = `hw` input's pixels: row = (row' + 0.5) / s_row - 0.5 rounded to the nearest pixel and
+    clipped to the image (the same for col), width_px = width' / mean(s); angles, quality and
+    valid are kept (s_row ≈ s_col)."""
+    (s_row, s_col), (h, w) = factors, hw
     row = np.clip(np.rint((np.asarray(g.row) + 0.5) / s_row - 0.5), 0, h - 1).astype(np.int32)
     col = np.clip(np.rint((np.asarray(g.col) + 0.5) / s_col - 0.5), 0, w - 1).astype(np.int32)
     width = np.asarray(g.width_px) / (0.5 * (s_row + s_col))
