@@ -34,3 +34,19 @@ def shared_weights() -> Path:
     if not (WEIGHTS / "ggcnn_rss_epoch29.hdf5").is_file():
         pytest.skip(f"published GG-CNN weights not found at {WEIGHTS} (set GG_SHARED to the shared/ folder)")
     return WEIGHTS
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop JAX's compiled programs after each test module.
+
+    One pytest process runs the whole suite; without this, every module's executables stay cached
+    until the end and the process grows until an XLA compile late in the run fails for lack of memory.
+    """
+    yield
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
