@@ -39,7 +39,9 @@ class Config:
 
     data: the engine folder. out: work folder (checkpoints, histories).
     epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
-    batch_size, lr, crop, max_shift: `gg.nets.verdict_train.run` settings.
+    batch_size, lr, crop, max_shift, loss, schedule: `gg.nets.verdict_train.run` settings
+        (loss "masked": angle and width learnt only from successful candidates; "dense": every
+        head on every pixel, the loss of the weights shipped before 2026-12-18).
     val_scenes: validation scenes simulated after every epoch (the first passes of the
         validation objects, each with its own random camera).
     models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
@@ -54,6 +56,8 @@ class Config:
     lr: float = 1e-3
     crop: int = 120
     max_shift: int = 24
+    loss: str = "masked"
+    schedule: str = "cosine"
     val_scenes: int = 450
     seed: int = 0
     models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
@@ -169,6 +173,7 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     root = jax.random.key(cfg.seed)
     evaluate = make_evaluate(records, depth, val_rows, camera, jax.random.fold_in(root, 7))
     common = dict(seed=cfg.seed, batch_size=cfg.batch_size, lr=cfg.lr, crop=cfg.crop, max_shift=cfg.max_shift,
+                  loss=cfg.loss, schedule=cfg.schedule,
                   evaluate_fn=evaluate, select="val/sim_success", progress=True,
                   log=lambda m: log(json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
                                                for k, v in m.items()})))

@@ -112,19 +112,7 @@ def verdict_label_maps(rects: jax.Array, rect_valid: jax.Array, success: jax.Arr
     rect_valid = jnp.asarray(rect_valid, bool)
     success = jnp.asarray(success, bool) & rect_valid
     params = corners_to_rect(rects)
-    # Inside the central third: |u| <= length / 6 along the opening axis (col, row) ∝ (cos θ, -sin θ)
-    # and |v| <= width / 2 across it, pixel centres on the boundary included (a rotated-frame test,
-    # cheaper than `polygon_mask` by the vertex count; it differs from it only on boundary ties).
-    rows = jnp.arange(shape[0], dtype=jnp.float32)[:, None]
-    cols = jnp.arange(shape[1], dtype=jnp.float32)[None, :]
-    dr = rows[None] - params.center[:, 0, None, None]
-    dc = cols[None] - params.center[:, 1, None, None]
-    cos, sin = jnp.cos(params.angle)[:, None, None], jnp.sin(params.angle)[:, None, None]
-    u = dc * cos - dr * sin
-    v = dc * sin + dr * cos
-    eps = 1e-4
-    inside = ((jnp.abs(u) <= params.length[:, None, None] / 6 + eps)
-              & (jnp.abs(v) <= params.width[:, None, None] / 2 + eps) & rect_valid[:, None, None])  # (R, H, W)
+    inside = _central_thirds(params, rect_valid, shape)  # (R, H, W)
     n = inside.sum(0).astype(jnp.float32)
     ok = (inside & success[:, None, None]).sum(0).astype(jnp.float32)
     # The covering candidate that sets angle and width: the last successful one, else the last one.
@@ -137,3 +125,57 @@ def verdict_label_maps(rects: jax.Array, rect_valid: jax.Array, success: jax.Arr
     quality = jnp.where(covered, ok / jnp.maximum(n, 1.0), 0.0)
     return GraspMaps(quality=quality, cos2=jnp.cos(2 * angle), sin2=jnp.sin(2 * angle),
                      width=jnp.clip(width, 0.0, MAX_WIDTH_PX) / MAX_WIDTH_PX)
+
+
+def _central_thirds(params, rect_valid: jax.Array, shape: tuple[int, int]) -> jax.Array:
+    """(R, H, W) bool: pixel centres inside each valid rectangle's central third along its opening axis.
+
+    |u| <= length / 6 along the opening axis (col, row) ∝ (cos θ, -sin θ) and |v| <= width / 2
+    across it, boundary included (a rotated-frame test, cheaper than `polygon_mask` by the vertex
+    count; it differs from it only on boundary ties).
+    """
+    rows = jnp.arange(shape[0], dtype=jnp.float32)[:, None]
+    cols = jnp.arange(shape[1], dtype=jnp.float32)[None, :]
+    dr = rows[None] - params.center[:, 0, None, None]
+    dc = cols[None] - params.center[:, 1, None, None]
+    cos, sin = jnp.cos(params.angle)[:, None, None], jnp.sin(params.angle)[:, None, None]
+    u = dc * cos - dr * sin
+    v = dc * sin + dr * cos
+    eps = 1e-4
+    return ((jnp.abs(u) <= params.length[:, None, None] / 6 + eps)
+            & (jnp.abs(v) <= params.width[:, None, None] / 2 + eps) & rect_valid[:, None, None])
+
+
+def verdict_masked_maps(rects: jax.Array, rect_valid: jax.Array, success: jax.Array, *,
+                        shape: tuple[int, int]) -> tuple[GraspMaps, jax.Array]:
+    """Label maps whose angle and width come only from successful candidates, with their mask.
+
+    Quality is `verdict_label_maps`'s (the success rate of the covering candidates). Where at
+    least one successful candidate covers a pixel, cos 2θ, sin 2θ and width / 150 are the means
+    over the successful covering candidates (the least-squares target of their set, so the order
+    of the candidates does not matter); elsewhere they are the background values (1, 0, 0) and
+    the mask is False. A loss that weights the angle and width heads by the mask learns them
+    only from grasps that worked, instead of from failures and from the table.
+
+    Args:
+      rects, rect_valid, success, shape: as `verdict_label_maps`.
+
+    Returns:
+      (maps, mask): `GraspMaps` of (H, W) float32 and an (H, W) bool mask.
+    """
+    rects = jnp.asarray(rects, jnp.float32)
+    rect_valid = jnp.asarray(rect_valid, bool)
+    success = jnp.asarray(success, bool) & rect_valid
+    params = corners_to_rect(rects)
+    quality = verdict_label_maps(rects, rect_valid, success, shape=shape).quality
+    hits = _central_thirds(params, success, shape).astype(jnp.float32)  # (R, H, W), successes only
+    n = hits.sum(0)
+    mask = n > 0
+
+    def mean(values, background):
+        return jnp.where(mask, jnp.einsum("rhw,r->hw", hits, values) / jnp.maximum(n, 1.0), background)
+
+    width = jnp.clip(params.length, 0.0, MAX_WIDTH_PX) / MAX_WIDTH_PX
+    maps = GraspMaps(quality=quality, cos2=mean(jnp.cos(2 * params.angle), 1.0),
+                     sin2=mean(jnp.sin(2 * params.angle), 0.0), width=mean(width, 0.0))
+    return maps, mask

@@ -4,7 +4,8 @@ The network input of every image is computed once on the full frame (`gg.data.la
 depth minus the frame's mean), exactly as `predict_grasp` sees it; a training step then takes a
 `crop`×`crop` window of that input at a random offset around the image centre (the object: the
 cameras of `gg.sim.datagen` aim at it), draws the label maps of the window from the candidates
-(`gg.data.labels.verdict_label_maps`) and applies a random flip and quarter turn (exact on the
+(`training_maps`: every head on every pixel, or angle and width only where a successful
+candidate covers the pixel) and applies a random flip and quarter turn (exact on the
 pixel grid, so the angle targets transform exactly: a quarter turn negates cos 2θ and sin 2θ,
 a flip negates sin 2θ). The network is fully convolutional, so weights trained on crops run on
 full frames; crops cut the cost of a step by (H / crop)².
@@ -24,13 +25,15 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 from jax import lax
 
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
-from gg.data.labels import net_input, verdict_label_maps
+from gg.data.labels import net_input, verdict_label_maps, verdict_masked_maps
 from gg.data.rect import Rect, rect_to_corners
-from gg.nets.arch import Arch, init
-from gg.nets.train import loss_fn, make_optimizer
+from gg.nets.arch import Arch, apply, init
+from gg.nets.train import HEADS
+from gg.nets.train import make_optimizer as train_optimizer
 from gg.types import GGError, GraspMaps, Params, PRNGKey
 
 
@@ -71,12 +74,12 @@ def make_verdict_data(depth_m: np.ndarray, row, col, angle, width_px, valid, suc
                        valid=np.asarray(valid, bool), success=np.asarray(success, bool) & np.asarray(valid, bool))
 
 
-def _augment(key, x, maps: GraspMaps):
-    """Random flip and quarter turn of one (H, W) input and its maps (square crops)."""
+def _augment(key, x, maps: GraspMaps, mask):
+    """Random flip and quarter turn of one (H, W) input, its maps and its loss mask (square crops)."""
     k_flip, k_rot = jax.random.split(key)
     flip = jax.random.bernoulli(k_flip)
     turns = jax.random.randint(k_rot, (), 0, 4)
-    fields = (x, *maps)
+    fields = (x, *maps, mask)
 
     def apply_flip(a):
         return jnp.where(flip, a[:, ::-1], a)
@@ -88,11 +91,28 @@ def _augment(key, x, maps: GraspMaps):
     odd = (turns % 2) == 1
     rotated[2] = jnp.where(odd, -rotated[2], rotated[2])  # a quarter turn adds 90° to θ
     rotated[3] = jnp.where(odd, -rotated[3], rotated[3])
-    return rotated[0], GraspMaps(*rotated[1:])
+    return rotated[0], GraspMaps(*rotated[1:5]), rotated[5]
 
 
-def crop_example(key, x, rects, valid, success, *, crop: int, max_shift: int):
-    """One training window: (crop, crop) input and label maps, randomly shifted and turned."""
+LOSSES = ("dense", "masked")
+
+
+def training_maps(rects, valid, success, *, shape: tuple[int, int], loss: str) -> tuple[GraspMaps, jax.Array]:
+    """(maps, mask) of one image for a loss.
+
+    "dense": `verdict_label_maps` with an all-True mask (every head on every pixel, as the
+    original's MSE). "masked": `verdict_masked_maps` (angle and width only where a successful
+    candidate covers the pixel; quality everywhere).
+    """
+    if loss == "dense":
+        return verdict_label_maps(rects, valid, success, shape=shape), jnp.ones(shape, bool)
+    if loss == "masked":
+        return verdict_masked_maps(rects, valid, success, shape=shape)
+    raise GGError(f"loss must be one of {LOSSES}, got {loss!r}")
+
+
+def crop_example(key, x, rects, valid, success, *, crop: int, max_shift: int, loss: str = "dense"):
+    """One training window: (crop, crop) input, label maps and loss mask, randomly shifted and turned."""
     h, w = x.shape
     k_off, k_aug = jax.random.split(key)
     off = jax.random.randint(k_off, (2,), -max_shift, max_shift + 1)
@@ -100,29 +120,72 @@ def crop_example(key, x, rects, valid, success, *, crop: int, max_shift: int):
     c0 = jnp.clip((w - crop) // 2 + off[1], 0, w - crop)
     window = lax.dynamic_slice(x, (r0, c0), (crop, crop))
     shifted = rects - jnp.stack([r0, c0]).astype(jnp.float32)
-    maps = verdict_label_maps(shifted, valid, success, shape=(crop, crop))
-    return _augment(k_aug, window, maps)
+    maps, mask = training_maps(shifted, valid, success, shape=(crop, crop), loss=loss)
+    return _augment(k_aug, window, maps, mask)
+
+
+def masked_loss(arch: Arch, params: Params, x: jax.Array, targets: GraspMaps, mask: jax.Array):
+    """Quality MSE over every pixel plus the angle and width MSEs over the mask's pixels.
+
+    x: (B, H, W, 1) input; targets: `GraspMaps` of (B, H, W); mask: (B, H, W) bool. With an
+    all-True mask this is the original's summed per-head MSE (`gg.nets.train.loss_fn`). An
+    empty mask contributes 0 to the angle and width terms.
+
+    Returns (loss, {head: mse}).
+    """
+    pred = apply(arch, params, x)
+    if pred.quality.shape != targets.quality.shape:
+        raise GGError(f"network output {pred.quality.shape} does not match label maps {targets.quality.shape} "
+                      f"for arch {arch.name or arch}")
+    m = mask.astype(jnp.float32)
+    per_head = {"quality": jnp.mean(jnp.square(pred.quality - targets.quality))}
+    for name in HEADS[1:]:
+        err = jnp.square(getattr(pred, name) - getattr(targets, name))
+        per_head[name] = jnp.sum(m * err) / jnp.maximum(jnp.sum(m), 1.0)
+    return sum(per_head.values()), per_head
+
+
+SCHEDULES = ("constant", "cosine")
+
+
+def make_optimizer(lr: float, schedule: str = "constant", total_steps: int = 1) -> optax.GradientTransformation:
+    """Keras-default RMSProp (`gg.nets.train.make_optimizer`) with a learning-rate schedule.
+
+    "constant": lr throughout. "cosine": lr decays along a half cosine to lr / 10 over
+    `total_steps` (the run's epochs × steps per epoch), so the last epochs move the weights
+    less and the per-epoch validation picks among steadier models.
+    """
+    if schedule == "constant":
+        return train_optimizer(lr)
+    if schedule == "cosine":
+        return train_optimizer(optax.cosine_decay_schedule(lr, max(int(total_steps), 1), alpha=0.1))
+    raise GGError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
 
 
 @functools.lru_cache(maxsize=64)
-def _step_fn(arch: Arch, lr: float, crop: int, max_shift: int):
-    opt = make_optimizer(lr)
+def _step_fn(arch: Arch, lr: float, crop: int, max_shift: int, loss: str, schedule: str, total_steps: int):
+    opt = make_optimizer(lr, schedule, total_steps)
 
     def step(params, opt_state, data: VerdictData, idx, key):
         keys = jax.random.split(key, idx.shape[0])
-        x, maps = jax.vmap(functools.partial(crop_example, crop=crop, max_shift=max_shift))(
+        x, maps, mask = jax.vmap(functools.partial(crop_example, crop=crop, max_shift=max_shift, loss=loss))(
             keys, data.x[idx], data.rects[idx], data.valid[idx], data.success[idx])
-        (loss, _), grads = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)(arch, params, x[..., None], maps)
+        (value, _), grads = jax.value_and_grad(masked_loss, argnums=1, has_aux=True)(arch, params, x[..., None],
+                                                                                      maps, mask)
         updates, opt_state = opt.update(grads, opt_state, params)
-        return jax.tree_util.tree_map(jnp.add, params, updates), opt_state, loss
+        return jax.tree_util.tree_map(jnp.add, params, updates), opt_state, value
 
     return jax.jit(step)
 
 
 def train_epoch(arch: Arch, params: Params, opt_state: Any, data: VerdictData, key: PRNGKey, *,
-                batch_size: int, lr: float, crop: int, max_shift: int,
+                batch_size: int, lr: float, crop: int, max_shift: int, loss: str = "dense",
+                schedule: str = "constant", total_steps: int = 1,
                 progress: Callable[[int, int], None] | None = None) -> tuple[Params, Any, float]:
     """One shuffled pass of N // batch_size jitted RMSProp steps on random windows.
+
+    loss: "dense" or "masked" (`training_maps`, `masked_loss`). schedule, total_steps: the
+    learning rate (`make_optimizer`); opt_state carries the step count across epochs.
 
     Returns (params, opt_state, mean loss before each update).
     """
@@ -135,7 +198,9 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: VerdictData, k
     data = VerdictData(*(jax.device_put(a) for a in data))  # once, not a host copy of the set every step
     k_perm, k_steps = jax.random.split(key)
     order = np.asarray(jax.random.permutation(k_perm, n))[: (n // batch_size) * batch_size].reshape(-1, batch_size)
-    step_fn = _step_fn(arch, float(lr), int(crop), int(max_shift))
+    if loss not in LOSSES:
+        raise GGError(f"loss must be one of {LOSSES}, got {loss!r}")
+    step_fn = _step_fn(arch, float(lr), int(crop), int(max_shift), loss, schedule, int(total_steps))
     losses = []
     for i, idx in enumerate(order):
         params, opt_state, loss = step_fn(params, opt_state, data, idx, jax.random.fold_in(k_steps, i))
@@ -155,8 +220,8 @@ def epoch_path(out_dir: Path, epoch: int) -> Path:
 
 def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed: int, batch_size: int,
         lr: float, crop: int, max_shift: int, settings: dict, evaluate_fn: Callable[[Arch, Params, int], dict],
-        select: str, init_params: Params | None = None, progress: bool = True,
-        log: Callable[[dict], None] | None = None) -> dict:
+        select: str, loss: str = "dense", schedule: str = "constant", init_params: Params | None = None,
+        progress: bool = True, log: Callable[[dict], None] | None = None) -> dict:
     """A resumable training run with an evaluation after every epoch.
 
     Args:
@@ -164,7 +229,8 @@ def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed
       data: training images (`make_verdict_data`).
       out_dir: checkpoints: `last.msgpack` (resume point), `epoch_NNN.msgpack` (params of each
         epoch) and `best.msgpack` (the epoch with the highest `select` metric).
-      epochs, seed, batch_size, lr, crop, max_shift: training settings (`train_epoch`).
+      epochs, seed, batch_size, lr, crop, max_shift, loss, schedule: training settings
+        (`train_epoch`; a cosine schedule spans all `epochs`).
       settings: everything else that changes the result (dataset fingerprint, init source...);
         a resume with other settings is refused.
       evaluate_fn: `(arch, params, epoch) -> metrics dict` (namespaced keys), after each epoch.
@@ -174,10 +240,16 @@ def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed
       {"history": [per-epoch metrics], "best_epoch": int, "best": metrics of that epoch}.
     """
     out = Path(out_dir)
+    if loss not in LOSSES:
+        raise GGError(f"loss must be one of {LOSSES}, got {loss!r}")
+    n_images = int(data.x.shape[0])
+    total_steps = int(epochs) * (n_images // max(int(batch_size), 1))
     run_settings = {"arch": arch.to_dict(), "seed": seed, "batch_size": batch_size, "lr": lr, "crop": crop,
-                    "max_shift": max_shift, **settings}
+                    "max_shift": max_shift, "loss": loss, "schedule": schedule, **settings}
+    if schedule != "constant":  # the schedule's length: a run extended by more epochs is another run
+        run_settings["total_steps"] = total_steps
     run_settings = _json_normal(run_settings)
-    opt = make_optimizer(lr)
+    opt = make_optimizer(lr, schedule, total_steps)
     k_init, run_key = jax.random.split(jax.random.key(seed))
     last = out / LAST
     if last.is_file():
@@ -203,14 +275,14 @@ def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed
             if bar is not None:
                 bar.update(1)
 
-        params, opt_state, loss = train_epoch(arch, params, opt_state, data, jax.random.fold_in(run_key, epoch),
-                                              batch_size=batch_size, lr=lr, crop=crop, max_shift=max_shift,
-                                              progress=tick)
+        params, opt_state, mean_loss = train_epoch(
+            arch, params, opt_state, data, jax.random.fold_in(run_key, epoch), batch_size=batch_size, lr=lr,
+            crop=crop, max_shift=max_shift, loss=loss, schedule=schedule, total_steps=total_steps, progress=tick)
         if bar is not None:
             bar.close()
-        if not math.isfinite(loss):
-            raise GGError(f"training diverged at epoch {epoch}: loss {loss}")
-        metrics = {"epoch": epoch, "train/loss": loss, **evaluate_fn(arch, params, epoch)}
+        if not math.isfinite(mean_loss):
+            raise GGError(f"training diverged at epoch {epoch}: loss {mean_loss}")
+        metrics = {"epoch": epoch, "train/loss": mean_loss, **evaluate_fn(arch, params, epoch)}
         history.append(metrics)
         config = {"settings": run_settings}
         save_checkpoint(epoch_path(out, epoch), arch=arch, params=params, config=config, meta={"epoch": epoch})

@@ -4,9 +4,10 @@ import jax
 import numpy as np
 import pytest
 
-from gg.data.labels import verdict_label_maps
+from gg.data.labels import verdict_label_maps, verdict_masked_maps
 from gg.nets import GGCNN
-from gg.nets.verdict_train import VerdictData, _augment, candidate_corners, crop_example, run
+from gg.nets.verdict_train import (VerdictData, _augment, candidate_corners, crop_example, make_optimizer,
+                                   masked_loss, run)
 from gg.types import GGError
 
 
@@ -39,6 +40,67 @@ def test_successful_candidates_set_the_angle_where_they_overlap_failures():
         np.testing.assert_allclose(float(m.sin2[24, 24]), np.sin(2 * won), atol=1e-6)
 
 
+def test_masked_maps_learn_angle_and_width_only_from_successes():
+    # A success at 0° overlapping a failure at 45°, and a second success at 90° overlapping the first.
+    rects = _rects([24.2, 24.2, 24.2], [24.2, 24.2, 24.2], [0.0, np.pi / 4, np.pi / 2], [30.0, 30.0, 20.0])
+    valid = np.array([True, True, True])
+    maps, mask = verdict_masked_maps(rects, valid, np.array([True, False, False]), shape=(48, 48))
+    dense = verdict_label_maps(rects, valid, np.array([True, False, False]), shape=(48, 48))
+    np.testing.assert_array_equal(np.asarray(maps.quality), np.asarray(dense.quality))
+    mask = np.asarray(mask)
+    assert mask[24, 24] and not mask[0, 0]
+    # Pixels covered by the failure only are not in the mask; inside it the angle is the success's.
+    only_failure = (np.asarray(dense.quality) == 0) & (np.asarray(verdict_label_maps(
+        rects, np.array([False, True, False]), np.array([False, False, False]), shape=(48, 48)).quality) == 0)
+    assert not (mask & ~np.asarray(verdict_masked_maps(rects, np.array([True, False, False]), np.ones(3, bool),
+                                                       shape=(48, 48))[1])).any()
+    assert only_failure.any()
+    np.testing.assert_allclose(np.asarray(maps.cos2)[mask], 1.0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(maps.width)[mask], 30 / 150, atol=1e-6)
+    # Two successes: the mean of their (cos 2θ, sin 2θ) and widths where both cover, whatever their order.
+    for order in ([0, 2], [2, 0]):
+        r2, ok = rects[order], np.array([True, True])
+        m2, k2 = verdict_masked_maps(r2, ok, ok, shape=(48, 48))
+        assert bool(np.asarray(k2)[24, 24])
+        np.testing.assert_allclose(float(m2.cos2[24, 24]), 0.0, atol=1e-6)  # (cos 0 + cos π) / 2
+        np.testing.assert_allclose(float(m2.width[24, 24]), 25 / 150, atol=1e-6)
+    # No success: an empty mask and background angle and width.
+    m0, k0 = verdict_masked_maps(rects, valid, np.zeros(3, bool), shape=(48, 48))
+    assert not np.asarray(k0).any() and float(np.asarray(m0.quality).max()) == 0.0
+    assert float(np.asarray(m0.cos2).min()) == 1.0 and float(np.asarray(m0.width).max()) == 0.0
+
+
+def test_masked_loss_with_a_full_mask_is_the_dense_loss_and_ignores_unmasked_angles():
+    from gg.nets import init
+    from gg.nets.train import loss_fn
+    from gg.types import GraspMaps
+
+    rng = np.random.default_rng(1)
+    params = init(jax.random.key(0), GGCNN)
+    x = rng.normal(scale=0.01, size=(2, 36, 36, 1)).astype(np.float32)
+    t = GraspMaps(*(rng.uniform(-1, 1, (2, 36, 36)).astype(np.float32) for _ in range(4)))
+    dense, _ = loss_fn(GGCNN, params, x, t)
+    full, _ = masked_loss(GGCNN, params, x, t, np.ones((2, 36, 36), bool))
+    np.testing.assert_allclose(float(full), float(dense), rtol=1e-5)
+    mask = np.zeros((2, 36, 36), bool)
+    mask[:, 10:20, 10:20] = True
+    base, heads = masked_loss(GGCNN, params, x, t, mask)
+    moved = t._replace(cos2=np.where(mask, t.cos2, 5.0), width=np.where(mask, t.width, -3.0))
+    same, _ = masked_loss(GGCNN, params, x, moved, mask)
+    assert float(same) == float(base)
+    _, none = masked_loss(GGCNN, params, x, t, np.zeros((2, 36, 36), bool))
+    assert float(none["cos2"]) == 0.0 and float(none["quality"]) == float(heads["quality"])
+
+
+def test_cosine_schedule_decays_to_a_tenth():
+    import optax
+
+    sched = optax.cosine_decay_schedule(1e-3, 10, alpha=0.1)
+    assert float(sched(0)) == pytest.approx(1e-3) and float(sched(10)) == pytest.approx(1e-4)
+    with pytest.raises(GGError, match="schedule must be one of"):
+        make_optimizer(1e-3, "linear", 10)
+
+
 def _transform_points(pts, flip, turns, size):
     # The pixel map of _augment: a left-right flip (col -> size-1-col), then `turns` counter-clockwise
     # quarter turns as jnp.rot90 ((r, c) -> (size-1-c, r)).
@@ -62,7 +124,8 @@ def test_flips_and_quarter_turns_transform_labels_exactly():
     for i in range(200):
         if len(seen) == 8:
             break
-        xa, ma = augment(jax.random.key(i), x, maps)
+        mask = np.asarray(maps.quality) > 0
+        xa, ma, mask_a = augment(jax.random.key(i), x, maps, mask)
         xa = np.asarray(xa)
         combos = [(f, t) for f in (False, True) for t in range(4)
                   if np.array_equal(np.rot90(x[:, ::-1] if f else x, t), xa)]
@@ -74,6 +137,7 @@ def test_flips_and_quarter_turns_transform_labels_exactly():
         # Labels drawn from the transformed rectangle equal the transformed labels.
         expect = draw(_transform_points(rects, flip, turns, size))
         np.testing.assert_array_equal(np.asarray(ma.quality), np.asarray(expect.quality))
+        np.testing.assert_array_equal(np.asarray(mask_a), np.asarray(expect.quality) > 0)
         inside = np.asarray(expect.quality) > 0
         for name in ("cos2", "sin2", "width"):
             np.testing.assert_allclose(np.asarray(getattr(ma, name))[inside], np.asarray(getattr(expect, name))[inside],
@@ -86,8 +150,8 @@ def test_crop_window_moves_the_labels_with_the_input():
     x = np.random.default_rng(0).normal(size=(h, h)).astype(np.float32)
     rects = _rects([48.3], [47.7], [0.2], [20.0])
     key = jax.random.key(3)
-    xw, mw = crop_example(key, x, rects, np.array([True]), np.array([True]), crop=48, max_shift=10)
-    assert xw.shape == (48, 48) and mw.quality.shape == (48, 48)
+    xw, mw, maskw = crop_example(key, x, rects, np.array([True]), np.array([True]), crop=48, max_shift=10)
+    assert xw.shape == (48, 48) and mw.quality.shape == (48, 48) and bool(np.asarray(maskw).all())
     assert 0 < float(np.asarray(mw.quality).sum()) < 48 * 48
     # The window is a (possibly turned / flipped) crop of x: its values all come from x.
     assert np.isin(np.asarray(xw), x).all()
@@ -116,6 +180,28 @@ def test_run_resumes_and_refuses_other_settings(tmp_path):
         np.testing.assert_array_equal(np.asarray(la), np.asarray(lb))
     with pytest.raises(GGError, match="other settings.*lr"):
         run(GGCNN, data, tmp_path / "b", epochs=3, **{**kw, "lr": 2e-3})
+    with pytest.raises(GGError, match="other settings.*loss"):
+        run(GGCNN, data, tmp_path / "b", epochs=3, **{**kw, "loss": "masked"})
+    cos = {**kw, "loss": "masked", "schedule": "cosine"}
+    full_c = run(GGCNN, data, tmp_path / "ca", epochs=2, **cos)
+    with pytest.raises(GGError, match="other settings.*total_steps"):  # a cosine run's length is fixed
+        run(GGCNN, data, tmp_path / "ca", epochs=3, **cos)
+    # Interrupted after epoch 1 (the evaluation of epoch 2 fails), then resumed: the same bits as `ca`.
+    def fail_at_2(a, p, e):
+        if e == 2:
+            raise RuntimeError("interrupted")
+        return {"val/score": float(-e)}
+
+    with pytest.raises(RuntimeError, match="interrupted"):
+        run(GGCNN, data, tmp_path / "cb", epochs=2, **{**cos, "evaluate_fn": fail_at_2})
+    resumed_c = run(GGCNN, data, tmp_path / "cb", epochs=2, **cos)
+    assert resumed_c["history"] == full_c["history"]
+    a, b = (load_checkpoint(tmp_path / d / "last.msgpack").params for d in ("ca", "cb"))
+    for la, lb in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(la), np.asarray(lb))
+    assert full_c["history"][0]["train/loss"] != full["history"][0]["train/loss"]  # another loss
+    with pytest.raises(GGError, match="loss must be one of"):
+        run(GGCNN, data, tmp_path / "cd", epochs=1, **{**kw, "loss": "huber"})
     with pytest.raises(GGError, match="batch_size"):
         run(GGCNN, data, tmp_path / "c", epochs=1, **{**kw, "batch_size": 0})
 
