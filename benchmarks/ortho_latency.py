@@ -205,7 +205,7 @@ def profile_stages(dev, arch, params, depth, k_intr, ext, rounds: int, *, k: int
     # The whole pipeline reports the position in the world frame: object_to_world @ object-frame point.
     ours = np.asarray(whole.object_to_world) @ np.append(np.asarray(pos), 1.0)
     matches = bool(found) == (int(whole.status) == P.OK) and (
-        not bool(found) or np.allclose(ours[:3], np.asarray(whole.position), atol=1e-4))
+        not bool(found) or np.allclose(ours[:3], np.asarray(whole.grasp.position), atol=1e-4))
     ms = {name: 1e3 * statistics.median(t) for name, t in times.items()}
     end = ms.pop("end_to_end")
     return {"platform": dev.platform, "device_kind": dev.device_kind, "rounds": rounds, "stages_ms": ms,

@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from gg.io import write_bytes_atomic
-from gg.sim import Grasp, Scenes, colliders, mjcf, objects, scenes, trials
+from gg.sim import Grasp6D, Scenes, colliders, mjcf, objects, scenes, trials
 
 
 def _object(spec: str):
@@ -37,7 +37,7 @@ def _object(spec: str):
     raise SystemExit(f"--object must be box or test:<i>, got {spec}")
 
 
-def _top_down(sc: Scenes, rng) -> Grasp:
+def _top_down(sc: Scenes, rng) -> Grasp6D:
     """A top-down grasp at each scene's centre of mass (x, y), at the surface (downward ray)."""
     m = mjcf.build_model(sc.objects[0], with_gripper=False)
     d = mujoco.MjData(m)
@@ -54,18 +54,18 @@ def _top_down(sc: Scenes, rng) -> Grasp:
         rot.append(np.stack([x, np.cross(z, x), z], 1))
         pos.append([xy[0], xy[1], 1.0 - dist if dist >= 0 else 0.0])
         width.append(0.08)
-    return Grasp(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
+    return Grasp6D(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
 
 
-def top_down_set(obj, n_scenes: int = 8, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> tuple[Scenes, Grasp]:
+def top_down_set(obj, n_scenes: int = 8, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> tuple[Scenes, Grasp6D]:
     """`n_scenes` resting scenes of `obj` (key 0) with a top-down grasp each (rng 0): every benchmark's trial set."""
     sc = scenes.make_scenes([obj], n_scenes, jax.random.key(0), world=world)
     return sc, _top_down(sc, np.random.default_rng(0))
 
 
-def _tile(sc: Scenes, g: Grasp, n: int):
+def _tile(sc: Scenes, g: Grasp6D, n: int):
     idx = np.arange(n) % len(sc)
-    return sc.take(idx), Grasp(g.position[idx], g.rotation[idx], g.width[idx])
+    return sc.take(idx), Grasp6D(g.position[idx], g.rotation[idx], g.width[idx])
 
 
 WORLD_FLAGS = ("iterations", "ls_iterations", "solver", "max_contact_points", "cone")  # WorldSpec fields set by flags

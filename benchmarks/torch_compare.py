@@ -214,7 +214,7 @@ def time_rounds(fns: dict, *, rounds: int, chunk_s: float) -> dict[str, list[flo
 
 
 def grasps_table(g) -> np.ndarray:
-    """gg Grasps with fields (B, 1) -> (B, 6) numpy rows of row, col, angle, width_px, value, valid."""
+    """gg PixelGrasps with fields (B, 1) -> (B, 6) numpy rows of row, col, angle, width_px, value, valid."""
     return np.stack([np.asarray(a, np.float64)[:, 0] for a in (g.row, g.col, g.angle, g.width_px, g.quality,
                                                                g.valid)], 1)
 

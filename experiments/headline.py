@@ -140,7 +140,7 @@ def run(cfg: Config, command: str) -> dict:
     from gg.sim.camera import Camera
     from gg.sim.datagen import render_nadir, spaced_indices, stored_scenes
     from gg.sim.objects import load_objects, random_urdfs_paths
-    from gg.sim.types import Grasp
+    from gg.types import Grasp6D
     from gg.stats import wilson_interval
 
     out = Path(cfg.out)
@@ -221,7 +221,7 @@ def run(cfg: Config, command: str) -> dict:
                 # Every usable peak is simulated, all peaks in one call (one model build per object);
                 # the others are failures.
                 m = sim_success(scenes.take(np.repeat(idx, k_peaks)),
-                                Grasp(*(np.asarray(x).reshape((-1,) + np.asarray(x).shape[2:]) for x in grasp)),
+                                Grasp6D(*(np.asarray(x).reshape((-1,) + np.asarray(x).shape[2:]) for x in grasp)),
                                 np.asarray(found).reshape(-1), jax.random.fold_in(key, 10), backend=cfg.backend)
                 succ = m["per_scene/success"].reshape(len(idx), k_peaks)
                 stage = m["per_scene/stage"].astype(object).reshape(len(idx), k_peaks)

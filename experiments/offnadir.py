@@ -62,7 +62,7 @@ from gg.nets.checkpoint import load_checkpoint  # noqa: E402
 from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
 from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, scene_grasps, sim_success  # noqa: E402
 from gg.provenance import machine, simulator_digest  # noqa: E402
-from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp, Scenes, camera_poses,  # noqa: E402
+from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp6D, Scenes, camera_poses,  # noqa: E402
                     check_backend, load_objects, load_scenes, make_scenes, render_depth, run_trials, scene_settings)
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
@@ -186,7 +186,7 @@ def _save_prediction(path: Path, settings: dict, sg: SceneGrasps, times: dict) -
 def _load_prediction(path: Path, settings: dict) -> tuple[SceneGrasps, dict] | None:
     if (d := load_work_file(path, settings)) is None:
         return None
-    grasp = Grasp(*(np.asarray(x, np.float32) for x in d["grasp"]))
+    grasp = Grasp6D(*(np.asarray(x, np.float32) for x in d["grasp"]))
     return SceneGrasps(grasp, np.asarray(d["found"], bool), np.asarray(d["reason"], str),
                        np.asarray(d["view"], int)), d["times"]
 
@@ -500,7 +500,7 @@ def run_row(cfg: Config, spec: tuple[str, str, float], sc: Scenes, sg: SceneGras
         if (d := load_work_file(path, settings)) is None:
             idx = np.arange(start, stop)
             t0 = time.perf_counter()
-            m = sim_success(sc.take(idx), Grasp(*(np.asarray(x)[idx] for x in sg.grasp)), sg.found[idx],
+            m = sim_success(sc.take(idx), Grasp6D(*(np.asarray(x)[idx] for x in sg.grasp)), sg.found[idx],
                             trial_key(cfg, key, start), backend=cfg.backend, run_trials_fn=run_fn)
             d = dict(success=m["per_scene/success"].tolist(), stage=m["per_scene/stage"].tolist(),
                      trials_s=time.perf_counter() - t0,

@@ -102,7 +102,7 @@ def run(cfg: Config) -> dict:
     from gg.sim.camera import Camera
     from gg.sim.datagen import EngineConfig, read_scenes, render_nadir, spaced_indices
     from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
-    from gg.sim.types import Grasp
+    from gg.types import Grasp6D
 
     t0 = time.perf_counter()
     man = json.loads((Path(cfg.data) / "manifest.json").read_text())
@@ -183,7 +183,7 @@ def run(cfg: Config) -> dict:
                 depth, poses = rendered(cam_name, distance)
                 cand = sample_image_candidates(depth, poses, camera, jax.random.fold_in(key, 2), n=cfg.candidates)
                 grasp, found, _ = analytic_choice(depth, poses, camera, cand)
-                res = sim_success(scenes, Grasp(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
+                res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
                                   jax.random.fold_in(key, 1))
                 cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
             cells[f"{cam_name}/analytic"] = cell
@@ -201,7 +201,7 @@ def run(cfg: Config) -> dict:
                     grasp, found, _ = scored_candidates(*nets[m], depth, poses, camera, jax.random.fold_in(key, 2),
                                                         n=cfg.candidates, scale=scale, tta=b["tta"],
                                                         batch=16 if b["tta"] else 64)
-                    res = sim_success(scenes, Grasp(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
+                    res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
                                       jax.random.fold_in(key, 1))
                     cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
                 cells[f"{cam_name}/{m}_ranked"] = cell

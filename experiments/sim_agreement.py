@@ -47,7 +47,7 @@ import jax
 import mujoco
 import numpy as np
 
-from gg.sim import DEFAULT_GRIPPER, Grasp, GripperSpec, mjcf, objects, scenes, trials
+from gg.sim import DEFAULT_GRIPPER, Grasp6D, GripperSpec, mjcf, objects, scenes, trials
 from gg.io import write_bytes_atomic
 from gg.provenance import cpu_model
 from gg.types import GGError
@@ -202,7 +202,7 @@ def load_test_objects(spec: str) -> list:
     return objects.load_objects("test", indices=[int(i) for i in spec.split(",")])
 
 
-def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
+def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp6D]:
     """n top-down grasps on scenes drawn round-robin from `sc`; returns (scene ids, grasps)."""
     ids = np.arange(n) % len(sc)
     pos, rot, width = [], [], []
@@ -226,11 +226,11 @@ def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
         rot.append(np.stack([x_axis, np.cross(z_axis, x_axis), z_axis], axis=1))
         pos.append([xy[0], xy[1], z])
         width.append(rng.uniform(cfg.min_width, cfg.max_width))
-    g = Grasp(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
+    g = Grasp6D(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
     return ids, g
 
 
-def network_grasps(sc, n, cfg: Config) -> tuple[np.ndarray, Grasp]:
+def network_grasps(sc, n, cfg: Config) -> tuple[np.ndarray, Grasp6D]:
     """The benchmark's own grasps: a shipped model's top-k top-down grasps on each scene's nadir
     image (the 0.5 m, 40° camera of the headline's close column, within the weights' training
     range), executed top-down; the first n of them, scene-major. Returns (scene ids, grasps).
@@ -261,14 +261,15 @@ def trial_scenes(cfg: Config, key) -> scenes.Scenes:
                               world=world_of(cfg))
 
 
-def trial_grasps(sc, rng, cfg: Config) -> tuple[np.ndarray, Grasp]:
+def trial_grasps(sc, rng, cfg: Config) -> tuple[np.ndarray, Grasp6D]:
     """The n_trials (scene ids, grasps) of cfg.grasps: the random stress set or a model's."""
     if cfg.grasps == "random":
         return top_down_grasps(sc, cfg.n_trials, rng, cfg)
     return network_grasps(sc, cfg.n_trials, cfg)
 
 
-def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config, *, protocol, gripper, world) -> dict:
+def c_noise_floor(sub, grasps: Grasp6D, success: np.ndarray, key, rng, cfg: Config, *, protocol, gripper,
+                  world) -> dict:
     """MuJoCo C against itself: the trials rerun with the grasp positions moved by N(0, sigma)
     metres, cfg.c_replicas times for each sigma of cfg.c_perturb. Returns {sigma: (T,) int, how
     many of its reruns flipped each trial's verdict `success` (T,) bool}."""
@@ -277,7 +278,7 @@ def c_noise_floor(sub, grasps: Grasp, success: np.ndarray, key, rng, cfg: Config
         flips[sigma] = np.zeros(len(success), int)
         for _ in range(cfg.c_replicas):
             noise = rng.normal(0.0, sigma, grasps.position.shape).astype(np.float32)
-            nudged = Grasp(grasps.position + noise, grasps.rotation, grasps.width)
+            nudged = Grasp6D(grasps.position + noise, grasps.rotation, grasps.width)
             rerun = trials.run_trials(sub, nudged, key, backend="c", protocol=protocol, gripper=gripper, world=world)
             flips[sigma] += rerun.success != success
     return flips

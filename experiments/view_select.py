@@ -294,11 +294,10 @@ def cell_ident(cfg: Config, model_digest: str, scenes_digest: str, sim_digest: s
 
 
 def _ortho_settings(cfg: Config):
-    from gg.ortho import Jaws, OrthoSettings
-    from gg.sim.gripper import DEFAULT_GRIPPER as G
+    from gg.ortho import OrthoSettings
+    from gg.pipelines import jaws_of
 
-    jaws = Jaws(finger_length=G.finger_length, finger_thickness=G.finger_thickness, finger_width=G.finger_width)
-    return OrthoSettings(jaws=jaws, threshold=cfg.threshold)
+    return OrthoSettings(jaws=jaws_of(), threshold=cfg.threshold)
 
 
 def _ortho_settings_dict(cfg: Config) -> dict:
@@ -310,7 +309,7 @@ def compute_cell(arch, params, scenes, depth, poses, camera, key, cfg: Config) -
     from gg.ortho import predict_grasp_6dof_views_batch
     from gg.pipelines import ortho_to_grasp, sim_success
     from gg.sim.camera import intrinsics
-    from gg.sim.types import Grasp
+    from gg.types import Grasp6D
 
     n = len(scenes)
     size = min(cfg.ortho_batch, n)
@@ -334,11 +333,11 @@ def compute_cell(arch, params, scenes, depth, poses, camera, key, cfg: Config) -
         cols["reason"].append(reason)
         cols["status"].append(r.status)
     t = {f: np.concatenate(v) for f, v in cols.items()}
-    grasp = Grasp(*(np.concatenate([g[f] for g in grasps]) for f in range(3)))
+    grasp = Grasp6D(*(np.concatenate([g[f] for g in grasps]) for f in range(3)))
     success = np.zeros((n, 3), bool)
     stage = np.empty((n, 3), object)
     for v in range(3):
-        res = sim_success(scenes, Grasp(*(np.asarray(x)[:, v] for x in grasp)), t["usable"][:, v],
+        res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, v] for x in grasp)), t["usable"][:, v],
                           jax.random.fold_in(jax.random.fold_in(key, 1 << 20), v), backend=cfg.backend)
         success[:, v] = res["per_scene/success"]
         stage[:, v] = res["per_scene/stage"]

@@ -20,7 +20,8 @@ __version__ = "0.1.0"
 _LAZY: dict[str, tuple[str, str | None]] = {
     "GGError": ("gg.types", "GGError"),
     "GraspMaps": ("gg.types", "GraspMaps"),
-    "Grasps": ("gg.types", "Grasps"),
+    "Grasp6D": ("gg.types", "Grasp6D"),
+    "PixelGrasps": ("gg.types", "PixelGrasps"),
     "Intrinsics": ("gg.geometry", "Intrinsics"),
     "find_grasps": ("gg.nets.postprocess", "find_grasps"),
     "predict_grasp": ("gg.nets.postprocess", "predict_grasp"),
@@ -31,7 +32,8 @@ _LAZY: dict[str, tuple[str, str | None]] = {
 }
 
 # `from gg import *` names; the subpackages (gg.pipelines, gg.sim, ...) load on attribute access only.
-__all__ = ["GGError", "GraspMaps", "Grasps", "Intrinsics", "find_grasps", "nets", "predict_grasp", "predict_maps"]
+__all__ = ["GGError", "Grasp6D", "GraspMaps", "PixelGrasps", "Intrinsics", "find_grasps", "nets", "predict_grasp",
+           "predict_maps"]
 
 
 def __getattr__(name: str):
@@ -55,4 +57,4 @@ if TYPE_CHECKING:  # static analysers and IDEs see the eager names
     from gg import nets, pipelines
     from gg.geometry import Intrinsics
     from gg.nets.postprocess import find_grasps, predict_grasp, predict_maps
-    from gg.types import GGError, GraspMaps, Grasps
+    from gg.types import GGError, Grasp6D, GraspMaps, PixelGrasps

@@ -526,7 +526,7 @@ def _crop_box(shape: tuple[int, int], size: int | None) -> tuple[int, int, int, 
 class FramePrediction(NamedTuple):
     """Grasps of one frame of any size, in that frame's pixels.
 
-    grasps: `gg.types.Grasps` with fields (k,); row/col are pixels of the full frame.
+    grasps: `gg.types.PixelGrasps` with fields (k,); row/col are pixels of the full frame.
     quality: (H, W) smoothed quality map of the full frame, NaN outside the crop.
     pad: (top, bottom, left, right) edge padding the network ran with (around the crop).
     net_shape: (H', W') network input size.
@@ -665,7 +665,7 @@ def standard_poses(depth: np.ndarray, grasps, cam: CameraInfo, extrinsics: np.nd
     grasp on a hole pixel gets the surrounding surface's depth, not a NaN pose.
 
     Args:
-      depth: (H, W) metres, NaN holes; grasps: Grasps with (k,) fields in its pixels.
+      depth: (H, W) metres, NaN holes; grasps: PixelGrasps with (k,) fields in its pixels.
       cam: the frame's intrinsics; extrinsics: optional (4, 4) camera-to-world.
 
     Returns:
@@ -690,7 +690,7 @@ def _standard_poses_jit():
         pose = grasps_to_poses(d, g, k, e, fill_holes=True)
         m = pose_to_matrix(pose)
         return {"pose_matrix": m, "position": pose.position, "quaternion_xyzw": matrix_to_quaternion_xyzw(m),
-                "opening_m": pose.opening_m, "approach": pose.approach, "closing": pose.closing}
+                "opening_m": pose.width, "approach": pose.approach, "closing": pose.closing}
 
     return jax.jit(standard)
 

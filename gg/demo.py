@@ -232,7 +232,7 @@ def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
     `gg.pipelines.planar_grasps`' choice (the best of `k` peaks whose gripper clears the table)."""
     from gg.nets.scale import scale_for_distance
     from gg.pipelines import choose, planar_grasps
-    from gg.sim import Grasp
+    from gg.sim import Grasp6D
 
     mode = "top_down" if cfg.pipeline == "top-down" else "straight_in"
     kw = {}
@@ -249,7 +249,7 @@ def _planar(arch, params, depth, camera, poses, cfg: DemoConfig):
             info["reason"] = str(res.reason[i])
             out.append((None, info))
         else:
-            out.append((Grasp(*(np.asarray(x, np.float32)[i:i + 1] for x in grasp)), info))
+            out.append((Grasp6D(*(np.asarray(x, np.float32)[i:i + 1] for x in grasp)), info))
     return out
 
 
@@ -292,7 +292,7 @@ def write_grid(path: Path, panels: list[dict], camera, title: str) -> Path:
     grasp (jaws red, approach cyan), titled with its verdict (green success, red failure).
 
     panels: dicts with "depth" (H, W) metres, "pose" (4, 4), "target" (3,) world position of the
-    object, "grasp" (`gg.sim.Grasp` of one grasp, or None) and "label" (the panel title).
+    object, "grasp" (`gg.types.Grasp6D` of one grasp, or None) and "label" (the panel title).
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -350,7 +350,7 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
       GGError: bad settings, or the weights are missing (`gg.nets.load_pretrained`).
     """
     from gg.pipelines import sim_success
-    from gg.sim import Grasp, camera_pose, load_objects, make_scenes, render_depth
+    from gg.sim import Grasp6D, camera_pose, load_objects, make_scenes, render_depth
     from gg.stats import wilson_interval
 
     check_config(cfg)
@@ -385,9 +385,9 @@ def run_demo(cfg: DemoConfig) -> DemoResult:
         import warp  # pylint: disable=import-outside-toplevel
 
         warp.config.log_level = warp.LOG_WARNING
-    placeholder = Grasp(np.zeros((1, 3), np.float32), np.eye(3, dtype=np.float32)[None], np.zeros(1, np.float32))
-    grasps = Grasp(*(np.concatenate([np.asarray(getattr(placeholder if g is None else g, f)) for g, _ in found])
-                     for f in Grasp._fields))
+    placeholder = Grasp6D(np.zeros((1, 3), np.float32), np.eye(3, dtype=np.float32)[None], np.zeros(1, np.float32))
+    grasps = Grasp6D(*(np.concatenate([np.asarray(getattr(placeholder if g is None else g, f)) for g, _ in found])
+                     for f in Grasp6D._fields))
     metrics = sim_success(scenes, grasps, [g is not None for g, _ in found], k_trial, backend=cfg.backend)
     success, stage = metrics["per_scene/success"], [str(x) for x in metrics["per_scene/stage"]]
     seconds["trial"] = time.perf_counter() - t

@@ -114,7 +114,7 @@ def parity(arch, params, path: str | Path, x: np.ndarray) -> float:
 
 
 def postprocess_outputs(outputs, *, k: int = 1):
-    """`gg.types.Grasps` with (B, k) fields from the exported model's four (B, H, W) outputs:
+    """`gg.types.PixelGrasps` with (B, k) fields from the exported model's four (B, H, W) outputs:
     `gg.nets.postprocess.smooth_maps` and `grasps_from_maps` with their defaults (those of
     `predict_grasp`)."""
     from gg.nets.postprocess import grasps_from_maps, smooth_maps

@@ -129,12 +129,21 @@ FINGER_THICKNESS = 0.01
 FINGER_WIDTH = 0.02
 
 
+def gripper_rotation(approach: jax.Array, closing: jax.Array) -> jax.Array:
+    """(..., 3, 3) gripper orientation with columns (closing, approach × closing, approach).
+
+    The rotation convention of `gg.types.Grasp6D`. approach and closing: (..., 3) unit and
+    orthogonal (not checked: the callers orthonormalise).
+    """
+    return jnp.stack([closing, jnp.cross(approach, closing), approach], axis=-1)
+
+
 def gripper_lowest_z(position: jax.Array, rotation: jax.Array, width_m: jax.Array, *, finger_length: float,
                      finger_thickness: float, finger_width: float, tip_depth: float = 0.0,
                      palm: tuple[float, float, float] | None = None) -> jax.Array:
     """Height (along z of the frame the pose is given in) of a two-jaw gripper's lowest point, metres.
 
-    The grasp frame is `gg.sim.Grasp`'s: rotation columns (closing axis, third axis, approach).
+    The grasp frame is `gg.types.Grasp6D`'s: rotation columns (closing axis, third axis, approach).
     Each jaw is a box of finger_thickness × finger_width × finger_length along those columns, its
     inner face width_m / 2 from the centre line and its tip `tip_depth` past `position` along the
     approach; `palm` = (length, width, thickness) adds the palm box right behind the fingers. The

@@ -9,7 +9,7 @@
 - `ortho_grasps`: the orthographic 6-DoF pipeline (`gg.ortho.predict_grasp_6dof_batch`) on
   depth images, one `SceneGrasps` per image; a scene whose status is not OK (or whose pose is not
   finite) has no grasp, with the status name as its reason. `ortho_to_grasp` is its adapter from
-  `gg.ortho.OrthoResult` to `gg.sim.Grasp`.
+  `gg.ortho.OrthoResult` to `gg.types.Grasp6D`.
 - `scored_candidates`: the data engine's antipodal candidates (`gg.sim.baselines`), ranked by a
   planar network's smoothed quality at their centres: the sampler proposes, the network picks.
 - `sim_success`: runs the found grasps as trials and returns namespaced metrics. **A scene
@@ -21,7 +21,7 @@ is executed fully open, which is what the trial's finger cap did with it), and `
 refuses widths outside that range.
 
 Frames and units: depth is camera z-depth in metres; poses are (4, 4) camera-to-world
-transforms (OpenCV camera frame); grasps are `gg.sim.Grasp` in the world frame, metres.
+transforms (OpenCV camera frame); grasps are `gg.types.Grasp6D` in the world frame, metres.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ import numpy as np
 from gg.sim.camera import Camera, intrinsics
 from gg.sim.executors import execute_pixels, grasp_from_pose, usable
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
-from gg.sim.types import Grasp, Scenes
-from gg.types import GGError, Grasps
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D, PixelGrasps
 
 __all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp",
            "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "sim_success", "NO_GRASP",
@@ -50,16 +50,16 @@ REASON_NONFINITE = "non-finite grasp"
 class PlanarResult(NamedTuple):
     """Planar pipeline output for S images and k peaks.
 
-    pixels: `gg.types.Grasps` with (S, k) fields (image frame).
-    grasp: `gg.sim.Grasp` with position (S, k, 3) m, rotation (S, k, 3, 3), width (S, k) m, world.
+    pixels: `gg.types.PixelGrasps` with (S, k) fields (image frame).
+    grasp: `gg.types.Grasp6D` with position (S, k, 3) m, rotation (S, k, 3, 3), width (S, k) m, world.
     found: (S, k) bool, usable slots: a peak above the threshold, a finite pose, and a gripper
       that clears the table (`gg.sim.executors.hits_table`).
     choice: (S,) int, the first usable slot (peaks are in quality order), -1 where none is.
     reason: (S,) str, why an image has no usable slot ("" where it has one).
     """
 
-    pixels: Grasps
-    grasp: Grasp
+    pixels: PixelGrasps
+    grasp: Grasp6D
     found: np.ndarray
     choice: np.ndarray
     reason: np.ndarray
@@ -68,14 +68,14 @@ class PlanarResult(NamedTuple):
 class SceneGrasps(NamedTuple):
     """One grasp, or none, per scene: what a pipeline hands to `sim_success`.
 
-    grasp: `gg.sim.Grasp` with position (S, 3) m, rotation (S, 3, 3), width (S,) m, world frame;
+    grasp: `gg.types.Grasp6D` with position (S, 3) m, rotation (S, 3, 3), width (S,) m, world frame;
       where `found` is False it is a placeholder that is never simulated.
     found: (S,) bool, the scene has a grasp.
     reason: (S,) str, why a scene has none ("" where it has one).
     view: (S,) int, the orthographic view taken (`gg.ortho.VIEW_NAMES`), -1 for planar pipelines.
     """
 
-    grasp: Grasp
+    grasp: Grasp6D
     found: np.ndarray
     reason: np.ndarray
     view: np.ndarray
@@ -87,11 +87,11 @@ def first_usable(found) -> np.ndarray:
     return np.where(found.any(1), np.argmax(found, 1), -1)
 
 
-def choose(result: PlanarResult) -> tuple[Grasp, np.ndarray, np.ndarray]:
-    """The pipeline's grasp of each image: (Grasp with (S,) fields, found (S,), quality (S,))."""
+def choose(result: PlanarResult) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
+    """The pipeline's grasp of each image: (Grasp6D with (S,) fields, found (S,), quality (S,))."""
     s = np.arange(len(result.choice))
     j = np.maximum(result.choice, 0)
-    grasp = Grasp(*(np.asarray(x)[s, j] for x in result.grasp))
+    grasp = Grasp6D(*(np.asarray(x)[s, j] for x in result.grasp))
     found = result.choice >= 0
     return grasp, found, np.where(found, np.asarray(result.pixels.quality)[s, j], 0.0)
 
@@ -136,11 +136,11 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
         pad = np.concatenate([idx, np.full(min(batch, s) - len(idx), idx[-1])]) if s > batch else idx
         g = (predict_grasp(arch, params, depth_m[pad], k=k, **predict_kw) if scale is None else
              predict_grasp_scaled(arch, params, depth_m[pad], scale=scale, k=k, **predict_kw))
-        parts.append(Grasps(*(np.asarray(x)[:len(idx)] for x in g)))
-    pixels = Grasps(*(np.concatenate([p[i] for p in parts]) for i in range(len(Grasps._fields))))
+        parts.append(PixelGrasps(*(np.asarray(x)[:len(idx)] for x in g)))
+    pixels = PixelGrasps(*(np.concatenate([p[i] for p in parts]) for i in range(len(PixelGrasps._fields))))
     grasp = execute_pixels(depth_m, poses, pixels.row, pixels.col, pixels.angle, pixels.width_px, camera, mode=mode)
     pos, rot, width = (np.asarray(x) for x in grasp)
-    grasp = Grasp(pos, rot, np.clip(width, 0.0, gripper.max_opening).astype(np.float32))
+    grasp = Grasp6D(pos, rot, np.clip(width, 0.0, gripper.max_opening).astype(np.float32))
     valid = np.asarray(pixels.valid, bool)
     found = usable(grasp, valid, check_table=check_table, gripper=gripper)
     finite = usable(grasp, valid, check_table=False)
@@ -151,7 +151,7 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
 
 
 def scored_candidates(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64,
-                      scale: float | None = None, batch: int = 64, **maps_kw) -> tuple[Grasp, np.ndarray, np.ndarray]:
+                      scale: float | None = None, batch: int = 64, **maps_kw) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
     """The antipodal candidate of each image that a planar network scores best, top-down.
 
     The candidates are `gg.sim.baselines.sample_image_candidates(depth_m, poses, camera, key, n=n)`
@@ -169,7 +169,7 @@ def scored_candidates(arch, params, depth_m, poses, camera: Camera, key: jax.Arr
       maps_kw: passed to `predict_maps` (sigmas, tta...).
 
     Returns:
-      (Grasp with (S, 1) fields, world frame; found (S, 1) bool; score (S, 1), 0 where not found).
+      (Grasp6D with (S, 1) fields, world frame; found (S, 1) bool; score (S, 1), 0 where not found).
     """
     from gg.nets.postprocess import predict_maps  # pylint: disable=import-outside-toplevel
     from gg.nets.scale import predict_maps_scaled  # pylint: disable=import-outside-toplevel
@@ -203,8 +203,8 @@ def scene_grasps(result: PlanarResult) -> SceneGrasps:
     return SceneGrasps(grasp, found, np.asarray(result.reason), np.full(len(found), -1))
 
 
-def ortho_to_grasp(result, *, gripper: GripperSpec = DEFAULT_GRIPPER) -> tuple[Grasp, np.ndarray, np.ndarray]:
-    """`gg.ortho.OrthoResult` (one scene, or a leading (S,) axis) -> (Grasp, found, reason).
+def ortho_to_grasp(result, *, gripper: GripperSpec = DEFAULT_GRIPPER) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
+    """`gg.ortho.OrthoResult` (one scene, or a leading (S,) axis) -> (Grasp6D, found, reason).
 
     A scene has a grasp when its status is OK and its position, rotation and width are finite.
     The pose is re-orthonormalised (`gg.sim.grasp_from_pose`, as `run_trials` checks it) and the
@@ -212,16 +212,16 @@ def ortho_to_grasp(result, *, gripper: GripperSpec = DEFAULT_GRIPPER) -> tuple[G
     origin, width 0.
 
     Args:
-      result: reads `position` (..., 3) m, `rotation` (..., 3, 3) (column 0 closing, column 2
-        approach), `width_m` (...) m and `status` (...) int, world frame.
+      result: reads `grasp` (a world-frame `Grasp6D` with (...)-leading fields) and `status`
+        (...) int.
 
     Returns:
-      `Grasp` with float32 (...)-leading fields, found (...) bool, reason (...) str: "" where
+      `Grasp6D` with float32 (...)-leading fields, found (...) bool, reason (...) str: "" where
       found, else the status name (`gg.ortho.STATUS_NAMES`) or `REASON_NONFINITE`.
     """
     from gg.ortho import OK, STATUS_NAMES  # pylint: disable=import-outside-toplevel
 
-    pos, rot, width = (np.asarray(x) for x in (result.position, result.rotation, result.width_m))
+    pos, rot, width = (np.asarray(x) for x in result.grasp)
     status = np.asarray(result.status).astype(int)
     finite = np.isfinite(pos).all(-1) & np.isfinite(rot).all((-2, -1)) & np.isfinite(width)
     found = (status == OK) & finite
@@ -231,7 +231,15 @@ def ortho_to_grasp(result, *, gripper: GripperSpec = DEFAULT_GRIPPER) -> tuple[G
                         np.where(found, np.clip(width, 0.0, gripper.max_opening), 0.0))
     reason = np.array(["" if f else STATUS_NAMES[st] if st != OK else REASON_NONFINITE
                        for f, st in zip(found.reshape(-1), status.reshape(-1))], dtype=object)
-    return (Grasp(*(np.asarray(x, np.float32) for x in g)), found, reason.astype(str).reshape(found.shape))
+    return (Grasp6D(*(np.asarray(x, np.float32) for x in g)), found, reason.astype(str).reshape(found.shape))
+
+
+def jaws_of(gripper: GripperSpec = DEFAULT_GRIPPER):
+    """The orthographic pipeline's table-collision jaws (`gg.ortho.Jaws`) of a simulated gripper."""
+    from gg.ortho import Jaws  # pylint: disable=import-outside-toplevel
+
+    return Jaws(finger_length=gripper.finger_length, finger_thickness=gripper.finger_thickness,
+                finger_width=gripper.finger_width)
 
 
 def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *, k: int = 5,
@@ -256,7 +264,7 @@ def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *
     Returns:
       `SceneGrasps` (see `ortho_to_grasp` for when a scene has a grasp; `view` is the chosen view).
     """
-    from gg.ortho import Jaws, OrthoSettings, predict_grasp_6dof_batch  # pylint: disable=import-outside-toplevel
+    from gg.ortho import OrthoSettings, predict_grasp_6dof_batch  # pylint: disable=import-outside-toplevel
 
     depth_m = np.asarray(depth_m, np.float32)
     poses = np.asarray(poses, np.float32)
@@ -266,9 +274,7 @@ def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *
     if int(batch) != batch or batch < 1:
         raise GGError(f"ortho_grasps needs an integer batch >= 1, got {batch!r}")
     if settings is None:
-        jaws = Jaws(finger_length=gripper.finger_length, finger_thickness=gripper.finger_thickness,
-                    finger_width=gripper.finger_width)
-        settings = OrthoSettings(jaws=jaws)
+        settings = OrthoSettings(jaws=jaws_of(gripper))
     n = depth_m.shape[0]
     size = min(int(batch), n)
     k_int = intrinsics(camera)
@@ -280,11 +286,11 @@ def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *
         m = min(size, n - start)
         grasp, found, reason = ortho_to_grasp(jax.tree.map(lambda a, m=m: np.asarray(a)[:m], r), gripper=gripper)
         parts.append((grasp, found, reason, np.asarray(r.view)[:m].astype(int)))
-    grasp = Grasp(*(np.concatenate([p[0][f] for p in parts]) for f in range(3)))
+    grasp = Grasp6D(*(np.concatenate([p[0][f] for p in parts]) for f in range(3)))
     return SceneGrasps(grasp, *(np.concatenate([p[i] for p in parts]) for i in (1, 2, 3)))
 
 
-def sim_success(scenes: Scenes, grasp: Grasp, found, key: jax.Array, *, backend: str = "c",
+def sim_success(scenes: Scenes, grasp: Grasp6D, found, key: jax.Array, *, backend: str = "c",
                 run_trials_fn=None) -> dict:
     """Simulate grasp i in scene i where `found[i]`; a scene without a grasp is a failure.
 
@@ -292,7 +298,7 @@ def sim_success(scenes: Scenes, grasp: Grasp, found, key: jax.Array, *, backend:
     is a failure of stage `NO_GRASP` that never reaches the simulator.
 
     Args:
-      scenes: S scenes. grasp: `Grasp` with (S,)-leading fields, world frame.
+      scenes: S scenes. grasp: `Grasp6D` with (S,)-leading fields, world frame.
       found: (S,) bool. key: trial key (one `run_trials_fn` call gets it). backend: `run_trials` backend.
       run_trials_fn: `fn(scenes, grasps, key, backend=...)` returning `.success` (T,) bool and
         `.stage` (T,) int (`gg.sim.STAGE_NAMES`), grasp i run in scene i; default
@@ -315,7 +321,7 @@ def sim_success(scenes: Scenes, grasp: Grasp, found, key: jax.Array, *, backend:
     stage = np.array([NO_GRASP] * n, dtype=object)
     sel = np.flatnonzero(found)
     if len(sel):
-        sub = Grasp(*(np.asarray(x)[sel] for x in grasp))
+        sub = Grasp6D(*(np.asarray(x)[sel] for x in grasp))
         res = run_trials_fn(scenes.take(sel), sub, key, backend=backend)
         ok, st = np.asarray(res.success, bool).reshape(-1), np.asarray(res.stage).reshape(-1)
         if ok.shape != sel.shape or st.shape != sel.shape:

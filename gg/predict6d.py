@@ -167,19 +167,20 @@ def predict_6dof_frame(arch, params, depth_m: np.ndarray, intrinsics: Any, extri
                            view=view, k=k, padding=padding, settings=OrthoSettings(size=view_size), raw_status=True)
     r = jax.tree.map(np.asarray, r)
     code = int(r.status)
-    finite = bool(np.isfinite(r.position).all() and np.isfinite(r.rotation).all() and np.isfinite(r.width_m))
+    g = r.grasp
+    finite = bool(np.isfinite(g.position).all() and np.isfinite(g.rotation).all() and np.isfinite(g.width))
     ok = code == OK and finite
     status = STATUS_NAMES[code] if code != OK else ("ok" if finite else "non-finite grasp pose")
     pose = None
     if ok:
-        rot = np.asarray(r.rotation, np.float64)
+        rot = np.asarray(g.rotation, np.float64)
         u, _, vt = np.linalg.svd(rot)  # float32 pipeline: report an exactly rigid rotation
         rot = u @ vt
         m = np.eye(4)
-        m[:3, :3], m[:3, 3] = rot, r.position
-        pose = {"pose_matrix": m, "position": np.asarray(r.position, np.float64),
+        m[:3, :3], m[:3, 3] = rot, g.position
+        pose = {"pose_matrix": m, "position": np.asarray(g.position, np.float64),
                 "quaternion_xyzw": np.asarray(matrix_to_quaternion_xyzw(m), np.float64),
-                "opening_m": float(max(float(r.width_m), 0.0)), "approach": rot[:, 2], "closing": rot[:, 0]}
+                "opening_m": float(max(float(g.width), 0.0)), "approach": rot[:, 2], "closing": rot[:, 0]}
     return Prediction6D(r, ok, status, pose)
 
 

@@ -55,7 +55,7 @@ def code_fingerprint(source: str) -> str:
 SIMULATOR_MODULES = ("gripper", "mjcf", "trials", "colliders", "protocol", "c_runner", "mjx_runner", "warp_runner")
 # gg.sim modules that use mujoco or hold trial inputs without changing how a stored trial comes out
 SIMULATOR_EXEMPT = {
-    "types": "the Grasp / Scenes containers",
+    "types": "the Grasp6D / Scenes containers",
     "scenes": "makes the resting scenes, which are stored data (a trial reads their poses)",
     "render": "depth images, not trials",
     "pictures": "draws frames of a trial, its verdict is run_trials'",

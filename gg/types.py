@@ -28,7 +28,7 @@ class GraspMaps(NamedTuple):
     width: jax.Array
 
 
-class Grasps(NamedTuple):
+class PixelGrasps(NamedTuple):
     """Top-k planar grasps in pixel space, each (..., k); invalid slots have valid=False.
 
     row, col: pixel coordinates (int32) of the grasp centre.
@@ -45,3 +45,31 @@ class Grasps(NamedTuple):
     width_px: jax.Array
     quality: jax.Array
     valid: jax.Array
+
+
+class Grasp6D(NamedTuple):
+    """6-DoF parallel-jaw grasps: the one grasp-pose type of gg (any leading shape (...)).
+
+    position: (..., 3) metres, the point the gripper centre line aims at (on the visible surface).
+    rotation: (..., 3, 3) gripper orientation in the same frame (world, or a camera's optical
+        frame): column 0 the jaws' closing axis, column 2 the approach direction (gripper ->
+        object), column 1 = column 2 × column 0 (right-handed; `gg.geometry.gripper_rotation`).
+    width: (...) metres, the opening to grasp with.
+
+    The frame is the caller's: `gg.nets.pose.pixel_to_pose` gives camera-frame grasps (world with
+    extrinsics), the simulator and the pipelines world-frame ones (docs/conventions.md).
+    """
+
+    position: jax.Array
+    rotation: jax.Array
+    width: jax.Array
+
+    @property
+    def approach(self) -> jax.Array:
+        """(..., 3) unit approach direction (rotation column 2)."""
+        return self.rotation[..., :, 2]
+
+    @property
+    def closing(self) -> jax.Array:
+        """(..., 3) unit closing axis (rotation column 0)."""
+        return self.rotation[..., :, 0]

@@ -55,10 +55,10 @@ def test_import_gg_is_lazy_and_keeps_its_names():
 import sys
 import gg
 assert not any(m in sys.modules for m in ("jax", "flax")), "import gg loaded jax"
-from gg.types import GGError, GraspMaps, Grasps
+from gg.types import GGError, GraspMaps, PixelGrasps
 from gg.geometry import Intrinsics
 from gg.nets.postprocess import find_grasps, predict_grasp, predict_maps
-assert gg.GGError is GGError and gg.Grasps is Grasps and gg.GraspMaps is GraspMaps
+assert gg.GGError is GGError and gg.PixelGrasps is PixelGrasps and gg.GraspMaps is GraspMaps
 assert gg.Intrinsics is Intrinsics
 assert (gg.predict_grasp, gg.predict_maps, gg.find_grasps) == (predict_grasp, predict_maps, find_grasps)
 assert gg.nets.GGCNN.name == "ggcnn" and gg.nets.load_pretrained is not None

@@ -124,13 +124,13 @@ def test_train_step(caplog):
 
 @pytest.mark.slow
 def test_run_trials_mjx(caplog):
-    from gg.sim import Grasp, Scenes, objects, trials
+    from gg.sim import Grasp6D, Scenes, objects, trials
 
     box = objects.make_box((0.021, 0.02, 0.03))  # a size no other test uses: its own compile
     scenes = Scenes([box], np.zeros(2, int), np.tile([0.0, 0.0, 0.03], (2, 1)), np.tile([1.0, 0, 0, 0], (2, 1)),
                     np.arange(2))
     down = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)
-    grasps = lambda x: Grasp(np.array([[x, 0, 0.06], [0.15, 0, 0.06]], np.float32),  # noqa: E731
+    grasps = lambda x: Grasp6D(np.array([[x, 0, 0.06], [0.15, 0, 0.06]], np.float32),  # noqa: E731
                              np.repeat(down[None], 2, 0), np.array([0.05, 0.05], np.float32))
     n = len(trials.compile_log())
     _assert_second_call_free(caplog, lambda: trials.run_trials(scenes, grasps(0.0), jax.random.key(0), backend="mjx"),

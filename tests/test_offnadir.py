@@ -26,7 +26,7 @@ import pytest
 from gg.nets.checkpoint import save_checkpoint
 from gg.nets import load_keras
 from gg.pipelines import REASON_NO_PEAK, REASON_TABLE, SceneGrasps
-from gg.sim import STAGE_NAMES, Grasp, camera_poses, hits_table
+from gg.sim import STAGE_NAMES, Grasp6D, camera_poses, hits_table
 from helpers import load_script  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,7 +42,7 @@ def test_summarize_row_reports_sim_success_verdicts():
     from gg.sim.objects import make_box
 
     sc = Scenes([make_box()], np.zeros(4, int), np.zeros((4, 3)), np.tile([1.0, 0, 0, 0], (4, 1)), np.arange(4))
-    zeros = Grasp(np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1)), np.zeros(4))
+    zeros = Grasp6D(np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1)), np.zeros(4))
     sg = SceneGrasps(zeros, np.array([True, True, False, False]),
                      np.array(["", "", "no table plane found", REASON_NO_PEAK]), np.array([2, 0, 2, 1]))
     row = offnadir.summarize_row("ggcnn", "ortho", 60.0, sc, sg, np.array([True, False, False, False]),
@@ -134,7 +134,7 @@ def test_tiny_table(shared_weights, tmp_path):
     plain = offnadir.row_grasps(*args, cfg)
     checked = offnadir.row_grasps(*args, offnadir.dataclasses.replace(cfg, clearance_check=True))
     assert np.all(checked.found <= plain.found)
-    kept = Grasp(*(np.asarray(x)[checked.found] for x in checked.grasp))
+    kept = Grasp6D(*(np.asarray(x)[checked.found] for x in checked.grasp))
     assert not np.any(hits_table(kept))
     assert all(r in ("", REASON_TABLE, REASON_NO_PEAK) for r in checked.reason)
 

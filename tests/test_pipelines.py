@@ -14,7 +14,7 @@ import pytest
 from gg import pipelines
 from gg.nets.arch import Arch, Layer
 from gg.ortho import EMPTY_OBJECT, NO_PLANE, OK, STATUS_NAMES, predict_grasp_6dof_batch
-from gg.sim import Camera, Grasp, Scenes, camera_poses, grasps_from_pixels, intrinsics, make_scenes, objects, \
+from gg.sim import Camera, Grasp6D, Scenes, camera_poses, grasps_from_pixels, intrinsics, make_scenes, objects, \
     render_depth, scene_targets
 from gg.sim.trials import STAGE_NAMES
 from gg.types import GGError
@@ -65,7 +65,7 @@ def _box_scenes(n):
 def test_sim_success_counts_no_grasp_as_failure_and_never_simulates_it():
     sc = _box_scenes(5)
     width = np.array([0.05, 0.01, 0.06, 0.07, 0.02])
-    grasp = Grasp(np.zeros((5, 3)), np.tile(np.eye(3), (5, 1, 1)), width)
+    grasp = Grasp6D(np.zeros((5, 3)), np.tile(np.eye(3), (5, 1, 1)), width)
     found = np.array([True, True, False, True, False])
     fake = FakeTrials()
     m = pipelines.sim_success(sc, grasp, found, jax.random.key(0), backend="c", run_trials_fn=fake)
@@ -94,7 +94,7 @@ def test_usable_finite_and_table_check():
     eye = np.eye(3)
     down = np.stack([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]], 1)  # approach -z
     pos = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, -0.05], [np.nan, 0.0, 0.05], [0.0, 0.0, 0.05]])
-    g = Grasp(pos, np.stack([down, down, down, eye]), np.array([0.05, 0.05, 0.05, 0.05]))
+    g = Grasp6D(pos, np.stack([down, down, down, eye]), np.array([0.05, 0.05, 0.05, 0.05]))
     valid = np.array([True, True, True, False])
     # 1: fingertips 5 cm under the ground; 2: NaN; 3: no peak
     np.testing.assert_array_equal(pipelines.usable(g, valid), [True, False, False, False])
@@ -152,8 +152,9 @@ def test_execute_pixels_is_the_one_executor(cube_scenes):
 def test_ortho_to_grasp_statuses_and_placeholders():
     c, s = np.cos(0.3), np.sin(0.3)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])  # approach -z
-    r = types.SimpleNamespace(position=np.array([[0.1, 0.0, 0.02]] * 4), rotation=np.stack([rot * 1.01] * 4),
-                              width_m=np.array([0.04, -0.01, 0.04, np.nan]),
+    r = types.SimpleNamespace(grasp=Grasp6D(position=np.array([[0.1, 0.0, 0.02]] * 4),
+                                            rotation=np.stack([rot * 1.01] * 4),
+                                            width=np.array([0.04, -0.01, 0.04, np.nan])),
                               status=np.array([OK, OK, NO_PLANE, OK]))
     g, found, reason = pipelines.ortho_to_grasp(r)
     np.testing.assert_array_equal(found, [True, True, False, False])
@@ -163,8 +164,8 @@ def test_ortho_to_grasp_statuses_and_placeholders():
     np.testing.assert_array_equal(g.position[2:], 0.0)
     assert g.position.dtype == np.float32
     # one scene (no leading axis), as gg.predict_grasp_6dof returns it
-    g1, f1, r1 = pipelines.ortho_to_grasp(types.SimpleNamespace(position=r.position[0], rotation=r.rotation[0],
-                                                                width_m=r.width_m[0], status=r.status[0]))
+    g1, f1, r1 = pipelines.ortho_to_grasp(types.SimpleNamespace(grasp=Grasp6D(*(x[0] for x in r.grasp)),
+                                                                status=r.status[0]))
     assert bool(f1) and str(r1) == "" and g1.position.shape == (3,)
     np.testing.assert_array_equal(g1.rotation, g.rotation[0])
 
@@ -186,7 +187,7 @@ def test_ortho_grasps_batches_keys_and_keeps_failed_scenes():
     assert list(sg.reason) == ["", "", STATUS_NAMES[EMPTY_OBJECT]]
     # batch i runs with fold_in(key, i); the last batch is padded with copies of its last scene
     first = jax.device_get(predict_grasp_6dof_batch(toy, params, depth[:2], k, exts[:2], jax.random.fold_in(key, 0)))
-    np.testing.assert_array_equal(sg.grasp.position[:2], np.asarray(first.position, np.float32))
+    np.testing.assert_array_equal(sg.grasp.position[:2], np.asarray(first.grasp.position, np.float32))
     np.testing.assert_array_equal(sg.view[:2], first.view)
     again = pipelines.ortho_grasps(toy, params, depth, exts, cam, key, batch=2)
     for a, b in zip(sg.grasp, again.grasp):

@@ -121,7 +121,7 @@ def grasp_match(pred_rects: jax.Array, gt_rects: jax.Array, gt_valid: jax.Array,
       pred_rects: (n, 4, 2) float corners of the n predictions, [row, col] pixels.
       gt_rects: (G, 4, 2) float ground-truth corners, [row, col] pixels.
       gt_valid: (G,) bool, False for padding rows of `gt_rects`.
-      pred_valid: (n,) bool, False for missing predictions (`Grasps.valid`); default all valid.
+      pred_valid: (n,) bool, False for missing predictions (`PixelGrasps.valid`); default all valid.
       iou_threshold: IoU that must be exceeded.
       angle_threshold: largest allowed angle difference, radians.
       legacy_angle: use the RSS2018 / thesis test `|a - b| mod π <= angle_threshold` (no π wrap)

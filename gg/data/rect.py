@@ -21,7 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gg.types import Grasps
+from gg.types import PixelGrasps
 
 # Distance (px) under which a pixel centre counts as lying on a polygon edge. skimage.draw.polygon
 # includes boundary points exactly; this tolerance only absorbs float32 rounding.
@@ -87,14 +87,14 @@ def rect_to_corners(rect: Rect) -> jax.Array:
     return jnp.stack([rows, cols], axis=-1)
 
 
-def grasps_to_corners(grasps: Grasps) -> jax.Array:
+def grasps_to_corners(grasps: PixelGrasps) -> jax.Array:
     """Rectangles of predicted grasps, as the original `detect_grasps` builds them for the IoU.
 
     The rectangle is centred on the grasp pixel, rotated by its angle, with length = width_px
     (the opening) and width = width_px / 2 (the jaw size); `grasps.valid` is not applied.
 
     Args:
-      grasps: `gg.types.Grasps` with fields of shape (..., k).
+      grasps: `gg.types.PixelGrasps` with fields of shape (..., k).
 
     Returns:
       (..., k, 4, 2) float32 corners, [row, col] pixels.

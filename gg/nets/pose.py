@@ -5,11 +5,11 @@ Conventions (the same as `gg.sim.camera`):
   * Pixel (row, col) has its centre at integer coordinates; it looks along the ray
     ((col - cx)/fx, (row - cy)/fy, 1). `depth_m` is z-depth (distance along the optical
     axis, as rendered by MuJoCo and most depth cameras), not the Euclidean range.
-  * Grasp angle θ as in the original GG-CNN (`gg.types.Grasps`): the jaws close along the
+  * Grasp angle θ as in the original GG-CNN (`gg.types.PixelGrasps`): the jaws close along the
     image direction (Δcol, Δrow) = (cos θ, -sin θ), i.e. counter-clockwise from the
     column axis as seen in the image (rows pointing down).
   * extrinsics: (4, 4) camera-to-world transform T, p_world = T[:3, :3] p_cam + T[:3, 3].
-  * Gripper frame (`rotation_matrix`, `pose_to_matrix`): x = closing (the jaws close along
+  * Gripper frame (`gg.types.Grasp6D.rotation`, `pose_to_matrix`): x = closing (the jaws close along
     ±x), z = approach (gripper -> object), y = z × x; origin at the grasp point. A pose's
     (4, 4) matrix maps gripper coordinates into the pose's frame (camera optical frame, or
     world with extrinsics): p_frame = M[:3, :3] p_gripper + M[:3, 3].
@@ -19,28 +19,12 @@ Conventions (the same as `gg.sim.camera`):
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
-from gg.geometry import Intrinsics
+from gg.geometry import Intrinsics, gripper_rotation
 from gg.image import fill_holes as _fill_holes, invalid_mask
-
-
-class GripperPose(NamedTuple):
-    """A parallel-jaw gripper pose, in the camera frame or (with extrinsics) the world frame.
-
-    position: (..., 3) metres, the grasp centre (the back-projected pixel on the surface).
-    approach: (..., 3) unit, direction the gripper moves along to reach the object (camera -> point).
-    closing: (..., 3) unit, orthogonal to approach, the direction the jaws close along.
-    opening_m: (...) metres, jaw opening.
-    """
-
-    position: jax.Array
-    approach: jax.Array
-    closing: jax.Array
-    opening_m: jax.Array
+from gg.types import Grasp6D
 
 
 def _normalize(v: jax.Array) -> jax.Array:
@@ -48,7 +32,7 @@ def _normalize(v: jax.Array) -> jax.Array:
 
 
 def pixel_to_pose(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: jax.Array, width_px: jax.Array,
-                  intrinsics: Intrinsics, extrinsics: jax.Array | None = None) -> GripperPose:
+                  intrinsics: Intrinsics, extrinsics: jax.Array | None = None) -> Grasp6D:
     """Turn one pixel grasp into a metric gripper pose (vmap for several).
 
     position = the pixel back-projected at its z-depth: x = (col-cx)·z/fx, y = (row-cy)·z/fy.
@@ -58,7 +42,7 @@ def pixel_to_pose(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: jax
     closing = the image direction (cos θ, -sin θ) taken to the plane z = const
     ((cos θ)/fx, -(sin θ)/fy, 0), made orthogonal to approach; it projects back onto the
     same image direction.
-    opening_m = width_px measured in the plane z = const through the grasp point, as the
+    width = width_px measured in the plane z = const through the grasp point, as the
     original (`Camera.compute_grasp`): width_px·z/f for square pixels.
 
     Args:
@@ -71,7 +55,8 @@ def pixel_to_pose(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: jax
       extrinsics: optional (4, 4) camera-to-world; None gives the pose in the camera frame.
 
     Returns:
-      GripperPose with position/approach/closing (3,) and opening_m ().
+      `Grasp6D` with position (3,), rotation (3, 3) (columns closing, approach × closing,
+      approach; `.approach` and `.closing` read them) and width () metres.
     """
     depth_m = jnp.asarray(depth_m, jnp.float32)
     row = jnp.asarray(row, jnp.float32)
@@ -96,16 +81,16 @@ def pixel_to_pose(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: jax
         rot = t[:3, :3]
         position = rot @ position + t[:3, 3]
         approach, closing = rot @ approach, rot @ closing
-    return GripperPose(position, approach, closing, opening_m)
+    return Grasp6D(position, gripper_rotation(approach, closing), opening_m)
 
 
 def grasps_to_poses(depth_m: jax.Array, grasps, intrinsics: Intrinsics,
-                    extrinsics: jax.Array | None = None, *, fill_holes: bool = True) -> GripperPose:
-    """`pixel_to_pose` for every slot of one image's `gg.types.Grasps` (fields (k,)).
+                    extrinsics: jax.Array | None = None, *, fill_holes: bool = True) -> Grasp6D:
+    """`pixel_to_pose` for every slot of one image's `gg.types.PixelGrasps` (fields (k,)).
 
     Args:
       depth_m: (H, W) z-depth image in metres; NaN, inf and ≤ 0 pixels are holes.
-      grasps: Grasps with fields (k,); invalid slots give poses too (check grasps.valid).
+      grasps: PixelGrasps with fields (k,); invalid slots give poses too (check grasps.valid).
       intrinsics: pixels, of the camera that took `depth_m` (the grasps' row/col are its pixels).
       extrinsics: optional (4, 4) camera-to-world; None gives poses in the camera optical frame.
       fill_holes: fill the holes first (`gg.image.fill_holes`, as the network's
@@ -113,7 +98,7 @@ def grasps_to_poses(depth_m: jax.Array, grasps, intrinsics: Intrinsics,
         surface around it instead of a NaN pose. False reads the raw pixels.
 
     Returns:
-      GripperPose with fields (k, 3) / (k,); all NaN only if every pixel is a hole.
+      `Grasp6D` with fields (k, 3) / (k, 3, 3) / (k,); all NaN only if every pixel is a hole.
     """
     depth_m = jnp.asarray(depth_m, jnp.float32)
     if fill_holes:  # an all-hole image fills with zeros, which pixel_to_pose turns into NaN
@@ -122,31 +107,21 @@ def grasps_to_poses(depth_m: jax.Array, grasps, intrinsics: Intrinsics,
         grasps.row, grasps.col, grasps.angle, grasps.width_px)
 
 
-def rotation_matrix(pose: GripperPose) -> jax.Array:
-    """(..., 3, 3) gripper orientation with columns (closing, approach × closing, approach).
-
-    The convention of `gg.sim.types.Grasp.rotation` (col 0 = closing axis, col 2 = approach),
-    right-handed.
-    """
-    y = jnp.cross(pose.approach, pose.closing)
-    return jnp.stack([pose.closing, y, pose.approach], axis=-1)
-
-
-def pose_to_matrix(pose: GripperPose) -> jax.Array:
+def pose_to_matrix(pose: Grasp6D) -> jax.Array:
     """(..., 4, 4) homogeneous transform of a gripper pose: [[R, p], [0, 0, 0, 1]].
 
-    R = `rotation_matrix(pose)` (columns closing, approach × closing, approach) and p =
+    R = pose.rotation (columns closing, approach × closing, approach) and p =
     pose.position in metres; it maps gripper coordinates into the frame the pose is in (the
     camera optical frame, or world when the pose was made with extrinsics). A NaN pose gives
     a NaN matrix (bottom row still [0, 0, 0, 1]).
 
     Args:
-      pose: GripperPose with position/approach/closing (..., 3).
+      pose: `Grasp6D` with position (..., 3) and rotation (..., 3, 3).
 
     Returns:
       (..., 4, 4) float32.
     """
-    r = rotation_matrix(pose)
+    r = jnp.asarray(pose.rotation)
     p = jnp.asarray(pose.position, r.dtype)
     top = jnp.concatenate([r, p[..., :, None]], axis=-1)
     bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], r.dtype), (*top.shape[:-2], 1, 4))
@@ -158,7 +133,7 @@ def matrix_to_quaternion_xyzw(m: jax.Array) -> jax.Array:
 
     Args:
       m: (..., 3, 3) rotation, or (..., 4, 4) homogeneous transform (its upper-left 3×3 is used).
-        Assumed orthonormal with det +1 (as `rotation_matrix` makes).
+        Assumed orthonormal with det +1 (as `pixel_to_pose` makes).
 
     Returns:
       (..., 4) float32 (x, y, z, w) with w ≥ 0; NaN where m is NaN.

@@ -27,7 +27,7 @@ from gg.checks import as_array, as_float, as_int, check_float_dtype, check_image
 from gg.image import FILL_SMOOTH_ITERATIONS, fill_holes, invalid_mask
 from gg.nets.arch import Arch, apply, check_params, init
 from gg.nets.tta import dihedral_mean
-from gg.types import GGError, GraspMaps, Grasps, Params
+from gg.types import GGError, GraspMaps, PixelGrasps, Params
 
 WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (docs/original_code.md §2.1)
 MAX_SIGMA_PX = 50.0  # Gaussian σ cap: the kernel's radius is 4σ and its trace grows with it
@@ -52,7 +52,7 @@ class SmoothedMaps(NamedTuple):
     """Post-processed network maps, each (..., H, W) float32 (NaN where the image was invalid).
 
     quality: smoothed grasp quality.
-    angle: smoothed grasp angle, radians, image frame (see `gg.types.Grasps`).
+    angle: smoothed grasp angle, radians, image frame (see `gg.types.PixelGrasps`).
     width_px: smoothed gripper opening, pixels.
     """
 
@@ -246,15 +246,15 @@ def peak_local_max(img: jax.Array, *, k: int = 1, min_distance: int = 20, thresh
 
 
 def grasps_from_maps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
-                     border: int | None = None) -> Grasps:
-    """Top-k grasps of one image's smoothed maps (fields (H, W)) -> Grasps with fields (k,).
+                     border: int | None = None) -> PixelGrasps:
+    """Top-k grasps of one image's smoothed maps (fields (H, W)) -> PixelGrasps with fields (k,).
 
     The angle is wrapped to [-π/2, π/2) (θ and θ ± π are the same grasp).
     """
     pk = peak_local_max(maps.quality, k=k, min_distance=min_distance, threshold=threshold, border=border)
     angle = maps.angle[pk.row, pk.col]
     angle = jnp.where(angle >= jnp.pi / 2, angle - jnp.pi, angle)
-    return Grasps(pk.row, pk.col, jnp.where(pk.valid, angle, 0.0),
+    return PixelGrasps(pk.row, pk.col, jnp.where(pk.valid, angle, 0.0),
                   jnp.where(pk.valid, maps.width_px[pk.row, pk.col], 0.0), pk.value, pk.valid)
 
 
@@ -391,7 +391,7 @@ def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
 def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_quality: float = 2.0,
                   sigma_angle: float = 2.0, sigma_width: float = 1.0, min_distance: int = 20,
                   threshold: float = 0.2, border: int | None = None, mode: Mode = "nearest",
-                  check_depth: bool = True, tta: bool = False) -> Grasps:
+                  check_depth: bool = True, tta: bool = False) -> PixelGrasps:
     """Top-k planar grasps from depth images, as the original GG-CNN pipeline (jitted once).
 
     preprocess_depth -> network -> smooth_maps -> peak_local_max (see the module docstring).
@@ -418,7 +418,7 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
         (`gg.nets.tta.dihedral_mean`) before smoothing; eight network passes.
 
     Returns:
-      Grasps with fields (k,) for one image or (B, k) for a batch; valid=False marks slots
+      PixelGrasps with fields (k,) for one image or (B, k) for a batch; valid=False marks slots
       past the last peak, and every slot of an image without valid pixels.
 
     Raises:
@@ -446,7 +446,7 @@ def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 
 
     Returns:
       SmoothedMaps with fields (H, W) or (B, H, W); all NaN for an image without valid pixels.
-      `find_grasps` turns them into the same Grasps as `predict_grasp`.
+      `find_grasps` turns them into the same PixelGrasps as `predict_grasp`.
 
     Raises:
       GGError: as `predict_grasp`.
@@ -478,7 +478,7 @@ def _check_maps(maps) -> SmoothedMaps:
 
 
 def find_grasps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
-                border: int | None = None) -> Grasps:
+                border: int | None = None) -> PixelGrasps:
     """Top-k grasps from smoothed maps with fields (H, W) or (B, H, W) (jitted once).
 
     Args:
@@ -487,7 +487,7 @@ def find_grasps(maps: SmoothedMaps, *, k: int = 1, min_distance: int = 20, thres
       k, min_distance, threshold, border: as `predict_grasp`.
 
     Returns:
-      Grasps with fields (k,) or (B, k).
+      PixelGrasps with fields (k,) or (B, k).
 
     Raises:
       GGError: maps that are not SmoothedMaps of one shape of real numbers, or settings out of

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from gg.nets.arch import Arch
-from gg.types import GGError, Grasps, Params
+from gg.types import GGError, PixelGrasps, Params
 
 if TYPE_CHECKING:
     from gg.nets.postprocess import SmoothedMaps
@@ -99,7 +99,7 @@ def predict_maps_scaled(arch: Arch, params: Params, depth_m, *, scale: float,
     return predict_maps(arch, params, resampled, **maps_kw), factors
 
 
-def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, **predict_kw) -> Grasps:
+def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, **predict_kw) -> PixelGrasps:
     """`gg.nets.predict_grasp` on depth resampled by `scale`, grasps in the input's pixels.
 
     Args:
@@ -110,7 +110,7 @@ def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, *
         of the resampled image.
 
     Returns:
-      `Grasps` as `predict_grasp`'s, with row / col (int32, nearest pixel) and width_px in the
+      `PixelGrasps` as `predict_grasp`'s, with row / col (int32, nearest pixel) and width_px in the
       input image's pixels. Invalid slots are kept as they are.
     """
     from gg.nets.postprocess import predict_grasp  # pylint: disable=import-outside-toplevel
@@ -119,8 +119,8 @@ def predict_grasp_scaled(arch: Arch, params: Params, depth_m, *, scale: float, *
     return grasps_to_input(predict_grasp(arch, params, resampled, **predict_kw), factors, np.shape(depth_m)[-2:])
 
 
-def grasps_to_input(g: Grasps, factors: tuple[float, float], hw: tuple[int, int]) -> Grasps:
-    """Grasps in the pixels of an image resampled by `factors` = (s_row, s_col) -> grasps in the
+def grasps_to_input(g: PixelGrasps, factors: tuple[float, float], hw: tuple[int, int]) -> PixelGrasps:
+    """PixelGrasps in the pixels of an image resampled by `factors` = (s_row, s_col) -> grasps in the
     (H, W) = `hw` input's pixels: row = (row' + 0.5) / s_row - 0.5 rounded to the nearest pixel and
     clipped to the image (the same for col), width_px = width' / mean(s); angles, quality and
     valid are kept (s_row ≈ s_col)."""
@@ -128,5 +128,5 @@ def grasps_to_input(g: Grasps, factors: tuple[float, float], hw: tuple[int, int]
     row = np.clip(np.rint((np.asarray(g.row) + 0.5) / s_row - 0.5), 0, h - 1).astype(np.int32)
     col = np.clip(np.rint((np.asarray(g.col) + 0.5) / s_col - 0.5), 0, w - 1).astype(np.int32)
     width = np.asarray(g.width_px) / (0.5 * (s_row + s_col))
-    return Grasps(row=row, col=col, angle=np.asarray(g.angle), width_px=width.astype(np.float32),
+    return PixelGrasps(row=row, col=col, angle=np.asarray(g.angle), width_px=width.astype(np.float32),
                   quality=np.asarray(g.quality), valid=np.asarray(g.valid))

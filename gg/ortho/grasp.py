@@ -1,6 +1,6 @@
 """From a pixel grasp in a synthetic view back to a 6-DoF grasp (thesis §4.3, docs/original_code.md §6).
 
-Grasp frame (as `gg.sim.types.Grasp`): column 0 = the jaws' closing axis, column 2 = the approach
+Grasp frame (as `gg.types.Grasp6D`): column 0 = the jaws' closing axis, column 2 = the approach
 direction (gripper -> object), column 1 = column 2 × column 0. The grasp position is the visible
 surface point at the grasp centre pixel, which the gripper centre line aims at.
 """
@@ -64,7 +64,7 @@ def pixel_to_object(row: jax.Array, col: jax.Array, axes: jax.Array, centre: jax
 def grasp_rotation(angle: jax.Array, axes: jax.Array) -> jax.Array:
     """(3, 3) grasp rotation in the object frame for an image angle (radians) in one view.
 
-    The angle follows `gg.types.Grasps`: counter-clockwise from the column axis with rows down,
+    The angle follows `gg.types.PixelGrasps`: counter-clockwise from the column axis with rows down,
     so the closing axis in (row, col) is (-sin θ, cos θ) (the original's endpoint rule).
     """
     closing = jnp.cos(angle) * axes[0] - jnp.sin(angle) * axes[1]

@@ -32,7 +32,7 @@ from gg.ortho.grasp import Jaws, grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
 from gg.ortho.segment import DEFAULT_ROI, object_to_plane, plane_to_camera, segment_object, to_frame
 from gg.ortho.views import VIEW_NAMES, view_geometry, synthesize_views
-from gg.types import GGError, Grasps, Params, PRNGKey
+from gg.types import GGError, Grasp6D, PixelGrasps, Params, PRNGKey
 
 OK, NO_DEPTH, NO_PLANE, EMPTY_OBJECT, OUTSIDE_ROI, NO_GRASP = range(6)
 STATUS_NAMES = ("ok", "no valid depth (all NaN, inf or <= 0)", "no table plane found",
@@ -120,15 +120,14 @@ class OrthoScene(NamedTuple):
 class OrthoResult(NamedTuple):
     """A 6-DoF grasp from the orthographic pipeline (one scene; a leading S axis when batched).
 
-    position: (3,) metres, world frame, the visible surface point the gripper centre line aims at.
-    rotation: (3, 3) world frame; column 0 the closing axis, column 2 the approach (gripper ->
-        object), column 1 = column 2 × column 0 (`gg.sim.types.Grasp`).
-    width_m: () metres, the predicted opening (width_px × pixel_size).
+    grasp: `gg.types.Grasp6D`, world frame: position (3,) metres, the visible surface point the
+        gripper centre line aims at; rotation (3, 3) (column 0 the closing axis, column 2 the
+        approach); width () metres, the predicted opening (width_px × pixel_size).
     view: () int32, the chosen view (0 front, 1 side, 2 top; `VIEW_NAMES`).
     images: (3, l, l) float32 metres, the three synthetic depth images.
     scores: (3,) the selection criterion per view (entropy for "entropy" and forced views, mass
         for "mass"). entropy, mass: (3,) both scores.
-    grasps: `Grasps` with fields (k,), the pixel grasps of the chosen view.
+    grasps: `PixelGrasps` with fields (k,), the pixel grasps of the chosen view.
     choice: () int32, the index into `grasps` of the grasp taken.
     clearance: (k,) metres, lowest jaw point above the table for each candidate.
     pixel_size: () metres per pixel of the synthetic images.
@@ -138,15 +137,13 @@ class OrthoResult(NamedTuple):
     status: () int32, OK (0) or the failure (`STATUS_NAMES`).
     """
 
-    position: jax.Array
-    rotation: jax.Array
-    width_m: jax.Array
+    grasp: Grasp6D
     view: jax.Array
     images: jax.Array
     scores: jax.Array
     entropy: jax.Array
     mass: jax.Array
-    grasps: Grasps
+    grasps: PixelGrasps
     choice: jax.Array
     clearance: jax.Array
     pixel_size: jax.Array
@@ -207,7 +204,7 @@ def select_view(entropy: jax.Array, mass: jax.Array, view: str) -> tuple[jax.Arr
     return jnp.asarray(VIEW_NAMES.index(view), jnp.int32), entropy
 
 
-def view_grasps(arch: Arch, params: Params, image: jax.Array, *, k: int, settings: OrthoSettings) -> Grasps:
+def view_grasps(arch: Arch, params: Params, image: jax.Array, *, k: int, settings: OrthoSettings) -> PixelGrasps:
     """Top-k pixel grasps of one synthetic image (l, l) through a gg network.
 
     The synthetic image has no holes, so the original preprocessing reduces to
@@ -298,7 +295,7 @@ def select_view_by_quality(quality: jax.Array, usable: jax.Array, entropy: jax.A
 
 
 class _Candidates(NamedTuple):
-    grasps: Grasps
+    grasps: PixelGrasps
     position: jax.Array
     rotation: jax.Array
     width_m: jax.Array
@@ -334,8 +331,9 @@ def _assemble(sc: OrthoScene, v, scores, c: _Candidates, extrinsics, s: OrthoSet
     t_ow = jnp.asarray(extrinsics, jnp.float32) @ sc.plane_to_camera @ sc.object_to_plane
     status = jnp.where((sc.status == OK) & ~jnp.any(c.ok), NO_GRASP, sc.status).astype(jnp.int32)
     normal_world = rotate_directions(jnp.asarray(extrinsics, jnp.float32), sc.plane_normal)
-    return OrthoResult(position=transform_points(t_ow, c.position[c.choice]),
-                       rotation=t_ow[:3, :3] @ c.rotation[c.choice], width_m=c.width_m[c.choice], view=v,
+    grasp = Grasp6D(position=transform_points(t_ow, c.position[c.choice]),
+                    rotation=t_ow[:3, :3] @ c.rotation[c.choice], width=c.width_m[c.choice])
+    return OrthoResult(grasp=grasp, view=v,
                        images=sc.images, scores=scores, entropy=sc.entropy, mass=sc.mass, grasps=c.grasps,
                        choice=c.choice, clearance=c.clearance, pixel_size=sc.pixel_size,
                        plane_normal=normal_world, object_to_world=t_ow, n_object=sc.n_object, status=status)

@@ -48,8 +48,8 @@ from gg.sim.noise import DepthNoise, add_depth_noise
 from gg.sim.objects import load_objects, random_urdfs_paths
 from gg.sim.render import render_depth
 from gg.sim.trials import check_backend
-from gg.sim.types import Grasp, Scenes, SimObject
-from gg.types import GGError, Params, PRNGKey
+from gg.sim.types import Scenes, SimObject
+from gg.types import GGError, Grasp6D, Params, PRNGKey
 
 __all__ = ["make_sim_score_batch_fn", "make_sim_score_fn", "repeat_scenes", "validation_objects"]
 
@@ -152,14 +152,14 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
     # slot j of scene s at s·k + j ("each"), or one slot per scene ("first_usable")
     scene_of_slot = np.repeat(np.arange(n_scenes), k) if pick == "each" else np.arange(n_scenes)
 
-    def candidate_grasps(arch: Arch, params: Params) -> tuple[Grasp, np.ndarray]:
+    def candidate_grasps(arch: Arch, params: Params) -> tuple[Grasp6D, np.ndarray]:
         res = planar_grasps(arch, params, depth, poses, camera, k=k, mode=mode, batch=batch_size,
                             check_table=check_table, scale=scale, threshold=float(threshold),
                             min_distance=int(min_distance))
         if pick == "first_usable":
             grasp, found, _ = choose(res)
             return grasp, found
-        return Grasp(*(np.asarray(x).reshape((n_scenes * k,) + np.shape(x)[2:]) for x in res.grasp)), \
+        return Grasp6D(*(np.asarray(x).reshape((n_scenes * k,) + np.shape(x)[2:]) for x in res.grasp)), \
             res.found.reshape(-1)
 
     def score_batch_fn(models: Sequence[Model]) -> np.ndarray:
@@ -167,7 +167,7 @@ def make_sim_score_batch_fn(scenes: Scenes, camera: Camera, key: PRNGKey, *, bac
         if not models:
             return np.zeros((0,), np.float64)
         grasps, found = zip(*(candidate_grasps(a, p) for a, p in models))
-        grasp = Grasp(*(np.concatenate([g[f] for g in grasps]) for f in range(3)))
+        grasp = Grasp6D(*(np.concatenate([g[f] for g in grasps]) for f in range(3)))
         metrics = sim_success(repeat_scenes(scenes, np.tile(scene_of_slot, len(models))), grasp,
                               np.concatenate(found), k_trials, backend=backend, run_trials_fn=run_trials_fn)
         return metrics["per_scene/success"].reshape(len(models), -1).mean(axis=1).astype(np.float64)

@@ -12,10 +12,11 @@ from gg.sim.scenes import load_scenes, make_scenes, save_scenes, scene_settings
 from gg.sim.trials import (BACKENDS, STAGE_BOUNCED_OUT, STAGE_COLLISION_APPROACH, STAGE_EMPTY_CLOSE,
                            STAGE_LOST_TRANSIT, STAGE_NAMES, STAGE_OK, STAGE_SLIPPED_LIFT, STAGE_UNSTABLE, Protocol,
                            TrialResults, run_trials, check_backend, stage_counts)
-from gg.sim.types import Grasp, Scenes, SimObject
+from gg.sim.types import Scenes, SimObject
+from gg.types import Grasp6D
 
 __all__ = [
-    "BACKENDS", "Camera", "DEFAULT_GRIPPER", "DEFAULT_WORLD", "DepthNoise", "Grasp", "GripperSpec", "Protocol",
+    "BACKENDS", "Camera", "DEFAULT_GRIPPER", "DEFAULT_WORLD", "DepthNoise", "Grasp6D", "GripperSpec", "Protocol",
     "STAGE_BOUNCED_OUT", "STAGE_COLLISION_APPROACH", "STAGE_EMPTY_CLOSE", "STAGE_LOST_TRANSIT", "STAGE_NAMES",
     "STAGE_OK", "STAGE_SLIPPED_LIFT", "STAGE_UNSTABLE", "Scenes", "SimObject", "THESIS_GRIPPER", "TrialResults",
     "WorldSpec", "add_depth_noise", "camera_pose", "camera_poses", "check_backend", "generate_dataset",

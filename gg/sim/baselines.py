@@ -26,7 +26,7 @@ from gg.sim.camera import Camera, intrinsics
 from gg.sim.dataset import Candidates, _sample_batch
 from gg.sim.executors import execute_pixels, usable
 from gg.sim.gripper import DEFAULT_GRIPPER
-from gg.sim.types import Grasp
+from gg.types import Grasp6D
 
 __all__ = ["sample_image_candidates", "analytic_scores", "best_candidate", "analytic_choice", "random_choice"]
 
@@ -84,13 +84,13 @@ def analytic_scores(depth_m, poses, camera: Camera, cand: Candidates) -> np.ndar
 
 def _all_grasps(depth_m, poses, camera, cand: Candidates):
     grasp = execute_pixels(depth_m, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
-    grasp = Grasp(*(np.asarray(x) for x in grasp))
+    grasp = Grasp6D(*(np.asarray(x) for x in grasp))
     return grasp, usable(grasp, cand.valid)
 
 
-def _pick(grasp: Grasp, ok: np.ndarray, pick: np.ndarray):
+def _pick(grasp: Grasp6D, ok: np.ndarray, pick: np.ndarray):
     s = np.arange(len(pick))
-    return Grasp(*(np.asarray(x)[s, pick][:, None] for x in grasp)), ok[s, pick][:, None]
+    return Grasp6D(*(np.asarray(x)[s, pick][:, None] for x in grasp)), ok[s, pick][:, None]
 
 
 def best_candidate(depth_m, poses, camera: Camera, cand: Candidates, scores):

@@ -16,7 +16,8 @@ from gg.sim import mjcf
 from gg.sim import protocol as P
 from gg.sim.gripper import GripperSpec
 from gg.sim.mjcf import WorldSpec
-from gg.sim.types import Grasp, Scenes
+from gg.sim.types import Scenes
+from gg.types import Grasp6D
 
 
 def rollout_records(mj_model: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, pool,
@@ -92,7 +93,7 @@ class CRunner:
         pool, nthread = self.pool(nthread)
         return rollout_records(mj_model, qpos0, controls, pool, nthread)
 
-    def run(self, scenes: Scenes, grasps: Grasp, key, *, nthread: int | None = None) -> P.TrialResults:
+    def run(self, scenes: Scenes, grasps: Grasp6D, key, *, nthread: int | None = None) -> P.TrialResults:
         """Grasp i in scene i for every i (inputs as gg.sim.trials.run_trials, already checked)."""
         prep = self.prepare_fn(grasps, key)
         obj_idx = np.asarray(scenes.object_index, np.int64)

@@ -48,8 +48,8 @@ import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.sim.camera import Camera, intrinsics, look_at
-from gg.sim.types import Grasp, Scenes
-from gg.types import GGError
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D
 
 FORMAT = "gg.sim.datagen/1"
 _CHUNK_FIELDS = ("scene", "view", "pose", "row", "col", "angle", "width_px", "valid", "success", "stage")
@@ -115,7 +115,7 @@ class Records(NamedTuple):
     scene: (S,) int. view: (S, 3) float32 distance m, elevation deg, azimuth deg.
     pose: (S, 4, 4) float32 camera-to-world (OpenCV camera frame), metres.
     row, col, angle, width_px: (S, N) float32 candidate grasps, pixels / radians
-      (`gg.types.Grasps` convention). valid: (S, N) bool, slots a candidate filled.
+      (`gg.types.PixelGrasps` convention). valid: (S, N) bool, slots a candidate filled.
     success: (S, N) bool trial verdicts. stage: (S, N) int8 `gg.sim.trials` stage, -1 if not run.
     """
 
@@ -255,13 +255,13 @@ def simulate_chunk(scenes: Scenes, index: np.ndarray, views: np.ndarray, cfg: En
                          min_height_m=0.005, margin_px=2.0, oversample=cfg.oversample)
     executed = execute_pixels(depth, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
     cand = [np.asarray(x)[:n_real] for x in cand]
-    executed = Grasp(*(np.asarray(x)[:n_real] for x in executed))
+    executed = Grasp6D(*(np.asarray(x)[:n_real] for x in executed))
     valid = cand[4].astype(bool)
     success = np.zeros(valid.shape, bool)
     stage = np.full(valid.shape, -1, np.int8)
     scene_of, slot = np.nonzero(valid)
     if len(scene_of):
-        res = run_trials_fn(scenes.take(index[scene_of]), Grasp(*(x[scene_of, slot] for x in executed)), k_trial,
+        res = run_trials_fn(scenes.take(index[scene_of]), Grasp6D(*(x[scene_of, slot] for x in executed)), k_trial,
                             backend=cfg.backend)
         success[scene_of, slot] = np.asarray(res.success, bool)
         stage[scene_of, slot] = np.asarray(res.stage, np.int8)

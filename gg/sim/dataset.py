@@ -46,8 +46,8 @@ from gg.sim.camera import Camera, camera_poses, depth_to_points, intrinsics
 from gg.sim.executors import execute_pixels
 from gg.sim.gripper import DEFAULT_GRIPPER
 from gg.sim.render import make_depth_renderer
-from gg.sim.types import Grasp, Scenes
-from gg.types import GGError, PRNGKey
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D, PRNGKey
 
 __all__ = ["Candidates", "SAMPLERS", "sample_candidates", "generate_dataset"]
 
@@ -55,7 +55,7 @@ SAMPLERS = ("antipodal", "chord")
 
 
 class Candidates(NamedTuple):
-    """Top-down candidate grasps of one image, each (n,) (pixel frame, `gg.types.Grasps` angle convention).
+    """Top-down candidate grasps of one image, each (n,) (pixel frame, `gg.types.PixelGrasps` angle convention).
 
     row, col: float32 sub-pixel grasp centre. angle: radians in [-π/2, π/2).
     width_px: opening, pixels. valid: bool, False for slots no candidate filled.
@@ -276,13 +276,13 @@ def generate_dataset(scenes: Scenes, camera: Camera, out_path: str | Path, key: 
         executed = execute_pixels(depth, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
         n_real = len(index)
         cand = Candidates(*(np.asarray(x)[:n_real] for x in cand))
-        executed = Grasp(*(np.asarray(x)[:n_real] for x in executed))
+        executed = Grasp6D(*(np.asarray(x)[:n_real] for x in executed))
         depth_np = np.asarray(depth)[:n_real]
         chunk = scenes.take(index)
         scene_of, slot = np.nonzero(cand.valid)
         success = np.zeros(cand.valid.shape, bool)
         if len(scene_of):
-            grasps = Grasp(*(x[scene_of, slot] for x in executed))
+            grasps = Grasp6D(*(x[scene_of, slot] for x in executed))
             trial_key = jax.random.fold_in(k_trial, start)
             results = run_trials_fn(chunk.take(scene_of), grasps, trial_key, backend=backend)
             ok = np.asarray(results.success, bool).reshape(-1)

@@ -1,9 +1,9 @@
-"""Executors: from a network's pixel grasp (or any 6-DoF pose) to a world-frame `gg.sim.Grasp`.
+"""Executors: from a network's pixel grasp (or any 6-DoF pose) to a world-frame `gg.types.Grasp6D`.
 
-Grasp frame (as `gg.sim.types.Grasp`): column 0 = the jaws' closing axis, column 2 = the approach
+Grasp frame (as `gg.types.Grasp6D`): column 0 = the jaws' closing axis, column 2 = the approach
 direction (gripper -> object), column 1 = column 2 × column 0 (right-handed).
 
-Image angle (as `gg.types.Grasps`, the original GG-CNN code): θ is counter-clockwise from the
+Image angle (as `gg.types.PixelGrasps`, the original GG-CNN code): θ is counter-clockwise from the
 column axis as seen on screen, rows pointing down, so the closing direction in (col, row) is
 (cos θ, -sin θ). In the OpenCV camera frame (x = col, y = row) that is the direction
 (cos θ, -sin θ, 0).
@@ -32,11 +32,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gg.geometry import gripper_lowest_z
+from gg.geometry import gripper_lowest_z, gripper_rotation
 from gg.sim.camera import Camera, camera_pose, intrinsics
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
-from gg.sim.types import Grasp
-from gg.types import GGError
+from gg.types import GGError, Grasp6D
 
 __all__ = ["MODES", "grasp_from_pixel", "grasps_from_pixels", "execute_pixels", "usable", "grasp_from_pose",
            "table_clearance", "hits_table"]
@@ -48,13 +47,9 @@ def _normalize(v: jax.Array) -> jax.Array:
     return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _rotation(approach: jax.Array, closing: jax.Array) -> jax.Array:
-    return jnp.stack([closing, jnp.cross(approach, closing), approach], axis=-1)
-
-
 def grasp_from_pixel(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: jax.Array,
                      width_px: jax.Array, cam_to_world: jax.Array, *, camera: Camera,
-                     mode: str = "top_down") -> Grasp:
+                     mode: str = "top_down") -> Grasp6D:
     """One pixel grasp -> one 6-DoF grasp (traceable; vmap over scenes / grasps).
 
     Args:
@@ -68,7 +63,7 @@ def grasp_from_pixel(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: 
       mode: "top_down" or "straight_in" (static).
 
     Returns:
-      `Grasp` with position (3,) metres (world), rotation (3, 3), width () metres.
+      `Grasp6D` with position (3,) metres (world), rotation (3, 3), width () metres.
     """
     k = intrinsics(camera)
     h, w = depth_m.shape
@@ -88,7 +83,7 @@ def grasp_from_pixel(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: 
     else:
         raise GGError(f"executor mode must be one of {MODES}, got {mode!r}")
     width_m = jnp.asarray(width_px, jnp.float32) * z / k.fx
-    return Grasp(position=position, rotation=_rotation(approach, closing), width=width_m)
+    return Grasp6D(position=position, rotation=gripper_rotation(approach, closing), width=width_m)
 
 
 @functools.partial(jax.jit, static_argnames=("camera", "mode"))
@@ -100,7 +95,7 @@ def _grasps_from_pixels(depth_m, row, col, angle, width_px, targets, *, camera, 
 
 def grasps_from_pixels(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle: jax.Array,
                        width_px: jax.Array, camera: Camera, *, targets: jax.Array | None = None,
-                       mode: str = "top_down") -> Grasp:
+                       mode: str = "top_down") -> Grasp6D:
     """The top-down / straight-in executor: T pixel grasps -> T world-frame 6-DoF grasps.
 
     Grasp i is read from depth image i (scene i); see the module docstring for the frames.
@@ -117,7 +112,7 @@ def grasps_from_pixels(depth_m: jax.Array, row: jax.Array, col: jax.Array, angle
       mode: "top_down" (approach = world -z) or "straight_in" (approach = the optical axis).
 
     Returns:
-      `Grasp(position (T, 3), rotation (T, 3, 3), width (T,))`, world frame, metres
+      `Grasp6D(position (T, 3), rotation (T, 3, 3), width (T,))`, world frame, metres
       (unbatched fields for a single (H, W) image).
     """
     if mode not in MODES:
@@ -157,7 +152,7 @@ def _execute_pixels(depth_m, poses, row, col, angle, width_px, *, camera, mode):
     return jax.vmap(scene)(depth_m, poses, row, col, angle, width_px)
 
 
-def execute_pixels(depth_m, poses, row, col, angle, width_px, camera: Camera, *, mode: str = "top_down") -> Grasp:
+def execute_pixels(depth_m, poses, row, col, angle, width_px, camera: Camera, *, mode: str = "top_down") -> Grasp6D:
     """The executor for k pixel grasps on each of S images seen from known camera poses.
 
     Grasp (s, j) is read from image s; see the module docstring for the frames and modes.
@@ -171,7 +166,7 @@ def execute_pixels(depth_m, poses, row, col, angle, width_px, camera: Camera, *,
       mode: "top_down" (approach = world -z) or "straight_in" (approach = the optical axis).
 
     Returns:
-      `Grasp(position (S, k, 3), rotation (S, k, 3, 3), width (S, k))`, world frame, metres.
+      `Grasp6D(position (S, k, 3), rotation (S, k, 3, 3), width (S, k))`, world frame, metres.
     """
     if mode not in MODES:
         raise GGError(f"executor mode must be one of {MODES}, got {mode!r}")
@@ -187,7 +182,7 @@ def execute_pixels(depth_m, poses, row, col, angle, width_px, camera: Camera, *,
     return _execute_pixels(depth_m, poses, *fields, camera=camera, mode=mode)
 
 
-def grasp_from_pose(position: jax.Array, approach: jax.Array, closing: jax.Array, width_m: jax.Array) -> Grasp:
+def grasp_from_pose(position: jax.Array, approach: jax.Array, closing: jax.Array, width_m: jax.Array) -> Grasp6D:
     """A 6-DoF grasp from a pose (the orthographic pipeline's output), any leading shape (...).
 
     Args:
@@ -198,7 +193,7 @@ def grasp_from_pose(position: jax.Array, approach: jax.Array, closing: jax.Array
       width_m: (...) opening, metres.
 
     Returns:
-      `Grasp` with rotation columns (closing, approach × closing, approach). A closing axis
+      `Grasp6D` with rotation columns (closing, approach × closing, approach). A closing axis
       parallel to the approach gives NaN (checked here when the inputs are concrete).
     """
     position = jnp.asarray(position, jnp.float32)
@@ -218,10 +213,10 @@ def grasp_from_pose(position: jax.Array, approach: jax.Array, closing: jax.Array
     except jax.errors.TracerArrayConversionError:
         pass  # traced: no value checks
     c = _normalize(c)
-    return Grasp(position=position, rotation=_rotation(a, c), width=jnp.asarray(width_m, jnp.float32))
+    return Grasp6D(position=position, rotation=gripper_rotation(a, c), width=jnp.asarray(width_m, jnp.float32))
 
 
-def table_clearance(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip_depth: float = 0.0) -> jax.Array:
+def table_clearance(grasp: Grasp6D, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip_depth: float = 0.0) -> jax.Array:
     """Height of the gripper's lowest point above the ground plane z = 0, metres (any leading shape).
 
     The gripper is placed at the grasp pose with its fingertips `tip_depth` metres past the grasp
@@ -245,18 +240,18 @@ def table_clearance(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip
                             palm=(g.palm_length, g.palm_width, g.palm_thickness))
 
 
-def hits_table(grasp: Grasp, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip_depth: float = 0.0,
+def hits_table(grasp: Grasp6D, *, gripper: GripperSpec = DEFAULT_GRIPPER, tip_depth: float = 0.0,
                margin_m: float = 0.0) -> jax.Array:
     """(...) bool: the gripper at the grasp pose comes closer than `margin_m` to the ground plane
     (see `table_clearance` for the geometry and `tip_depth`)."""
     return table_clearance(grasp, gripper=gripper, tip_depth=tip_depth) < margin_m
 
 
-def usable(grasp: Grasp, valid, *, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER) -> np.ndarray:
+def usable(grasp: Grasp6D, valid, *, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER) -> np.ndarray:
     """(...) bool: `valid` slots whose pose is finite and (with `check_table`) whose gripper clears the table.
 
     Args:
-      grasp: `Grasp` with (...)-leading fields, world frame.
+      grasp: `Grasp6D` with (...)-leading fields, world frame.
       valid: (...) bool, e.g. the peaks above the quality threshold.
       check_table: also require `not gg.sim.executors.hits_table(grasp, gripper=gripper)`.
       gripper: the gripper whose boxes are checked.
@@ -266,6 +261,6 @@ def usable(grasp: Grasp, valid, *, check_table: bool = True, gripper: GripperSpe
     ok = np.asarray(valid, bool) & finite
     if not check_table:
         return ok
-    safe = Grasp(np.where(finite[..., None], pos, 0.0), np.where(finite[..., None, None], rot, np.eye(3)),
+    safe = Grasp6D(np.where(finite[..., None], pos, 0.0), np.where(finite[..., None, None], rot, np.eye(3)),
                  np.where(finite, width, 0.0))
     return ok & ~np.asarray(hits_table(safe, gripper=gripper))

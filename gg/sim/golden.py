@@ -41,7 +41,8 @@ def load(path: str | Path = GOLDEN_PATH) -> dict:
 def inputs(golden: dict):
     """(scenes, grasps, key) of the golden trials, with the objects reloaded and their mesh hashes checked."""
     from gg.sim.objects import load_objects, random_urdfs_paths  # pylint: disable=import-outside-toplevel
-    from gg.sim.types import Grasp, Scenes  # pylint: disable=import-outside-toplevel
+    from gg.sim.types import Scenes  # pylint: disable=import-outside-toplevel
+    from gg.types import Grasp6D
 
     paths = {p.split("/")[-2]: p for p in random_urdfs_paths("all")}
     names = golden["objects"]
@@ -54,7 +55,7 @@ def inputs(golden: dict):
     scenes = Scenes(objects, np.asarray(s["object_index"], np.int64), np.asarray(s["position"], np.float64),
                     np.asarray(s["quaternion"], np.float64), np.asarray(s["seed"], np.int64))
     g = golden["grasps"]
-    grasps = Grasp(np.asarray(g["position"], np.float32), np.asarray(g["rotation"], np.float32),
+    grasps = Grasp6D(np.asarray(g["position"], np.float32), np.asarray(g["rotation"], np.float32),
                    np.asarray(g["width"], np.float32))
     return scenes, grasps, jax.random.key(int(golden["key"]))
 

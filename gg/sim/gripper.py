@@ -1,7 +1,7 @@
 """The two-jaw gripper: geometry, contact and drive constants, in one place.
 
 Frame. The gripper body frame has z = the approach direction (from the gripper towards the
-object) and x = the jaws' closing axis, exactly the columns 2 and 0 of `Grasp.rotation`. Its
+object) and x = the jaws' closing axis, exactly the columns 2 and 0 of `Grasp6D.rotation`. Its
 origin is the tool point: the centre of the two fingertip ends. The fingers occupy
 z in [-finger_length, 0], the palm sits behind them, z in [-finger_length - palm_thickness,
 -finger_length]. Each finger slides along x; its joint value q is the distance of its inner
@@ -53,6 +53,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from gg.geometry import FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH
+
 
 @dataclasses.dataclass(frozen=True)
 class GripperSpec:
@@ -81,9 +83,9 @@ class GripperSpec:
     """
 
     max_opening: float = 0.14
-    finger_length: float = 0.05
-    finger_thickness: float = 0.01
-    finger_width: float = 0.02
+    finger_length: float = FINGER_LENGTH
+    finger_thickness: float = FINGER_THICKNESS
+    finger_width: float = FINGER_WIDTH
     palm_length: float = 0.16
     palm_width: float = 0.02
     palm_thickness: float = 0.01

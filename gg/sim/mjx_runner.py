@@ -33,7 +33,8 @@ from gg.sim import colliders, mjcf
 from gg.sim import protocol as P
 from gg.sim.gripper import GripperSpec
 from gg.sim.mjcf import WorldSpec
-from gg.sim.types import Grasp, Scenes
+from gg.sim.types import Scenes
+from gg.types import Grasp6D
 
 # XLA options of `deterministic=True`: GPU scatters and reductions without atomics (ignored on CPU,
 # which is deterministic anyway)
@@ -94,7 +95,7 @@ def chunked_run(sel: np.ndarray, prep: P.Prepared, max_batch: int | None, run_fn
     step = max_batch or len(sel)
     for s in range(0, len(sel), step):
         part = sel[s:s + step]
-        res = run_fn(part, Grasp(prep.position[part], prep.rotation[part], prep.width[part]),
+        res = run_fn(part, Grasp6D(prep.position[part], prep.rotation[part], prep.width[part]),
                      step if len(sel) > step else None)
         for f, x in res.items():
             out.setdefault(f, np.zeros((t,) + x.shape[1:], x.dtype))[part] = x
@@ -182,7 +183,7 @@ class MjxRunner:
             per_batch[k] = (shared, stacked)
         return per_batch[k]
 
-    def results(self, batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, grasps: Grasp,
+    def results(self, batch: mjcf.ObjectBatch, obj_local: np.ndarray, qpos0: np.ndarray, grasps: Grasp6D,
                 com_start: np.ndarray, *, devices: Sequence | None = None, pad_to: int | None = None) -> dict:
         """Runs trials in MJX on one padded structure, sharded over `devices`.
 
@@ -221,7 +222,7 @@ class MjxRunner:
             self.compile_log.append((batch.structure, time.perf_counter() - t0))
         return out
 
-    def run(self, scenes: Scenes, grasps: Grasp, key, *, devices: Sequence | None = None,
+    def run(self, scenes: Scenes, grasps: Grasp6D, key, *, devices: Sequence | None = None,
             max_batch: int | None = None) -> P.TrialResults:
         """Grasp i in scene i for every i (inputs as gg.sim.trials.run_trials, already checked)."""
         t = len(scenes)

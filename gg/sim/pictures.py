@@ -38,8 +38,8 @@ from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
 from gg.sim.protocol import check_trial_inputs
 from gg.sim.trials import DEFAULT_PROTOCOL, Protocol
-from gg.sim.types import Grasp, Scenes
-from gg.types import GGError
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D
 
 PHASES = ("approach", "close", "lift", "carry", "release", "settle")
 
@@ -141,7 +141,7 @@ def _look(cam: mujoco.MjvCamera, tool: np.ndarray, com: np.ndarray, azimuth: flo
 
 def trial_frames(
     scenes: Scenes,
-    grasps: Grasp,
+    grasps: Grasp6D,
     index: int,
     key: jax.Array,
     *,

@@ -50,8 +50,8 @@ import numpy as np
 
 from gg.sim.gripper import GripperSpec
 from gg.sim.mjcf import WorldSpec
-from gg.sim.types import Grasp, Scenes
-from gg.types import GGError
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D
 
 STAGE_OK = 0
 STAGE_COLLISION_APPROACH = 1
@@ -307,7 +307,7 @@ class Prepared(NamedTuple):
 
 
 def make_prepare_fn(protocol: Protocol, gripper: GripperSpec, world: WorldSpec, *,
-                    controls: bool = True) -> Callable[[Grasp, jax.Array], Prepared]:
+                    controls: bool = True) -> Callable[[Grasp6D, jax.Array], Prepared]:
     """`prepare_fn(grasps, key) -> Prepared` for T trials: the grasp jitter (trial i draws from
     fold_in(key, i), only when protocol.jitter > 0), the grasp frames and, if `controls`, the
     control tables. The vmapped frame/table function is jitted once per returned function."""
@@ -319,7 +319,7 @@ def make_prepare_fn(protocol: Protocol, gripper: GripperSpec, world: WorldSpec, 
 
     frames = jax.jit(jax.vmap(one))
 
-    def prepare_fn(grasps: Grasp, key: jax.Array) -> Prepared:
+    def prepare_fn(grasps: Grasp6D, key: jax.Array) -> Prepared:
         pos = np.asarray(grasps.position, np.float32)
         rot = np.asarray(grasps.rotation, np.float32)
         width = np.asarray(grasps.width, np.float32)
@@ -364,7 +364,7 @@ def stage_counts(results: TrialResults) -> dict:
 WIDTH_TOL_M = 1e-6  # a width this far past the gripper's maximum is float32 rounding of one computed at it
 
 
-def check_trial_inputs(scenes: Scenes, grasps: Grasp, gripper: GripperSpec | None) -> None:
+def check_trial_inputs(scenes: Scenes, grasps: Grasp6D, gripper: GripperSpec | None) -> None:
     """GGError, naming the problem and the fix, unless `scenes` and `grasps` describe T runnable trials.
 
     scenes: T scenes whose object_index (T,) are integers in [0, len(objects)), position (T, 3)

@@ -28,9 +28,9 @@ from gg.sim.protocol import (DEFAULT_PROTOCOL, STAGE_BOUNCED_OUT, STAGE_COLLISIO
                              STAGE_LOST_TRANSIT, STAGE_NAMES, STAGE_OK, STAGE_SLIPPED_LIFT, STAGE_UNSTABLE, Prepared,
                              Protocol, TrialResults, check_batch, check_trial_inputs, control_table, grasp_frame,
                              initial_qpos, mat_to_quat, phase_steps, record_index, stage_counts, summarize)
-from gg.sim.types import Grasp, Scenes
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D
 from gg.sim.warp_runner import WarpRunner, warp_contacts_per_world
-from gg.types import GGError
 
 __all__ = [
     "BACKENDS", "DEFAULT_GRIPPER", "DEFAULT_PROTOCOL", "DEFAULT_WORLD", "RUNNERS", "STAGE_BOUNCED_OUT",
@@ -95,7 +95,7 @@ def compile_log() -> list:
     return RUNNERS.compile_log()
 
 
-def prepare(grasps: Grasp, key: jax.Array, *, protocol: Protocol = DEFAULT_PROTOCOL,
+def prepare(grasps: Grasp6D, key: jax.Array, *, protocol: Protocol = DEFAULT_PROTOCOL,
             gripper: GripperSpec = DEFAULT_GRIPPER, world: WorldSpec = DEFAULT_WORLD) -> Prepared:
     """The trials' set-up as run_trials makes it (grasp jitter, frames, control tables; gg.sim.protocol.Prepared)."""
     return runner("c", protocol=protocol, gripper=gripper, world=world).prepare_fn(grasps, key)
@@ -129,7 +129,7 @@ def _check_args(backend, protocol, gripper, world, nthread, max_batch, devices, 
 
 def run_trials(
     scenes: Scenes,
-    grasps: Grasp,
+    grasps: Grasp6D,
     key: jax.Array,
     *,
     backend: str = "mjx",
@@ -145,7 +145,7 @@ def run_trials(
 
     Args:
         scenes: S scenes (gg.sim.Scenes): object indices into scenes.objects, finite poses.
-        grasps: Grasp with position (S, 3) m (the grasp point on the object surface the gripper
+        grasps: Grasp6D with position (S, 3) m (the grasp point on the object surface the gripper
             centre line aims at), rotation (S, 3, 3) (column 2 = approach, column 0 = closing
             axis), width (S,) m in [0, gripper.max_opening]; world frame.
         key: PRNG key; trial i uses fold_in(key, i) (only if protocol.jitter > 0).

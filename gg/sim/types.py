@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
 
-import jax
 import numpy as np
+
+from gg.types import Grasp6D  # noqa: F401  (the simulator's grasp type, re-exported)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,17 +66,3 @@ class Scenes:
         return Scenes(self.objects, np.asarray(self.object_index)[index], np.asarray(self.position)[index],
                       np.asarray(self.quaternion)[index], np.asarray(self.seed)[index], self.settings,
                       {k: np.asarray(v)[index] for k, v in self.depth.items()})
-
-
-class Grasp(NamedTuple):
-    """T 6-DoF grasps in the world frame.
-
-    position: (T, 3) metres, the grasp point on the object surface the gripper centre line aims at.
-    rotation: (T, 3, 3); column 2 is the approach direction (gripper -> object), column 0 the
-        jaws' closing axis, column 1 = column 2 × column 0.
-    width: (T,) metres, the opening to grasp with.
-    """
-
-    position: jax.Array
-    rotation: jax.Array
-    width: jax.Array

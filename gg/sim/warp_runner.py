@@ -24,8 +24,8 @@ from gg.sim.c_runner import CRunner
 from gg.sim.gripper import GripperSpec
 from gg.sim.mjcf import WorldSpec
 from gg.sim.mjx_runner import chunked_run, mjx_trial, pad_rows
-from gg.sim.types import Grasp, Scenes
-from gg.types import GGError
+from gg.sim.types import Scenes
+from gg.types import GGError, Grasp6D
 
 # MuJoCo Warp overflow bits that mean lost contacts or constraints (mujoco_warp OverflowType:
 # NEFC, NJMAX_NNZ, BROADPHASE, NARROWPHASE, CCD, NVMAX, EPA_HORIZON); the solver's iteration
@@ -96,7 +96,7 @@ class WarpRunner:
         self._fns[k] = jax.jit(fn)
         return self._fns[k]
 
-    def results(self, obj, qpos0: np.ndarray, grasps: Grasp, com_start: np.ndarray, *,
+    def results(self, obj, qpos0: np.ndarray, grasps: Grasp6D, com_start: np.ndarray, *,
                 pad_to: int | None = None) -> dict:
         """Runs trials of one object in MJX's Warp implementation on the default device.
 
@@ -130,7 +130,7 @@ class WarpRunner:
             self.compile_log.append((("warp", obj.name), time.perf_counter() - t0))
         return out
 
-    def run(self, scenes: Scenes, grasps: Grasp, key, *, max_batch: int | None = None) -> P.TrialResults:
+    def run(self, scenes: Scenes, grasps: Grasp6D, key, *, max_batch: int | None = None) -> P.TrialResults:
         """Grasp i in scene i for every i (inputs as gg.sim.trials.run_trials, already checked)."""
         t = len(scenes)
         prep = self.prepare_fn(grasps, key)

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from gg.provenance import simulator_digest
-from gg.sim import Grasp, make_scenes, run_trials
+from gg.sim import Grasp6D, make_scenes, run_trials
 from gg.sim.golden import FORMAT, GOLDEN_PATH, inputs, to_json
 from gg.sim.objects import load_objects, random_urdfs_paths
 from gg.sim.types import Scenes
@@ -32,7 +32,7 @@ def main(path: Path = GOLDEN_PATH) -> None:
     idx = np.repeat(np.arange(len(objects)), len(CASES))
     scenes = Scenes(objects, idx, rest.position[idx], rest.quaternion[idx], np.asarray(rest.seed)[idx])
     pos = np.array([rest.position[i] + [dx, 0.0, dz] for i, (dz, _, _, dx) in zip(idx, CASES * 3)], np.float32)
-    grasps = Grasp(pos, np.stack([c[2] for c in CASES * 3]), np.array([c[1] for c in CASES * 3], np.float32))
+    grasps = Grasp6D(pos, np.stack([c[2] for c in CASES * 3]), np.array([c[1] for c in CASES * 3], np.float32))
     golden = {
         "format": FORMAT, "simulator": simulator_digest(), "backend": "c", "key": 0,
         "objects": [o.name for o in objects], "mesh_sha256": [o.mesh_hash for o in objects],

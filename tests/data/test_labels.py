@@ -22,7 +22,7 @@ def _reference_maps(rects, shape):
         length = np.hypot(dx, dy)
         width = np.hypot(p[2, 0] - p[1, 0], p[2, 1] - p[1, 1])
         center = p.mean(axis=0)
-        # Grasp(center, angle, length / 3, width).as_gr
+        # Grasp6D(center, angle, length / 3, width).as_gr
         lo, xo, yo = length / 3, np.cos(angle), np.sin(angle)
         y1, x1 = center[0] + lo / 2 * yo, center[1] - lo / 2 * xo
         y2, x2 = center[0] - lo / 2 * yo, center[1] + lo / 2 * xo

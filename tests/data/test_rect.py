@@ -10,7 +10,7 @@ from skimage.draw import polygon
 
 from gg.data import (Rect, compact_corners, corners_to_rect, grasps_to_corners, polygon_mask, rect_to_corners,
                      wrap_angle)
-from gg.types import Grasps
+from gg.types import PixelGrasps
 
 
 def test_angle_convention_hand_derived():
@@ -46,7 +46,7 @@ def test_round_trip_batched():
 
 
 def test_grasps_to_corners_uses_half_width_jaws():
-    g = Grasps(row=jnp.array([[40]]), col=jnp.array([[60]]), angle=jnp.array([[0.5]]),
+    g = PixelGrasps(row=jnp.array([[40]]), col=jnp.array([[60]]), angle=jnp.array([[0.5]]),
                width_px=jnp.array([[30.0]]), quality=jnp.array([[0.9]]), valid=jnp.array([[True]]))
     c = grasps_to_corners(g)
     assert c.shape == (1, 1, 4, 2)

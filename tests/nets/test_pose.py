@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from gg.geometry import Intrinsics, intrinsics_from_fov
-from gg.nets.pose import (GripperPose, grasps_to_poses, matrix_to_quaternion_xyzw, pixel_to_pose, pose_to_matrix,
-                          quaternion_xyzw_to_matrix, rotation_matrix)
-from gg.types import Grasps
+from gg.nets.pose import (grasps_to_poses, matrix_to_quaternion_xyzw, pixel_to_pose, pose_to_matrix,
+                          quaternion_xyzw_to_matrix)
+from gg.types import Grasp6D
+from gg.types import PixelGrasps
 
 K = Intrinsics(fx=400.0, fy=380.0, cx=149.5, cy=140.0)
 
@@ -35,7 +36,7 @@ def pose_fn():
 def test_round_trip(row, col, theta, pose_fn):
     z, width_px = 0.8, 42.0
     pose = pose_fn(jnp.float32(z), row, col, theta, width_px, K)
-    p, a, c = (np.asarray(v, np.float64) for v in pose[:3])
+    p, a, c = (np.asarray(v, np.float64) for v in (pose.position, pose.approach, pose.closing))
     # The position projects back onto the pixel, at depth z.
     np.testing.assert_allclose(_project(p), [row, col], atol=1e-3)
     np.testing.assert_allclose(p[2], z, rtol=1e-6)
@@ -51,7 +52,7 @@ def test_round_trip(row, col, theta, pose_fn):
     # exactly width_px apart (the metric width of the original, Camera.compute_grasp).
     plane = np.array([math.cos(theta) / K.fx, -math.sin(theta) / K.fy, 0.0])
     plane /= np.linalg.norm(plane)
-    o = float(pose.opening_m)
+    o = float(pose.width)
     np.testing.assert_allclose(np.linalg.norm(_project(p + o / 2 * plane) - _project(p - o / 2 * plane)), width_px,
                                rtol=1e-5)
 
@@ -60,7 +61,7 @@ def test_metric_width_square_pixels(pose_fn):
     # On the optical axis of a square-pixel camera: opening = width_px · z / f.
     k = intrinsics_from_fov(300, 300, 40.0)
     pose = pose_fn(jnp.float32(1.5), k.cy, k.cx, 0.3, 60.0, k)
-    np.testing.assert_allclose(pose.opening_m, 60 * 1.5 / k.fx, rtol=1e-6)
+    np.testing.assert_allclose(pose.width, 60 * 1.5 / k.fx, rtol=1e-6)
     np.testing.assert_allclose(pose.approach, [0, 0, 1], atol=1e-7)
     np.testing.assert_allclose(pose.closing, [math.cos(0.3), -math.sin(0.3), 0], atol=1e-6)
 
@@ -85,9 +86,9 @@ def test_extrinsics(pose_fn):
     np.testing.assert_allclose(world.position, t[:3, :3] @ np.asarray(cam.position) + t[:3, 3], atol=1e-6)
     np.testing.assert_allclose(world.approach, t[:3, :3] @ np.asarray(cam.approach), atol=1e-6)
     np.testing.assert_allclose(world.closing, t[:3, :3] @ np.asarray(cam.closing), atol=1e-6)
-    np.testing.assert_allclose(world.opening_m, cam.opening_m)
+    np.testing.assert_allclose(world.width, cam.width)
     assert world.position[2] == pytest.approx(0.0, abs=1e-6)  # a surface point at z-depth 1.5 is on the floor
-    r = np.asarray(rotation_matrix(world))
+    r = np.asarray(world.rotation)
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)
     assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-6)
     np.testing.assert_allclose(r[:, 0], world.closing, atol=1e-7)
@@ -96,17 +97,17 @@ def test_extrinsics(pose_fn):
 
 def test_vmap_and_grad():
     depth = jnp.full((40, 40), 0.7)
-    g = Grasps(row=jnp.array([5, 20]), col=jnp.array([7, 30]), angle=jnp.array([0.1, -0.5]),
+    g = PixelGrasps(row=jnp.array([5, 20]), col=jnp.array([7, 30]), angle=jnp.array([0.1, -0.5]),
                width_px=jnp.array([10.0, 20.0]), quality=jnp.ones(2), valid=jnp.array([True, True]))
     poses = grasps_to_poses(depth, g, K)
-    assert isinstance(poses, GripperPose)
-    assert poses.position.shape == (2, 3) and poses.opening_m.shape == (2,)
+    assert isinstance(poses, Grasp6D)
+    assert poses.position.shape == (2, 3) and poses.width.shape == (2,)
     one = pixel_to_pose(depth, 20, 30, -0.5, 20.0, K)
     np.testing.assert_allclose(poses.position[1], one.position, atol=1e-7)
 
     def f(z, row, col, angle, width):
         p = pixel_to_pose(z, row, col, angle, width, K)
-        return jnp.sum(p.position) + jnp.sum(p.closing * jnp.arange(3.0)) + p.opening_m
+        return jnp.sum(p.position) + jnp.sum(p.closing * jnp.arange(3.0)) + p.width
 
     grads = jax.grad(f, argnums=(0, 1, 2, 3, 4))(0.8, 30.0, 100.0, 0.3, 25.0)
     assert all(np.isfinite(float(x)) for x in grads)
@@ -117,7 +118,7 @@ def test_vmap_and_grad():
 
 def _grasps(rows, cols, angles=None, widths=None):
     n = len(rows)
-    return Grasps(row=jnp.array(rows), col=jnp.array(cols),
+    return PixelGrasps(row=jnp.array(rows), col=jnp.array(cols),
                   angle=jnp.array(angles if angles is not None else [0.0] * n),
                   width_px=jnp.array(widths if widths is not None else [20.0] * n), quality=jnp.ones(n),
                   valid=jnp.ones(n, bool))
@@ -133,7 +134,7 @@ def test_grasps_to_poses_fills_holes_first():
     g = _grasps([30, 50, 10], [40, 5, 70])
     filled = grasps_to_poses(jnp.asarray(depth), g, K)
     np.testing.assert_allclose(filled.position[:, 2], [0.6, 0.8, 0.8], atol=1e-4)
-    assert np.isfinite(np.asarray(filled.opening_m)).all()
+    assert np.isfinite(np.asarray(filled.width)).all()
     raw = grasps_to_poses(jnp.asarray(depth), g, K, fill_holes=False)
     assert np.isnan(np.asarray(raw.position[:2])).all() and np.asarray(raw.position[2, 2]) == pytest.approx(0.8)
     # Pixels that are not holes read the same either way.
@@ -150,7 +151,7 @@ def test_pose_to_matrix():
     m = np.asarray(pose_to_matrix(poses))
     assert m.shape == (3, 4, 4)
     np.testing.assert_array_equal(m[:, 3], np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
-    np.testing.assert_allclose(m[:, :3, :3], rotation_matrix(poses), atol=1e-7)
+    np.testing.assert_allclose(m[:, :3, :3], poses.rotation, atol=1e-7)
     np.testing.assert_allclose(m[:, :3, 3], poses.position, atol=1e-7)
     for r in m[:, :3, :3]:
         np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-6)

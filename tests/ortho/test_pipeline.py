@@ -51,17 +51,17 @@ def results(params):
 def test_pose_on_the_box_from_the_camera_side(results, elev):
     d, k, ext, r = results[elev]
     assert int(r.status) == OK
-    rot = np.asarray(r.rotation, float)
+    rot = np.asarray(r.grasp.rotation, float)
     np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-5)
     assert np.linalg.det(rot) == pytest.approx(1.0, abs=1e-5)
     np.testing.assert_allclose(np.cross(rot[:, 2], rot[:, 0]), rot[:, 1], atol=1e-5)
-    assert abs(box_distance(r.position)) < 3e-3  # the visible surface point
-    assert rot[:, 2] @ (np.asarray(r.position) - ext[:3, 3]) > 0  # approach from the camera's side
+    assert abs(box_distance(r.grasp.position)) < 3e-3  # the visible surface point
+    assert rot[:, 2] @ (np.asarray(r.grasp.position) - ext[:3, 3]) > 0  # approach from the camera's side
     assert int(r.view) == int(np.argmax(r.entropy))  # selection by the scores (not §9.2.2's bug)
     np.testing.assert_array_equal(r.scores, r.entropy)
     g = r.grasps
-    assert float(r.width_m) == pytest.approx(float(g.width_px[r.choice]) * float(r.pixel_size), rel=1e-6)
-    assert float(r.width_m) == pytest.approx(30 * float(r.pixel_size), rel=1e-3)  # toy width head
+    assert float(r.grasp.width) == pytest.approx(float(g.width_px[r.choice]) * float(r.pixel_size), rel=1e-6)
+    assert float(r.grasp.width) == pytest.approx(30 * float(r.pixel_size), rel=1e-3)  # toy width head
     assert r.images.shape == (3, 300, 300) and np.all(np.isfinite(r.images))
     np.testing.assert_allclose(r.plane_normal, [0, 0, 1], atol=1e-4)
     assert bool(g.valid[r.choice]) and float(r.clearance[r.choice]) >= 0
@@ -81,9 +81,9 @@ def test_top_view_grasp_world_pose(results):
     # 60°: entropy picks the top view; the approach is straight down onto the top face
     r = results[60][3]
     assert int(r.view) == 2
-    np.testing.assert_allclose(r.rotation[:, 2], [0, 0, -1], atol=1e-4)
-    assert float(r.position[2]) == pytest.approx(0.06, abs=1e-4)
-    assert abs(float(r.rotation[2, 0])) < 1e-4  # horizontal closing axis
+    np.testing.assert_allclose(r.grasp.rotation[:, 2], [0, 0, -1], atol=1e-4)
+    assert float(r.grasp.position[2]) == pytest.approx(0.06, abs=1e-4)
+    assert abs(float(r.grasp.rotation[2, 0])) < 1e-4  # horizontal closing axis
 
 
 def test_same_key_same_output_and_no_recompile(results, params):
@@ -94,7 +94,7 @@ def test_same_key_same_output_and_no_recompile(results, params):
     for a, b in zip(jax.tree.leaves(r0), jax.tree.leaves(r1)):
         np.testing.assert_array_equal(a, b)
     r2 = predict_grasp_6dof(TOY, params, d, k, ext, jax.random.key(7))  # another RANSAC sample, same plane
-    np.testing.assert_allclose(r2.position, r0.position, atol=1e-4)
+    np.testing.assert_allclose(r2.grasp.position, r0.grasp.position, atol=1e-4)
 
 
 def _status_scenes():
@@ -156,15 +156,15 @@ def test_batch_equals_single_and_keeps_failures(params):
     key = jax.random.key(3)
     rb = jax.device_get(predict_grasp_6dof_batch(TOY, params, depth, k, exts, key))
     np.testing.assert_array_equal(rb.status, [OK, OK, EMPTY_OBJECT])  # the failing scene is kept, flagged
-    assert rb.position.shape == (3, 3) and rb.images.shape == (3, 3, 300, 300)
+    assert rb.grasp.position.shape == (3, 3) and rb.images.shape == (3, 3, 300, 300)
     keys = jax.random.split(key, 3)
     for i in range(2):
         r = predict_grasp_6dof(TOY, params, depth[i], k, exts[i], keys[i])
-        np.testing.assert_allclose(rb.position[i], r.position, atol=1e-5)
-        np.testing.assert_allclose(rb.rotation[i], r.rotation, atol=1e-5)
+        np.testing.assert_allclose(rb.grasp.position[i], r.grasp.position, atol=1e-5)
+        np.testing.assert_allclose(rb.grasp.rotation[i], r.grasp.rotation, atol=1e-5)
         assert int(rb.view[i]) == int(r.view)
-    assert float(rb.position[1, 2]) == pytest.approx(0.10, abs=2e-3) or abs(
-        np.hypot(*rb.position[1, :2]) - 0.03) < 3e-3  # on the cylinder's cap or side
+    assert float(rb.grasp.position[1, 2]) == pytest.approx(0.10, abs=2e-3) or abs(
+        np.hypot(*rb.grasp.position[1, :2]) - 0.03) < 3e-3  # on the cylinder's cap or side
 
 
 def test_pose_gradients_scale_and_camera_pose(params):
@@ -180,7 +180,7 @@ def test_pose_gradients_scale_and_camera_pose(params):
 
     @jax.jit
     def pos_jvp(s, t, ds, dt):
-        f = lambda s, t: P.grasp_6dof(TOY, params, d * s, k, e.at[:3, 3].set(t), key).position
+        f = lambda s, t: P.grasp_6dof(TOY, params, d * s, k, e.at[:3, 3].set(t), key).grasp.position
         return jax.jvp(f, (s, t), (ds, dt))
 
     p0, dp = pos_jvp(1.0, t0, 1.0, jnp.zeros(3))
@@ -215,12 +215,12 @@ def test_end_to_end_500px_with_published_ggcnn(shared_weights):
         d, k, ext = scene(e, (shape,), size=500)
         r = predict_grasp_6dof(arch, params, d, k, ext, jax.random.key(0))
         assert int(r.status) == OK
-        rot = np.asarray(r.rotation)
+        rot = np.asarray(r.grasp.rotation)
         np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-5)
-        assert rot[:, 2] @ (np.asarray(r.position) - ext[:3, 3]) > 0
-        assert 0.005 < float(r.width_m) < 0.15
+        assert rot[:, 2] @ (np.asarray(r.grasp.position) - ext[:3, 3]) > 0
+        assert 0.005 < float(r.grasp.width) < 0.15
         if shape is BOX:
-            assert abs(box_distance(r.position)) < 3e-3
+            assert abs(box_distance(r.grasp.position)) < 3e-3
         else:
-            p = np.asarray(r.position)
+            p = np.asarray(r.grasp.position)
             assert (abs(p[2] - 0.10) < 2e-3 and np.hypot(*p[:2]) < 0.031) or abs(np.hypot(*p[:2]) - 0.03) < 3e-3

@@ -48,12 +48,12 @@ def test_views_equal_forced_views_and_quality_rule_on_them(batch):
     depth, k, exts = batch
     key = jax.random.key(5)
     every = jax.device_get(predict_grasp_6dof_views_batch(TOY, PARAMS, depth, k, exts, key))
-    assert every.position.shape == (3, 3, 3) and every.status.shape == (3, 3)
+    assert every.grasp.position.shape == (3, 3, 3) and every.status.shape == (3, 3)
     for i, name in enumerate(VIEW_NAMES):
         forced = jax.device_get(predict_grasp_6dof_batch(TOY, PARAMS, depth, k, exts, key, view=name))
         np.testing.assert_array_equal(every.status[:, i], forced.status)
         np.testing.assert_array_equal(every.choice[:, i], forced.choice)
-        np.testing.assert_allclose(every.position[:, i], forced.position, atol=1e-5)
+        np.testing.assert_allclose(every.grasp.position[:, i], forced.grasp.position, atol=1e-5)
         np.testing.assert_array_equal(every.view[:, i], i)
     usable = every.status == OK
     for s in range(2):  # the two scenes with a box

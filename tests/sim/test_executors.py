@@ -15,8 +15,8 @@ from gg.sim import executors
 from gg.sim.camera import Camera, camera_pose, intrinsics, project_points
 from gg.sim.gripper import DEFAULT_GRIPPER
 from gg.sim.render import render_depth
-from gg.sim.types import Grasp, Scenes, SimObject
-from gg.types import GGError
+from gg.sim.types import Scenes, SimObject
+from gg.types import GGError, Grasp6D
 
 
 def _box_scene(position=(0.0, 0.0, 0.02)) -> Scenes:
@@ -163,7 +163,7 @@ def test_grasp_from_pose():
     np.testing.assert_allclose(rot[0, :, 0], [1, 0, 0], atol=1e-6)  # closing made orthogonal to the approach
     np.testing.assert_allclose(rot[0, :, 2], [0, 0, -1], atol=1e-6)
     np.testing.assert_allclose(rot[1, :, 0], [0, 0, 1], atol=1e-6)
-    assert isinstance(g, Grasp) and np.asarray(g.width).shape == (2,)
+    assert isinstance(g, Grasp6D) and np.asarray(g.width).shape == (2,)
     with pytest.raises(GGError, match="parallel"):
         executors.grasp_from_pose(np.zeros(3), np.array([0, 0, 1.0]), np.array([0, 0, -3.0]), 0.05)
     # Traceable: no value checks under jit.

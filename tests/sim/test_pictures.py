@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from gg.sim import Camera, Grasp, Scenes, objects, pictures, render_depth, trials
+from gg.sim import Camera, Grasp6D, Scenes, objects, pictures, render_depth, trials
 
 TOP_DOWN = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)
 
@@ -19,7 +19,7 @@ def _box_trials():
     box = objects.make_box((0.025, 0.02, 0.03))
     sc = Scenes([box], np.zeros(2, int), np.tile([0.0, 0.0, 0.03], (2, 1)), np.tile([1.0, 0, 0, 0], (2, 1)),
                 np.arange(2))
-    g = Grasp(np.array([[0, 0, 0.06], [0.15, 0, 0.06]], np.float32), np.repeat(TOP_DOWN[None], 2, 0),
+    g = Grasp6D(np.array([[0, 0, 0.06], [0.15, 0, 0.06]], np.float32), np.repeat(TOP_DOWN[None], 2, 0),
               np.array([0.05, 0.05], np.float32))
     return sc, g
 

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from gg.sim import Grasp, Scenes, mjcf, objects, trials
+from gg.sim import Grasp6D, Scenes, mjcf, objects, trials
 from gg.types import GGError
 
 # top-down: approach -z, closing axis +x, column 1 = column 2 x column 0 = -y
@@ -24,7 +24,7 @@ def _box_scenes(n):
 
 def _grasps(points, widths):
     n = len(points)
-    return Grasp(np.asarray(points, np.float32), np.repeat(TOP_DOWN[None], n, 0), np.asarray(widths, np.float32))
+    return Grasp6D(np.asarray(points, np.float32), np.repeat(TOP_DOWN[None], n, 0), np.asarray(widths, np.float32))
 
 
 # trial 0: top-down on the box's top face across its 5 cm side; trial 1: 15 cm beside it
@@ -135,7 +135,7 @@ def six_box_trials():
     rot = np.stack([TOP_DOWN @ rz(a) for a in yaw])
     pos = np.array([[0, 0, 0.06], [0.15, 0, 0.06], [0, 0, 0.06], [0.01, 0.005, 0.06], [0, 0.01, 0.06], [0.02, 0, 0.06]])
     width = np.array([0.05, 0.05, 0.02, 0.07, 0.06, 0.08])
-    return sc, Grasp(pos.astype(np.float32), rot.astype(np.float32), width.astype(np.float32))
+    return sc, Grasp6D(pos.astype(np.float32), rot.astype(np.float32), width.astype(np.float32))
 
 
 @pytest.fixture(scope="module")
