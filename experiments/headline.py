@@ -21,7 +21,6 @@ input recomputes its cells. Writes `<out>/headline.json`, `headline.md` and
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import sys
 import time
@@ -30,7 +29,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.io import write_bytes_atomic
 from gg.types import GGError
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
@@ -80,13 +78,6 @@ def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def params_digest(params) -> str:
-    h = hashlib.sha256()
-    for leaf in jax.tree_util.tree_leaves(params):
-        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
-    return h.hexdigest()[:16]
-
-
 def main(argv=None) -> int:
     from gg.config import parse_config
 
@@ -131,19 +122,15 @@ def inference_from_validation(cfg: Config, nets: dict) -> Config:
 
 
 def run(cfg: Config, command: str) -> dict:
-    from gg.nets.scale import scale_for_distance
     from gg.nets.weights import load_model
-    from gg.pipelines import planar_grasps, scored_candidates, sim_success
-    from gg.provenance import machine as provenance_machine
     from gg.provenance import simulator_digest
-    from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
+    from gg.rundir import RunDir, tree_digest
     from gg.sim.camera import Camera
     from gg.sim.datagen import render_nadir, spaced_indices, stored_scenes
     from gg.sim.objects import load_objects, random_urdfs_paths
-    from gg.types import Grasp6D
-    from gg.stats import wilson_interval
 
-    out = Path(cfg.out)
+    run_dir = RunDir(cfg.out, command=command)
+    out = run_dir.path
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     objects = load_objects("test", indices=spaced_indices(cfg.objects, len(random_urdfs_paths("test"))))
@@ -152,8 +139,7 @@ def run(cfg: Config, command: str) -> dict:
     n = len(scenes)
     log(f"{n} test scenes of {len(set(scenes.object_index.tolist()))} objects ready ({time.perf_counter() - t0:.0f} s)")
     sim_digest = simulator_digest()
-    scenes_digest = hashlib.sha256(np.ascontiguousarray(scenes.position).tobytes()
-                                   + np.ascontiguousarray(scenes.quaternion).tobytes()).hexdigest()[:16]
+    scenes_digest = tree_digest((scenes.position, scenes.quaternion))
     rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
     unknown = sorted(set(cfg.models) - set(LABELS))
     if unknown:
@@ -168,110 +154,137 @@ def run(cfg: Config, command: str) -> dict:
         depth, poses = render_nadir(scenes, distance, camera)
         log(f"{cam_name}: rendered {n} images")
         for model in cfg.models:
-            ident = {"model": model, "camera": [cam_name, distance], "scenes": scenes_digest, "simulator": sim_digest,
-                     "backend": cfg.backend, "seed": cfg.seed, "candidates": cfg.candidates,
-                     "peaks": cfg.peaks if model in LEARNED and model != "rss" else 1}
-            net = RANKED.get(model, model)
-            predict_kw = {}
-            if net in nets:
-                ident["params"] = params_digest(nets[net][1])
-                ref = dict(cfg.scale_reference_m).get(net, 0.0)
-                if ref:
-                    ident["scale_reference_m"] = ref
-                if net in dict(cfg.threshold):
-                    predict_kw["threshold"] = ident["threshold"] = float(dict(cfg.threshold)[net])
-                if net in cfg.tta:
-                    predict_kw["tta"] = ident["tta"] = True
-            if model in RANKED:
-                predict_kw.pop("threshold", None)
-                ident.pop("threshold", None)
-            k_peaks = ident["peaks"]
-            rows = []  # per chunk: {"success": (m, k), "stage": (m, k), "found", "quality"}
+            ident, predict_kw = model_ident(cfg, model, nets, cam_name, distance, scenes_digest, sim_digest)
+            rows = []  # per chunk: {"top1", "top1_stage", "choice", "success", "stage", "found", "quality"}
             for c0 in range(0, n, cfg.chunk):
                 idx = np.arange(c0, min(c0 + cfg.chunk, n))
-                path = out / "cells" / f"{cam_name}_{model}_{c0:05d}.json"
-                cell_id = hashlib.sha256(json.dumps({**ident, "rows": [int(idx[0]), int(idx[-1])]},
-                                                    sort_keys=True).encode()).hexdigest()
-                if path.is_file():
-                    stored = json.loads(path.read_text())
-                    if stored.get("id") == cell_id:
-                        rows.append(stored)
-                        continue
-                    log(f"{path}: made with other weights, scenes or simulator; recomputing")
-                key = jax.random.fold_in(jax.random.key(cfg.seed), c0)
-                ref = dict(cfg.scale_reference_m).get(net, 0.0)
-                scale = scale_for_distance(distance, ref) if ref else None
-                batch = 16 if predict_kw.get("tta") else 64  # eight passes: a smaller batch bounds the memory
-                if model in nets:
-                    res = planar_grasps(*nets[model], depth[idx], poses[idx], camera, k=k_peaks, scale=scale,
-                                        batch=batch, **predict_kw)
-                    grasp, found, choice = res.grasp, res.found, res.choice
-                    quality = np.asarray(res.pixels.quality, float)
-                elif model in RANKED:  # the baselines' candidates (same key), ranked by the network
-                    grasp, found, quality = scored_candidates(*nets[net], depth[idx], poses[idx], camera,
-                                                              jax.random.fold_in(key, 1), n=cfg.candidates,
-                                                              scale=scale, batch=batch, **predict_kw)
-                    choice = np.where(found[:, 0], 0, -1)
-                else:
-                    cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1),
-                                                   n=cfg.candidates)
-                    pick = analytic_choice if model == "analytic" else random_choice
-                    grasp, found, quality = pick(depth[idx], poses[idx], camera, cand)
-                    choice = np.where(found[:, 0], 0, -1)
-                # Every usable peak is simulated, all peaks in one call (one model build per object);
-                # the others are failures.
-                m = sim_success(scenes.take(np.repeat(idx, k_peaks)),
-                                Grasp6D(*(np.asarray(x).reshape((-1,) + np.asarray(x).shape[2:]) for x in grasp)),
-                                np.asarray(found).reshape(-1), jax.random.fold_in(key, 10), backend=cfg.backend)
-                succ = m["per_scene/success"].reshape(len(idx), k_peaks)
-                stage = m["per_scene/stage"].astype(object).reshape(len(idx), k_peaks)
-                rows_i = np.arange(len(idx))
-                top1 = np.where(choice >= 0, succ[rows_i, np.maximum(choice, 0)], False)
-                top1_stage = np.where(choice >= 0, stage[rows_i, np.maximum(choice, 0)], "no_grasp")
-                cell = {"id": cell_id, "ident": ident, "rows": [int(idx[0]), int(idx[-1])],
-                        "top1": top1.tolist(), "top1_stage": top1_stage.tolist(), "choice": choice.tolist(),
-                        "success": succ.tolist(), "stage": stage.tolist(), "found": np.asarray(found).tolist(),
-                        "quality": np.where(np.asarray(found), quality, 0.0).round(5).tolist()}
-                write_bytes_atomic(path, json.dumps(cell).encode())
+                name = f"cells/{cam_name}_{model}_{c0:05d}.json"
+                chunk_id = {**ident, "rows": [int(idx[0]), int(idx[-1])]}
+                cell = run_dir.cached(name, chunk_id)
+                if cell is None:
+                    if (out / name).is_file():
+                        log(f"{out / name}: made with other weights, scenes, settings or simulator; recomputing")
+                    cell = run_dir.store(name, chunk_id, chunk_trials(cfg, model, nets, scenes, idx, depth, poses,
+                                                                      camera, distance, ident["peaks"], predict_kw))
+                    log(f"{cam_name} {model} rows {idx[0]}-{idx[-1]}: top-1 {np.mean(cell['top1']):.3f}")
                 rows.append(cell)
-                log(f"{cam_name} {model} rows {idx[0]}-{idx[-1]}: top-1 {top1.mean():.3f}")
-            top1 = np.concatenate([np.asarray(r["top1"], bool) for r in rows])
-            top1_stage = np.concatenate([np.asarray(r["top1_stage"], object) for r in rows])
-            choice = np.concatenate([np.asarray(r["choice"], int) for r in rows])
-            succ = np.concatenate([np.asarray(r["success"], bool) for r in rows])
-            found = np.concatenate([np.asarray(r["found"], bool) for r in rows])
-            quality = np.concatenate([np.asarray(r["quality"], float) for r in rows])
-            ok = int(top1.sum())
-            lo, hi = wilson_interval(ok, n)
-            stages = {s: int(np.sum(top1_stage == s)) for s in sorted(set(top1_stage.tolist()))}
-            cell = {"model": model, "camera": cam_name, "distance_m": distance, "trials": n, "successes": ok,
-                    "success": ok / n, "wilson95": [lo, hi], "stages": stages}
-            if k_peaks > 1:
-                cell["top5_mean_success"] = float(succ.mean())
-                cell["top5_found_mean_success"] = float(succ[found].mean()) if found.any() else None
-                cell["peaks_found_mean"] = float(found.sum(1).mean())
-                cell["top1_minus_top5_mean"] = float(top1.mean() - succ.mean())
-                cell["top1_minus_top5_ci95"] = paired_diff_ci(top1, succ.mean(1))
-                q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
-                cell["max_quality_median"] = float(np.median(q1))
-                cell["max_quality_p90"] = float(np.quantile(q1, 0.9))
-                cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
-                calib[f"{cam_name}/{model}"] = {"quality": quality[found].tolist(), "success": succ[found].tolist()}
-            elif model in LEARNED:
-                q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
-                cell["max_quality_median"] = float(np.median(q1))
-                cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
+            cell, cal = summarise(rows, model, cam_name, distance, ident["peaks"])
             cells[f"{cam_name}/{model}"] = cell
-            log(f"{cam_name} {model}: {ok}/{n} = {ok / n:.3f} [{lo:.3f}, {hi:.3f}]")
-    result = {"command": command, "config": dataclasses.asdict(cfg), "machine": provenance_machine(),
-              "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "simulator": sim_digest,
+            if cal is not None:
+                calib[f"{cam_name}/{model}"] = cal
+            lo, hi = cell["wilson95"]
+            log(f"{cam_name} {model}: {cell['successes']}/{n} = {cell['success']:.3f} [{lo:.3f}, {hi:.3f}]")
+    result = {**run_dir.provenance(), "config": dataclasses.asdict(cfg), "simulator": sim_digest,
               "n_scenes": n, "cells": cells, "seconds": time.perf_counter() - t0}
-    write_bytes_atomic(out / "headline.json", (json.dumps(result, indent=1) + "\n").encode())
-    write_bytes_atomic(out / "calibration.json", json.dumps(calib).encode())
-    write_bytes_atomic(out / "headline.md", markdown(result, calib).encode())
+    run_dir.write_json("headline.json", result)
+    run_dir.write_json("calibration.json", calib, indent=None)
+    run_dir.write_text("headline.md", markdown(result, calib))
     plot_calibration(calib, out / "calibration.png")
     log(f"done in {time.perf_counter() - t0:.0f} s: {out / 'headline.md'}")
     return result
+
+
+def model_ident(cfg: Config, model: str, nets: dict, cam_name: str, distance: float, scenes_digest: str,
+                sim_digest: str) -> tuple[dict, dict]:
+    """(cache ident of a row's cells, predict_grasp keywords): every input that changes its trials."""
+    from gg.rundir import tree_digest
+
+    ident = {"model": model, "camera": [cam_name, distance], "scenes": scenes_digest, "simulator": sim_digest,
+             "backend": cfg.backend, "seed": cfg.seed, "candidates": cfg.candidates,
+             "peaks": cfg.peaks if model in LEARNED and model != "rss" else 1}
+    net = RANKED.get(model, model)
+    predict_kw = {}
+    if net in nets:
+        ident["params"] = tree_digest(nets[net][1])
+        ref = dict(cfg.scale_reference_m).get(net, 0.0)
+        if ref:
+            ident["scale_reference_m"] = ref
+        if net in dict(cfg.threshold) and model not in RANKED:  # ranked rows score candidates: no threshold
+            predict_kw["threshold"] = ident["threshold"] = float(dict(cfg.threshold)[net])
+        if net in cfg.tta:
+            predict_kw["tta"] = ident["tta"] = True
+    return ident, predict_kw
+
+
+def chunk_trials(cfg: Config, model: str, nets: dict, scenes, idx: np.ndarray, depth: np.ndarray, poses: np.ndarray,
+                 camera, distance: float, k_peaks: int, predict_kw: dict) -> dict:
+    """One chunk of a row: the grasps of scenes `idx` and their MuJoCo trials.
+
+    Every usable peak is simulated, all peaks in one call (one model build per object); the
+    others are failures. Returns JSON lists: top1 (m,) bool, top1_stage (m,), choice (m,) (-1:
+    none), success / stage / found / quality (m, k_peaks).
+    """
+    from gg.nets.scale import scale_for_distance
+    from gg.pipelines import planar_grasps, scored_candidates, sim_success
+    from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
+    from gg.types import Grasp6D
+
+    net = RANKED.get(model, model)
+    key = jax.random.fold_in(jax.random.key(cfg.seed), int(idx[0]))
+    ref = dict(cfg.scale_reference_m).get(net, 0.0)
+    scale = scale_for_distance(distance, ref) if ref else None
+    batch = 16 if predict_kw.get("tta") else 64  # eight passes: a smaller batch bounds the memory
+    if model in nets:
+        res = planar_grasps(*nets[model], depth[idx], poses[idx], camera, k=k_peaks, scale=scale, batch=batch,
+                            **predict_kw)
+        grasp, found, choice = res.grasp, res.found, res.choice
+        quality = np.asarray(res.pixels.quality, float)
+    elif model in RANKED:  # the baselines' candidates (same key), ranked by the network
+        grasp, found, quality = scored_candidates(*nets[net], depth[idx], poses[idx], camera,
+                                                  jax.random.fold_in(key, 1), n=cfg.candidates, scale=scale,
+                                                  batch=batch, **predict_kw)
+        choice = np.where(found[:, 0], 0, -1)
+    else:
+        cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1), n=cfg.candidates)
+        pick = analytic_choice if model == "analytic" else random_choice
+        grasp, found, quality = pick(depth[idx], poses[idx], camera, cand)
+        choice = np.where(found[:, 0], 0, -1)
+    m = sim_success(scenes.take(np.repeat(idx, k_peaks)),
+                    Grasp6D(*(np.asarray(x).reshape((-1,) + np.asarray(x).shape[2:]) for x in grasp)),
+                    np.asarray(found).reshape(-1), jax.random.fold_in(key, 10), backend=cfg.backend)
+    succ = m["per_scene/success"].reshape(len(idx), k_peaks)
+    stage = m["per_scene/stage"].astype(object).reshape(len(idx), k_peaks)
+    rows_i = np.arange(len(idx))
+    top1 = np.where(choice >= 0, succ[rows_i, np.maximum(choice, 0)], False)
+    top1_stage = np.where(choice >= 0, stage[rows_i, np.maximum(choice, 0)], "no_grasp")
+    return {"top1": top1.tolist(), "top1_stage": top1_stage.tolist(), "choice": np.asarray(choice).tolist(),
+            "success": succ.tolist(), "stage": stage.tolist(), "found": np.asarray(found).tolist(),
+            "quality": np.where(np.asarray(found), quality, 0.0).round(5).tolist()}
+
+
+def summarise(rows: list[dict], model: str, cam_name: str, distance: float, k_peaks: int) -> tuple[dict, dict | None]:
+    """(table cell, calibration data or None) of a row's chunks: success, Wilson 95 %, failure stages,
+    and for the learned rows the quality figures (top-1 against the mean of the top-5 peaks)."""
+    from gg.stats import wilson_interval
+
+    top1 = np.concatenate([np.asarray(r["top1"], bool) for r in rows])
+    top1_stage = np.concatenate([np.asarray(r["top1_stage"], object) for r in rows])
+    choice = np.concatenate([np.asarray(r["choice"], int) for r in rows])
+    succ = np.concatenate([np.asarray(r["success"], bool) for r in rows])
+    found = np.concatenate([np.asarray(r["found"], bool) for r in rows])
+    quality = np.concatenate([np.asarray(r["quality"], float) for r in rows])
+    n = len(top1)
+    ok = int(top1.sum())
+    lo, hi = wilson_interval(ok, n)
+    stages = {s: int(np.sum(top1_stage == s)) for s in sorted(set(top1_stage.tolist()))}
+    cell = {"model": model, "camera": cam_name, "distance_m": distance, "trials": n, "successes": ok,
+            "success": ok / n, "wilson95": [lo, hi], "stages": stages}
+    calib = None
+    q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
+    if k_peaks > 1:
+        cell["top5_mean_success"] = float(succ.mean())
+        cell["top5_found_mean_success"] = float(succ[found].mean()) if found.any() else None
+        cell["peaks_found_mean"] = float(found.sum(1).mean())
+        cell["top1_minus_top5_mean"] = float(top1.mean() - succ.mean())
+        cell["top1_minus_top5_ci95"] = paired_diff_ci(top1, succ.mean(1))
+        cell["max_quality_median"] = float(np.median(q1))
+        cell["max_quality_p90"] = float(np.quantile(q1, 0.9))
+        cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
+        calib = {"quality": quality[found].tolist(), "success": succ[found].tolist()}
+    elif model in LEARNED:
+        cell["max_quality_median"] = float(np.median(q1))
+        cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
+    return cell, calib
 
 
 def paired_diff_ci(a, b, z: float = 1.96) -> list[float]:
@@ -337,8 +350,9 @@ def markdown(result: dict, calib: dict) -> str:
         "# Headline: top-down grasp success on unseen objects",
         "",
         f"- command: `{result['command']}`",
-        f"- machine: {result['machine']}; date: {result['date']}; wall time of this invocation "
-        f"{result['seconds'] / 60:.0f} min (cells finished by earlier runs of the same settings are read back)",
+        f"- machine: {result['machine']}; commit {result['commit']}; date: {result['date']}; wall time of this "
+        f"invocation {result['seconds'] / 60:.0f} min (cells finished by earlier runs of the same settings are "
+        "read back)",
         f"- scenes: {result['n_scenes']} ({cfg['objects']} test-split random_urdfs objects, folders ending in 0, "
         f"× {cfg['scenes_per_object']} resting poses); trials: MuJoCo C (`gg.sim.trials`, backend `{cfg['backend']}`)",
         "- cameras: nadir, 300 px, 40° vertical field of view, at " + ", ".join(

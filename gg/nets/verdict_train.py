@@ -94,18 +94,24 @@ def _augment(key, x, maps: GraspMaps, mask):
     return rotated[0], GraspMaps(*rotated[1:5]), rotated[5]
 
 
-LOSSES = ("dense", "masked")
+LOSSES = ("dense", "success_mean", "masked")
 
 
 def training_maps(rects, valid, success, *, shape: tuple[int, int], loss: str) -> tuple[GraspMaps, jax.Array]:
     """(maps, mask) of one image for a loss.
 
     "dense": `verdict_label_maps` with an all-True mask (every head on every pixel, as the
-    original's MSE). "masked": `verdict_masked_maps` (angle and width only where a successful
-    candidate covers the pixel; quality everywhere).
+    original's MSE; angle and width of the last covering candidate, successes first).
+    "success_mean": every head on every pixel too, but angle and width are the means over the
+    successful covering candidates and the background values (cos 1, sin 0, width 0) wherever
+    no success covers the pixel (`verdict_masked_maps`'s maps, all-True mask): failed
+    candidates teach quality only. "masked": `verdict_masked_maps` with its mask (angle and
+    width only where a successful candidate covers the pixel; quality everywhere).
     """
     if loss == "dense":
         return verdict_label_maps(rects, valid, success, shape=shape), jnp.ones(shape, bool)
+    if loss == "success_mean":
+        return verdict_masked_maps(rects, valid, success, shape=shape)[0], jnp.ones(shape, bool)
     if loss == "masked":
         return verdict_masked_maps(rects, valid, success, shape=shape)
     raise GGError(f"loss must be one of {LOSSES}, got {loss!r}")

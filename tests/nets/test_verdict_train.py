@@ -64,6 +64,15 @@ def test_masked_maps_learn_angle_and_width_only_from_successes():
         assert bool(np.asarray(k2)[24, 24])
         np.testing.assert_allclose(float(m2.cos2[24, 24]), 0.0, atol=1e-6)  # (cos 0 + cos π) / 2
         np.testing.assert_allclose(float(m2.width[24, 24]), 25 / 150, atol=1e-6)
+    # "success_mean" trains every head on every pixel with these maps; "masked" with their mask.
+    from gg.nets.verdict_train import training_maps
+
+    for loss, want_mask in (("success_mean", np.ones((48, 48), bool)), ("masked", mask)):
+        m_l, k_l = training_maps(rects, valid, np.array([True, False, False]), shape=(48, 48), loss=loss)
+        np.testing.assert_array_equal(np.asarray(k_l), want_mask)
+        np.testing.assert_array_equal(np.asarray(m_l.cos2), np.asarray(maps.cos2))
+    with pytest.raises(GGError, match="loss must be one of"):
+        training_maps(rects, valid, valid, shape=(48, 48), loss="l1")
     # No success: an empty mask and background angle and width.
     m0, k0 = verdict_masked_maps(rects, valid, np.zeros(3, bool), shape=(48, 48))
     assert not np.asarray(k0).any() and float(np.asarray(m0.quality).max()) == 0.0
