@@ -14,7 +14,7 @@ one MJX step from it, so both engines start each step from the same state. It re
   object-finger box, object-pad sphere, object-palm): a different number of active contacts
   (distance < 0) of that kind.
 
-Same trial set and settings as experiments/sim_agreement.py (its Config fields and flags); the
+Same trial set and settings as experiments/sim_agreement.py (gg.sim.agreement.Config, same flags); the
 trial indices are those of its report. MJX runs one unbatched step at a time: about 20 s per
 trial on 2 CPU cores. Writes `<out>.json` and `<out>.md`.
 """
@@ -30,11 +30,9 @@ import mujoco
 import numpy as np
 
 from gg.provenance import cpu_model
-from gg.sim import colliders, mjcf, trials
-import sim_agreement as sa  # noqa: E402  (same folder)
-
-KINDS = ("ground", "finger", "pad", "palm")
-PHASES = ("approach", "close", "lift", "carry", "release", "settle")
+from gg.sim import agreement as sa
+from gg.sim import mjcf, trials
+from gg.sim.agreement import KINDS, PHASES, diverge
 
 
 @dataclasses.dataclass
@@ -43,59 +41,6 @@ class Config(sa.Config):
 
     trials: str = "0,1,2"
     out: str = "results/sim_divergence_cpu"
-
-
-def _kind(name: str) -> str | None:
-    for k in KINDS:
-        if name.startswith(k):
-            return k
-    return None
-
-
-def contact_counts(names: list[str], pairs, dist) -> dict[str, int]:
-    """Active contacts (dist < 0) of each kind of object pair; pairs: (C, 2) geom ids."""
-    out = dict.fromkeys(KINDS, 0)
-    for (a, b), d in zip(pairs, dist):
-        if d >= 0:
-            continue
-        ka, kb = _kind(names[a]), _kind(names[b])
-        k = ka if names[b].startswith("piece") else kb if names[a].startswith("piece") else None
-        if k is not None:
-            out[k] += 1
-    return out
-
-
-def diverge(m: mujoco.MjModel, qpos0: np.ndarray, controls: np.ndarray, ends: np.ndarray) -> dict:
-    """One trial: per-phase one-step velocity errors and contact-set mismatches."""
-    from mujoco import mjx  # pylint: disable=import-outside-toplevel
-
-    mx = colliders.put_model(m)  # as gg.sim.mjcf.make_object_batch builds the trials' models
-    colliders.install()  # as the MJX trial runner steps them
-    step = jax.jit(mjx.step)
-    names = [m.geom(i).name for i in range(m.ngeom)]
-    va = m.joint("object").dofadr[0]
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos0
-    err = np.zeros(len(controls))
-    mismatch = {k: np.zeros(len(controls), bool) for k in KINDS}
-    for k, c in enumerate(controls):
-        d.ctrl[:], d.mocap_pos[0], d.mocap_quat[0] = c[:2], c[2:5], c[5:9]
-        dx = step(mx, mjx.put_data(m, d))
-        mujoco.mj_step(m, d)
-        # both steps keep the contacts of their collision pass, made at the state before the step
-        con = dx._impl.contact
-        cx = contact_counts(names, np.stack([np.asarray(con.geom1), np.asarray(con.geom2)], 1), np.asarray(con.dist))
-        cc = contact_counts(names, [(d.contact.geom1[j], d.contact.geom2[j]) for j in range(d.ncon)],
-                            d.contact.dist[:d.ncon])
-        for kind in KINDS:
-            mismatch[kind][k] = cx[kind] != cc[kind]
-        err[k] = np.abs(np.asarray(dx.qvel)[va:va + 6] - d.qvel[va:va + 6]).max()
-    starts = np.r_[0, ends[:-1]]
-    return dict(
-        qvel_error_max={p: float(err[a:b].max()) for p, a, b in zip(PHASES, starts, ends)},
-        qvel_error_median={p: float(np.median(err[a:b])) for p, a, b in zip(PHASES, starts, ends)},
-        contact_mismatch={k: float(v.mean()) for k, v in mismatch.items()},
-    )
 
 
 def markdown(out: dict) -> str:

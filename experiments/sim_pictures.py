@@ -22,7 +22,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gg.sim import Camera, objects, pictures, render_depth, scenes, trials  # noqa: E402
-from sim_agreement import Config as AgreementConfig, parse_config, top_down_grasps  # noqa: E402  (same folder)
+from gg.sim.agreement import Config as AgreementConfig, parse_config, top_down_grasps  # noqa: E402
 
 
 @dataclasses.dataclass

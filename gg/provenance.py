@@ -59,6 +59,7 @@ SIMULATOR_EXEMPT = {
     "scenes": "makes the resting scenes, which are stored data (a trial reads their poses)",
     "render": "depth images, not trials",
     "pictures": "draws frames of a trial, its verdict is run_trials'",
+    "agreement": "the agreement experiments' trial sets (inputs to run_trials) and engine comparisons",
 }
 
 

@@ -1,26 +1,19 @@
-"""experiments/sim_agreement.py and sim_divergence.py: their C-only parts, on 2 test objects."""
+"""gg.sim.agreement (the trial sets of experiments/sim_agreement.py and sim_divergence.py): its
+C-only parts, on 2 test objects, and the two scripts' command lines."""
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import importlib.util
 import shlex
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
-from gg.sim import mjcf, scenes, trials
+from gg.sim import DEFAULT_GRIPPER, mjcf, scenes, trials
+from gg.sim import agreement as sa
 from gg.types import GGError
 from helpers import load_script  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "experiments"))  # the scripts import each other as top-level modules
-sa = importlib.import_module("sim_agreement")
-sd = importlib.import_module("sim_divergence")
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +58,7 @@ def test_contact_counts_by_kind():
     # active (dist < 0) object pairs: ground-piece0, ground-piece1, piece0-pad_l0, finger_l-piece0,
     # palm-piece1; pad_r1-piece1 touches at distance 0 (inactive), finger_l-pad_l0 is not an
     # object pair, and the last ground-piece0 pair is 2 mm apart.
-    assert sd.contact_counts(names, pairs, dist) == {"ground": 2, "finger": 1, "pad": 1, "palm": 1}
+    assert sa.contact_counts(names, pairs, dist) == {"ground": 2, "finger": 1, "pad": 1, "palm": 1}
 
 
 # ----------------------------------------------------------------------------- the command line
@@ -76,8 +69,13 @@ def _suite_strings():
     return module.AGREE_ARGS, module.WARP_AGREE_ARGS
 
 
+# the scripts' command lines: their presets and configs on gg.sim.agreement's parser
+AGREE = load_script("experiments/sim_agreement.py")
+DIVERGE = load_script("experiments/sim_divergence.py")
+
+
 def _parse(argv, cls=None):
-    return sa.check(sa.parse_config(cls or sa.Config, sa.__doc__, argv, presets=sa.PRESETS))
+    return sa.check(sa.parse_config(cls or sa.Config, AGREE.__doc__, argv, presets=AGREE.PRESETS))
 
 
 def test_suite_command_lines_keep_their_settings():
@@ -90,7 +88,7 @@ def test_suite_command_lines_keep_their_settings():
         assert (cfg.n_trials, cfg.objects, cfg.out) == (200, sa.CPU_OBJECTS, "results/sim_agreement_cpu")
         iterations = 20 if "--iterations 20" in line else mjcf.DEFAULT_WORLD.iterations
         assert sa.world_of(cfg) == dataclasses.replace(mjcf.DEFAULT_WORLD, iterations=iterations)
-        assert sa.gripper_of(cfg) == sa.DEFAULT_GRIPPER and sa.protocol_of(cfg) == trials.DEFAULT_PROTOCOL
+        assert sa.gripper_of(cfg) == DEFAULT_GRIPPER and sa.protocol_of(cfg) == trials.DEFAULT_PROTOCOL
 
 
 def test_old_sentinel_flags_mean_what_they_meant():
@@ -98,7 +96,7 @@ def test_old_sentinel_flags_mean_what_they_meant():
     # disabled the cull (WorldSpec None), "" kept the cone and pads, max_batch 0 was a whole bucket.
     cfg = _parse(["--timestep", "-1", "--iterations=-1", "--close-time", "-1", "--pad-protrusion", "-1",
                   "--pad-backstop", "-1", "--cone", "", "--pad-spheres=", "--max-batch", "0"])
-    assert sa.world_of(cfg) == mjcf.DEFAULT_WORLD and sa.gripper_of(cfg) == sa.DEFAULT_GRIPPER
+    assert sa.world_of(cfg) == mjcf.DEFAULT_WORLD and sa.gripper_of(cfg) == DEFAULT_GRIPPER
     assert sa.protocol_of(cfg) == trials.DEFAULT_PROTOCOL and cfg.max_batch is None
     cfg = _parse(["--max-geom-pairs", "-1", "--max-contact-points", "-1"])  # results/sim_agreement_variants "nocull"
     w = sa.world_of(cfg)
@@ -125,6 +123,23 @@ def test_presets_set_overrides_and_bad_values():
 
 
 def test_divergence_config_parses_through_the_same_flags():
-    cfg = _parse(["--trials", "22,61", "--grasps", "ggcnn_plus", "--timestep", "-1"], cls=sd.Config)
+    cfg = _parse(["--trials", "22,61", "--grasps", "ggcnn_plus", "--timestep", "-1"], cls=DIVERGE.Config)
     assert (cfg.trials, cfg.grasps, cfg.out) == ("22,61", "ggcnn_plus", "results/sim_divergence_cpu")
     assert sa.world_of(cfg) == mjcf.DEFAULT_WORLD
+
+
+def test_no_experiment_script_imports_another():
+    # Shared experiment logic lives in gg (gg.sim.agreement for these scripts), never in a script.
+    import ast
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "experiments"
+    scripts = {p.stem for p in folder.glob("*.py")}
+    assert {"sim_agreement", "sim_divergence", "sim_pictures"} <= scripts
+    bad = []
+    for p in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(p.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            bad += [f"{p.name} imports {n}" for n in names if n.split(".")[0] in scripts]
+    assert not bad, bad
