@@ -38,6 +38,26 @@ def load(path: str | Path = GOLDEN_PATH) -> dict:
     return golden
 
 
+def proven_digests(golden: dict) -> list[str]:
+    """Simulator digests whose code reproduced the golden trials bit for bit: the one that made them,
+    then each recorded by `record_proof` (in order)."""
+    return [golden["simulator"], *(v["simulator"] for v in golden.get("verified", []))]
+
+
+def record_proof(path: str | Path, golden: dict, digest: str, *, commit: str, date: str) -> dict:
+    """`golden` with `digest` added to its "verified" list, written to `path` atomically (a no-op when
+    the digest is already proven). Call it only after `compare(golden, rerun(golden))` came back
+    empty on the code whose `simulator_digest()` is `digest`."""
+    from gg.io import write_bytes_atomic  # pylint: disable=import-outside-toplevel
+
+    if digest in proven_digests(golden):
+        return golden
+    golden = {**golden, "verified": [*golden.get("verified", []),
+                                     {"simulator": digest, "commit": commit, "date": date}]}
+    write_bytes_atomic(Path(path), (json.dumps(golden, indent=1) + "\n").encode())
+    return golden
+
+
 def inputs(golden: dict):
     """(scenes, grasps, key) of the golden trials, with the objects reloaded and their mesh hashes checked."""
     from gg.sim.objects import load_objects, random_urdfs_paths  # pylint: disable=import-outside-toplevel

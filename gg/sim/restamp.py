@@ -7,13 +7,14 @@ each chunk embeds `gg.sim.datagen.manifest_digest(manifest)`; `load_records` ref
 whose digest is not the current code's. A refactor that changes the code but not the physics
 changes the digest too. This command migrates such a folder only with proof:
 
-(a) the folder's stored digest equals the digest recorded in the golden-trials file
-    (gg.sim.golden), so the golden trials were made by the same simulator as the folder;
+(a) the folder's stored digest is one whose code reproduced the golden trials (gg.sim.golden):
+    the digest that made them, or one in the golden file's "verified" list;
 (b) the golden trials, rerun now, reproduce the golden results bit for bit.
 
 Then it rewrites each chunk's embedded digest (every other array bit-identical, each chunk
-written atomically) and the manifest's "simulator" field last. A folder whose digest is neither
-the golden's nor the current one is refused. It is idempotent, and a run killed at any point
+written atomically) and the manifest's "simulator" field last, and adds the current digest to
+the golden file's "verified" list (the proof (b) just made), so that a later refactor can
+restamp from it. A folder whose digest is neither proven nor the current one is refused. It is idempotent, and a run killed at any point
 (kill -9 included) leaves a folder that the next run completes: chunks already carrying the new
 digest are skipped, and the manifest keeps the old digest until every chunk is done.
 """
@@ -24,6 +25,7 @@ import argparse
 import io
 import json
 import sys
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -65,15 +67,15 @@ def restamp(folder: str | Path, *, golden_path: str | Path = golden_mod.GOLDEN_P
 
     Args:
         folder: a gg.sim.datagen folder (manifest.json, chunks/*.npz).
-        golden_path: the golden-trials file whose recorded digest must be the folder's.
+        golden_path: the golden-trials file; the folder's digest must be one it proves (a).
         check_only: verify (a) and (b) and count the chunks to rewrite, but write nothing.
 
     Returns:
         {"folder", "from", "to", "rewritten", "already", "manifest": "rewritten" | "already" | "unchanged"}.
 
     Raises:
-        GGError: the folder's digest is neither the golden's nor the current one, the golden trials
-            do not reproduce, or a chunk is corrupt or from another manifest.
+        GGError: the folder's digest is neither proven by the golden file nor the current one, the
+            golden trials do not reproduce, or a chunk is corrupt or from another manifest.
     """
     from gg.provenance import simulator_digest  # pylint: disable=import-outside-toplevel
     from gg.sim.datagen import FORMAT, manifest_digest  # pylint: disable=import-outside-toplevel
@@ -83,14 +85,16 @@ def restamp(folder: str | Path, *, golden_path: str | Path = golden_mod.GOLDEN_P
     if man.get("format") != FORMAT:
         raise GGError(f"{folder}/manifest.json has format {man.get('format')!r}; restamp reads {FORMAT!r} folders")
     gold = golden_mod.load(golden_path)
-    old, now, stored = gold["simulator"], simulator_digest(), man.get("simulator")
-    if stored not in (old, now):
-        raise GGError(f"{folder} was simulated with digest {stored}, which is neither the golden trials' ({old}) "
-                      f"nor this code's ({now}): there is no proof its verdicts hold; regenerate it")
-    if stored == now and old != now:
+    proven, now, stored = golden_mod.proven_digests(gold), simulator_digest(), man.get("simulator")
+    if stored not in (*proven, now):
+        raise GGError(f"{folder} was simulated with digest {stored}, which is neither one whose code reproduced the "
+                      f"golden trials ({', '.join(proven)}) nor this code's ({now}): there is no proof its "
+                      "verdicts hold; regenerate it")
+    if stored == now:
         log(f"{folder}: manifest already at {now}; checking the chunks")
-    old_man, new_man = dict(man, simulator=old), dict(man, simulator=now)
-    old_digest, new_digest = manifest_digest(old_man), manifest_digest(new_man)
+    olds = proven if stored == now else [stored]  # a run killed mid-way left chunks at the old digest
+    old_digests = {manifest_digest(dict(man, simulator=d)) for d in olds}
+    new_digest = manifest_digest(dict(man, simulator=now))
     chunks = sorted((folder / "chunks").glob("*.npz"))
     todo, already = [], 0
     for path in chunks:
@@ -98,20 +102,17 @@ def restamp(folder: str | Path, *, golden_path: str | Path = golden_mod.GOLDEN_P
         d = str(arrays.get("digest", ""))
         if d == new_digest:
             already += 1
-        elif d == old_digest:
+        elif d in old_digests:
             todo.append(path)
         else:
             raise GGError(f"dataset chunk {path} carries digest {d!r}, from neither this folder's manifest at "
-                          f"{old} nor at {now}; delete it and rerun the engine")
-    out = {"folder": str(folder), "from": old, "to": now, "rewritten": 0, "already": already,
+                          f"{stored} nor at {now}; delete it and rerun the engine")
+    out = {"folder": str(folder), "from": stored, "to": now, "rewritten": 0, "already": already,
            "to_rewrite": len(todo), "manifest": "already" if stored == now else "to rewrite"}
-    if old == now:
-        log(f"{folder}: the golden digest is this code's ({now}); nothing to restamp")
-        return dict(out, manifest="unchanged", to_rewrite=0)
     if not todo and stored == now:
-        log(f"{folder}: already restamped to {now} ({already} chunks)")
-        return out
-    log(f"{folder}: rerunning the golden trials of {golden_path} (simulator {old})")
+        log(f"{folder}: already at {now} ({already} chunks); nothing to restamp")
+        return dict(out, manifest="unchanged" if already == 0 else "already")
+    log(f"{folder}: rerunning the golden trials of {golden_path} (made by simulator {gold['simulator']})")
     bad = golden_mod.compare(gold, golden_mod.rerun(gold))
     if bad:
         raise GGError("the golden trials no longer reproduce with this code, so the physics changed and "
@@ -130,8 +131,13 @@ def restamp(folder: str | Path, *, golden_path: str | Path = golden_mod.GOLDEN_P
         write_bytes_atomic(path, data)
         out["rewritten"] += 1
     if stored != now:
+        new_man = dict(man, simulator=now)
         write_bytes_atomic(folder / "manifest.json", (json.dumps(new_man, indent=1, sort_keys=True) + "\n").encode())
         out["manifest"] = "rewritten"
+    from gg.rundir import git_commit  # pylint: disable=import-outside-toplevel
+
+    golden_mod.record_proof(golden_path, gold, now, commit=git_commit(),
+                            date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
     log(json.dumps(out))
     return out
 

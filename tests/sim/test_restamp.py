@@ -29,9 +29,14 @@ def _quiet(msg):
 
 
 @pytest.fixture(scope="module")
-def small_golden():
-    """The repository's golden file (a cut of it would not do: its results hold for its own batch)."""
-    return golden.GOLDEN_PATH, golden.load()
+def small_golden(tmp_path_factory):
+    """A copy of the repository's golden file (a cut of it would not do: its results hold for its own
+    batch), without its "verified" list, so that the current digest is not proven yet; a restamp
+    writes its proof into the copy, never into the repository."""
+    g = {k: v for k, v in golden.load().items() if k != "verified"}
+    path = tmp_path_factory.mktemp("golden") / "golden_trials.json"
+    path.write_text(json.dumps(g))
+    return path, g
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +94,27 @@ def test_old_folder_is_refused_before_and_loads_after(folder, small_golden):
     assert stamp == {p: p.stat().st_mtime_ns for p in (folder / "chunks").glob("*.npz")}
 
 
+def test_a_restamp_records_its_proof_and_a_proven_digest_restamps_again(folder, small_golden, tmp_path):
+    path, g = small_golden
+    copy = tmp_path / "golden.json"
+    copy.write_text(path.read_text())
+    restamp.restamp(folder, golden_path=copy, log=_quiet)
+    now = gg.provenance.simulator_digest()
+    assert golden.proven_digests(golden.load(copy)) == [g["simulator"], now]
+    # A later refactor: the folder (now at `now`) restamps from `now`, proven by the first restamp.
+    mp = pytest.MonkeyPatch()
+    mp.setattr(gg.provenance, "simulator_digest", lambda: "e" * 64)
+    try:
+        res = restamp.restamp(folder, golden_path=copy, log=_quiet)
+    finally:
+        mp.undo()
+    assert res["from"] == now and res["to"] == "e" * 64 and res["rewritten"] == 4
+    assert golden.proven_digests(golden.load(copy)) == [g["simulator"], now, "e" * 64]
+    # without that proof on record, the same folder is refused
+    with pytest.raises(GGError, match="no proof its verdicts hold"):
+        restamp.restamp(folder, golden_path=path, log=_quiet)
+
+
 def test_check_only_writes_nothing(folder, small_golden):
     before = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
     res = restamp.restamp(folder, golden_path=small_golden[0], check_only=True, log=_quiet)
@@ -100,7 +126,7 @@ def test_a_foreign_digest_is_refused(folder, small_golden):
     man = json.loads((folder / "manifest.json").read_text())
     man["simulator"] = "0" * 64
     (folder / "manifest.json").write_text(json.dumps(man))
-    with pytest.raises(GGError, match="neither the golden"):
+    with pytest.raises(GGError, match="no proof its verdicts hold"):
         restamp.restamp(folder, golden_path=small_golden[0], log=_quiet)
 
 
