@@ -526,12 +526,12 @@ def scale_section(d: dict | None, shipped) -> list[str]:
                      "on" if b.get("tta") else "off"] + rates
                     + [pct(b.get("variant_mean_success", {}).get(b.get("variant"))), ref_means, var_means])
     lines += table(["model", "reference distance", "variant", "threshold", "TTA"]
-                   + [f"validation {c}" for c in cams]
+                   + [f"validation, {c} camera" for c in cams]
                    + ["validation mean", "mean per reference", "mean per variant (at the chosen reference)"], body)
     base = [k for k in cells if k.split("/")[1] in ("analytic",) or k.endswith("_ranked")]
     if base:
         lines += ["", "Baselines on the same validation scenes: " + "; ".join(
-            f"{MODELS.get(k.split('/')[1], k.split('/')[1])} ({k.split('/')[0]}) {pct(cells[k]['sim/success'])} "
+            f"{MODELS.get(k.split('/')[1], k.split('/')[1])} ({k.split('/')[0]} camera) {pct(cells[k]['sim/success'])} "
             f"[{ci(cells[k].get('sim/wilson95'))}]" for k in base)]
     lines += ["", "The thesis chose no inference settings on validation data: no thesis number (—)."]
     return lines + [""]
