@@ -45,6 +45,7 @@ class Config:
     val_scenes: validation scenes simulated after every epoch (the first passes of the
         validation objects, each with its own random camera).
     models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
+    ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     """
 
     data: str = "data/simgrasp"
@@ -61,6 +62,8 @@ class Config:
     val_scenes: int = 450
     seed: int = 0
     models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
+    # which networks --ship writes (a network whose validated best is another campaign's stays as shipped)
+    ship_models: tuple[str, ...] = ("ggcnn", "ggcnn_plus")
 
 
 PRESETS = {
@@ -240,11 +243,15 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
 
     plus = [m for m in ("ggcnn_plus_net2net", "ggcnn_plus_scratch") if m in results]
     winner_plus = max(plus, key=lambda m: results[m]["best"]["val/sim_success"]) if plus else None
+    unknown = sorted(set(cfg.ship_models) - {"ggcnn", "ggcnn_plus"})
+    if unknown:
+        raise GGError(f"ship_models: unknown networks {unknown}; use ggcnn and/or ggcnn_plus")
     for name, run_name in (("ggcnn", "ggcnn"), ("ggcnn_plus", winner_plus)):
-        if run_name is None:
+        if run_name is None or name not in cfg.ship_models:
             continue
         ck = load_checkpoint(Path(cfg.out) / run_name / BEST)
-        meta = {"model": name, "run": run_name, "made_by": "experiments/train_weights.py",
+        meta = {"model": name, "run": run_name, "campaign": cfg.out, "loss": cfg.loss, "schedule": cfg.schedule,
+                "made_by": "experiments/train_weights.py",
                 "best_epoch": results[run_name]["best_epoch"], "history": results[run_name]["history"],
                 "select": "val/sim_success", "train_images": summary["train_images"]}
         save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)
