@@ -78,7 +78,8 @@ def test_sim_success_counts_no_grasp_as_failure_and_never_simulates_it():
     assert list(m["per_scene/stage"]) == [STAGE_NAMES[0], STAGE_NAMES[1], "no_grasp", STAGE_NAMES[0], "no_grasp"]
     assert m["sim/stage/no_grasp"] == 2 and m[f"sim/stage/{STAGE_NAMES[1]}"] == 1
     lo, hi = m["sim/wilson95"]
-    assert lo < 0.4 < hi
+    # Wilson 95 % for 2 of 5, by hand: (0.4 + z²/10 ± z·sqrt(0.048 + z²/100)) / (1 + z²/5), z = 1.96
+    assert (lo, hi) == pytest.approx((0.11762, 0.76928), abs=1e-4)
     # nothing found: no simulator call at all, every scene a no_grasp failure
     fake = FakeTrials()
     m = pipelines.sim_success(sc, grasp, np.zeros(5, bool), jax.random.key(0), run_trials_fn=fake)

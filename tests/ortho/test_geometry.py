@@ -84,7 +84,7 @@ def test_fit_plane_inliers_threshold_and_no_plane():
     p = fit(jax.random.key(1), pts, valid, threshold=0.02)
     want = np.array([tilt[0], tilt[1], -1.0]) / np.linalg.norm([tilt[0], tilt[1], -1.0])  # towards camera: z < 0
     assert bool(p.found)
-    np.testing.assert_allclose(np.asarray(p.normal), want, atol=2e-3)
+    np.testing.assert_allclose(np.asarray(p.normal), want, atol=2e-4)  # measured 7.5e-5 (AMD EPYC CPU), ~3x
     assert 2900 <= int(p.n_inliers) <= 3050  # the table points, few clutter points in the 2 cm band
     # the same key gives the same plane; a random cloud has no plane
     p2 = fit(jax.random.key(1), pts, valid, threshold=0.02)
@@ -291,7 +291,8 @@ def test_soft_zbuffer_gradient_matches_finite_differences():
     for i in range(3):
         v = jnp.asarray(rng.normal(size=x0.shape), jnp.float32)
         v = v * jnp.array([1e-1, 1e-1, 1e-2])  # pixels, pixels, metres
-        np.testing.assert_allclose(float(_fd(loss, x0, v, 1e-2)), float(jnp.sum(g * v)), rtol=2e-2, atol=1e-5)
+        # measured |fd - jvp| <= 5.3e-6 (rel 4.5e-5, AMD EPYC CPU): atol + rtol·|jvp| is ~3x that
+        np.testing.assert_allclose(float(_fd(loss, x0, v, 1e-2)), float(jnp.sum(g * v)), rtol=5e-5, atol=1e-5)
 
 
 def test_plane_and_object_frame_gradients_match_finite_differences():

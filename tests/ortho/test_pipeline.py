@@ -184,7 +184,8 @@ def test_pose_gradients_scale_and_camera_pose(params):
         return jax.jvp(f, (s, t), (ds, dt))
 
     p0, dp = pos_jvp(1.0, t0, 1.0, jnp.zeros(3))
-    np.testing.assert_allclose(dp, np.asarray(p0) - ext[:3, 3], atol=2e-3)
+    # measured 2.4e-8 m (AMD EPYC, jax 0.10.2 CPU); 1e-6 m is a float32 floor (8 ulp at 1 m), not 3x
+    np.testing.assert_allclose(dp, np.asarray(p0) - ext[:3, 3], atol=1e-6)
     # (No finite differences here: the grasp pixel is piecewise constant, and float rounding of a
     # scaled scene moves pixel boundaries, so a finite step can jump one pixel. The stages have their
     # own finite-difference tests in test_geometry.py.)
