@@ -1,10 +1,12 @@
 """gg/weights/MODEL_CARD.md from the runs' own outputs (nothing in it is typed by hand).
 
-    python experiments/model_card.py    # after train_weights.py --ship and headline.py
+    python experiments/model_card.py --train runs/train_s14 runs/train_s12   # after --ship and headline.py
 
-Reads the data engine's folder, `runs/train_weights/summary.json` (also kept as
-`results/weights/train_summary.json`) and `results/headline/headline.json`; writes the card and
-copies the Fig 5.1 plot to `results/weights/fig5_1.png`.
+Reads the data engine's folder, each training campaign's `summary.json` (kept as
+`results/weights/train_summary_<campaign>.json`, which is what a fresh clone reads when the run
+folders are absent), the shipped checkpoints' meta and `results/headline/headline.json`; writes
+the card and copies each campaign's Fig 5.1 plot to `results/weights/fig5_1_<campaign>.png`.
+A shipped network is matched to the campaign run whose per-epoch history its meta carries.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ def pct(x) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", default="data/simgrasp")
-    p.add_argument("--train", default="runs/train_weights")
+    p.add_argument("--train", nargs="+", default=[], help="training campaign folders (default: the stored copies)")
     p.add_argument("--headline", default="results/headline/headline.json")
     p.add_argument("--weights-dir", default="gg/weights")
     p.add_argument("--results", default="results/weights")
@@ -35,12 +37,30 @@ def main(argv=None) -> int:
 
     res_dir = Path(a.results)
     res_dir.mkdir(parents=True, exist_ok=True)
-    summary_path = Path(a.train) / "summary.json"
-    if summary_path.is_file():
-        shutil.copyfile(summary_path, res_dir / "train_summary.json")
-        if (Path(a.train) / "fig5_1.png").is_file():
-            shutil.copyfile(Path(a.train) / "fig5_1.png", res_dir / "fig5_1.png")
-    summary = json.loads((res_dir / "train_summary.json").read_text())
+    for folder in map(Path, a.train):
+        if not (folder / "summary.json").is_file():
+            print(f"model_card: error: {folder}/summary.json is missing (run experiments/train_weights.py first)",
+                  file=sys.stderr)
+            return 2
+        shutil.copyfile(folder / "summary.json", res_dir / f"train_summary_{folder.name}.json")
+        if (folder / "fig5_1.png").is_file():
+            shutil.copyfile(folder / "fig5_1.png", res_dir / f"fig5_1_{folder.name}.png")
+    summaries = {q.stem.removeprefix("train_summary_"): json.loads(q.read_text())
+                 for q in sorted(res_dir.glob("train_summary_*.json"), reverse=True)}
+    if not summaries:
+        print(f"model_card: error: no training summary in {res_dir} (pass --train RUN_FOLDER)", file=sys.stderr)
+        return 2
+    shipped_meta = {}
+    for name in ("ggcnn", "ggcnn_plus"):
+        path = Path(a.weights_dir) / f"{name}.msgpack"
+        if path.is_file():
+            shipped_meta[name] = load_checkpoint(path).meta or {}
+    shipped = {}  # (campaign, run) -> shipped name: the run whose history the checkpoint carries
+    for campaign, summ in summaries.items():
+        for run, r in summ["models"].items():
+            for name, meta in shipped_meta.items():
+                if meta.get("run") == run and meta.get("history") == r["history"]:
+                    shipped[(campaign, run)] = name
     head = json.loads(Path(a.headline).read_text())
     man = json.loads((Path(a.data) / "manifest.json").read_text())
     rec = load_records(a.data)
@@ -48,7 +68,7 @@ def main(argv=None) -> int:
     n_img = len(rec.scene)
     n_obj = len(set(rec.scenes.object_index[rec.scene].tolist()))
     trials = int(rec.valid.sum())
-    cfg = summary["config"]
+    summary = next(iter(summaries.values()))
     lines = [
         "# gg shipped weights: GG-CNN and GG-CNN+ trained on simulated grasp verdicts",
         "",
@@ -66,40 +86,46 @@ def main(argv=None) -> int:
         f"- candidates: {ecfg['candidates']} antipodal top-down grasps per image, each run as a MuJoCo C trial: "
         f"{trials} trials, {pct(rec.success.sum() / max(trials, 1))} succeeded. Failures are kept with their stage.",
         "- labels: the quality target of a pixel is the success rate of the candidates whose centre third covers it "
-        "(`gg.data.labels.verdict_label_maps`); angle and width come from the covering candidates, successes first.",
+        "(`gg.data.labels.verdict_label_maps`); the angle and width targets depend on the campaign's loss (below).",
         f"- split by object: objects whose folder number ends in 5 are validation objects ({summary['val_scenes']} "
         f"validation scenes); {summary['train_images']} training images.",
         "",
         "## Training",
         "",
-        f"- command: `python experiments/train_weights.py --preset {summary['preset']} --ship`, run on the machine of "
-        f"the headline run below ({head['machine']}).",
-        f"- RMSProp lr {cfg['lr']}, batch {cfg['batch_size']}, {cfg['crop']} px crops around the object "
-        "with shifts up to "
-        f"±{cfg['max_shift']} px, random flips and quarter turns (`gg.nets.verdict_train`).",
+        "- command: `python experiments/train_weights.py --preset cpu --out <campaign> [--set loss=...] --ship`, "
+        f"run on the machine of the headline run below ({head['machine']}); each campaign's settings below.",
+        "- RMSProp, crops around the object with random shifts, flips and quarter turns (`gg.nets.verdict_train`); "
+        "loss `dense`: every head on every pixel, angle and width of the covering candidates (successes first); "
+        "`success_mean`: every head on every pixel, angle and width the mean of the successful covering candidates "
+        "(background elsewhere); schedule `cosine`: the learning rate decays to a tenth over the run.",
         "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
-        "success of the top-1 grasp on the validation scenes (their own random cameras). The shipped epoch is the "
-        "one with the best simulated success.",
+        "success of the top-1 grasp on the validation scenes (their own random cameras), default inference. The "
+        "shipped network is the epoch with the best simulated success over every campaign.",
         "",
-        "![Fig 5.1: validation IoU and simulated success per epoch](../../results/weights/fig5_1.png)",
-        "",
-        "| run | epochs | best epoch | val sim success (95 % CI) | val IoU | shipped as |",
-        "|---|---|---|---|---|---|",
     ]
-    shipped = {}
-    for name in ("ggcnn", "ggcnn_plus"):
-        path = Path(a.weights_dir) / f"{name}.msgpack"
-        if path.is_file():
-            shipped[load_checkpoint(path).meta.get("run")] = name
-    for run, r in summary["models"].items():
-        b = r["best"]
-        lo, hi = b["val/sim_wilson95"]
-        lines.append(f"| {run} | {len(r['history'])} | {r['best_epoch']} | {pct(b['val/sim_success'])} "
-                     f"({pct(lo)} – {pct(hi)}) | {b['val/iou']:.3f} | {shipped.get(run, '–')} |")
+    for campaign in summaries:
+        if (res_dir / f"fig5_1_{campaign}.png").is_file():
+            lines += [f"![Fig 5.1, {campaign}: validation IoU and simulated success per epoch]"
+                      f"(../../results/weights/fig5_1_{campaign}.png)", ""]
+    lines += ["| campaign | loss, schedule, lr, batch, crop | run | epochs | best epoch | val sim success (95 % CI) "
+              "| val IoU | shipped as |",
+              "|---|---|---|---|---|---|---|---|"]
+    for campaign, summ in summaries.items():
+        c = summ["config"]
+        how = (f"{c.get('loss', 'dense')}, {c.get('schedule', 'constant')}, {c['lr']}, {c['batch_size']}, "
+               f"{c['crop']} px ±{c['max_shift']}")
+        for run, r in summ["models"].items():
+            b = r["best"]
+            lo, hi = b["val/sim_wilson95"]
+            lines.append(f"| {campaign} | {how} | {run} | {len(r['history'])} | {r['best_epoch']} | "
+                         f"{pct(b['val/sim_success'])} ({pct(lo)} – {pct(hi)}) | {b['val/iou']:.3f} | "
+                         f"{shipped.get((campaign, run), '–')} |")
     lines += ["", "Per epoch (loss, val IoU, val sim success):", ""]
-    for run, r in summary["models"].items():
-        lines.append(f"- {run}: " + "; ".join(f"{h['epoch']}: {h['train/loss']:.4f}, {h['val/iou']:.3f}, "
-                                               f"{pct(h['val/sim_success'])}" for h in r["history"]))
+    for campaign, summ in summaries.items():
+        for run, r in summ["models"].items():
+            lines.append(f"- {campaign} {run}: " + "; ".join(
+                f"{h['epoch']}: {h['train/loss']:.4f}, {h['val/iou']:.3f}, {pct(h['val/sim_success'])}"
+                for h in r["history"]))
     lines += ["", "## Simulated success on test objects (`results/headline/headline.md`)", "",
               f"`{head['command']}` on {head['machine']}, {head['date']}. {head['n_scenes']} scenes of test-split "
               "objects (never seen in training or validation), nadir cameras, MuJoCo C; a scene without a grasp "

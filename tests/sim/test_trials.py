@@ -161,10 +161,11 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     # box of trial 1 creeps 0.18 mm in MJX), except trial 2, whose fingertips land on the box's
     # top face and push it about 1 mm apart (2.0 mm measured with dt = 2 ms and the 0.8 s close)
     tracked = np.array([0, 1, 3, 4, 5])
-    # measured (runs/tol/measure_sim.py, AMD EPYC, jax 0.10.2 CPU): tracked com_lift 0.14 mm, finger_gap
-    # 1.5e-6 m (trial 2: 2.9e-5 m), approach displacement 6.7e-5 m, tracked com_carry 0.13 mm; each
-    # tolerance below is <= 3x its measured value (float32 contact dynamics: another x86 CPU may differ)
-    np.testing.assert_allclose(mjx_results.com_lift[tracked], six_c.com_lift[tracked], atol=4e-4)
+    # measured (AMD EPYC, jax 0.10.2 CPU; docs/test_tolerances.md): tracked com_lift 0.14 mm (0.18 mm on an
+    # earlier session's machine), finger_gap 1.5e-6 m (trial 2: 2.9e-5 m; 2e-5 m earlier), approach
+    # displacement 6.7e-5 m (7e-5 m earlier), tracked com_carry 0.13 mm (0.42 mm earlier); each tolerance
+    # is <= 3x the largest value measured on any machine (float32 contact dynamics differ across CPUs)
+    np.testing.assert_allclose(mjx_results.com_lift[tracked], six_c.com_lift[tracked], atol=5e-4)
     np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=3e-3)
     np.testing.assert_allclose(mjx_results.finger_gap[tracked], six_c.finger_gap[tracked], atol=4.5e-6)
     np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=9e-5)
@@ -172,7 +173,7 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     np.testing.assert_array_equal(mjx_results.com_start, six_c.com_start)
     # (the drop after the carry is chaotic: com_final is not compared)
     np.testing.assert_allclose(mjx_results.max_approach_displacement, six_c.max_approach_displacement, atol=2e-4)
-    np.testing.assert_allclose(mjx_results.com_carry[tracked], six_c.com_carry[tracked], atol=4e-4)
+    np.testing.assert_allclose(mjx_results.com_carry[tracked], six_c.com_carry[tracked], atol=1.2e-3)
 
 
 @pytest.fixture(scope="module")
