@@ -40,8 +40,8 @@ class Config:
     data: the engine folder. out: work folder (checkpoints, histories).
     epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
     batch_size, lr, crop, max_shift, loss, schedule: `gg.nets.verdict_train.run` settings
-        (loss "masked": angle and width learnt only from successful candidates; "dense": every
-        head on every pixel, the loss of the weights shipped before 2026-12-18).
+        (`gg.nets.verdict_train.training_maps` defines the losses "dense", "success_mean" and
+        "masked"; which campaign made each shipped network is in gg/weights/MODEL_CARD.md).
     val_scenes: validation scenes simulated after every epoch (the first passes of the
         validation objects, each with its own random camera).
     models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
@@ -57,7 +57,7 @@ class Config:
     lr: float = 1e-3
     crop: int = 120
     max_shift: int = 24
-    loss: str = "masked"
+    loss: str = "success_mean"
     schedule: str = "cosine"
     val_scenes: int = 450
     seed: int = 0

@@ -14,9 +14,10 @@ changes the digest too. This command migrates such a folder only with proof:
 Then it rewrites each chunk's embedded digest (every other array bit-identical, each chunk
 written atomically) and the manifest's "simulator" field last, and adds the current digest to
 the golden file's "verified" list (the proof (b) just made), so that a later refactor can
-restamp from it. A folder whose digest is neither proven nor the current one is refused. It is idempotent, and a run killed at any point
-(kill -9 included) leaves a folder that the next run completes: chunks already carrying the new
-digest are skipped, and the manifest keeps the old digest until every chunk is done.
+restamp from it. A folder whose digest is neither proven nor the current one is refused. It
+is idempotent, and a run killed at any point (kill -9 included) leaves a folder that the next
+run completes: chunks already carrying the new digest are skipped, and the manifest keeps the
+old digest until every chunk is done.
 """
 
 from __future__ import annotations
