@@ -37,7 +37,7 @@ from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
 from gg.sim.types import Scenes
 from gg.types import GGError, Grasp6D, PixelGrasps
 
-__all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp",
+__all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp", "jaws_of",
            "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "sim_success", "NO_GRASP",
            "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE"]
 
