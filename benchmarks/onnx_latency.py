@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from predict_latency import time_interleaved  # noqa: E402
+from bench_common import time_interleaved  # noqa: E402
 
 from gg.export import export_onnx, run_onnx, sample_input  # noqa: E402
 from gg.nets import apply, load_pretrained  # noqa: E402

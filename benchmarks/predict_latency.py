@@ -34,7 +34,6 @@ import json
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -42,140 +41,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import gg
-from gg.nets import GGCNN, apply, init, load_keras, load_pretrained
+from gg.nets import apply, load_pretrained
 from gg.nets import postprocess as pp
 from gg.nets.postprocess import predict_grasp
 from gg.provenance import cpu_model, machine_info
 
-SHARED_WEIGHTS = Path(__file__).resolve().parents[1].parent / "shared" / "weights"
-
-
-def time_calls(fn, *, warmup: int, repeats: int, min_time_s: float = 0.0) -> list[float]:
-    """Seconds per call of fn() (fn must block until its result is ready)."""
-    for _ in range(warmup):
-        fn()
-    times, start = [], time.perf_counter()
-    while len(times) < repeats or (time.perf_counter() - start < min_time_s and len(times) < 100 * repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return times
-
-
-def time_interleaved(fns: dict, *, warmup: int, repeats: int, min_time_s: float = 0.0) -> dict[str, list[float]]:
-    """Like time_calls for several functions, called in turn so that they share the machine's state."""
-    for fn in fns.values():
-        for _ in range(warmup):
-            fn()
-    times, start = {name: [] for name in fns}, time.perf_counter()
-    while len(times[next(iter(fns))]) < repeats or (time.perf_counter() - start < min_time_s
-                                                    and len(times[next(iter(fns))]) < 100 * repeats):
-        for name, fn in fns.items():
-            t = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - t)
-    return times
-
-
-def depth_images(n: int, rng: np.random.Generator) -> np.ndarray:
-    """n 300×300 depth images (metres): the reference-npz scenes if present, else synthetic."""
-    ref = SHARED_WEIGHTS / "ggcnn_rss_reference.npz"
-    if ref.is_file():
-        base = np.load(ref)["depth_m"].astype(np.float32)
-    else:
-        yy, xx = np.mgrid[:300, :300]
-        base = np.stack([0.7 - 0.05 * np.exp(-((yy - 150) ** 2 + (xx - 140) ** 2) / 800.0)]).astype(np.float32)
-    idx = rng.integers(0, len(base), n)
-    return base[idx] + rng.normal(0, 1e-3, (n, 300, 300)).astype(np.float32)
-
-
-def load_params(weights: str | None):
-    path = Path(weights) if weights else SHARED_WEIGHTS / "ggcnn_rss_epoch29.hdf5"
-    if path.is_file():
-        arch, params = load_keras(path)
-        return arch, params, str(path)
-    if weights:
-        raise SystemExit(f"weights file not found: {path}")
-    return GGCNN, init(jax.random.key(0), GGCNN), "random init (key 0)"
-
-
-# --------------------------------------------------------------------------- reference
-
-def make_reference(params, device: str = "cpu"):
-    """The original pipeline in PyTorch + scipy/skimage, or None if torch is missing.
-
-    The network runs on `device` (a torch device name); the post-processing on the CPU, one
-    image at a time, as the original evaluation loop.
-    """
-    try:
-        import torch
-        import torch.nn as nn
-        import torch.nn.functional as F
-        from skimage.feature import peak_local_max
-        from skimage.filters import gaussian
-    except ImportError as e:
-        return None, f"skipped: {e}"
-
-    class GGCNNTorch(nn.Module):
-        # dougsm/ggcnn models/ggcnn.py (PyTorch master), verbatim layer definitions.
-        def __init__(self):
-            super().__init__()
-            self.conv1 = nn.Conv2d(1, 32, 9, stride=3, padding=3)
-            self.conv2 = nn.Conv2d(32, 16, 5, stride=2, padding=2)
-            self.conv3 = nn.Conv2d(16, 8, 3, stride=2, padding=1)
-            self.convt1 = nn.ConvTranspose2d(8, 8, 3, stride=2, padding=1, output_padding=1)
-            self.convt2 = nn.ConvTranspose2d(8, 16, 5, stride=2, padding=2, output_padding=1)
-            self.convt3 = nn.ConvTranspose2d(16, 32, 9, stride=3, padding=3, output_padding=1)
-            self.pos_output = nn.Conv2d(32, 1, kernel_size=2)
-            self.cos_output = nn.Conv2d(32, 1, kernel_size=2)
-            self.sin_output = nn.Conv2d(32, 1, kernel_size=2)
-            self.width_output = nn.Conv2d(32, 1, kernel_size=2)
-
-        def forward(self, x):
-            x = F.relu(self.conv1(x))
-            x = F.relu(self.conv2(x))
-            x = F.relu(self.conv3(x))
-            x = F.relu(self.convt1(x))
-            x = F.relu(self.convt2(x))
-            x = F.relu(self.convt3(x))
-            return self.pos_output(x), self.cos_output(x), self.sin_output(x), self.width_output(x)
-
-    net = GGCNNTorch().eval()
-    mods = [net.conv1, net.conv2, net.conv3, net.convt1, net.convt2, net.convt3]
-    with torch.no_grad():
-        for m, p in zip(mods, params["layers"]):
-            # Keras conv (k,k,in,out) and transposed conv (k,k,out,in) -> torch (out|in, in|out, k, k).
-            m.weight.copy_(torch.from_numpy(np.asarray(p["kernel"]).transpose(3, 2, 0, 1).copy()))
-            m.bias.copy_(torch.from_numpy(np.array(p["bias"])))
-        hk, hb = np.asarray(params["head"]["kernel"]), np.asarray(params["head"]["bias"])
-        for i, m in enumerate([net.pos_output, net.cos_output, net.sin_output, net.width_output]):
-            m.weight.copy_(torch.from_numpy(hk[..., i:i + 1].transpose(3, 2, 0, 1).copy()))
-            m.bias.copy_(torch.from_numpy(hb[i:i + 1].copy()))
-    net = net.to(device)
-
-    def post_process_output(q_img, cos_img, sin_img, width_img):
-        # dougsm/ggcnn models/common.py
-        q_img = q_img.cpu().numpy().squeeze()
-        ang_img = (torch.atan2(sin_img, cos_img) / 2.0).cpu().numpy().squeeze()
-        width_img = width_img.cpu().numpy().squeeze() * 150.0
-        q_img = gaussian(q_img, 2.0, preserve_range=True)
-        ang_img = gaussian(ang_img, 2.0, preserve_range=True)
-        width_img = gaussian(width_img, 1.0, preserve_range=True)
-        return q_img, ang_img, width_img
-
-    def reference(depth_batch: np.ndarray):
-        grasps = []
-        with torch.no_grad():
-            d = depth_batch - depth_batch.mean(axis=(1, 2), keepdims=True)
-            x = torch.from_numpy(np.clip(d, -1, 1)[:, None].astype(np.float32)).to(device)
-            pos, cos, sin, width = net(x)
-            for i in range(len(depth_batch)):
-                q, ang, w = post_process_output(pos[i], cos[i], sin[i], width[i])
-                peaks = peak_local_max(q, min_distance=20, threshold_abs=0.2, num_peaks=1)
-                grasps.append([(int(r), int(c), float(ang[r, c]), float(w[r, c])) for r, c in peaks])
-        return grasps
-
-    return reference, f"torch {torch.__version__} on {device}, {torch.get_num_threads()} threads"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import (depth_images, load_params, make_reference, time_calls,  # noqa: E402
+                          time_interleaved, time_rounds)
 
 
 # --------------------------------------------------------------------------- per-image time against batch size
@@ -211,18 +84,8 @@ def batch_table(arch, params, images: np.ndarray, batches: list[int], *, rounds:
     for fn in fns.values():
         fn()
         fn()
-    reps = {}
-    for key, fn in fns.items():
-        t = time.perf_counter()
-        fn()
-        reps[key] = max(1, int(min_call_s / max(time.perf_counter() - t, 1e-6)))
-    times = {key: [] for key in fns}
-    for _ in range(rounds):
-        for key, fn in fns.items():
-            t = time.perf_counter()
-            for _ in range(reps[key]):
-                fn()
-            times[key].append((time.perf_counter() - t) / reps[key] / key[1])
+    times, reps = time_rounds(fns, rounds=rounds, chunk_s=min_call_s)
+    times = {key: [t / key[1] for t in ts] for key, ts in times.items()}
     table = {}
     for (name, b), t in times.items():
         table.setdefault(name, {})[b] = {"ms_per_image": 1e3 * statistics.median(t), "rounds": len(t),

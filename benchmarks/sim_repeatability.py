@@ -22,7 +22,7 @@ import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.sim import trials
-from sim_throughput import _object, _tile, top_down_set  # benchmarks/ is on sys.path when this script runs
+from sim_sets import sim_object, tile, top_down_set  # benchmarks/ is on sys.path when this script runs
 
 
 def main():
@@ -34,7 +34,7 @@ def main():
     p.add_argument("--out", default="")
     a = p.parse_args()
     backends = [trials.check_backend(b) for b in a.backends.split(",")]
-    s, g = _tile(*top_down_set(_object(a.object)), a.batch)
+    s, g = tile(*top_down_set(sim_object(a.object)), a.batch)
     offset = np.random.default_rng(1).normal(0, a.jitter, g.position.shape).astype(np.float32)
     g = g._replace(position=g.position + offset)
     rows, first = [], None

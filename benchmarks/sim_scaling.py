@@ -27,7 +27,7 @@ import numpy as np
 from gg.io import write_bytes_atomic
 from gg import parallel
 from gg.sim import scenes, trials
-from sim_throughput import _object, _tile, _top_down  # noqa: E402  (same folder)
+from sim_sets import sim_object, tile, top_down_grasps  # noqa: E402  (same folder)
 
 
 def main():
@@ -41,9 +41,9 @@ def main():
     a = p.parse_args()
 
     parallel.initialize_distributed()
-    obj = _object(a.object)
+    obj = sim_object(a.object)
     sc = scenes.make_scenes([obj], 8, jax.random.key(0))
-    g = _top_down(sc, np.random.default_rng(0))
+    g = top_down_grasps(sc, np.random.default_rng(0))
     all_devices = jax.devices()
     counts = [k for k in map(int, a.devices.split(",")) if k <= len(all_devices)]
     info = dict(
@@ -54,7 +54,7 @@ def main():
     rows, ref = [], None
     for k in counts:
         n = a.trials * (k if a.weak else 1)
-        s, gg_ = _tile(sc, g, n)
+        s, gg_ = tile(sc, g, n)
         devs = all_devices[:k]
         t0 = time.perf_counter()
         r = trials.run_trials(s, gg_, jax.random.key(1), backend="mjx", devices=devs)

@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-import sim_throughput  # noqa: E402  (the same object and grasp as the throughput benchmark)
+import sim_sets  # noqa: E402  (the same object and grasp as the throughput benchmark)
 
 from gg.io import write_bytes_atomic  # noqa: E402
 from gg.sim import colliders, trials  # noqa: E402
@@ -71,7 +71,7 @@ def held_state(obj, world, after_steps: int):
     """(object batch, mj_model, mj_data) of one top-down trial of `obj` stepped `after_steps` steps in MuJoCo C."""
     batch = trials.runner("mjx", world=world).object_batch([obj], trials.piece_bucket(len(obj.pieces)))
     mjm = batch.mj_models[0]
-    sc, g = sim_throughput.top_down_set(obj, 1, world)
+    sc, g = sim_sets.top_down_set(obj, 1, world)
     prep = trials.prepare(g, jax.random.key(1), world=world)
     c = prep.controls[0]
     d = mujoco.MjData(mjm)
@@ -89,7 +89,7 @@ def main():
     p.add_argument("--steps", type=int, default=20, help="scanned repeats per timing")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--after", type=float, default=1.3, help="s of the trial to step in C first (1.3: the lift)")
-    sim_throughput.add_world_args(p)
+    sim_sets.add_world_args(p)
     p.add_argument("--stages", default="",
                    help="comma list of stages to time (default: all); own costs need the previous one")
     p.add_argument("--out", default="")
@@ -97,8 +97,8 @@ def main():
     if a.batch < 1 or a.steps < 1:
         raise SystemExit("--batch and --steps must be positive")
 
-    world = sim_throughput.world_from_args(a)
-    obj = sim_throughput._object(a.object)
+    world = sim_sets.world_from_args(a)
+    obj = sim_sets.sim_object(a.object)
     batch, mjm, d = held_state(obj, world, int(round(a.after / world.timestep)))
     from mujoco import mjx  # pylint: disable=import-outside-toplevel
 

@@ -52,7 +52,7 @@ from gg.nets import postprocess as pp  # noqa: E402
 from gg.provenance import machine_info  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from predict_latency import SHARED_WEIGHTS, depth_images, make_reference  # noqa: E402
+from bench_common import SHARED_WEIGHTS, depth_images, make_reference, time_rounds  # noqa: E402
 
 SIGMAS = (2.0, 2.0, 1.0)  # quality, angle, width: the original post-processing's
 MIN_DISTANCE, THRESHOLD = 20, 0.2
@@ -187,31 +187,6 @@ def make_torch_strong(params, device: str, *, compile_mode: str | None):
 
 
 # --------------------------------------------------------------------------- timing and parity
-
-def _calibrate(fn, target_s: float) -> int:
-    t = time.perf_counter()
-    fn()
-    dt = time.perf_counter() - t
-    return max(1, min(1000, int(target_s / max(dt, 1e-6))))
-
-
-def time_rounds(fns: dict, *, rounds: int, chunk_s: float) -> dict[str, list[float]]:
-    """Seconds per call of each fn, `rounds` rounds; a round calls every fn in turn, each n times in a row.
-
-    n per function makes a chunk last about `chunk_s` (fast functions on a GPU would otherwise be
-    timed one call at a time); every fn must block until its result is ready. Each fn has had its
-    warm-up calls before.
-    """
-    n = {name: _calibrate(fn, chunk_s) for name, fn in fns.items()}
-    out = {name: [] for name in fns}
-    for _ in range(rounds):
-        for name, fn in fns.items():
-            t = time.perf_counter()
-            for _ in range(n[name]):
-                fn()
-            out[name].append((time.perf_counter() - t) / n[name])
-    return out
-
 
 def grasps_table(g) -> np.ndarray:
     """gg PixelGrasps with fields (B, 1) -> (B, 6) numpy rows of row, col, angle, width_px, value, valid."""
@@ -374,7 +349,7 @@ def main(argv=None) -> int:
         if par["agree"] < args.parity_min:
             failed.append(f"batch {b}: torch_strong and gg agree on {par['agree']:.1%} < {args.parity_min:.0%}")
 
-        times = time_rounds(fns, rounds=args.rounds, chunk_s=args.chunk_s)
+        times, _ = time_rounds(fns, rounds=args.rounds, chunk_s=args.chunk_s)
         results["batches"][b] = {"warmup_s": warm_s, "parity_strong_vs_gg": par, "parity_reference_vs_gg": ref_par,
                                  **{name: _summary(t, b, cost) for name, t in times.items()}}
         row = results["batches"][b]

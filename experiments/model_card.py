@@ -21,6 +21,9 @@ from gg.io import write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint
 
 
+INIT_LABELS = {"scratch": "random init", "rss": "the RSS 2018 weights (fine-tuned)"}
+
+
 def pct(x) -> str:
     return "–" if x is None else f"{100 * x:.1f} %"
 
@@ -98,6 +101,9 @@ def main(argv=None) -> int:
         "loss `dense`: every head on every pixel, angle and width of the covering candidates (successes first); "
         "`success_mean`: every head on every pixel, angle and width the mean of the successful covering candidates "
         "(background elsewhere); schedule `cosine`: the learning rate decays to a tenth over the run.",
+        "- starts: GG-CNN from a random init or, with `--set ggcnn_init=rss`, from the published RSS 2018 weights "
+        "(Cornell, BSD licence: `gg/weights/LICENSE-ggcnn-rss`), fine-tuned on our data; GG-CNN+ grown from the "
+        "campaign's best GG-CNN by the thesis's four Net2Net operators, or from a random init.",
         "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
         "success of the top-1 grasp on the validation scenes (their own random cameras), default inference. The "
         "shipped network is the epoch with the best simulated success over every campaign.",
@@ -107,9 +113,9 @@ def main(argv=None) -> int:
         if (res_dir / f"fig5_1_{campaign}.png").is_file():
             lines += [f"![Fig 5.1, {campaign}: validation IoU and simulated success per epoch]"
                       f"(../../results/weights/fig5_1_{campaign}.png)", ""]
-    lines += ["| campaign | loss, schedule, lr, batch, crop | run | epochs | best epoch | val sim success (95 % CI) "
-              "| val IoU | shipped as |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += ["| campaign | loss, schedule, lr, batch, crop | run | starts from | epochs | best epoch "
+              "| val sim success (95 % CI) | val IoU | shipped as |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for campaign, summ in summaries.items():
         c = summ["config"]
         how = (f"{c.get('loss', 'dense')}, {c.get('schedule', 'constant')}, {c['lr']}, {c['batch_size']}, "
@@ -117,7 +123,9 @@ def main(argv=None) -> int:
         for run, r in summ["models"].items():
             b = r["best"]
             lo, hi = b["val/sim_wilson95"]
-            lines.append(f"| {campaign} | {how} | {run} | {len(r['history'])} | {r['best_epoch']} | "
+            start = {"ggcnn": INIT_LABELS[c.get("ggcnn_init", "scratch")],
+                     "ggcnn_plus_net2net": "this campaign's best ggcnn, Net2Net"}.get(run, "random init")
+            lines.append(f"| {campaign} | {how} | {run} | {start} | {len(r['history'])} | {r['best_epoch']} | "
                          f"{pct(b['val/sim_success'])} ({pct(lo)} – {pct(hi)}) | {b['val/iou']:.3f} | "
                          f"{shipped.get((campaign, run), '–')} |")
     lines += ["", "Per epoch (loss, val IoU, val sim success):", ""]

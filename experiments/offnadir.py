@@ -34,7 +34,6 @@ any point loses at most the chunk in flight; a file made with other settings is 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import datetime
 import functools
@@ -68,33 +67,36 @@ from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
 
-MODELS = ("ggcnn", "ggcnn_plus")
-MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+"}
+MODELS = ("ggcnn", "ggcnn_plus", "rss")
+MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+", "rss": "RSS 2018 weights"}
+SHARED_RSS = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "ggcnn_rss_epoch29.hdf5"
 PIPELINES = ("straight_in", "ortho", "top_down")
 FAILURE_STAGES = (NO_GRASP,) + STAGE_NAMES[1:]
 WORK_FORMAT = 2  # version of the work files' layout; files of another version are refused
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Config:
-    """Settings of the off-nadir table. The full table (thesis protocol, GPU):
+    """Settings of the off-nadir table. The defaults are the full table (1,000 trials a
+    cell, 30/45/60/90°, GG-CNN, GG-CNN+ and the RSS weights, every pipeline):
 
-        python experiments/offnadir.py --objects 100 --scenes-per-object 5 --elevations 30 60 90 \\
-            --models ggcnn ggcnn_plus --pipelines straight_in ortho top_down --backend mjx \\
-            --out results/offnadir
+        python experiments/offnadir.py --backend c --out results/offnadir_1000    # MuJoCo C, every core
+        python experiments/offnadir.py --backend mjx --out results/offnadir_1000  # MJX on a GPU
 
-    Weights: `gg.nets.load_pretrained(model)` when that module exists, unless --weights-ggcnn /
-    --weights-ggcnn-plus give a Keras .hdf5 or a gg .msgpack checkpoint.
+    Weights: `gg.nets.load_pretrained(model)` for ggcnn and ggcnn_plus, and the published Keras
+    file in ../shared/weights for rss, unless --weights-ggcnn / --weights-ggcnn-plus /
+    --weights-rss give a Keras .hdf5 or a gg .msgpack checkpoint.
     """
 
     objects: int = 100  # first N test-split objects (random_urdfs folders ending in 0)
-    scenes_per_object: int = 5
-    elevations: tuple[float, ...] = (30.0, 60.0, 90.0)  # degrees above the ground
+    scenes_per_object: int = 10
+    elevations: tuple[float, ...] = (30.0, 45.0, 60.0, 90.0)  # degrees above the ground
     models: tuple[str, ...] = MODELS
     pipelines: tuple[str, ...] = PIPELINES  # top_down runs only at 90°
     backend: str = "auto"  # trials: "c" (MuJoCo C), "mjx", or "auto" (mjx on a GPU, else c)
     weights_ggcnn: str = ""
     weights_ggcnn_plus: str = ""
+    weights_rss: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5 (the published GG-CNN)
     out: str = "results/offnadir"  # writes <out>.md/.json/.png and <out>_work/
     seed: int = 0
     distance_m: float = 1.5  # camera to object (thesis)
@@ -533,7 +535,8 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     sc = scene_set(cfg, work)
     sc_digest = scenes_digest(sc)
     specs = row_specs(cfg)
-    models = {m: load_model(m, getattr(cfg, f"weights_{m}")) for m in cfg.models}
+    models = {m: load_model(m, getattr(cfg, f"weights_{m}") or (str(SHARED_RSS) if m == "rss" else ""))
+              for m in cfg.models}
     preds = {(m, p, e): prediction_settings(cfg, sc_digest, models[m], p, e) for m, p, e in specs}
     base = jax.random.key(cfg.seed)
 
@@ -620,21 +623,18 @@ def _cli_args(cfg: Config) -> list[str]:
 
 
 def parse_args(argv: list[str] | None = None) -> Config:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for f in dataclasses.fields(Config):
-        flag = "--" + f.name.replace("_", "-")
-        if f.name == "elevations":
-            p.add_argument(flag, type=float, nargs="+", default=f.default)
-        elif isinstance(f.default, tuple):
-            p.add_argument(flag, nargs="+", default=f.default)
-        elif isinstance(f.default, bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
-        else:
-            p.add_argument(flag, type=type(f.default), default=f.default)
-    ns = vars(p.parse_args(argv))
-    return Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in ns.items()})
+    """The config of a command line (`gg.config.parse_config`): `--preset full` (the defaults),
+    `--set field=value`, and a `--field-name` flag for every field (tuples take several values)."""
+    from gg.config import parse_config
+
+    aliases = {f.name.replace("_", "-"): f.name for f in dataclasses.fields(Config)}
+    return parse_config(Config, {"full": {}}, argv, description=__doc__.splitlines()[0], aliases=aliases)[0]
 
 
 if __name__ == "__main__":
-    summary = main(parse_args(), command=shlex.join(["python"] + sys.argv))
+    try:
+        summary = main(parse_args(), command=shlex.join(["python"] + sys.argv))
+    except GGError as e:
+        print(f"offnadir: error: {e}", file=sys.stderr)
+        sys.exit(2)
     print(Path(summary["meta"]["config"]["out"]).with_suffix(".md").read_text())

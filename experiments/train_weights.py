@@ -46,6 +46,8 @@ class Config:
         validation objects, each with its own random camera).
     models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
+    ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
+        RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
     """
 
     data: str = "data/simgrasp"
@@ -64,6 +66,8 @@ class Config:
     models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
     # which networks --ship writes (a network whose validated best is another campaign's stays as shipped)
     ship_models: tuple[str, ...] = ("ggcnn", "ggcnn_plus")
+    ggcnn_init: str = "scratch"
+    rss_weights: str = ""
 
 
 PRESETS = {
@@ -73,6 +77,8 @@ PRESETS = {
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
 }
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+RSS_FILE = "ggcnn_rss_epoch29.hdf5"
 ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scratch": "ggcnn_plus"}
 
 
@@ -144,10 +150,18 @@ def main(argv=None) -> int:
 
 def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     from gg.nets import get_arch
+    from gg.nets.weights import load_model
+    from gg.rundir import tree_digest
     from gg.nets.verdict_train import BEST, make_verdict_data, run as train_run
     from gg.search.net2net import PLUS_OPS, grow_ggcnn_plus
     from gg.sim.datagen import EngineConfig, load_records, manifest_digest, render_records
 
+    if cfg.ggcnn_init not in ("scratch", "rss"):
+        raise GGError(f"ggcnn_init must be 'scratch' or 'rss', got {cfg.ggcnn_init!r}")
+    rss_path = Path(cfg.rss_weights) if cfg.rss_weights else SHARED / "weights" / RSS_FILE
+    if cfg.ggcnn_init == "rss" and "ggcnn" in cfg.models and not rss_path.is_file():
+        raise GGError(f"ggcnn_init=rss needs the published weights at {rss_path}: put ../shared/weights beside "
+                      "the repo or set rss_weights=PATH")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -193,6 +207,10 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
             settings = {**base, "init": {"from": "ggcnn best", "epoch": parent.meta["epoch"],
                                          "ops": [list(o) for o in PLUS_OPS]}}
             epochs = cfg.plus_epochs
+        elif model == "ggcnn" and cfg.ggcnn_init == "rss":
+            arch, init_params = load_model("rss", rss_path=rss_path)
+            settings = {**base, "init": {"from": "rss", "params": tree_digest(init_params)}}
+            epochs = cfg.epochs
         else:
             arch, init_params = get_arch(ARCH_OF[model]), None
             settings = {**base, "init": "scratch"}
@@ -250,7 +268,9 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
         if run_name is None or name not in cfg.ship_models:
             continue
         ck = load_checkpoint(Path(cfg.out) / run_name / BEST)
+        init = {"ggcnn": cfg.ggcnn_init, "ggcnn_plus_net2net": f"net2net from ggcnn ({cfg.ggcnn_init})"}
         meta = {"model": name, "run": run_name, "campaign": cfg.out, "loss": cfg.loss, "schedule": cfg.schedule,
+                "init": init.get(run_name, "scratch"),
                 "made_by": "experiments/train_weights.py",
                 "best_epoch": results[run_name]["best_epoch"], "history": results[run_name]["history"],
                 "select": "val/sim_success", "train_images": summary["train_images"]}

@@ -10,7 +10,9 @@ a dict of presets (partial field dicts, dotted keys allowed). Its command line i
   type: int, float, str, bool (true/false/1/0/yes/no), tuples (comma-separated, or a JSON
   list for tuples of tuples), `X | None` ("none" gives None);
 - an alias is a named flag for a common field (`--out DIR` for `--set out=DIR`), declared by the
-  script; its value is parsed the same way.
+  script; its value is parsed the same way. An alias of a flat tuple field also takes several
+  values (`--elevations 30 60 90` is `--set elevations=30,60,90`), and one of a bool field may be
+  given bare (`--clearance-check` is `--set clearance_check=true`).
 
 Later overrides win: preset, then each `--set` in order, then aliases. An unknown preset or
 field, or a value that does not parse as its field's type, is a `GGError` naming the field and
@@ -150,9 +152,14 @@ def parse_config(cls, presets: Mapping[str, Mapping[str, Any]], argv: Sequence[s
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field (dotted for nested ones), e.g. --set seed=1")
     for flag, path in aliases.items():
-        _field_type(cls, path)  # a typo in a script's alias fails at once
+        tp = _field_type(cls, path)  # a typo in a script's alias fails at once
+        kw: dict[str, Any] = {}
+        if tp is bool:
+            kw = {"nargs": "?", "const": "true"}
+        elif typing.get_origin(tp) is tuple and not any(typing.get_origin(t) is tuple for t in typing.get_args(tp)):
+            kw = {"nargs": "+"}
         p.add_argument(f"--{flag}", dest=f"alias:{path}", metavar=path.split(".")[-1].upper(),
-                       help=f"the same as --set {path}=...")
+                       help=f"the same as --set {path}=...", **kw)
     if extra is not None:
         extra(p)
     a = p.parse_args(argv)
@@ -164,6 +171,8 @@ def parse_config(cls, presets: Mapping[str, Mapping[str, Any]], argv: Sequence[s
         overrides[key.strip()] = parse_value(text, _field_type(cls, key.strip()), name=key.strip())
     for path in aliases.values():
         text = getattr(a, f"alias:{path}")
+        if isinstance(text, list):
+            text = ",".join(text)
         if text is not None:
             overrides[path] = parse_value(text, _field_type(cls, path), name=path)
     return apply_overrides(cls(), overrides), a

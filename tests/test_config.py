@@ -97,3 +97,16 @@ def test_rundir_cache_and_atomic_files(tmp_path):
     assert prov["command"] == "python x.py" and prov["commit"] and "CPU" in prov["machine"]
     with pytest.raises(GGError, match="ident"):
         run.store("c.json", "not a dict", 1)
+
+
+def test_alias_of_a_tuple_takes_several_values_and_a_bool_alias_may_be_bare():
+    def go(*argv):
+        return parse_config(Cfg, PRESETS, list(argv), aliases={"refs": "refs", "ship": "ship", "cameras": "cameras"})[0]
+
+    assert go("--refs", "0.5", "2").refs == (0.5, 2.0)
+    assert go("--refs", "0.5,2").refs == (0.5, 2.0)
+    assert go("--ship").ship is True and go("--ship", "no").ship is False and go().ship is False
+    # a tuple of tuples keeps one JSON value
+    assert go("--cameras", '[["close", 0.5]]').cameras == (("close", 0.5),)
+    with pytest.raises(GGError, match="refs"):
+        go("--refs", "0.5", "x")

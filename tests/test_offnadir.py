@@ -85,6 +85,17 @@ def test_bad_config():
         offnadir.check_config(offnadir.Config(trial_chunk=0))
 
 
+def test_command_line_is_gg_config_and_round_trips():
+    argv = ("--objects 100 --scenes-per-object 5 --elevations 30 60 90 --pipelines straight_in --clearance-check "
+            "--backend c --out results/x").split()
+    cfg = offnadir.parse_args(argv)
+    assert cfg.elevations == (30.0, 60.0, 90.0) and cfg.pipelines == ("straight_in",) and cfg.clearance_check
+    assert offnadir.parse_args(offnadir._cli_args(cfg)) == cfg
+    assert offnadir.parse_args(["--set", "k=3"]).k == 3 and offnadir.parse_args([]) == offnadir.Config()
+    with pytest.raises(offnadir.GGError, match="k must be an int"):
+        offnadir.parse_args(["--k", "three"])
+
+
 @pytest.mark.slow
 def test_tiny_table(shared_weights, tmp_path):
     arch, params = load_keras(str(shared_weights / "ggcnn_rss_epoch29.hdf5"))
@@ -94,6 +105,7 @@ def test_tiny_table(shared_weights, tmp_path):
     blind_path = save_checkpoint(tmp_path / "blind.msgpack", arch=arch, params=blind)
     out = tmp_path / "res" / "offnadir"
     cfg = offnadir.Config(objects=2, scenes_per_object=1, elevations=(60.0,), pipelines=("straight_in", "ortho"),
+                          models=("ggcnn", "ggcnn_plus"),
                           backend="c", weights_ggcnn=str(shared_weights / "ggcnn_rss_epoch29.hdf5"),
                           weights_ggcnn_plus=str(blind_path), out=str(out), trial_chunk=1)
     summary = offnadir.main(cfg)

@@ -1,0 +1,74 @@
+"""The trial sets shared by the simulator benchmarks (not a benchmark): an object by name, its
+resting scenes with a top-down grasp each, and the world flags that change the simulation."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import jax
+import mujoco
+import numpy as np
+
+from gg.sim import Grasp6D, Scenes, mjcf, objects, scenes
+
+
+def sim_object(spec: str):
+    """"box" (a 5 × 4 × 6 cm box) or "test:<i>" (the i-th test-split object)."""
+    if spec == "box":
+        return objects.make_box((0.025, 0.02, 0.03))
+    if spec.startswith("test:"):
+        return objects.load_objects("test", indices=[int(spec[5:])])[0]
+    raise SystemExit(f"--object must be box or test:<i>, got {spec}")
+
+
+def top_down_grasps(sc: Scenes, rng) -> Grasp6D:
+    """A top-down grasp at each scene's centre of mass (x, y), at the surface (downward ray)."""
+    m = mjcf.build_model(sc.objects[0], with_gripper=False)
+    d = mujoco.MjData(m)
+    pos, rot, width = [], [], []
+    for i in range(len(sc)):
+        d.qpos[:3], d.qpos[3:7] = sc.position[i], sc.quaternion[i]
+        mujoco.mj_forward(m, d)
+        xy = sc.position[i, :2]
+        gid = np.zeros(1, np.int32)
+        dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], 1.0]), np.array([0, 0, -1.0]), None, 1, -1, gid)
+        yaw = rng.uniform(-np.pi / 2, np.pi / 2)
+        x = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        z = np.array([0.0, 0.0, -1.0])
+        rot.append(np.stack([x, np.cross(z, x), z], 1))
+        pos.append([xy[0], xy[1], 1.0 - dist if dist >= 0 else 0.0])
+        width.append(0.08)
+    return Grasp6D(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
+
+
+def top_down_set(obj, n_scenes: int = 8, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> tuple[Scenes, Grasp6D]:
+    """`n_scenes` resting scenes of `obj` (key 0) with a top-down grasp each (rng 0): every benchmark's trial set."""
+    sc = scenes.make_scenes([obj], n_scenes, jax.random.key(0), world=world)
+    return sc, top_down_grasps(sc, np.random.default_rng(0))
+
+
+def tile(sc: Scenes, g: Grasp6D, n: int):
+    """The first n of (scenes, grasps) repeated cyclically."""
+    idx = np.arange(n) % len(sc)
+    return sc.take(idx), Grasp6D(g.position[idx], g.rotation[idx], g.width[idx])
+
+
+WORLD_FLAGS = ("iterations", "ls_iterations", "solver", "max_contact_points", "cone")  # WorldSpec fields set by flags
+
+
+def add_world_args(p: argparse.ArgumentParser) -> None:
+    """The WORLD_FLAGS options (0 or empty keeps the WorldSpec default)."""
+    p.add_argument("--iterations", type=int, default=0, help="solver iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--ls-iterations", type=int, default=0, help="line-search iterations; 0 keeps the WorldSpec default")
+    p.add_argument("--solver", default="", help="Newton | CG; empty keeps the WorldSpec default")
+    p.add_argument("--max-contact-points", type=int, default=0, help="MJX contact cap; 0 keeps the WorldSpec default")
+    p.add_argument("--cone", default="", help="elliptic | pyramidal; empty keeps the WorldSpec default")
+
+
+def world_from_args(a, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> mjcf.WorldSpec:
+    """`world` with the WORLD_FLAGS that `a` (parsed add_world_args options) sets."""
+    for field in WORLD_FLAGS:
+        if value := getattr(a, field):
+            world = dataclasses.replace(world, **{field: value})
+    return world
