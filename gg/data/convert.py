@@ -115,6 +115,23 @@ class _Buffer:
             self.items = []
 
 
+def _convert(out_path, prefixes, n_rects, item, *, size: int, meta: dict, max_rects: int | None, progress: bool,
+             name: str) -> Path:
+    """The resumable conversion loop: `item(prefix) -> (sample, (size, size) depth, (R, 4, 2) rects)`
+    for each prefix not yet written; `n_rects(prefix)` sizes R when `max_rects` is None."""
+    if max_rects is None:
+        max_rects = max(1, max(n_rects(p) for p in prefixes))
+    writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
+    buf = _Buffer(writer)
+    for prefix in _bar(prefixes, writer.n_written, progress, name):
+        sample, d, r = item(prefix)
+        if len(r) > max_rects:
+            raise GGError(f"{sample.id}: {len(r)} rectangles exceed max_rects={max_rects}")
+        buf.add(d, *_pad(r, max_rects), sample.id, getattr(sample, "object_name", ""))
+    buf.flush()
+    return writer.finalize()
+
+
 def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300,
                     crop: Literal["center", "gt"] = "center", source: Literal["pcd", "tiff"] = "pcd",
                     depth: DepthKind = "z", max_rects: int | None = None, command: str = "",
@@ -136,22 +153,18 @@ def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300
     """
     folder = Path(folder)
     prefixes = cornell_prefixes(folder)
-    if max_rects is None:
-        max_rects = max(1, max(len(read_cpos(f"{p}cpos.txt")) for p in prefixes))
     meta = {"source": f"cornell:{folder.resolve()}", "generator": "gg.data.convert_cornell",
             "command": command, "size": size, "crop": crop, "depth_source": source,
             "depth": "range" if source == "tiff" else depth, "hole_fill": "gg.nets.postprocess.fill_holes",
             "image_shape": list(CORNELL_SHAPE)}
-    writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
-    buf = _Buffer(writer)
-    for prefix in _bar(prefixes, writer.n_written, progress, "cornell"):
+
+    def item(prefix):
         sample = read_cornell_sample(folder, prefix, source=source, depth=depth)
-        if len(sample.rects) > max_rects:
-            raise GGError(f"{sample.id}: {len(sample.rects)} rectangles exceed max_rects={max_rects}")
         d, r = crop_cornell(fill_holes(sample.depth), sample.rects, size=size, crop=crop)
-        buf.add(d, *_pad(r, max_rects), sample.id, "")
-    buf.flush()
-    return writer.finalize()
+        return sample, d, r
+
+    return _convert(out_path, prefixes, lambda p: len(read_cpos(f"{p}cpos.txt")), item, size=size, meta=meta,
+                    max_rects=max_rects, progress=progress, name="cornell")
 
 
 def resize_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
@@ -166,33 +179,24 @@ def convert_jacquard(folder: str | Path, out_path: str | Path, *, size: int = 30
 
     Args:
       folder: Jacquard root (*_grasps.txt found recursively), read with `iter_jacquard`.
-      out_path: output `.h5` file.
       size: output side, pixels.
-      max_rects: R; default the largest count in the folder.
-      command: the command line that ran this, for the provenance.
-      progress: show a tqdm progress bar on stderr.
+      out_path, max_rects, command, progress: as `convert_cornell`.
 
     Returns:
       `out_path`.
     """
     folder = Path(folder)
     prefixes = jacquard_prefixes(folder)
-    if max_rects is None:
-        max_rects = max(1, max(len(read_jacquard_grasps(f"{p}_grasps.txt")) for p in prefixes))
     meta = {"source": f"jacquard:{folder.resolve()}", "generator": "gg.data.convert_jacquard",
             "command": command, "size": size, "depth": "z", "resize": "linear-antialias"}
-    writer = DatasetWriter(out_path, shape=(size, size), max_rects=max_rects, meta=meta)
-    buf = _Buffer(writer)
-    for prefix in _bar(prefixes, writer.n_written, progress, "jacquard"):
+
+    def item(prefix):
         sample = read_jacquard_sample(folder, prefix)
-        if len(sample.rects) > max_rects:
-            raise GGError(f"{sample.id}: {len(sample.rects)} rectangles exceed max_rects={max_rects}")
         h, w = sample.depth.shape
         if h != w:
             raise GGError(f"{sample.id}: Jacquard depth must be square, got {h}x{w}")
         scale = size / h
-        rects = (sample.rects + 0.5) * scale - 0.5
-        buf.add(resize_depth(fill_holes(sample.depth), size), *_pad(rects, max_rects), sample.id,
-                sample.object_name)
-    buf.flush()
-    return writer.finalize()
+        return sample, resize_depth(fill_holes(sample.depth), size), (sample.rects + 0.5) * scale - 0.5
+
+    return _convert(out_path, prefixes, lambda p: len(read_jacquard_grasps(f"{p}_grasps.txt")), item, size=size,
+                    meta=meta, max_rects=max_rects, progress=progress, name="jacquard")
