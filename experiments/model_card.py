@@ -95,8 +95,10 @@ def main(argv=None) -> int:
         "",
         "## Training",
         "",
-        "- command: `python experiments/train_weights.py --preset cpu --out <campaign> [--set loss=...] --ship`, "
-        f"run on the machine of the headline run below ({head['machine']}); each campaign's settings below.",
+        "- command: `python experiments/train_weights.py --preset cpu --out <campaign> [--set key=value ...] --ship` "
+        "with each campaign's settings below; the shipped networks' campaigns are presets: `--preset shipped_ggcnn "
+        f"--ship` and `--preset shipped_ggcnn_plus --ship`. Run on the machine of the headline run below "
+        f"({head['machine']}).",
         "- RMSProp, crops around the object with random shifts, flips and quarter turns (`gg.nets.verdict_train`); "
         "loss `dense`: every head on every pixel, angle and width of the covering candidates (successes first); "
         "`success_mean`: every head on every pixel, angle and width the mean of the successful covering candidates "

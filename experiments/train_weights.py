@@ -3,6 +3,8 @@
     python experiments/train_weights.py --preset cpu     # 2 CPU cores: 120 px crops
     python experiments/train_weights.py --preset gpu     # a GPU: 240 px crops, more epochs (tools/gpu: part `weights`)
     python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
+    python experiments/train_weights.py --preset shipped_ggcnn --ship        # the shipped GG-CNN's campaign
+    python experiments/train_weights.py --preset shipped_ggcnn_plus --ship   # the shipped GG-CNN+'s
 
 Stages, each resumable (rerun the same command after an interruption, kill -9 included):
 1. Records of `--data` (a `gg.sim.datagen` folder), depth re-rendered. Objects whose folder number
@@ -73,6 +75,11 @@ class Config:
 PRESETS = {
     "cpu": dict(),
     "gpu": dict(epochs=20, plus_epochs=10, scratch_epochs=20, crop=240, max_shift=30, out="runs/train_weights_gpu"),
+    # the campaigns of the shipped networks (gg/weights/MODEL_CARD.md): each ships one of them
+    "shipped_ggcnn": dict(out="runs/train_s15_rss", ggcnn_init="rss", lr=2.5e-4, epochs=4,
+                          models=("ggcnn", "ggcnn_plus_net2net"), ship_models=("ggcnn",)),
+    "shipped_ggcnn_plus": dict(out="runs/train_s15_plus_lr3", loss="dense", lr=3e-4, scratch_epochs=4,
+                               models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",)),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
