@@ -125,14 +125,14 @@ def test_demo_rejects_bad_settings(tmp_path):
 
 def test_demo_known_verdict_and_pose_on_a_fixed_scene(tmp_path):
     # Regression pin (shipped GG-CNN+ with its stored inference settings: image resampled by
-    # 0.5 m / 1 m, threshold 0.2, test-time augmentation; test object 010, seed 0, nadir 0.5 m,
-    # MuJoCo C): the demo's grasp point is (+0.011, -0.025, +0.065) m with the opening at the
-    # gripper's 14 cm maximum, and the trial succeeds. Shipping new weights or settings changes
-    # these: rerun `gg demo --objects 1` and update the pin.
+    # 0.5 m / 0.75 m, threshold 0.2, test-time augmentation; test object 010, seed 0, nadir 0.5 m,
+    # MuJoCo C): the demo's grasp point is (+0.015, -0.020, +0.062) m with a 10.8 cm opening, and
+    # the trial succeeds. Shipping new weights or settings changes these: rerun
+    # `gg demo --objects 1` and update the pin.
     _require_weights("ggcnn_plus")
     r = demo.run_demo(demo.DemoConfig(objects=(1,), out=str(tmp_path), frames=False))
     (o,) = r.objects
     assert o.object_name == "random_urdfs/010" and o.success and o.stage == "ok"
-    np.testing.assert_allclose(o.position, [0.011, -0.025, 0.065], atol=1.5e-3)  # printed to 1 mm
-    assert abs(100 * o.width_m - 14.0) < 0.15
+    np.testing.assert_allclose(o.position, [0.015, -0.020, 0.062], atol=1.5e-3)  # printed to 1 mm
+    assert abs(100 * o.width_m - 10.75) < 0.15
     np.testing.assert_allclose(o.approach, [0.0, 0.0, -1.0], atol=1e-6)
