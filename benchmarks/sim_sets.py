@@ -14,7 +14,7 @@ from gg.sim import Grasp6D, Scenes, mjcf, objects, scenes
 
 
 def sim_object(spec: str):
-    """"box" (a 5 × 4 × 6 cm box) or "test:<i>" (the i-th test-split object)."""
+    """The object named by `spec`: "box" (5 × 4 × 6 cm) or "test:<i>" (the i-th test-split object)."""
     if spec == "box":
         return objects.make_box((0.025, 0.02, 0.03))
     if spec.startswith("test:"):
