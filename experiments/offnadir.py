@@ -63,6 +63,7 @@ from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, sce
 from gg.provenance import machine, simulator_digest  # noqa: E402
 from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp6D, Scenes, camera_poses,  # noqa: E402
                     check_backend, load_objects, load_scenes, make_scenes, render_depth, run_trials, scene_settings)
+from gg.sim.objects import is_validation_object, random_urdfs_paths  # noqa: E402
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
@@ -88,7 +89,8 @@ class Config:
     --weights-rss give a Keras .hdf5 or a gg .msgpack checkpoint.
     """
 
-    objects: int = 100  # first N test-split objects (random_urdfs folders ending in 0)
+    objects: int = 100  # first N objects of the split
+    split: str = "test"  # "test" (random_urdfs folders ending in 0) or "val" (ending in 5: choose settings there)
     scenes_per_object: int = 10
     elevations: tuple[float, ...] = (30.0, 45.0, 60.0, 90.0)  # degrees above the ground
     models: tuple[str, ...] = MODELS
@@ -107,7 +109,8 @@ class Config:
     threshold: float = 0.2  # peak quality threshold (both pipelines)
     clearance_check: bool = False  # planar pipelines: skip peaks whose gripper hits the table
     view: str = "entropy"  # orthographic view selection
-    padding: int = 80  # orthographic synthetic image padding, px (thesis evaluation)
+    padding: int = 125  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
+    # results/offnadir_padding_val; the thesis evaluation used 80, too large an object for the shipped weights)
     net_batch: int = 32  # images per predict_grasp call
     ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call
     trial_chunk: int = 100  # scenes of a row per run_trials call and per stored verdict file (resume unit)
@@ -221,6 +224,8 @@ def check_config(cfg: Config) -> Config:
         raise GGError(f"elevations must be in (0, 90] degrees, got {cfg.elevations}")
     if cfg.backend != "auto":
         check_backend(cfg.backend)
+    if cfg.split not in ("test", "val"):
+        raise GGError(f"split must be 'test' or 'val', got {cfg.split!r}")
     if cfg.objects < 1 or cfg.scenes_per_object < 1:
         raise GGError("objects and scenes_per_object must be >= 1")
     small = [f"{n}={getattr(cfg, n)}" for n in ("k", "net_batch", "ortho_batch", "trial_chunk") if getattr(cfg, n) < 1]
@@ -278,7 +283,11 @@ def scene_set(cfg: Config, work: Path) -> Scenes:
     Raises:
       GGError: `<work>/scenes.h5` holds other scenes (other objects, drops or physics).
     """
-    objs = load_objects("test", max_objects=cfg.objects)
+    if cfg.split == "test":
+        objs = load_objects("test", max_objects=cfg.objects)
+    else:  # the validation objects: train-split folders ending in 5 (never trained on, never the test split)
+        paths = [q for q in random_urdfs_paths("train") if is_validation_object(Path(q).parent.name)]
+        objs = load_objects(paths[:cfg.objects])
     path = work / "scenes.h5"
     key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
     settings = scene_settings(cfg.scenes_per_object, key)
@@ -416,7 +425,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
               f"- machine: {meta['machine']}",
               f"- trials backend: {meta['backend']}; simulator code (gg/sim/gripper.py + mjcf.py + trials.py, mujoco) "
               f"sha256 {meta['sim_digest'][:12]}",
-              f"- scenes: {meta['n_scenes']} ({meta['objects']} test-split random_urdfs objects × "
+              f"- scenes: {meta['n_scenes']} ({meta['objects']} "
+              f"{'validation' if meta.get('split') == 'val' else 'test-split'} random_urdfs objects × "
               f"{meta['scenes_per_object']} drops), camera {meta['distance_m']} m from the object, "
               f"{meta['fov_y_deg']}° vertical fov, {meta['size_planar']}² px (straight-in, top-down) / "
               f"{meta['size_ortho']}² px (orthographic)"]
@@ -457,7 +467,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
 
     colors = {"straight_in": "tab:blue", "ortho": "tab:orange", "top_down": "tab:green"}
-    styles = {"ggcnn": ("o", "-"), "ggcnn_plus": ("s", "--")}
+    styles = {"ggcnn": ("o", "-"), "ggcnn_plus": ("s", "--"), "rss": ("^", ":")}
     series: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
         series.setdefault((r["model"], r["pipeline"]), []).append(r)
@@ -593,7 +603,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         rows_computed=[min(r["date"] for r in ordered), max(r["date"] for r in ordered)], commit=git_commit(),
         machine=machine(), backend=cfg.backend, sim_digest=simulator_digest(), n_scenes=len(sc),
-        objects=len(sc.objects),
+        objects=len(sc.objects), split=cfg.split,
         scenes_per_object=cfg.scenes_per_object, distance_m=cfg.distance_m, fov_y_deg=cfg.fov_y_deg,
         size_planar=cfg.size_planar, size_ortho=cfg.size_ortho,
         weights={m: dict(source=v.source, digest=v.digest) for m, v in models.items()}, notes=notes,

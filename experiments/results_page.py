@@ -126,6 +126,12 @@ SOURCES = {
     "clearance": ("offnadir_clearance_cpu.json", "experiments/offnadir.py",
                   "python experiments/offnadir.py --objects 100 --scenes-per-object 5 --elevations 30 60 90 "
                   "--pipelines straight_in --clearance-check --backend c --out results/offnadir_clearance_cpu"),
+    "offnadir_1000": ("offnadir_1000.json", "experiments/offnadir.py",
+                      "python experiments/offnadir.py --elevations 30 60 --pipelines straight_in ortho --backend c "
+                      "--out results/offnadir_1000"),
+    "offnadir_1000_pad125": ("offnadir_1000_pad125.json", "experiments/offnadir.py",
+                             "python experiments/offnadir.py --elevations 30 60 --pipelines ortho --backend c "
+                             "--padding 125 --out results/offnadir_1000_pad125"),
     "view_select": ("view_select/view_select.json", "experiments/view_select.py",
                     "python experiments/view_select.py --preset full"),
     "scale": ("scale/scale_select.json", "experiments/scale_select.py",
@@ -454,6 +460,31 @@ def offnadir_section(d: dict | None, clearance: dict | None, plot: str | None, s
     return lines + [""]
 
 
+def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[str]:
+    """Tables 5.2 and 5.4 on the shipped weights at 1,000 trials a cell: one row per file and row."""
+    lines = ["## 2b. Off-nadir on the shipped weights, 1,000 trials a cell", ""]
+    present = [(name, d) for name, d in runs if d is not None]
+    if not present:
+        return lines + [not_run(SOURCES[runs[0][0]][2]), ""]
+    body = []
+    for name, d in present:
+        rel, script, _ = SOURCES[name]
+        meta = d.get("meta", {})
+        pad = meta.get("config", {}).get("padding", NOT_RECORDED)
+        lines += [provenance(d, script, rel), weights_line({m: w.get("digest", "?")
+                                                            for m, w in meta.get("weights", {}).items()}, shipped)]
+        for r in sorted(d.get("rows", []), key=lambda r: (r["pipeline"], r["model"], -float(r["elevation"]))):
+            e = float(r["elevation"])
+            t = THESIS.get(r["pipeline"], {}).get((r["model"], int(e)))
+            body.append([MODELS.get(r["model"], r["model"]), PIPELINES.get(r["pipeline"], r["pipeline"]),
+                         f"{e:g}°", pad if r["pipeline"] == "ortho" else "—", rate_cell(r["success"], r["n"]),
+                         ci(r.get("ci95")), pct(t), gap(r["rate"], t)])
+    lines += ["- the orthographic views' padding (px of 300; the thesis's 80, or 125 chosen on validation "
+              "objects: `results/offnadir_padding_val/`); every scene counts (no grasp = failure)", ""]
+    lines += table(["model", "pipeline", "elev.", "padding", "success", "95 % CI", "thesis", "gap"], body)
+    return lines + [""]
+
+
 def view_select_section(d: dict | None, shipped) -> list[str]:
     rel, script, command = SOURCES["view_select"]
     lines = ["## 3. View selection, Table 5.3 extended", ""]
@@ -649,6 +680,7 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
              "comparable number.", ""]
     lines += headline_section(data["headline"], data["calibration"], plots.get("headline.png"), shipped)
     lines += offnadir_section(data["offnadir"], data["clearance"], plots.get("offnadir.png"), shipped)
+    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000", "offnadir_1000_pad125")], shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     lines += search_section(data["search"], results)

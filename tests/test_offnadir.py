@@ -81,8 +81,17 @@ def test_bad_config():
         offnadir.check_config(offnadir.Config(elevations=(60.0,), pipelines=("top_down",)))
     with pytest.raises(offnadir.GGError, match="missing"):
         offnadir.load_model("ggcnn", "/nonexistent/w.hdf5")
+    with pytest.raises(offnadir.GGError, match="split must be 'test' or 'val'"):
+        offnadir.check_config(offnadir.Config(split="train"))
     with pytest.raises(offnadir.GGError, match="trial_chunk=0"):
         offnadir.check_config(offnadir.Config(trial_chunk=0))
+
+
+def test_plot_draws_every_model_and_pipeline(tmp_path):
+    rows = [dict(model=m, pipeline=p, elevation=e, rate=0.5, ci95=[0.4, 0.6])
+            for m in offnadir.MODELS for p in offnadir.PIPELINES for e in (60.0, 90.0)]
+    offnadir.plot(rows, tmp_path / "p.png", "title")
+    assert (tmp_path / "p.png").stat().st_size > 5_000
 
 
 def test_command_line_is_gg_config_and_round_trips():
