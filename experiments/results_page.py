@@ -130,8 +130,7 @@ SOURCES = {
                       "python experiments/offnadir.py --elevations 30 60 --pipelines straight_in ortho --backend c "
                       "--out results/offnadir_1000"),
     "offnadir_1000_pad125": ("offnadir_1000_pad125.json", "experiments/offnadir.py",
-                             "python experiments/offnadir.py --elevations 30 60 --pipelines ortho --backend c "
-                             "--padding 125 --out results/offnadir_1000_pad125"),
+                             "python experiments/offnadir.py --backend c --out results/offnadir_1000_pad125"),
     "view_select": ("view_select/view_select.json", "experiments/view_select.py",
                     "python experiments/view_select.py --preset full"),
     "scale": ("scale/scale_select.json", "experiments/scale_select.py",
@@ -466,7 +465,7 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
     present = [(name, d) for name, d in runs if d is not None]
     if not present:
         return lines + [not_run(SOURCES[runs[0][0]][2]), ""]
-    body = []
+    body, seen = [], set()
     for name, d in present:
         rel, script, _ = SOURCES[name]
         meta = d.get("meta", {})
@@ -474,6 +473,11 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
         lines += [provenance(d, script, rel), weights_line({m: w.get("digest", "?")
                                                             for m, w in meta.get("weights", {}).items()}, shipped)]
         for r in sorted(d.get("rows", []), key=lambda r: (r["pipeline"], r["model"], -float(r["elevation"]))):
+            key = (r["pipeline"], r["model"], float(r["elevation"]))
+            if r["pipeline"] != "ortho":
+                if key in seen:
+                    continue  # padding-independent rows (straight-in, top-down): once, from the first file
+                seen.add(key)
             e = float(r["elevation"])
             t = THESIS.get(r["pipeline"], {}).get((r["model"], int(e)))
             body.append([MODELS.get(r["model"], r["model"]), PIPELINES.get(r["pipeline"], r["pipeline"]),

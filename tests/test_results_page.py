@@ -139,3 +139,19 @@ def test_bad_inputs_are_refused(tmp_path, capsys):
     assert "not valid JSON" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         page_mod.main(["--preset", "nope"])
+
+
+def test_offnadir_1000_rows_once_and_each_padding_shown():
+    def run(pad, rows):
+        return {"meta": {"config": {"padding": pad}, "command": "c", "weights": {}},
+                "rows": [dict(model="ggcnn_plus", pipeline=p, elevation=60.0, n=10, success=s, rate=s / 10,
+                              ci95=[0.0, 1.0]) for p, s in rows]}
+    a = run(80, [("straight_in", 1), ("ortho", 4)])
+    b = run(125, [("straight_in", 1), ("ortho", 7)])
+    text = "\n".join(page_mod.offnadir_1000_section([("offnadir_1000", a), ("offnadir_1000_pad125", b)], None))
+    body = [line for line in text.splitlines() if line.startswith("| GG-CNN+")]
+    assert len(body) == 3
+    assert any("| orthographic | 60° | 80 | 4/10" in line for line in body)
+    assert any("| orthographic | 60° | 125 | 7/10" in line for line in body)
+    assert "70.0 %" in text  # the thesis's GG-CNN+ orthographic 60° beside ours
+    assert "not run yet" in "\n".join(page_mod.offnadir_1000_section([("offnadir_1000", None)], None))
