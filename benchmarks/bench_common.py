@@ -4,14 +4,14 @@ and the original PyTorch + skimage pipeline that the speed figures are ratios ag
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 
 from gg.nets import GGCNN, init, load_keras
+from gg.nets.weights import rss_weights_path, shared_dir
 
-SHARED_WEIGHTS = Path(__file__).resolve().parents[1].parent / "shared" / "weights"
+SHARED_WEIGHTS = shared_dir() / "weights"
 
 
 def time_calls(fn, *, warmup: int, repeats: int, min_time_s: float = 0.0) -> list[float]:
@@ -54,7 +54,7 @@ def depth_images(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def load_params(weights: str | None):
-    path = Path(weights) if weights else SHARED_WEIGHTS / "ggcnn_rss_epoch29.hdf5"
+    path = rss_weights_path(weights or "")
     if path.is_file():
         arch, params = load_keras(path)
         return arch, params, str(path)

@@ -52,7 +52,8 @@ from gg.nets import postprocess as pp  # noqa: E402
 from gg.provenance import machine_info  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import SHARED_WEIGHTS, depth_images, make_reference, time_rounds  # noqa: E402
+from bench_common import depth_images, make_reference, time_rounds  # noqa: E402
+from gg.nets.weights import rss_weights_path  # noqa: E402
 
 SIGMAS = (2.0, 2.0, 1.0)  # quality, angle, width: the original post-processing's
 MIN_DISTANCE, THRESHOLD = 20, 0.2
@@ -268,7 +269,7 @@ def main(argv=None) -> int:
     mode = args.compile_mode or ("reduce-overhead" if tdev == "cuda" else "default")
     mode = None if mode == "none" else mode
 
-    path = Path(args.weights) if args.weights else SHARED_WEIGHTS / "ggcnn_rss_epoch29.hdf5"
+    path = rss_weights_path(args.weights or "")
     if path.is_file():
         arch, params = load_keras(path)
         weights = str(path)

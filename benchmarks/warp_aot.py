@@ -23,7 +23,7 @@ import time
 import jax
 
 from gg.sim import trials
-from sim_throughput import _object, top_down_set  # benchmarks/ is on sys.path when this script runs
+from sim_sets import sim_object, top_down_set  # benchmarks/ is on sys.path when this script runs
 
 
 def main():
@@ -33,7 +33,7 @@ def main():
     import warp as wp  # pylint: disable=import-outside-toplevel
     from warp._src import context  # pylint: disable=import-outside-toplevel
 
-    trials.run_trials(*top_down_set(_object("box"), 2), jax.random.key(1), backend="warp")
+    trials.run_trials(*top_down_set(sim_object("box"), 2), jax.random.key(1), backend="warp")
     modules = [m for m in context.user_modules.values() if m.kernels]
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

@@ -15,13 +15,8 @@ import time
 
 from gg.sim.datagen import EngineConfig, run_engine
 from gg.types import GGError
+from configs.data_engine import PRESETS
 
-PRESETS = {
-    # 900 train-split objects (899 load: object 168 is empty) × 5 scenes × 64 candidates.
-    "full": dict(),
-    # A smoke run (CI): 4 objects, 1 scene each, 8 candidates, small images.
-    "ci": dict(objects=4, scenes_per_object=1, candidates=8, block=2, image_size=96, fov_y_deg=60.0),
-}
 FOLDERS = {"full": "data/simgrasp", "ci": "runs/simgrasp_ci"}
 
 

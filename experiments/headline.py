@@ -30,43 +30,9 @@ import jax
 import numpy as np
 
 from gg.types import GGError
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """The headline run. Command: `python experiments/headline.py --preset full`."""
-
-    objects: int = 100
-    scenes_per_object: int = 10
-    cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
-    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus", "ggcnn_plus_ranked", "analytic", "random")
-    peaks: int = 5
-    candidates: int = 64
-    chunk: int = 250
-    seed: int = 0
-    backend: str = "c"
-    out: str = "results/headline"
-    weights_dir: str = ""  # "" = the packaged weights (gg.nets.load_pretrained)
-    rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
-    # (model, reference distance m): run that network on images resampled by distance / reference
-    # (gg.nets.scale), as chosen on validation objects by experiments/scale_select.py; others as they are
-    scale_reference_m: tuple[tuple[str, float], ...] = ()
-    # (model, quality threshold) where it is not predict_grasp's 0.2, and the models run with the
-    # eight-fold test-time augmentation (gg.nets.tta); chosen by experiments/scale_select.py too
-    threshold: tuple[tuple[str, float], ...] = ()
-    tta: tuple[str, ...] = ()
-    # or all three from the validation run that chose them (its "best" per network; refused if it
-    # was made for other weights); "" = the fields above
-    inference_from: str = "results/scale/scale_select.json"
+from configs.headline import PRESETS, Config
 
 
-PRESETS = {
-    "full": dict(),
-    "ci": dict(objects=3, scenes_per_object=1, models=("ggcnn", "analytic", "random"), peaks=2, chunk=2,
-               out="runs/headline_ci", inference_from=""),
-}
 LEARNED = ("rss", "ggcnn", "ggcnn_plus")
 LABELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
           "analytic": "antipodal + analytic score", "random": "random antipodal candidate"}
@@ -140,11 +106,10 @@ def run(cfg: Config, command: str) -> dict:
     log(f"{n} test scenes of {len(set(scenes.object_index.tolist()))} objects ready ({time.perf_counter() - t0:.0f} s)")
     sim_digest = simulator_digest()
     scenes_digest = tree_digest((scenes.position, scenes.quaternion))
-    rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
     unknown = sorted(set(cfg.models) - set(LABELS))
     if unknown:
         raise GGError(f"unknown models {unknown}; use some of {sorted(LABELS)}")
-    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path)
+    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=cfg.rss_weights)
             for m in {RANKED.get(m, m) for m in cfg.models} if m in LEARNED}
     if cfg.inference_from:
         cfg = inference_from_validation(cfg, nets)

@@ -106,18 +106,24 @@ def main(argv=None) -> int:
         "- starts: GG-CNN from a random init or, with `--set ggcnn_init=rss`, from the published RSS 2018 weights "
         "(Cornell, BSD licence: `gg/weights/LICENSE-ggcnn-rss`), fine-tuned on our data; GG-CNN+ grown from the "
         "campaign's best GG-CNN by the thesis's four Net2Net operators, or from a random init.",
+        "- one object scale (`--set train_reference_m=r`): every training image resampled by its camera distance / "
+        "r (`gg.nets.verdict_train.rescale_verdict_data`), so that objects appear as from r metres, the way "
+        "`gg.nets.scale` runs the network.",
         "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
-        "success of the top-1 grasp on the validation scenes (their own random cameras), default inference. The "
-        "shipped network is the epoch with the best simulated success over every campaign.",
+        "success of the top-1 grasp on the validation scenes (their own random cameras; default inference, or "
+        "resampled as in training for a one-scale campaign). A campaign's candidate is its best epoch by that "
+        "success; candidates of different campaigns are compared by their validation success at their own "
+        "validated inference settings (`experiments/scale_select.py`, 450 validation scenes × 2 nadir cameras), "
+        "and the better one ships.",
         "",
     ]
     for campaign in summaries:
         if (res_dir / f"fig5_1_{campaign}.png").is_file():
             lines += [f"![Fig 5.1, {campaign}: validation IoU and simulated success per epoch]"
                       f"(../../results/weights/fig5_1_{campaign}.png)", ""]
-    lines += ["| campaign | loss, schedule, lr, batch, crop | run | starts from | epochs | best epoch "
+    lines += ["| campaign | loss, schedule, lr, batch, crop | object scale | run | starts from | epochs | best epoch "
               "| val sim success (95 % CI) | val IoU | shipped as |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for campaign, summ in summaries.items():
         c = summ["config"]
         how = (f"{c.get('loss', 'dense')}, {c.get('schedule', 'constant')}, {c['lr']}, {c['batch_size']}, "
@@ -127,7 +133,10 @@ def main(argv=None) -> int:
             lo, hi = b["val/sim_wilson95"]
             start = {"ggcnn": INIT_LABELS[c.get("ggcnn_init", "scratch")],
                      "ggcnn_plus_net2net": "this campaign's best ggcnn, Net2Net"}.get(run, "random init")
-            lines.append(f"| {campaign} | {how} | {run} | {start} | {len(r['history'])} | {r['best_epoch']} | "
+            ref = c.get("train_reference_m") or 0
+            scale = f"distance / {ref:g} m" if ref else "as rendered"
+            lines.append(f"| {campaign} | {how} | {scale} | {run} | {start} | {len(r['history'])} | "
+                         f"{r['best_epoch']} | "
                          f"{pct(b['val/sim_success'])} ({pct(lo)} – {pct(hi)}) | {b['val/iou']:.3f} | "
                          f"{shipped.get((campaign, run), '–')} |")
     lines += ["", "Per epoch (loss, val IoU, val sim success):", ""]

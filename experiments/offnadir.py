@@ -56,8 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gg.io import write_bytes_atomic  # noqa: E402
 from gg.progress import make_bar  # noqa: E402
-from gg.nets import load_keras  # noqa: E402
-from gg.nets.checkpoint import load_checkpoint  # noqa: E402
+from gg.nets.weights import load_weights, rss_weights_path  # noqa: E402
 from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
 from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, scene_grasps, sim_success  # noqa: E402
 from gg.provenance import machine, simulator_digest  # noqa: E402
@@ -67,54 +66,11 @@ from gg.sim.objects import is_validation_object, random_urdfs_paths  # noqa: E40
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
+from configs.offnadir import MODELS, PIPELINES, Config  # noqa: E402
 
-MODELS = ("ggcnn", "ggcnn_plus", "rss")
 MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+", "rss": "RSS 2018 weights"}
-SHARED_RSS = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "ggcnn_rss_epoch29.hdf5"
-PIPELINES = ("straight_in", "ortho", "top_down")
 FAILURE_STAGES = (NO_GRASP,) + STAGE_NAMES[1:]
 WORK_FORMAT = 2  # version of the work files' layout; files of another version are refused
-
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """Settings of the off-nadir table. The defaults are the full table (1,000 trials a
-    cell, 30/45/60/90°, GG-CNN, GG-CNN+ and the RSS weights, every pipeline):
-
-        python experiments/offnadir.py --backend c --out results/offnadir_1000    # MuJoCo C, every core
-        python experiments/offnadir.py --backend mjx --out results/offnadir_1000  # MJX on a GPU
-
-    Weights: `gg.nets.load_pretrained(model)` for ggcnn and ggcnn_plus, and the published Keras
-    file in ../shared/weights for rss, unless --weights-ggcnn / --weights-ggcnn-plus /
-    --weights-rss give a Keras .hdf5 or a gg .msgpack checkpoint.
-    """
-
-    objects: int = 100  # first N objects of the split
-    split: str = "test"  # "test" (random_urdfs folders ending in 0) or "val" (ending in 5: choose settings there)
-    scenes_per_object: int = 10
-    elevations: tuple[float, ...] = (30.0, 45.0, 60.0, 90.0)  # degrees above the ground
-    models: tuple[str, ...] = MODELS
-    pipelines: tuple[str, ...] = PIPELINES  # top_down runs only at 90°
-    backend: str = "auto"  # trials: "c" (MuJoCo C), "mjx", or "auto" (mjx on a GPU, else c)
-    weights_ggcnn: str = ""
-    weights_ggcnn_plus: str = ""
-    weights_rss: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5 (the published GG-CNN)
-    out: str = "results/offnadir"  # writes <out>.md/.json/.png and <out>_work/
-    seed: int = 0
-    distance_m: float = 1.5  # camera to object (thesis)
-    fov_y_deg: float = 40.0
-    size_planar: int = 300  # straight-in and top-down images (thesis)
-    size_ortho: int = 500  # orthographic pipeline input (thesis)
-    k: int = 5  # peaks tried per scene (thesis n_attempts)
-    threshold: float = 0.2  # peak quality threshold (both pipelines)
-    clearance_check: bool = False  # planar pipelines: skip peaks whose gripper hits the table
-    view: str = "entropy"  # orthographic view selection
-    padding: int = 125  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
-    # results/offnadir_padding_val; the thesis evaluation used 80, too large an object for the shipped weights)
-    net_batch: int = 32  # images per predict_grasp call
-    ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call
-    trial_chunk: int = 100  # scenes of a row per run_trials call and per stored verdict file (resume unit)
-    mjx_max_batch: int = 0  # run_trials(max_batch=...) for mjx (0: whole buckets)
 
 
 class Model(NamedTuple):
@@ -252,15 +208,7 @@ def load_model(name: str, path: str) -> Model:
     gg.nets.load_pretrained(name) when no path is given."""
     if path:
         p = Path(path)
-        if not p.is_file():
-            raise GGError(f"weights file {p} missing")
-        if p.suffix in (".hdf5", ".h5"):
-            arch, params = load_keras(str(p))
-        elif p.suffix == ".msgpack":
-            ck = load_checkpoint(p)
-            arch, params = ck.arch, ck.params
-        else:
-            raise GGError(f"weights must be a Keras .hdf5 or a gg .msgpack checkpoint, got {p}")
+        arch, params = load_weights(p)
         return Model(arch, params, f"{p.name} ({arch.name or 'arch'}), file sha256 "
                      f"{hashlib.sha256(p.read_bytes()).hexdigest()[:12]}", params_digest(params))
     try:
@@ -423,7 +371,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
               f"- date: {meta['date']} (rows computed {meta['rows_computed'][0]} – {meta['rows_computed'][1]})",
               f"- git commit: {meta['commit']}",
               f"- machine: {meta['machine']}",
-              f"- trials backend: {meta['backend']}; simulator code (gg/sim/gripper.py + mjcf.py + trials.py, mujoco) "
+              f"- trials backend: {meta['backend']}; simulator code (`gg.provenance.SIMULATOR_MODULES`, mujoco) "
               f"sha256 {meta['sim_digest'][:12]}",
               f"- scenes: {meta['n_scenes']} ({meta['objects']} "
               f"{'validation' if meta.get('split') == 'val' else 'test-split'} random_urdfs objects × "
@@ -545,7 +493,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     sc = scene_set(cfg, work)
     sc_digest = scenes_digest(sc)
     specs = row_specs(cfg)
-    models = {m: load_model(m, getattr(cfg, f"weights_{m}") or (str(SHARED_RSS) if m == "rss" else ""))
+    models = {m: load_model(m, getattr(cfg, f"weights_{m}") or (str(rss_weights_path()) if m == "rss" else ""))
               for m in cfg.models}
     preds = {(m, p, e): prediction_settings(cfg, sc_digest, models[m], p, e) for m, p, e in specs}
     base = jax.random.key(cfg.seed)

@@ -20,7 +20,6 @@ peers. Writes `<out>` and, unless plots=false, `<out without .md>/*.png`, each a
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
 import os
@@ -28,24 +27,8 @@ import sys
 from pathlib import Path
 
 from gg.types import GGError
+from configs.results_page import PRESETS, Config
 
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """The results page. Command: `python experiments/results_page.py`."""
-
-    results: str = "results"  # the folder of stored result JSON files
-    out: str = "docs/results.md"  # the page; its plots go to the folder of the same name without .md
-    plots: bool = True
-    # compare the weights digests that a JSON recorded with the shipped weights' (gg.nets.load_pretrained),
-    # so that a section made with earlier weights says so
-    check_weights: bool = True
-
-
-PRESETS = {
-    "full": dict(),
-    "ci": dict(out="runs/results_page_ci/results.md", plots=False, check_weights=False),
-}
 
 # The thesis's published numbers (../shared/reference/thesis.txt, Chapter 5 "Results"; the text has
 # no page numbers, so each entry cites its section / table / figure and the line of thesis.txt).

@@ -34,39 +34,7 @@ import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.types import GGError
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """Command: `python experiments/scale_select.py --preset full`.
-
-    data: the data engine folder whose validation scenes are used. scenes: at most this many.
-    references_m: reference distances tried (0 = the image as it is).
-    """
-
-    data: str = "data/simgrasp"
-    scenes: int = 450
-    cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
-    references_m: tuple[float, ...] = (0.0, 0.75, 1.0)
-    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus")
-    # (name, threshold, tta) of `predict_grasp`, tried at each model's chosen reference; the first
-    # is the default the references are compared with
-    variants: tuple[tuple[str, float, bool], ...] = (("default", 0.2, False), ("threshold 0", 0.0, False),
-                                                     ("tta", 0.2, True), ("tta, threshold 0", 0.0, True))
-    baseline: bool = True  # also simulate the analytic baseline on the same scenes
-    ranked: tuple[str, ...] = ("ggcnn_plus",)  # and these networks ranking the same candidates
-    candidates: int = 64  # the baseline's antipodal candidates per image
-    weights_dir: str = ""
-    rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
-    seed: int = 0
-    out: str = "results/scale"
-
-
-PRESETS = {"full": dict(), "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
-                                      variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
-                                      out="runs/scale_ci")}
+from configs.scale_select import PRESETS, Config
 
 
 def log(msg: str) -> None:
@@ -119,8 +87,7 @@ def run(cfg: Config) -> dict:
     scenes = scenes.take(val)
     n = len(scenes)
     log(f"{n} validation scenes of {len(set(scenes.object_index.tolist()))} objects")
-    rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
-    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path) for m in cfg.models}
+    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=cfg.rss_weights) for m in cfg.models}
     key = jax.random.key(cfg.seed)
     run_dir = RunDir(cfg.out)
     base = {"scenes": tree_digest((scenes.object_index, scenes.position, scenes.quaternion)),

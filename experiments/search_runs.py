@@ -44,103 +44,10 @@ import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.types import GGError
+from configs.search_runs import PRESETS, VARIANTS, Config, Variant
 
 HEADLINE_SCENES = "results/headline"
 
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """One search campaign. Command: `python experiments/search_runs.py --preset cpu --variant ggcnn_iou`.
-
-    data: the data-engine folder. out: results folder (one subfolder per variant). cache: rendered
-        depth images, keyed by content (not results: tens of MB).
-    variant: a `VARIANTS` name (stage search). evaluate: the variants the evaluate stage scores.
-    k, depth, epochs, retrain: beam size, operators, epochs after each operator (e), epochs for
-        each chosen node (r; used when the variant retrains).
-    train_images: training images (evenly spaced over the training objects' rows; 0 = all).
-    val_images: held-out-object images for the IoU heuristic. val_scenes: held-out-object
-        scenes for the sim heuristic. sim_distances: nadir cameras of the sim heuristic, metres.
-    scale_reference_m: inference scale reference (`gg.nets.scale.scale_for_distance`).
-    peaks: peaks per image of the sim heuristic and the test (top-1 = the first usable).
-    batch_size, lr, crop, max_shift: training (`gg.nets.verdict_train.train_epoch`).
-    pretrain_epochs: training of a narrow / shallow start from scratch before its search.
-    final_epochs, final_images: the evaluate stage's extra training of each best node (and of the
-        GG-CNN control) on that many training images (0 = all).
-    test_objects, test_scenes_per_object, test_distances: the test table (objects evenly spaced
-        over the headline's 100). latency_reps: interleaved timings.
-    partial: the evaluate stage also scores unfinished searches (their best node so far, marked).
-    """
-
-    data: str = "data/simgrasp"
-    out: str = "results/search"
-    cache: str = "runs/search_cache"
-    variant: str = "ggcnn_iou"
-    evaluate: tuple[str, ...] = ("ggcnn_iou", "ggcnn_sim")
-    k: int = 2
-    depth: int = 2
-    epochs: int = 1
-    retrain: int = 0
-    train_images: int = 96
-    val_images: int = 60
-    val_scenes: int = 60
-    sim_distances: tuple[float, ...] = (1.5,)
-    scale_reference_m: float = 1.0
-    peaks: int = 5
-    sim_backend: str = "c"
-    batch_size: int = 16
-    lr: float = 1e-3
-    crop: int = 120
-    max_shift: int = 24
-    pretrain_epochs: int = 2
-    final_epochs: int = 2
-    final_images: int = 96
-    test_objects: int = 100
-    test_scenes_per_object: int = 2
-    test_distances: tuple[float, ...] = (1.5,)
-    latency_reps: int = 30
-    partial: bool = False
-    seed: int = 0
-
-
-PRESETS = {
-    "cpu": dict(),
-    "gpu": dict(k=3, depth=5, epochs=2, retrain=8, train_images=0, val_images=450, val_scenes=450,
-                sim_distances=(1.5, 0.5), crop=240, max_shift=30, pretrain_epochs=10, final_epochs=10,
-                final_images=0, test_scenes_per_object=10, test_distances=(1.5, 0.5), out="results/search_gpu",
-                evaluate=tuple(["ggcnn_iou", "ggcnn_sim", "ggcnn_iou_nolookahead", "ggcnn_iou_noretrain",
-                                "ggcnn_iou_transpose", "ggcnn_sim_nolookahead", "narrow_iou", "narrow_sim",
-                                "shallow_iou", "shallow_sim"])),
-    "ci": dict(data="runs/search_ci_data", out="runs/search_ci", k=1, depth=1, epochs=1, retrain=1, train_images=3,
-               val_images=1, val_scenes=1, batch_size=1, crop=72, max_shift=6, pretrain_epochs=1, final_epochs=1,
-               final_images=3, test_objects=2, test_scenes_per_object=1, test_distances=(1.5,), latency_reps=2,
-               evaluate=("ggcnn_iou",)),
-}
-
-
-@dataclasses.dataclass(frozen=True)
-class Variant:
-    """One search of Fig 5.2 / 5.5: start model, heuristic, lookahead, retrain on/off, transposed convs."""
-
-    start: str = "ggcnn"
-    heuristic: str = "iou"
-    lookahead: bool = True
-    retrain: bool = True
-    transpose: bool = False
-
-
-VARIANTS = {
-    "ggcnn_iou": Variant(),
-    "ggcnn_sim": Variant(heuristic="sim"),
-    "ggcnn_iou_nolookahead": Variant(lookahead=False),
-    "ggcnn_sim_nolookahead": Variant(heuristic="sim", lookahead=False),
-    "ggcnn_iou_noretrain": Variant(retrain=False),
-    "ggcnn_iou_transpose": Variant(transpose=True),
-    "narrow_iou": Variant(start="narrow"),
-    "narrow_sim": Variant(start="narrow", heuristic="sim"),
-    "shallow_iou": Variant(start="shallow"),
-    "shallow_sim": Variant(start="shallow", heuristic="sim"),
-    "ci_tiny": Variant(start="tiny"),  # tests only: a 2-layer start, 2 children a node
-}
 
 # the code that decides a node: training, Net2Net, the search loop, inference, the trial pipeline
 CODE = ("gg.search.beam", "gg.search.net2net", "gg.search.verdict", "gg.search.sim_heuristic", "gg.nets.arch",
@@ -281,7 +188,7 @@ def start_model(cfg: Config, ds: Dataset, variant: Variant, trainer, folder: Pat
     from gg.nets.weights import load_model
 
     if variant.start == "ggcnn":
-        return load_model("ggcnn", rss_path="")
+        return load_model("ggcnn")
     from gg.nets.arch import Arch, Layer
 
     archs = {"tiny": Arch((Layer("conv", 4, 5, 2), Layer("conv_transpose", 4, 5, 2)), head_kernel=1, name="tiny")}
@@ -402,7 +309,7 @@ def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> di
 
     run = RunDir(cfg.out, command=command)
     t0 = time.perf_counter()
-    models = {"ggcnn": load_model("ggcnn", rss_path=""), "ggcnn_plus": load_model("ggcnn_plus", rss_path="")}
+    models = {"ggcnn": load_model("ggcnn"), "ggcnn_plus": load_model("ggcnn_plus")}
     searches, finals = {}, {}
     ds = None
     for v in cfg.evaluate:
@@ -422,7 +329,7 @@ def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> di
     sources = {f"{v}_best": (lambda r=r: load_node(r, best_on_path(r).id), best_on_path(r).id)
                for v, r in searches.items()} if test else {}
     if test:
-        sources["ggcnn_control"] = (lambda: load_model("ggcnn", rss_path=""), "shipped ggcnn")
+        sources["ggcnn_control"] = (lambda: load_model("ggcnn"), "shipped ggcnn")
     for name, (get, node_id) in sources.items():
         path = Path(cfg.out) / "final" / f"{name}.msgpack"
         got = get()

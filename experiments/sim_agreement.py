@@ -52,13 +52,7 @@ from gg.sim import trials
 from gg.sim.agreement import (Config, c_noise_floor, check, gripper_of, parse_config, protocol_of, trial_grasps,
                               trial_scenes, world_of, write_report)
 from gg.types import GGError
-
-# The three runs of the module docstring; "cpu" (the default) is the plain command.
-PRESETS = {
-    "cpu": {},
-    "net": {"grasps": "ggcnn_plus", "scenes_per_object": 20, "out": "results/sim_agreement_net_cpu"},
-    "gpu": {"objects": "all", "n_trials": 2000, "out": "results/sim_agreement_gpu"},
-}
+from configs.sim_agreement import PRESETS
 
 
 def markdown(out: dict) -> str:

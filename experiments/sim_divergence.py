@@ -33,14 +33,7 @@ from gg.provenance import cpu_model
 from gg.sim import agreement as sa
 from gg.sim import mjcf, trials
 from gg.sim.agreement import KINDS, PHASES, diverge
-
-
-@dataclasses.dataclass
-class Config(sa.Config):
-    """sim_agreement's trial set plus the trials to examine."""
-
-    trials: str = "0,1,2"
-    out: str = "results/sim_divergence_cpu"
+from configs.sim_divergence import Config
 
 
 def markdown(out: dict) -> str:

@@ -15,7 +15,6 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
 
-import dataclasses  # noqa: E402
 import json  # noqa: E402
 
 import jax  # noqa: E402
@@ -23,21 +22,7 @@ import numpy as np  # noqa: E402
 
 from gg.sim import Camera, objects, pictures, render_depth, scenes, trials  # noqa: E402
 from gg.sim.agreement import Config as AgreementConfig, parse_config, top_down_grasps  # noqa: E402
-
-
-@dataclasses.dataclass
-class Config:
-    """Settings (see the module docstring for the command)."""
-
-    objects: str = "13,17,8"
-    scenes_per_object: int = 2
-    depth_size: int = 160
-    depth_backend: str = "mujoco"  # "jax" on a GPU
-    frame_height: int = 240
-    frame_width: int = 320
-    gif_frames: int = 40
-    seed: int = 0
-    out: str = "results/sim_pictures"
+from configs.sim_pictures import Config  # noqa: E402
 
 
 def main(cfg: Config) -> dict:

@@ -33,59 +33,9 @@ from gg.io import write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.sim.objects import is_validation_object
 from gg.types import GGError
+from configs.train_weights import PRESETS, Config
 
 
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """One training campaign. Command: `python experiments/train_weights.py --preset cpu`.
-
-    data: the engine folder. out: work folder (checkpoints, histories).
-    epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
-    batch_size, lr, crop, max_shift, loss, schedule: `gg.nets.verdict_train.run` settings
-        (`gg.nets.verdict_train.training_maps` defines the losses "dense", "success_mean" and
-        "masked"; which campaign made each shipped network is in gg/weights/MODEL_CARD.md).
-    val_scenes: validation scenes simulated after every epoch (the first passes of the
-        validation objects, each with its own random camera).
-    models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
-    ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
-    ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
-        RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
-    """
-
-    data: str = "data/simgrasp"
-    out: str = "runs/train_weights"
-    epochs: int = 5
-    plus_epochs: int = 2
-    scratch_epochs: int = 5
-    batch_size: int = 16
-    lr: float = 1e-3
-    crop: int = 120
-    max_shift: int = 24
-    loss: str = "success_mean"
-    schedule: str = "cosine"
-    val_scenes: int = 450
-    seed: int = 0
-    models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
-    # which networks --ship writes (a network whose validated best is another campaign's stays as shipped)
-    ship_models: tuple[str, ...] = ("ggcnn", "ggcnn_plus")
-    ggcnn_init: str = "scratch"
-    rss_weights: str = ""
-
-
-PRESETS = {
-    "cpu": dict(),
-    "gpu": dict(epochs=20, plus_epochs=10, scratch_epochs=20, crop=240, max_shift=30, out="runs/train_weights_gpu"),
-    # the campaigns of the shipped networks (gg/weights/MODEL_CARD.md): each ships one of them
-    "shipped_ggcnn": dict(out="runs/train_s15_rss", ggcnn_init="rss", lr=2.5e-4, epochs=4,
-                          models=("ggcnn", "ggcnn_plus_net2net"), ship_models=("ggcnn",)),
-    "shipped_ggcnn_plus": dict(out="runs/train_s15_plus_lr3", loss="dense", lr=3e-4, scratch_epochs=4,
-                               models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",)),
-    "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
-               batch_size=1,
-               crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
-}
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-RSS_FILE = "ggcnn_rss_epoch29.hdf5"
 ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scratch": "ggcnn_plus"}
 
 
@@ -113,8 +63,10 @@ def split_rows(records, val_scenes: int):
     return train_rows, val_rows
 
 
-def make_evaluate(records, depth, val_rows, camera, key):
-    """evaluate_fn(arch, params, epoch) -> {"val/iou", "val/sim_success", ...} on the validation rows."""
+def make_evaluate(records, depth, val_rows, camera, key, scale=None):
+    """evaluate_fn(arch, params, epoch) -> {"val/iou", "val/sim_success", ...} on the validation rows.
+
+    scale: None, or (len(val_rows),) resampling factors the network runs at (`planar_grasps`)."""
     from gg.data.metrics import grasp_match_batch
     from gg.data.rect import grasps_to_corners
     from gg.nets.verdict_train import candidate_corners
@@ -126,7 +78,7 @@ def make_evaluate(records, depth, val_rows, camera, key):
     gt_ok = records.success[val_rows] & records.valid[val_rows]
 
     def evaluate(arch, params, epoch):
-        res = planar_grasps(arch, params, depth[val_rows], records.pose[val_rows], camera, k=1)
+        res = planar_grasps(arch, params, depth[val_rows], records.pose[val_rows], camera, k=1, scale=scale)
         hit = np.asarray(grasp_match_batch(grasps_to_corners(res.pixels), gt, gt_ok, pred_valid=res.pixels.valid))
         sim = sim_success(scenes, type(res.grasp)(*(x[:, 0] for x in res.grasp)), res.found[:, 0],
                           jax.random.fold_in(key, epoch))
@@ -157,15 +109,17 @@ def main(argv=None) -> int:
 
 def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     from gg.nets import get_arch
-    from gg.nets.weights import load_model
+    from gg.nets.weights import load_model, rss_weights_path
     from gg.rundir import tree_digest
     from gg.nets.verdict_train import BEST, make_verdict_data, run as train_run
     from gg.search.net2net import PLUS_OPS, grow_ggcnn_plus
     from gg.sim.datagen import EngineConfig, load_records, manifest_digest, render_records
 
+    if not (np.isfinite(cfg.train_reference_m) and cfg.train_reference_m >= 0):
+        raise GGError(f"train_reference_m must be 0 (off) or a distance > 0 m, got {cfg.train_reference_m}")
     if cfg.ggcnn_init not in ("scratch", "rss"):
         raise GGError(f"ggcnn_init must be 'scratch' or 'rss', got {cfg.ggcnn_init!r}")
-    rss_path = Path(cfg.rss_weights) if cfg.rss_weights else SHARED / "weights" / RSS_FILE
+    rss_path = rss_weights_path(cfg.rss_weights)
     if cfg.ggcnn_init == "rss" and "ggcnn" in cfg.models and not rss_path.is_file():
         raise GGError(f"ggcnn_init=rss needs the published weights at {rss_path}: put ../shared/weights beside "
                       "the repo or set rss_weights=PATH")
@@ -193,9 +147,19 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     data = make_verdict_data(depth[train_rows], records.row[train_rows], records.col[train_rows],
                              records.angle[train_rows], records.width_px[train_rows], records.valid[train_rows],
                              records.success[train_rows])
+    val_scale = None
+    if cfg.train_reference_m > 0:
+        from gg.nets.verdict_train import rescale_verdict_data
+
+        distance = records.view[:, 0].astype(np.float64)
+        data = rescale_verdict_data(data, distance[train_rows] / cfg.train_reference_m,
+                                    cfg.crop + 2 * cfg.max_shift)
+        val_scale = distance[val_rows] / cfg.train_reference_m
+        log(f"training at one object scale: images resampled by distance / {cfg.train_reference_m} m "
+            f"({data.x.shape[1]} px windows)")
     log(f"train {len(train_rows)} images, validation {len(val_rows)} scenes of held-out objects")
     root = jax.random.key(cfg.seed)
-    evaluate = make_evaluate(records, depth, val_rows, camera, jax.random.fold_in(root, 7))
+    evaluate = make_evaluate(records, depth, val_rows, camera, jax.random.fold_in(root, 7), scale=val_scale)
     common = dict(seed=cfg.seed, batch_size=cfg.batch_size, lr=cfg.lr, crop=cfg.crop, max_shift=cfg.max_shift,
                   loss=cfg.loss, schedule=cfg.schedule,
                   evaluate_fn=evaluate, select="val/sim_success", progress=True,
@@ -203,6 +167,8 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
                                                for k, v in m.items()})))
     base = {"data": manifest_digest(man), "records": digest, "train_rows": len(train_rows),
             "val_rows": len(val_rows)}
+    if cfg.train_reference_m > 0:  # absent when off, so that earlier runs still resume
+        base["train_reference_m"] = cfg.train_reference_m
     results = {}
     for model in cfg.models:
         folder = out / model
@@ -280,7 +246,8 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
                 "init": init.get(run_name, "scratch"),
                 "made_by": "experiments/train_weights.py",
                 "best_epoch": results[run_name]["best_epoch"], "history": results[run_name]["history"],
-                "select": "val/sim_success", "train_images": summary["train_images"]}
+                "select": "val/sim_success", "train_images": summary["train_images"],
+                "train_reference_m": cfg.train_reference_m}
         save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)
         log(f"shipped {run_name} epoch {meta['best_epoch']} as {to / (name + '.msgpack')}")
 

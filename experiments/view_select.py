@@ -43,8 +43,8 @@ import jax
 import numpy as np
 
 from gg.types import GGError
+from configs.view_select import PRESETS, Config
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 VIEWS = ("front", "side", "top")
 TOP = 2
 SELECTORS = ("oracle", "entropy", "mass", "top", "quality", "quality_margin", "learned")
@@ -54,55 +54,6 @@ LABELS = {"oracle": "oracle (any view)", "entropy": "entropy", "mass": "mass", "
 MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+", "rss": "RSS weights"}
 THESIS = {"elevation": 45.0, "model": "ggcnn_plus", "oracle": 0.825, "entropy": 0.68, "mass": 0.665}
 CELL_FORMAT = 1
-
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """The view-selection run. Command: `python experiments/view_select.py --preset full`.
-
-    split: "test" (test-split objects) or "val" (validation objects of the train split); the
-      scenes are settled here. objects, scenes_per_object: how many.
-    top_margin: the quality+margin selector's margin (chosen on the val preset).
-    top_margins: margins the report evaluates (the val run's choice is the best of these).
-    selector_train: a val run's verdicts.npz the learned selector trains on ("" = none).
-    chunk: scenes per cached cell (the resume unit).
-    """
-
-    split: str = "test"
-    objects: int = 40
-    scenes_per_object: int = 4
-    elevations: tuple[float, ...] = (30.0, 45.0, 60.0, 90.0)
-    models: tuple[str, ...] = ("ggcnn_plus", "ggcnn")
-    distance_m: float = 1.5
-    fov_y_deg: float = 40.0
-    size: int = 500
-    k: int = 5
-    padding: int = 80
-    threshold: float = 0.2
-    top_margin: float = 0.0
-    top_margins: tuple[float, ...] = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
-    selector_train: str = "results/view_select/val/verdicts.npz"
-    chunk: int = 25
-    scenes_limit: int = 0  # report the first chunks covering this many scenes only (0: all)
-    size_note: str = ""  # why the preset is smaller than the issue's 1,000 trials a cell
-    ortho_batch: int = 8
-    seed: int = 0
-    backend: str = "c"
-    weights_dir: str = ""
-    rss_weights: str = ""
-    out: str = "results/view_select"
-
-
-PRESETS = {
-    # top_margin: the best of top_margins on the val preset (results/view_select/val)
-    "full": dict(top_margin=0.05,
-                 size_note="the CPU (2 cores shared with other jobs) could not run 1,000 scenes × 4 elevations × "
-                           "2 networks × 3 views in this session's hour"),
-    "val": dict(split="val", objects=40, scenes_per_object=1, chunk=20, selector_train="",
-                out="results/view_select/val"),
-    "ci": dict(objects=2, scenes_per_object=1, elevations=(45.0,), models=("ggcnn",), chunk=1, ortho_batch=2,
-               top_margins=(0.0, 0.1), selector_train="", out="runs/view_select_ci"),
-}
 
 
 def log(msg: str) -> None:
@@ -385,8 +336,7 @@ def run(cfg: Config, command: str) -> dict:
     scenes_digest = tree_digest((np.asarray(scenes.object_index, np.int64), np.asarray(scenes.position, np.float64),
                                  np.asarray(scenes.quaternion, np.float64)))
     log(f"{scene_text} ready ({time.perf_counter() - t0:.0f} s)")
-    rss_path = cfg.rss_weights or SHARED / "weights" / "ggcnn_rss_epoch29.hdf5"
-    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=rss_path) for m in cfg.models}
+    nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=cfg.rss_weights) for m in cfg.models}
     digests = {m: tree_digest(p) for m, (_, p) in nets.items()}
     sim_digest = simulator_digest()
     base = jax.random.key(cfg.seed)

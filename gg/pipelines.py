@@ -96,6 +96,25 @@ def choose(result: PlanarResult) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
     return grasp, found, np.where(found, np.asarray(result.pixels.quality)[s, j], 0.0)
 
 
+def _scale_groups(arch, shape, scale) -> list[tuple[np.ndarray, float | None]]:
+    """[(image indices, their scale)]: one group for None or a float; for (S,) factors, one per
+    resampled size (`gg.nets.scale.resample_size`: equal sizes give equal exact factors)."""
+    from gg.nets.scale import resample_size, stride_multiple  # pylint: disable=import-outside-toplevel
+
+    s, h, w = shape
+    if scale is None or np.ndim(scale) == 0:
+        return [(np.arange(s), scale)]
+    scale = np.asarray(scale, np.float64)
+    if scale.shape != (s,):
+        raise GGError(f"scale must be None, a float or one factor per image ({s},), got shape {scale.shape}")
+    m = stride_multiple(arch)
+    sizes = [resample_size(h, w, float(f), m) if np.isfinite(f) and f > 0 else (-1, -1) for f in scale]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, size in enumerate(sizes):
+        groups.setdefault(size, []).append(i)
+    return [(np.asarray(idx), float(scale[idx[0]])) for _, idx in sorted(groups.items())]
+
+
 def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, mode: str = "top_down",
                   batch: int = 64, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER,
                   scale: float | None = None, **predict_kw) -> PlanarResult:
@@ -114,8 +133,9 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
       gripper: the gripper that executes the grasps (its maximum opening and, for the table
         check, its boxes).
       scale: None, or run the network on the images resampled by this factor
-        (`gg.nets.scale.predict_grasp_scaled`; e.g. `scale_for_distance(distance, reference)`);
-        pixel grasps are returned in the input images' pixels either way.
+        (`gg.nets.scale.predict_grasp_scaled`; e.g. `scale_for_distance(distance, reference)`):
+        one float for every image, or (S,) factors, one an image (images whose resampled sizes
+        agree run together); pixel grasps are returned in the input images' pixels either way.
       predict_kw: passed to `gg.nets.predict_grasp` (threshold, min_distance, sigmas...).
 
     Returns:
@@ -129,15 +149,18 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
         raise GGError(f"planar_grasps needs (S, H, W) depth with S >= 1, got shape {depth_m.shape}")
     if int(k) != k or k < 1 or int(batch) != batch or batch < 1:
         raise GGError(f"planar_grasps needs integers k >= 1 and batch >= 1, got k={k!r}, batch={batch!r}")
-    s = depth_m.shape[0]
-    parts = []
-    for start in range(0, s, batch):
-        idx = np.arange(start, min(start + batch, s))
-        pad = np.concatenate([idx, np.full(min(batch, s) - len(idx), idx[-1])]) if s > batch else idx
-        g = (predict_grasp(arch, params, depth_m[pad], k=k, **predict_kw) if scale is None else
-             predict_grasp_scaled(arch, params, depth_m[pad], scale=scale, k=k, **predict_kw))
-        parts.append(PixelGrasps(*(np.asarray(x)[:len(idx)] for x in g)))
-    pixels = PixelGrasps(*(np.concatenate([p[i] for p in parts]) for i in range(len(PixelGrasps._fields))))
+    parts, order = [], []
+    for group, group_scale in _scale_groups(arch, depth_m.shape, scale):
+        n = len(group)
+        for start in range(0, n, batch):
+            idx = group[start:start + batch]
+            pad = np.concatenate([idx, np.full(min(batch, n) - len(idx), idx[-1])]) if n > batch else idx
+            g = (predict_grasp(arch, params, depth_m[pad], k=k, **predict_kw) if group_scale is None else
+                 predict_grasp_scaled(arch, params, depth_m[pad], scale=group_scale, k=k, **predict_kw))
+            parts.append(PixelGrasps(*(np.asarray(x)[:len(idx)] for x in g)))
+            order.append(idx)
+    inverse = np.argsort(np.concatenate(order), kind="stable")
+    pixels = PixelGrasps(*(np.concatenate([p[i] for p in parts])[inverse] for i in range(len(PixelGrasps._fields))))
     grasp = execute_pixels(depth_m, poses, pixels.row, pixels.col, pixels.angle, pixels.width_px, camera, mode=mode)
     pos, rot, width = (np.asarray(x) for x in grasp)
     grasp = Grasp6D(pos, rot, np.clip(width, 0.0, gripper.max_opening).astype(np.float32))

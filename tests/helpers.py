@@ -15,6 +15,8 @@ def load_script(path: str | Path, name: str | None = None):
     """The Python file at `path` (relative to the repository root) imported as module `name`
     (default: its stem), registered in sys.modules first: dataclasses look their module up by name."""
     path = REPO / path
+    if str(path.parent) not in sys.path:  # as `python path` does: the script's folder first (experiments/configs)
+        sys.path.insert(0, str(path.parent))
     spec = importlib.util.spec_from_file_location(name or path.stem, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

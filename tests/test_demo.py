@@ -40,6 +40,15 @@ def test_engine_train_headline_ci_end_to_end_and_resume(tmp_path, capsys):
     capsys.readouterr()
     assert tw.main(["--preset", "ci", "--data", str(data), "--out", str(runs)]) == 0
     assert "train/loss" not in capsys.readouterr().out.split("ready in")[-1].split("best epoch")[0]
+    # training at one object scale (images resampled by distance / 0.5 m), validated the same way;
+    # a resume at another scale is refused
+    scaled = ["--preset", "ci", "--data", str(data), "--out", str(tmp_path / "scaled"), "--set", "models=ggcnn"]
+    assert tw.main([*scaled, "--set", "train_reference_m=0.5"]) == 0
+    hist = json.loads((tmp_path / "scaled" / "summary.json").read_text())["models"]["ggcnn"]["history"]
+    assert len(hist) == 1 and 0.0 <= hist[0]["val/sim_success"] <= 1.0
+    capsys.readouterr()
+    assert tw.main([*scaled, "--set", "train_reference_m=0.6"]) == 2
+    assert "train_reference_m" in capsys.readouterr().err
     hl = _script("headline")
     assert hl.main(["--preset", "ci", "--weights-dir", str(tmp_path / "w"), "--out", str(head)]) == 0
     result = json.loads((head / "headline.json").read_text())
@@ -125,14 +134,14 @@ def test_demo_rejects_bad_settings(tmp_path):
 
 def test_demo_known_verdict_and_pose_on_a_fixed_scene(tmp_path):
     # Regression pin (shipped GG-CNN+ with its stored inference settings: image resampled by
-    # 0.5 m / 0.75 m, threshold 0.2, test-time augmentation; test object 010, seed 0, nadir 0.5 m,
-    # MuJoCo C): the demo's grasp point is (+0.015, -0.020, +0.062) m with a 10.8 cm opening, and
+    # 0.5 m / 1.0 m, threshold 0.2, test-time augmentation; test object 010, seed 0, nadir 0.5 m,
+    # MuJoCo C): the demo's grasp point is (+0.009, -0.026, +0.068) m with a 12.1 cm opening, and
     # the trial succeeds. Shipping new weights or settings changes these: rerun
     # `gg demo --objects 1` and update the pin.
     _require_weights("ggcnn_plus")
     r = demo.run_demo(demo.DemoConfig(objects=(1,), out=str(tmp_path), frames=False))
     (o,) = r.objects
     assert o.object_name == "random_urdfs/010" and o.success and o.stage == "ok"
-    np.testing.assert_allclose(o.position, [0.015, -0.020, 0.062], atol=1.5e-3)  # printed to 1 mm
-    assert abs(100 * o.width_m - 10.75) < 0.15
+    np.testing.assert_allclose(o.position, [0.009, -0.026, 0.068], atol=1.5e-3)  # printed to 1 mm
+    assert abs(100 * o.width_m - 12.10) < 0.15
     np.testing.assert_allclose(o.approach, [0.0, 0.0, -1.0], atol=1e-6)

@@ -109,3 +109,15 @@ def test_jaw_defaults_match_the_simulator_gripper():
     g = gripper.DEFAULT_GRIPPER
     sizes = (g.finger_length, g.finger_thickness, g.finger_width)
     assert sizes == (FINGER_LENGTH, FINGER_THICKNESS, FINGER_WIDTH)
+
+
+def test_no_experiment_or_benchmark_script_imports_another():
+    """Scripts share code through gg (the library), experiments/configs and benchmarks/bench_common.py
+    or sim_sets.py (helpers, not scripts), never by importing each other."""
+    for folder, shared in (("experiments", set()), ("benchmarks", {"bench_common", "sim_sets"})):
+        scripts = {p.stem for p in (ROOT / folder).glob("*.py")} - shared
+        assert scripts, folder
+        for stem in sorted(scripts):
+            tree = ast.parse((ROOT / folder / f"{stem}.py").read_text())
+            for name, line in _imports(tree):
+                assert name.split(".")[0] not in scripts, f"{folder}/{stem}.py:{line} imports the script {name}"

@@ -79,8 +79,10 @@ def test_bad_config():
         offnadir.check_config(offnadir.Config(elevations=(0.0,)))
     with pytest.raises(offnadir.GGError, match="top_down"):
         offnadir.check_config(offnadir.Config(elevations=(60.0,), pipelines=("top_down",)))
-    with pytest.raises(offnadir.GGError, match="missing"):
+    with pytest.raises(offnadir.GGError, match="weights file not found: /nonexistent/w.hdf5"):
         offnadir.load_model("ggcnn", "/nonexistent/w.hdf5")
+    with pytest.raises(offnadir.GGError, match="unknown weights format '.py'"):
+        offnadir.load_model("ggcnn", __file__)
     with pytest.raises(offnadir.GGError, match="split must be 'test' or 'val'"):
         offnadir.check_config(offnadir.Config(split="train"))
     with pytest.raises(offnadir.GGError, match="trial_chunk=0"):
@@ -219,6 +221,7 @@ def test_kill_9_mid_run_loses_no_finished_chunk(shared_weights, tmp_path):
     shutil.copy(full.with_name("offnadir_work") / "scenes.h5", work / "scenes.h5")  # the same drops, made once
     script = textwrap.dedent(f"""
         import importlib.util, sys
+        sys.path.insert(0, {str(REPO / "experiments")!r})
         spec = importlib.util.spec_from_file_location("offnadir", {str(REPO / "experiments" / "offnadir.py")!r})
         mod = importlib.util.module_from_spec(spec)
         sys.modules["offnadir"] = mod

@@ -129,6 +129,18 @@ def test_planar_grasps_choice_reasons_and_width_clip(cube_scenes):
         pipelines.planar_grasps(HAND, hand(18.0), depth[:0], poses[:0], CAMERA)
 
 
+def test_planar_grasps_per_image_scales_match_one_scale_at_a_time(cube_scenes):
+    sc, depth, poses = cube_scenes
+    both = pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2, scale=np.array([1.0, 0.5]))
+    for i, s in enumerate((1.0, 0.5)):
+        one = pipelines.planar_grasps(HAND, hand(18.0), depth[i:i + 1], poses[i:i + 1], CAMERA, k=2, scale=s)
+        for a, b in zip(both.pixels, one.pixels):
+            np.testing.assert_array_equal(np.asarray(a)[i], np.asarray(b)[0])
+        np.testing.assert_array_equal(both.grasp.position[i], one.grasp.position[0])
+    with pytest.raises(GGError, match="one factor per image"):
+        pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, scale=np.array([1.0, 0.5, 2.0]))
+
+
 def test_execute_pixels_is_the_one_executor(cube_scenes):
     from gg.sim import baselines, executors
 

@@ -25,3 +25,11 @@ def test_rss_init_without_the_weights_names_the_file(tmp_path):
     with pytest.raises(GGError, match="ggcnn_init=rss needs the published weights at .*none.hdf5"):
         tw.run(cfg, "cpu", None)
     assert tw.main(["--set", "ggcnn_init=bogus", "--out", str(tmp_path / "r2")]) == 2
+
+
+def test_a_bad_train_reference_is_refused_before_any_work(tmp_path):
+    for bad in (-0.5, float("nan")):
+        cfg = dataclasses.replace(tw.Config(), train_reference_m=bad, out=str(tmp_path / "run"))
+        with pytest.raises(GGError, match="train_reference_m must be 0"):
+            tw.run(cfg, "cpu", None)
+    assert not (tmp_path / "run").exists()

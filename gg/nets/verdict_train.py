@@ -74,6 +74,49 @@ def make_verdict_data(depth_m: np.ndarray, row, col, angle, width_px, valid, suc
                        valid=np.asarray(valid, bool), success=np.asarray(success, bool) & np.asarray(valid, bool))
 
 
+def rescale_verdict_data(data: VerdictData, scale, size: int) -> VerdictData:
+    """Every image seen at one object scale: resampled by its own factor, centre window kept.
+
+    Image i is resampled by scale[i] (nearest neighbour, as `gg.nets.scale.resample_depth`: the
+    resampled (H', W') = round(H·s), round(W·s), pixel centres aligned) and its central
+    (size, size) window is kept (rows and columns beyond the frame repeat its edge). Candidate
+    corners follow: c' = (c + 0.5) · (H' / H) - 0.5 - offset. With scale = distance / r
+    (`gg.nets.scale.scale_for_distance`) every object appears at the size it has from r metres,
+    which is how `predict_grasp_scaled` runs the trained network.
+
+    Args:
+      data: (N, H, W) inputs and their candidates (`make_verdict_data`; the input's mean is the
+        full frame's, which nearest-neighbour resampling keeps).
+      scale: (N,) finite factors in [gg.nets.scale.MIN_SCALE, MAX_SCALE].
+      size: the kept window's side, pixels (at least the training crop plus twice its shift).
+
+    Returns:
+      `VerdictData` with (N, size, size) inputs; valid and success unchanged.
+    """
+    from gg.nets.scale import MAX_SCALE, MIN_SCALE  # pylint: disable=import-outside-toplevel
+
+    x = np.asarray(data.x, np.float32)
+    scale = np.asarray(scale, np.float64).reshape(-1)
+    if scale.shape[0] != x.shape[0]:
+        raise GGError(f"rescale_verdict_data needs one scale per image: {scale.shape[0]} scales, {x.shape[0]} images")
+    if not (np.all(np.isfinite(scale)) and np.all((scale >= MIN_SCALE) & (scale <= MAX_SCALE))):
+        raise GGError(f"scales must be finite and in [{MIN_SCALE}, {MAX_SCALE}], got {scale.min()}..{scale.max()}")
+    if int(size) != size or size < 1:
+        raise GGError(f"size must be a positive integer, got {size!r}")
+    n, h, w = x.shape
+    out = np.empty((n, size, size), np.float32)
+    rects = np.array(data.rects, np.float32, copy=True)
+    for i in range(n):
+        hs, ws = max(1, round(h * scale[i])), max(1, round(w * scale[i]))
+        r0, c0 = (hs - size) // 2, (ws - size) // 2
+        rows = np.clip(((np.arange(size) + r0 + 0.5) * h / hs).astype(np.int64), 0, h - 1)
+        cols = np.clip(((np.arange(size) + c0 + 0.5) * w / ws).astype(np.int64), 0, w - 1)
+        out[i] = x[i][rows[:, None], cols[None, :]]
+        factor = np.array([hs / h, ws / w], np.float32)
+        rects[i] = (rects[i] + 0.5) * factor - 0.5 - np.array([r0, c0], np.float32)
+    return VerdictData(x=out, rects=rects, valid=np.asarray(data.valid), success=np.asarray(data.success))
+
+
 def _augment(key, x, maps: GraspMaps, mask):
     """Random flip and quarter turn of one (H, W) input, its maps and its loss mask (square crops)."""
     k_flip, k_rot = jax.random.split(key)

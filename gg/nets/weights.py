@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from gg.nets.arch import Arch, check_params, get_arch
@@ -9,6 +10,21 @@ from gg.nets.checkpoint import load_checkpoint
 from gg.nets.keras_import import load_keras
 from gg.nets.pretrained import PRETRAINED
 from gg.types import GGError, Params
+
+
+RSS_FILE = "ggcnn_rss_epoch29.hdf5"  # the published GG-CNN (RSS 2018, Cornell; BSD licence)
+
+
+def shared_dir() -> Path:
+    """The folder of the shared reference files (the published weights are in its `weights/`):
+    `$GG_SHARED` when set, else `shared/` beside the checkout that holds this package."""
+    env = os.environ.get("GG_SHARED")
+    return Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared"
+
+
+def rss_weights_path(path: str | Path = "") -> Path:
+    """The published RSS 2018 GG-CNN's Keras file: `path` when given, else `shared_dir()/weights/RSS_FILE`."""
+    return Path(path) if str(path) else shared_dir() / "weights" / RSS_FILE
 
 
 def load_keras_weights(path: str | Path) -> tuple[Arch, Params]:
@@ -45,19 +61,20 @@ def load_weights(path: str | Path, arch_name: str | None = None) -> tuple[Arch, 
     return arch, params
 
 
-def load_model(name: str, *, weights_dir: str | Path = "", rss_path: str | Path) -> tuple[Arch, Params]:
+def load_model(name: str, *, weights_dir: str | Path = "", rss_path: str | Path = "") -> tuple[Arch, Params]:
     """(arch, params) of a model row of the experiments.
 
-    "rss": the published Keras GG-CNN at `rss_path`; any other name: `<weights_dir>/<name>.msgpack`
-    when `weights_dir` is given, else the packaged weights (`gg.nets.load_pretrained(name)`).
+    "rss": the published Keras GG-CNN at `rss_weights_path(rss_path)`; any other name:
+    `<weights_dir>/<name>.msgpack` when `weights_dir` is given, else the packaged weights
+    (`gg.nets.load_pretrained(name)`).
     """
     from gg.nets.pretrained import load_pretrained  # pylint: disable=import-outside-toplevel
 
     if name == "rss":
-        path = Path(rss_path)
+        path = rss_weights_path(rss_path)
         if not path.is_file():
-            raise GGError(f"the RSS weights are not at {path}; put ../shared/weights next to the repo, give "
-                          "--rss-weights, or leave 'rss' out of the models")
+            raise GGError(f"the RSS weights are not at {path}; put ../shared/weights next to the repo, set "
+                          "GG_SHARED, give --rss-weights, or leave 'rss' out of the models")
         return load_keras(path)
     if weights_dir:
         ck = load_checkpoint(Path(weights_dir) / f"{name}.msgpack")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -79,3 +81,18 @@ def test_stored_inference_settings_are_the_ones_chosen_on_validation(name):
     got = pretrained.inference_settings(name)
     assert got == pretrained.InferenceSettings(chosen["reference_m"] or None, chosen["threshold"], chosen["tta"])
     assert chosen["params"] == tree_digest(load_pretrained(name)[1])  # chosen for these very weights
+
+
+def test_rss_weights_path_honours_gg_shared_and_an_explicit_path(monkeypatch, tmp_path):
+    from gg.nets.weights import RSS_FILE, load_model, rss_weights_path, shared_dir
+
+    monkeypatch.setenv("GG_SHARED", str(tmp_path))
+    assert shared_dir() == tmp_path
+    assert rss_weights_path() == tmp_path / "weights" / RSS_FILE
+    assert rss_weights_path("x/y.hdf5") == Path("x/y.hdf5")
+    with pytest.raises(GGError, match=f"not at {tmp_path / 'weights' / RSS_FILE}"):
+        load_model("rss")
+    monkeypatch.delenv("GG_SHARED")
+    import gg
+
+    assert shared_dir() == Path(gg.__file__).resolve().parents[1].parent / "shared"

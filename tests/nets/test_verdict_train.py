@@ -260,3 +260,30 @@ def test_kill_9_mid_training_resumes_to_the_same_bits(tmp_path):
     assert a.meta["history"] == b.meta["history"]
     for la, lb in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
         np.testing.assert_array_equal(np.asarray(la), np.asarray(lb))
+
+
+def test_rescale_keeps_each_candidate_on_its_pixels():
+    from gg.nets.verdict_train import rescale_verdict_data
+
+    x = np.zeros((3, 90, 90), np.float32)
+    x[:, 30:34, 60:64] = 1.0  # a 4 px marker centred on (31.5, 61.5)
+    rects = _rects([[31.5]] * 3, [[61.5]] * 3, [[0.0]] * 3, [[8.0]] * 3)
+    data = VerdictData(x, rects, np.ones((3, 1), bool), np.array([[True], [False], [True]]))
+    out = rescale_verdict_data(data, [2.0, 0.5, 1.0], 72)
+    assert out.x.shape == (3, 72, 72)
+    np.testing.assert_array_equal(out.valid, data.valid)
+    np.testing.assert_array_equal(out.success, data.success)
+    for i, s in enumerate((2.0, 0.5, 1.0)):
+        c = out.rects[i, 0].mean(0)
+        assert np.ptp(out.rects[i, 0, :, 1]) == pytest.approx(8.0 * s, abs=1e-4)  # the opening scales
+        r, q = int(round(c[0])), int(round(c[1]))
+        assert out.x[i, r, q] == 1.0  # the candidate's centre still sits on the marker
+        assert out.x[i].sum() == pytest.approx(16.0 * s * s, rel=0.3)  # the marker's area scales by s²
+    # scale 1 and the full size is the identity
+    same = rescale_verdict_data(data, [1.0, 1.0, 1.0], 90)
+    np.testing.assert_array_equal(same.x, x)
+    np.testing.assert_allclose(same.rects, rects, atol=1e-5)
+    with pytest.raises(GGError, match="one scale per image"):
+        rescale_verdict_data(data, [1.0, 1.0], 72)
+    with pytest.raises(GGError, match="finite"):
+        rescale_verdict_data(data, [1.0, float("nan"), 1.0], 72)

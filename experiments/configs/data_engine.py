@@ -1,0 +1,14 @@
+"""`experiments/data_engine.py`'s settings: its presets (the settings themselves are `gg.sim.datagen.EngineConfig`).
+
+    python experiments/data_engine.py --preset full                # CPU, MuJoCo C, every core, resumable
+    python experiments/data_engine.py --preset full --backend mjx  # the same records' GPU path
+"""
+
+from __future__ import annotations
+
+PRESETS = {
+    # 900 train-split objects (899 load: object 168 is empty) × 5 scenes × 64 candidates.
+    "full": dict(),
+    # A smoke run (CI): 4 objects, 1 scene each, 8 candidates, small images.
+    "ci": dict(objects=4, scenes_per_object=1, candidates=8, block=2, image_size=96, fov_y_deg=60.0),
+}

@@ -1,0 +1,54 @@
+"""`experiments/offnadir.py`'s settings: its `Config` and the model and pipeline names.
+
+    python experiments/offnadir.py --backend c --out results/offnadir_1000    # MuJoCo C, every core
+    python experiments/offnadir.py --backend mjx --out results/offnadir_1000  # MJX on a GPU
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+MODELS = ("ggcnn", "ggcnn_plus", "rss")
+PIPELINES = ("straight_in", "ortho", "top_down")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Settings of the off-nadir table. The defaults are the full table (1,000 trials a
+    cell, 30/45/60/90°, GG-CNN, GG-CNN+ and the RSS weights, every pipeline):
+
+        python experiments/offnadir.py --backend c --out results/offnadir_1000    # MuJoCo C, every core
+        python experiments/offnadir.py --backend mjx --out results/offnadir_1000  # MJX on a GPU
+
+    Weights: `gg.nets.load_pretrained(model)` for ggcnn and ggcnn_plus, and the published Keras
+    file in ../shared/weights for rss, unless --weights-ggcnn / --weights-ggcnn-plus /
+    --weights-rss give a Keras .hdf5 or a gg .msgpack checkpoint.
+    """
+
+    objects: int = 100  # first N objects of the split
+    split: str = "test"  # "test" (random_urdfs folders ending in 0) or "val" (ending in 5: choose settings there)
+    scenes_per_object: int = 10
+    elevations: tuple[float, ...] = (30.0, 45.0, 60.0, 90.0)  # degrees above the ground
+    models: tuple[str, ...] = MODELS
+    pipelines: tuple[str, ...] = PIPELINES  # top_down runs only at 90°
+    backend: str = "auto"  # trials: "c" (MuJoCo C), "mjx", or "auto" (mjx on a GPU, else c)
+    weights_ggcnn: str = ""
+    weights_ggcnn_plus: str = ""
+    weights_rss: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5 (the published GG-CNN)
+    out: str = "results/offnadir"  # writes <out>.md/.json/.png and <out>_work/
+    seed: int = 0
+    distance_m: float = 1.5  # camera to object (thesis)
+    fov_y_deg: float = 40.0
+    size_planar: int = 300  # straight-in and top-down images (thesis)
+    size_ortho: int = 500  # orthographic pipeline input (thesis)
+    k: int = 5  # peaks tried per scene (thesis n_attempts)
+    threshold: float = 0.2  # peak quality threshold (both pipelines)
+    clearance_check: bool = False  # planar pipelines: skip peaks whose gripper hits the table
+    view: str = "entropy"  # orthographic view selection
+    padding: int = 125  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
+    # results/offnadir_padding_val; the thesis evaluation used 80, too large an object for the shipped weights)
+    net_batch: int = 32  # images per predict_grasp call
+    ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call
+    trial_chunk: int = 100  # scenes of a row per run_trials call and per stored verdict file (resume unit)
+    mjx_max_batch: int = 0  # run_trials(max_batch=...) for mjx (0: whole buckets)

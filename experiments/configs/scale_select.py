@@ -1,0 +1,40 @@
+"""`experiments/scale_select.py`'s settings: its `Config` and `PRESETS`.
+
+    python experiments/scale_select.py --preset full     # 450 validation scenes × 2 cameras
+    python experiments/scale_select.py --preset ci       # a smoke run
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Command: `python experiments/scale_select.py --preset full`.
+
+    data: the data engine folder whose validation scenes are used. scenes: at most this many.
+    references_m: reference distances tried (0 = the image as it is).
+    """
+
+    data: str = "data/simgrasp"
+    scenes: int = 450
+    cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
+    references_m: tuple[float, ...] = (0.0, 0.75, 1.0)
+    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus")
+    # (name, threshold, tta) of `predict_grasp`, tried at each model's chosen reference; the first
+    # is the default the references are compared with
+    variants: tuple[tuple[str, float, bool], ...] = (("default", 0.2, False), ("threshold 0", 0.0, False),
+                                                     ("tta", 0.2, True), ("tta, threshold 0", 0.0, True))
+    baseline: bool = True  # also simulate the analytic baseline on the same scenes
+    ranked: tuple[str, ...] = ("ggcnn_plus",)  # and these networks ranking the same candidates
+    candidates: int = 64  # the baseline's antipodal candidates per image
+    weights_dir: str = ""
+    rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
+    seed: int = 0
+    out: str = "results/scale"
+
+
+PRESETS = {"full": dict(), "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
+                                      variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
+                                      out="runs/scale_ci")}

@@ -1,0 +1,77 @@
+"""`experiments/train_weights.py`'s settings: its `Config` and `PRESETS`.
+
+    python experiments/train_weights.py --preset cpu     # 2 CPU cores: 120 px crops
+    python experiments/train_weights.py --preset gpu     # a GPU: 240 px crops, more epochs (tools/gpu: part `weights`)
+    python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
+    python experiments/train_weights.py --preset shipped_ggcnn --ship        # the shipped GG-CNN's campaign
+    python experiments/train_weights.py --preset shipped_ggcnn_plus --ship   # the shipped GG-CNN+'s
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One training campaign. Command: `python experiments/train_weights.py --preset cpu`.
+
+    data: the engine folder. out: work folder (checkpoints, histories).
+    epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
+    batch_size, lr, crop, max_shift, loss, schedule: `gg.nets.verdict_train.run` settings
+        (`gg.nets.verdict_train.training_maps` defines the losses "dense", "success_mean" and
+        "masked"; which campaign made each shipped network is in gg/weights/MODEL_CARD.md).
+    val_scenes: validation scenes simulated after every epoch (the first passes of the
+        validation objects, each with its own random camera).
+    models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
+    ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
+    ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
+        RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
+    train_reference_m: 0 = train on the images as rendered (objects at every camera's scale);
+        r > 0 = train at one object scale: every image resampled by its camera distance / r
+        (`gg.nets.verdict_train.rescale_verdict_data`), and validated the way such a network
+        runs (`gg.pipelines.planar_grasps` with scale = distance / r).
+    """
+
+    data: str = "data/simgrasp"
+    out: str = "runs/train_weights"
+    epochs: int = 5
+    plus_epochs: int = 2
+    scratch_epochs: int = 5
+    batch_size: int = 16
+    lr: float = 1e-3
+    crop: int = 120
+    max_shift: int = 24
+    loss: str = "success_mean"
+    schedule: str = "cosine"
+    val_scenes: int = 450
+    seed: int = 0
+    models: tuple[str, ...] = ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch")
+    # which networks --ship writes (a network whose validated best is another campaign's stays as shipped)
+    ship_models: tuple[str, ...] = ("ggcnn", "ggcnn_plus")
+    ggcnn_init: str = "scratch"
+    rss_weights: str = ""
+    train_reference_m: float = 0.0
+
+
+PRESETS = {
+    "cpu": dict(),
+    "gpu": dict(epochs=20, plus_epochs=10, scratch_epochs=20, crop=240, max_shift=30, out="runs/train_weights_gpu"),
+    # the campaigns of the shipped networks (gg/weights/MODEL_CARD.md): each ships one of them; both train
+    # at one object scale (every image resampled as if seen from 0.75 m)
+    "shipped_ggcnn": dict(out="runs/train_s16_ref75_rss_dense_lr1", ggcnn_init="rss", loss="dense", lr=1e-4,
+                          epochs=4, models=("ggcnn",), ship_models=("ggcnn",), train_reference_m=0.75),
+    "shipped_ggcnn_plus": dict(out="runs/train_s16_ref75_plus", loss="dense", lr=3e-4, scratch_epochs=4,
+                               models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",), train_reference_m=0.75),
+    # the other campaigns of the model card: the same RSS fine-tune with the success_mean loss at one scale,
+    # and the two earlier shipped campaigns (images as rendered)
+    "scaled_ggcnn_success_mean": dict(out="runs/train_s16_ref75_rss", ggcnn_init="rss", lr=2.5e-4, epochs=4,
+                                      models=("ggcnn",), ship_models=("ggcnn",), train_reference_m=0.75),
+    "s15_ggcnn": dict(out="runs/train_s15_rss", ggcnn_init="rss", lr=2.5e-4, epochs=4,
+                      models=("ggcnn", "ggcnn_plus_net2net"), ship_models=("ggcnn",)),
+    "s15_ggcnn_plus": dict(out="runs/train_s15_plus_lr3", loss="dense", lr=3e-4, scratch_epochs=4,
+                           models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",)),
+    "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
+               batch_size=1,
+               crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
+}
