@@ -49,10 +49,8 @@ class Config:
 
 
 PRESETS = {
-    # top_margin: the best of top_margins on the val preset (results/view_select/val)
-    "full": dict(top_margin=0.05,
-                 size_note="the CPU (2 cores shared with other jobs) could not run 1,000 scenes × 4 elevations × "
-                           "2 networks × 3 views in this session's hour"),
+    # top_margin: the best of top_margins on the val preset (results/view_select/val); full: 1,000 scenes a cell
+    "full": dict(top_margin=0.0, objects=100, scenes_per_object=10),
     "val": dict(split="val", objects=40, scenes_per_object=1, chunk=20, selector_train="",
                 out="results/view_select/val"),
     "ci": dict(objects=2, scenes_per_object=1, elevations=(45.0,), models=("ggcnn",), chunk=1, ortho_batch=2,
