@@ -21,7 +21,6 @@ input recomputes its cells. Writes `<out>/headline.json`, `headline.md` and
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -61,29 +60,15 @@ def main(argv=None) -> int:
 def inference_from_validation(cfg: Config, nets: dict) -> Config:
     """`cfg` with scale_reference_m, threshold and tta read from `cfg.inference_from` (the
     `best` of `experiments/scale_select.py`'s JSON) for the loaded networks."""
-    from gg.rundir import tree_digest
+    from gg.nets.pretrained import validated_settings
 
     if cfg.scale_reference_m or cfg.threshold or cfg.tta:
         raise GGError("give the inference settings either by inference_from or by scale_reference_m / threshold / "
                       "tta, not both (set inference_from= to use the fields)")
-    path = Path(cfg.inference_from)
-    if not path.is_file():
-        raise GGError(f"{path} (inference_from) is missing: run experiments/scale_select.py --preset full first, "
-                      "or set inference_from= for predict_grasp's defaults")
-    best = json.loads(path.read_text()).get("best", {})
-    refs, thresholds, tta = [], [], []
-    for m, (_, params) in sorted(nets.items()):
-        if m not in best:
-            raise GGError(f"{path} has no settings for {m}; rerun scale_select with it")
-        if best[m].get("params") != tree_digest(params):
-            raise GGError(f"{path} chose the settings of {m} for other weights; rerun scale_select on these")
-        b = best[m]
-        if b["reference_m"]:
-            refs.append((m, float(b["reference_m"])))
-        if b["threshold"] != 0.2:
-            thresholds.append((m, float(b["threshold"])))
-        if b["tta"]:
-            tta.append(m)
+    chosen = validated_settings(cfg.inference_from, {m: params for m, (_, params) in nets.items()})
+    refs = [(m, s.scale_reference_m) for m, s in chosen.items() if s.scale_reference_m]
+    thresholds = [(m, s.threshold) for m, s in chosen.items() if s.threshold != 0.2]
+    tta = [m for m, s in chosen.items() if s.tta]
     return dataclasses.replace(cfg, scale_reference_m=tuple(refs), threshold=tuple(thresholds), tta=tuple(tta))
 
 

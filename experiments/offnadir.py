@@ -56,6 +56,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gg.io import write_bytes_atomic  # noqa: E402
 from gg.progress import make_bar  # noqa: E402
+from gg.nets.pretrained import InferenceSettings, validated_settings  # noqa: E402
+from gg.nets.scale import scale_for_distance  # noqa: E402
 from gg.nets.weights import load_weights, rss_weights_path  # noqa: E402
 from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
 from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, scene_grasps, sim_success  # noqa: E402
@@ -269,14 +271,23 @@ def scenes_digest(sc: Scenes) -> str:
 
 
 def row_grasps(model: Model, pipeline: str, depth: np.ndarray, camera: Camera, poses: np.ndarray, key: jax.Array,
-               cfg: Config) -> SceneGrasps:
-    """One row's grasps: `pipeline` with `model` on the (S, H, W) images seen from `poses` (S, 4, 4)."""
+               cfg: Config, inference: InferenceSettings | None = None) -> SceneGrasps:
+    """One row's grasps: `pipeline` with `model` on the (S, H, W) images seen from `poses` (S, 4, 4).
+
+    inference: a planar row's validated settings (`cfg.inference_from`): the images resampled by
+    cfg.distance_m / scale_reference_m, its threshold and TTA; None: predict_grasp's defaults
+    with cfg.threshold."""
     if pipeline == "ortho":
         return ortho_grasps(model.arch, model.params, depth, poses, camera, key, k=cfg.k, view=cfg.view,
                             padding=cfg.padding, settings=OrthoSettings(threshold=cfg.threshold),
                             batch=cfg.ortho_batch)
+    kw = dict(threshold=cfg.threshold)
+    if inference is not None:
+        ref = inference.scale_reference_m
+        kw = dict(threshold=inference.threshold, tta=inference.tta,
+                  scale=scale_for_distance(cfg.distance_m, ref) if ref else None)
     res = planar_grasps(model.arch, model.params, depth, poses, camera, k=cfg.k, mode=pipeline, batch=cfg.net_batch,
-                        check_table=cfg.clearance_check, threshold=cfg.threshold)
+                        check_table=cfg.clearance_check, **kw)
     return scene_grasps(res)
 
 
@@ -311,7 +322,8 @@ def summarize_row(model: str, pipeline: str, elevation: float, sc: Scenes, sg: S
     )
 
 
-def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevation: float) -> dict:
+def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str, elevation: float,
+                        inference: InferenceSettings | None = None) -> dict:
     """Everything a row's predicted grasps depend on (stored with them; a mismatch is refused)."""
     planar, ortho = cameras(cfg, elevation)
     camera = ortho if pipeline == "ortho" else planar
@@ -321,6 +333,8 @@ def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str
                      settings=dataclasses.asdict(OrthoSettings(threshold=cfg.threshold)))
     else:
         knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)
+        if inference is not None:  # absent otherwise, so that rows made before this knob still load
+            knobs.update(inference=inference._asdict())
     return dict(what="prediction", scenes=sc_digest, camera=dataclasses.asdict(camera), model=model.digest,
                 pipeline=pipeline, elevation=elevation, knobs=knobs)
 
@@ -380,6 +394,17 @@ def markdown(rows: list[dict], meta: dict) -> str:
               f"{meta['size_ortho']}² px (orthographic)"]
     for m, w in meta["weights"].items():
         lines.append(f"- weights {MODEL_LABELS[m]}: {w['source']}, params sha256 {w['digest'][:12]}")
+    if meta.get("inference"):
+        def how(v):
+            ref = v["scale_reference_m"]
+            scale = f"image resampled by {meta['distance_m']} m / {ref:g} m" if ref else "image as it is"
+            return f"{scale}, threshold {v['threshold']:g}, TTA {'on' if v['tta'] else 'off'}"
+
+        lines.append(f"- planar rows (straight-in, top-down) run with the settings chosen on validation objects "
+                     f"(`{meta['inference_from']}`): "
+                     + "; ".join(f"{MODEL_LABELS[m]} {how(v)}" for m, v in meta["inference"].items()))
+    else:
+        lines.append("- planar rows: predict_grasp's defaults (no scale resampling, no TTA)")
     for note in meta["notes"]:
         lines.append(f"- **{note}**")
     lines += ["", "Every scene counts: *no grasp* (the pipeline gave none) is a failure, not an exclusion. "
@@ -495,7 +520,10 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     specs = row_specs(cfg)
     models = {m: load_model(m, getattr(cfg, f"weights_{m}") or (str(rss_weights_path()) if m == "rss" else ""))
               for m in cfg.models}
-    preds = {(m, p, e): prediction_settings(cfg, sc_digest, models[m], p, e) for m, p, e in specs}
+    inference = (validated_settings(cfg.inference_from, {m: models[m].params for m in cfg.models})
+                 if cfg.inference_from else {})
+    planar_inf = {(m, p): inference.get(m) if p != "ortho" else None for m, p, _ in specs}
+    preds = {(m, p, e): prediction_settings(cfg, sc_digest, models[m], p, e, planar_inf[m, p]) for m, p, e in specs}
     base = jax.random.key(cfg.seed)
 
     predicted = {}
@@ -528,7 +556,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
                 camera = ortho if p == "ortho" else planar
                 images, poses = depth["ortho" if p == "ortho" else "planar"]
                 key = jax.random.fold_in(jax.random.fold_in(base, 1), int(round(e * 1000)))
-                sg = row_grasps(models[m], p, images, camera, poses, key, cfg)
+                sg = row_grasps(models[m], p, images, camera, poses, key, cfg, planar_inf[m, p])
                 predicted[s] = (sg, dict(render_s=t_render, predict_s=time.perf_counter() - t0))
                 _save_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s], *predicted[s])
                 _log(f"{row_key(*s)}: {int(sg.found.sum())}/{len(sc)} scenes with a grasp "
@@ -555,6 +583,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
         scenes_per_object=cfg.scenes_per_object, distance_m=cfg.distance_m, fov_y_deg=cfg.fov_y_deg,
         size_planar=cfg.size_planar, size_ortho=cfg.size_ortho,
         weights={m: dict(source=v.source, digest=v.digest) for m, v in models.items()}, notes=notes,
+        inference={m: v._asdict() for m, v in inference.items()}, inference_from=cfg.inference_from,
         config=dataclasses.asdict(cfg), wall_s=time.perf_counter() - t_start,
     )
     summary = dict(meta=meta, rows=[{k: v for k, v in r.items() if k != "scenes"} for r in ordered],

@@ -52,3 +52,7 @@ class Config:
     ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call
     trial_chunk: int = 100  # scenes of a row per run_trials call and per stored verdict file (resume unit)
     mjx_max_batch: int = 0  # run_trials(max_batch=...) for mjx (0: whole buckets)
+    # planar rows (straight-in, top-down): "" = predict_grasp's defaults (threshold above); a scale_select JSON
+    # (e.g. results/scale/scale_select.json) = each network's settings chosen on validation objects: the image
+    # resampled by distance_m / its reference distance, its threshold and TTA (refused if chosen for other weights)
+    inference_from: str = ""

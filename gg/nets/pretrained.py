@@ -32,6 +32,40 @@ class InferenceSettings(NamedTuple):
     tta: bool = False
 
 
+def validated_settings(path: str | Path, params_of: dict[str, Params]) -> dict[str, InferenceSettings]:
+    """Each network's `InferenceSettings` as chosen on validation objects by
+    `experiments/scale_select.py` (the "best" entry of its JSON at `path`), for these params.
+
+    Args:
+      path: a scale_select JSON. params_of: {model name: its params}.
+
+    Raises:
+      GGError: the file is missing or unreadable, a network has no entry, or its entry was
+        chosen for other params (`gg.rundir.tree_digest` differs).
+    """
+    import json  # pylint: disable=import-outside-toplevel
+
+    from gg.rundir import tree_digest  # pylint: disable=import-outside-toplevel
+
+    path = Path(path)
+    try:
+        best = json.loads(path.read_text()).get("best", {})
+    except FileNotFoundError:
+        raise GGError(f"{path} is missing: run experiments/scale_select.py --preset full first") from None
+    except (OSError, ValueError, AttributeError) as e:
+        raise GGError(f"{path} is not a scale_select JSON ({type(e).__name__}: {e})") from None
+    out = {}
+    for name, params in sorted(params_of.items()):
+        if name not in best:
+            raise GGError(f"{path} has no settings for {name}; rerun scale_select with it")
+        if best[name].get("params") != tree_digest(params):
+            raise GGError(f"{path} chose the settings of {name} for other weights; rerun scale_select on these")
+        b = best[name]
+        out[name] = InferenceSettings(scale_reference_m=float(b["reference_m"]) if b["reference_m"] else None,
+                                      threshold=float(b["threshold"]), tta=bool(b["tta"]))
+    return out
+
+
 def pretrained_path(name: str = "ggcnn_plus") -> Path:
     """The packaged checkpoint file of `name` (it may not exist; `load_pretrained` checks).
 

@@ -96,3 +96,28 @@ def test_rss_weights_path_honours_gg_shared_and_an_explicit_path(monkeypatch, tm
     import gg
 
     assert shared_dir() == Path(gg.__file__).resolve().parents[1].parent / "shared"
+
+
+def test_validated_settings_reads_scale_select_and_refuses_other_weights(tmp_path):
+    import json
+
+    from gg.nets.pretrained import InferenceSettings, validated_settings
+    from gg.rundir import tree_digest
+
+    a = {"w": np.ones(3, np.float32)}
+    b = {"w": np.zeros(3, np.float32)}
+    path = tmp_path / "scale_select.json"
+    path.write_text(json.dumps({"best": {
+        "ggcnn": {"params": tree_digest(a), "reference_m": 1.0, "threshold": 0.2, "tta": True},
+        "rss": {"params": tree_digest(b), "reference_m": 0.0, "threshold": 0.0, "tta": False}}}))
+    got = validated_settings(path, {"ggcnn": a, "rss": b})
+    assert got == {"ggcnn": InferenceSettings(1.0, 0.2, True), "rss": InferenceSettings(None, 0.0, False)}
+    with pytest.raises(GGError, match="chose the settings of ggcnn for other weights"):
+        validated_settings(path, {"ggcnn": b})
+    with pytest.raises(GGError, match="no settings for ggcnn_plus"):
+        validated_settings(path, {"ggcnn_plus": a})
+    with pytest.raises(GGError, match="is missing: run experiments/scale_select.py"):
+        validated_settings(tmp_path / "none.json", {"ggcnn": a})
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    with pytest.raises(GGError, match="not a scale_select JSON"):
+        validated_settings(tmp_path / "bad.json", {"ggcnn": a})
