@@ -114,6 +114,10 @@ SOURCES = {
                       "--out results/offnadir_1000"),
     "offnadir_1000_pad125": ("offnadir_1000_pad125.json", "experiments/offnadir.py",
                              "python experiments/offnadir.py --backend c --out results/offnadir_1000_pad125"),
+    "offnadir_1000_validated": ("offnadir_1000_validated.json", "experiments/offnadir.py",
+                                "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines "
+                                "straight_in --out results/offnadir_1000_validated "
+                                "--set inference_from=results/scale/scale_select.json"),
     "view_select": ("view_select/view_select.json", "experiments/view_select.py",
                     "python experiments/view_select.py --preset full"),
     "scale": ("scale/scale_select.json", "experiments/scale_select.py",
@@ -453,10 +457,11 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
         rel, script, _ = SOURCES[name]
         meta = d.get("meta", {})
         pad = meta.get("config", {}).get("padding", NOT_RECORDED)
+        validated = bool(meta.get("inference"))
         lines += [provenance(d, script, rel), weights_line({m: w.get("digest", "?")
                                                             for m, w in meta.get("weights", {}).items()}, shipped)]
         for r in sorted(d.get("rows", []), key=lambda r: (r["pipeline"], r["model"], -float(r["elevation"]))):
-            key = (r["pipeline"], r["model"], float(r["elevation"]))
+            key = (r["pipeline"], r["model"], float(r["elevation"]), validated and r["pipeline"] != "ortho")
             if r["pipeline"] != "ortho":
                 if key in seen:
                     continue  # padding-independent rows (straight-in, top-down): once, from the first file
@@ -464,11 +469,16 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
             e = float(r["elevation"])
             t = THESIS.get(r["pipeline"], {}).get((r["model"], int(e)))
             body.append([MODELS.get(r["model"], r["model"]), PIPELINES.get(r["pipeline"], r["pipeline"]),
-                         f"{e:g}°", pad if r["pipeline"] == "ortho" else "—", rate_cell(r["success"], r["n"]),
+                         f"{e:g}°", pad if r["pipeline"] == "ortho" else "—",
+                         "validated" if key[3] else "defaults", rate_cell(r["success"], r["n"]),
                          ci(r.get("ci95")), pct(t), gap(r["rate"], t)])
     lines += ["- the orthographic views' padding (px of 300; the thesis's 80, or 125 chosen on validation "
-              "objects: `results/offnadir_padding_val/`); every scene counts (no grasp = failure)", ""]
-    lines += table(["model", "pipeline", "elev.", "padding", "success", "95 % CI", "thesis", "gap"], body)
+              "objects: `results/offnadir_padding_val/`); every scene counts (no grasp = failure)",
+              "- inference: `defaults` = predict_grasp's (no resampling, no TTA); `validated` = each network's "
+              "settings chosen on validation objects (`results/scale/scale_select.json`: the image resampled by "
+              "1.5 m / its reference distance, TTA), the way the headline runs them", ""]
+    lines += table(["model", "pipeline", "elev.", "padding", "inference", "success", "95 % CI", "thesis", "gap"],
+                   body)
     return lines + [""]
 
 
@@ -667,7 +677,8 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
              "comparable number.", ""]
     lines += headline_section(data["headline"], data["calibration"], plots.get("headline.png"), shipped)
     lines += offnadir_section(data["offnadir"], data["clearance"], plots.get("offnadir.png"), shipped)
-    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000", "offnadir_1000_pad125")], shipped)
+    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_validated",
+                                                           "offnadir_1000")], shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     lines += search_section(data["search"], results)

@@ -148,10 +148,15 @@ def test_offnadir_1000_rows_once_and_each_padding_shown():
                               ci95=[0.0, 1.0]) for p, s in rows]}
     a = run(80, [("straight_in", 1), ("ortho", 4)])
     b = run(125, [("straight_in", 1), ("ortho", 7)])
-    text = "\n".join(page_mod.offnadir_1000_section([("offnadir_1000", a), ("offnadir_1000_pad125", b)], None))
+    c = run(125, [("straight_in", 9)])
+    c["meta"]["inference"] = {"ggcnn_plus": {"scale_reference_m": 1.0, "threshold": 0.2, "tta": True}}
+    text = "\n".join(page_mod.offnadir_1000_section([("offnadir_1000_pad125", b), ("offnadir_1000_validated", c),
+                                                     ("offnadir_1000", a)], None))
     body = [line for line in text.splitlines() if line.startswith("| GG-CNN+")]
-    assert len(body) == 3
-    assert any("| orthographic | 60° | 80 | 4/10" in line for line in body)
-    assert any("| orthographic | 60° | 125 | 7/10" in line for line in body)
+    assert len(body) == 4  # straight-in once with the defaults, once validated; both paddings' orthographic rows
+    assert any("| orthographic | 60° | 80 | defaults | 4/10" in line for line in body)
+    assert any("| orthographic | 60° | 125 | defaults | 7/10" in line for line in body)
+    assert any("| straight-in | 60° | — | validated | 9/10" in line for line in body)
+    assert sum("| straight-in | 60° | — | defaults | 1/10" in line for line in body) == 1
     assert "70.0 %" in text  # the thesis's GG-CNN+ orthographic 60° beside ours
     assert "not run yet" in "\n".join(page_mod.offnadir_1000_section([("offnadir_1000", None)], None))
