@@ -114,6 +114,9 @@ SOURCES = {
                       "--out results/offnadir_1000"),
     "offnadir_1000_pad125": ("offnadir_1000_pad125.json", "experiments/offnadir.py",
                              "python experiments/offnadir.py --backend c --out results/offnadir_1000_pad125"),
+    "offnadir_1000_top": ("offnadir_1000_top.json", "experiments/offnadir.py",
+                          "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines ortho --view top "
+                          "--out results/offnadir_1000_top"),
     "offnadir_1000_validated": ("offnadir_1000_validated.json", "experiments/offnadir.py",
                                 "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines "
                                 "straight_in --out results/offnadir_1000_validated "
@@ -458,6 +461,8 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
         meta = d.get("meta", {})
         pad = meta.get("config", {}).get("padding", NOT_RECORDED)
         validated = bool(meta.get("inference"))
+        view = meta.get("config", {}).get("view", "entropy")
+        digests = {m: w.get("digest") for m, w in meta.get("weights", {}).items()}
         lines += [provenance(d, script, rel), weights_line({m: w.get("digest", "?")
                                                             for m, w in meta.get("weights", {}).items()}, shipped)]
         for r in sorted(d.get("rows", []), key=lambda r: (r["pipeline"], r["model"], -float(r["elevation"]))):
@@ -468,8 +473,10 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
                 seen.add(key)
             e = float(r["elevation"])
             t = THESIS.get(r["pipeline"], {}).get((r["model"], int(e)))
-            body.append([MODELS.get(r["model"], r["model"]), PIPELINES.get(r["pipeline"], r["pipeline"]),
-                         f"{e:g}°", pad if r["pipeline"] == "ortho" else "—",
+            stale = shipped is not None and r["model"] in shipped and digests.get(r["model"]) not in shipped[r["model"]]
+            body.append([MODELS.get(r["model"], r["model"]) + (" (**earlier weights**)" if stale else ""),
+                         PIPELINES.get(r["pipeline"], r["pipeline"]),
+                         f"{e:g}°", pad if r["pipeline"] == "ortho" else "—", view if r["pipeline"] == "ortho" else "—",
                          "validated" if key[3] else "defaults", rate_cell(r["success"], r["n"]),
                          ci(r.get("ci95")), pct(t), gap(r["rate"], t)])
     lines += ["- the orthographic views' padding (px of 300; the thesis's 80, or 125 chosen on validation "
@@ -477,8 +484,10 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
               "- inference: `defaults` = predict_grasp's (no resampling, no TTA); `validated` = each network's "
               "settings chosen on validation objects (`results/scale/scale_select.json`: the image resampled by "
               "1.5 m / its reference distance, TTA), the way the headline runs them", ""]
-    lines += table(["model", "pipeline", "elev.", "padding", "inference", "success", "95 % CI", "thesis", "gap"],
-                   body)
+    lines += ["- view: the orthographic pipeline's view rule (`entropy`, the thesis's; `top`, always the top view, "
+              "which ties the oracle on validation objects: `results/view_select/val/`)", ""]
+    lines += table(["model", "pipeline", "elev.", "padding", "view", "inference", "success", "95 % CI", "thesis",
+                    "gap"], body)
     return lines + [""]
 
 
@@ -677,8 +686,8 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
              "comparable number.", ""]
     lines += headline_section(data["headline"], data["calibration"], plots.get("headline.png"), shipped)
     lines += offnadir_section(data["offnadir"], data["clearance"], plots.get("offnadir.png"), shipped)
-    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_validated",
-                                                           "offnadir_1000")], shipped)
+    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_top",
+                                                           "offnadir_1000_validated", "offnadir_1000")], shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     lines += search_section(data["search"], results)

@@ -154,9 +154,16 @@ def test_offnadir_1000_rows_once_and_each_padding_shown():
                                                      ("offnadir_1000", a)], None))
     body = [line for line in text.splitlines() if line.startswith("| GG-CNN+")]
     assert len(body) == 4  # straight-in once with the defaults, once validated; both paddings' orthographic rows
-    assert any("| orthographic | 60° | 80 | defaults | 4/10" in line for line in body)
-    assert any("| orthographic | 60° | 125 | defaults | 7/10" in line for line in body)
-    assert any("| straight-in | 60° | — | validated | 9/10" in line for line in body)
-    assert sum("| straight-in | 60° | — | defaults | 1/10" in line for line in body) == 1
+    assert any("| orthographic | 60° | 80 | entropy | defaults | 4/10" in line for line in body)
+    assert any("| orthographic | 60° | 125 | entropy | defaults | 7/10" in line for line in body)
+    assert any("| straight-in | 60° | — | — | validated | 9/10" in line for line in body)
+    assert sum("| straight-in | 60° | — | — | defaults | 1/10" in line for line in body) == 1
     assert "70.0 %" in text  # the thesis's GG-CNN+ orthographic 60° beside ours
+    assert "earlier weights" not in text
+    a["meta"]["weights"] = {"ggcnn_plus": {"digest": "old"}}
+    b["meta"]["weights"] = {"ggcnn_plus": {"digest": "new"}}
+    text = "\n".join(page_mod.offnadir_1000_section([("offnadir_1000_pad125", b), ("offnadir_1000", a)],
+                                                    {"ggcnn_plus": {"new"}}))
+    marked = [line for line in text.splitlines() if "earlier weights" in line and line.startswith("| GG-CNN+")]
+    assert len(marked) == 1 and "| 80 |" in marked[0]
     assert "not run yet" in "\n".join(page_mod.offnadir_1000_section([("offnadir_1000", None)], None))
