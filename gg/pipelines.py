@@ -117,7 +117,7 @@ def _scale_groups(arch, shape, scale) -> list[tuple[np.ndarray, float | None]]:
 
 def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, mode: str = "top_down",
                   batch: int = 64, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER,
-                  scale: float | None = None, **predict_kw) -> PlanarResult:
+                  scale: float | np.ndarray | None = None, **predict_kw) -> PlanarResult:
     """Top-k planar grasps of a network on S images, as world-frame grasps.
 
     Args:
