@@ -58,11 +58,14 @@ def validated_settings(path: str | Path, params_of: dict[str, Params]) -> dict[s
     for name, params in sorted(params_of.items()):
         if name not in best:
             raise GGError(f"{path} has no settings for {name}; rerun scale_select with it")
-        if best[name].get("params") != tree_digest(params):
+        if not isinstance(best[name], dict) or best[name].get("params") != tree_digest(params):
             raise GGError(f"{path} chose the settings of {name} for other weights; rerun scale_select on these")
-        b = best[name]
-        out[name] = InferenceSettings(scale_reference_m=float(b["reference_m"]) if b["reference_m"] else None,
-                                      threshold=float(b["threshold"]), tta=bool(b["tta"]))
+        try:
+            b = best[name]
+            out[name] = InferenceSettings(scale_reference_m=float(b["reference_m"]) if b["reference_m"] else None,
+                                          threshold=float(b["threshold"]), tta=bool(b["tta"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise GGError(f"{path}: the entry of {name} is incomplete ({type(e).__name__}: {e})") from None
     return out
 
 

@@ -118,6 +118,10 @@ def test_validated_settings_reads_scale_select_and_refuses_other_weights(tmp_pat
         validated_settings(path, {"ggcnn_plus": a})
     with pytest.raises(GGError, match="is missing: run experiments/scale_select.py"):
         validated_settings(tmp_path / "none.json", {"ggcnn": a})
+    entry = {"params": tree_digest(a), "reference_m": 1.0}  # no threshold
+    (tmp_path / "part.json").write_text(json.dumps({"best": {"ggcnn": entry}}))
+    with pytest.raises(GGError, match="the entry of ggcnn is incomplete"):
+        validated_settings(tmp_path / "part.json", {"ggcnn": a})
     (tmp_path / "bad.json").write_text("[1, 2]")
     with pytest.raises(GGError, match="not a scale_select JSON"):
         validated_settings(tmp_path / "bad.json", {"ggcnn": a})
