@@ -266,8 +266,8 @@ def test_rescale_keeps_each_candidate_on_its_pixels():
     from gg.nets.verdict_train import rescale_verdict_data
 
     x = np.zeros((3, 90, 90), np.float32)
-    x[:, 30:34, 60:64] = 1.0  # a 4 px marker centred on (31.5, 61.5)
-    rects = _rects([[31.5]] * 3, [[61.5]] * 3, [[0.0]] * 3, [[8.0]] * 3)
+    x[:, 30:34, 50:54] = 1.0  # a 4 px marker centred on (31.5, 51.5), inside every kept window
+    rects = _rects([[31.5]] * 3, [[51.5]] * 3, [[0.0]] * 3, [[8.0]] * 3)
     data = VerdictData(x, rects, np.ones((3, 1), bool), np.array([[True], [False], [True]]))
     out = rescale_verdict_data(data, [2.0, 0.5, 1.0], 72)
     assert out.x.shape == (3, 72, 72)
@@ -278,6 +278,8 @@ def test_rescale_keeps_each_candidate_on_its_pixels():
         assert np.ptp(out.rects[i, 0, :, 1]) == pytest.approx(8.0 * s, abs=1e-4)  # the opening scales
         r, q = int(round(c[0])), int(round(c[1]))
         assert out.x[i, r, q] == 1.0  # the candidate's centre still sits on the marker
+        rows, cols = np.nonzero(out.x[i] == 1.0)  # the resampled marker's centre, independently
+        np.testing.assert_allclose(c, [rows.mean(), cols.mean()], atol=0.1)  # the half-pixel convention
         assert out.x[i].sum() == pytest.approx(16.0 * s * s, rel=0.3)  # the marker's area scales by s²
     # scale 1 and the full size is the identity
     same = rescale_verdict_data(data, [1.0, 1.0, 1.0], 90)
