@@ -200,6 +200,12 @@ def shipped_weights() -> dict[str, set[str]]:
     return out
 
 
+def not_shipped(model: str, digest, shipped: dict[str, set[str]] | None) -> bool:
+    """Whether `digest` is known to be other weights than the shipped `model`'s (False when unknown:
+    no `shipped` table, or a model gg does not ship, such as the RSS weights)."""
+    return shipped is not None and model in shipped and digest not in shipped[model]
+
+
 def weights_line(recorded: dict[str, str], shipped: dict[str, set[str]] | None) -> str:
     """"- weights: ..." naming each recorded digest and, when `shipped` is given, whether it is the shipped one."""
     if not recorded:
@@ -208,8 +214,9 @@ def weights_line(recorded: dict[str, str], shipped: dict[str, set[str]] | None) 
     for m, digest in recorded.items():
         text = f"{MODELS.get(m, m)} {str(digest)[:12]}"
         if shipped is not None and m in shipped:
-            stale |= digest not in shipped[m]
-            text += " (the shipped weights)" if digest in shipped[m] else " (**not the shipped weights**)"
+            old = not_shipped(m, digest, shipped)
+            stale |= old
+            text += " (**not the shipped weights**)" if old else " (the shipped weights)"
         parts.append(text)
     return "- weights digests: " + ", ".join(parts) + (
         "; **these numbers are for weights other than the shipped ones: rerun the command for current ones**"
@@ -462,9 +469,8 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
         pad = meta.get("config", {}).get("padding", NOT_RECORDED)
         validated = bool(meta.get("inference"))
         view = meta.get("config", {}).get("view", "entropy")
-        digests = {m: w.get("digest") for m, w in meta.get("weights", {}).items()}
-        lines += [provenance(d, script, rel), weights_line({m: w.get("digest", "?")
-                                                            for m, w in meta.get("weights", {}).items()}, shipped)]
+        digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
+        lines += [provenance(d, script, rel), weights_line(digests, shipped)]
         for r in sorted(d.get("rows", []), key=lambda r: (r["pipeline"], r["model"], -float(r["elevation"]))):
             key = (r["pipeline"], r["model"], float(r["elevation"]), validated and r["pipeline"] != "ortho")
             if r["pipeline"] != "ortho":
@@ -473,7 +479,7 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
                 seen.add(key)
             e = float(r["elevation"])
             t = THESIS.get(r["pipeline"], {}).get((r["model"], int(e)))
-            stale = shipped is not None and r["model"] in shipped and digests.get(r["model"]) not in shipped[r["model"]]
+            stale = not_shipped(r["model"], digests.get(r["model"], "?"), shipped)
             body.append([MODELS.get(r["model"], r["model"]) + (" (**earlier weights**)" if stale else ""),
                          PIPELINES.get(r["pipeline"], r["pipeline"]),
                          f"{e:g}°", pad if r["pipeline"] == "ortho" else "—", view if r["pipeline"] == "ortho" else "—",
@@ -483,8 +489,8 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
               "objects: `results/offnadir_padding_val/`); every scene counts (no grasp = failure)",
               "- inference: `defaults` = predict_grasp's (no resampling, no TTA); `validated` = each network's "
               "settings chosen on validation objects (`results/scale/scale_select.json`: the image resampled by "
-              "1.5 m / its reference distance, TTA), the way the headline runs them", ""]
-    lines += ["- view: the orthographic pipeline's view rule (`entropy`, the thesis's; `top`, always the top view, "
+              "1.5 m / its reference distance, TTA), the way the headline runs them",
+              "- view: the orthographic pipeline's view rule (`entropy`, the thesis's; `top`, always the top view, "
               "which ties the oracle on validation objects: `results/view_select/val/`)", ""]
     lines += table(["model", "pipeline", "elev.", "padding", "view", "inference", "success", "95 % CI", "thesis",
                     "gap"], body)
