@@ -1,6 +1,9 @@
 """gg/weights/MODEL_CARD.md from the runs' own outputs (nothing in it is typed by hand).
 
-    python experiments/model_card.py --train runs/train_s14 runs/train_s12   # after --ship and headline.py
+    python experiments/model_card.py --train runs/train_s16_ref75_plus runs/train_s16_ref75_rss_dense_lr1
+    python experiments/model_card.py      # from the stored campaign summaries (results/weights)
+
+Settings: `experiments/configs/model_card.py` (`gg.config`: `--set key=value`, or the flags above).
 
 Reads the data engine's folder, each training campaign's `summary.json` (kept as
 `results/weights/train_summary_<campaign>.json`, which is what a fresh clone reads when the run
@@ -11,7 +14,6 @@ A shipped network is matched to the campaign run whose per-epoch history its met
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -19,6 +21,8 @@ from pathlib import Path
 
 from gg.io import write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint
+from gg.types import GGError
+from configs.model_card import PRESETS, Config
 
 
 INIT_LABELS = {"scratch": "random init", "rss": "the RSS 2018 weights (fine-tuned)"}
@@ -29,13 +33,15 @@ def pct(x) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", default="data/simgrasp")
-    p.add_argument("--train", nargs="+", default=[], help="training campaign folders (default: the stored copies)")
-    p.add_argument("--headline", default="results/headline/headline.json")
-    p.add_argument("--weights-dir", default="gg/weights")
-    p.add_argument("--results", default="results/weights")
-    a = p.parse_args(argv)
+    from gg.config import parse_config
+
+    try:
+        a, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                            aliases={"data": "data", "train": "train", "headline": "headline",
+                                     "weights-dir": "weights_dir", "results": "results"})
+    except GGError as e:
+        print(f"model_card: error: {e}", file=sys.stderr)
+        return 2
     from gg.sim.datagen import load_records
 
     res_dir = Path(a.results)

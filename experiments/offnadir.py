@@ -60,7 +60,9 @@ from gg.nets.pretrained import InferenceSettings, validated_settings  # noqa: E4
 from gg.nets.scale import scale_for_distance  # noqa: E402
 from gg.nets.weights import load_weights, rss_weights_path  # noqa: E402
 from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
-from gg.pipelines import NO_GRASP, SceneGrasps, ortho_grasps, planar_grasps, scene_grasps, sim_success  # noqa: E402
+from gg.pipelines import (NO_GRASP, SceneGrasps, ortho_analytic_grasps, ortho_grasps, planar_grasps,  # noqa: E402
+                          scene_grasps, sim_success)
+from gg.sim.baselines import analytic_choice, sample_image_candidates  # noqa: E402
 from gg.provenance import machine, simulator_digest  # noqa: E402
 from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp6D, Scenes, camera_poses,  # noqa: E402
                     check_backend, load_objects, load_scenes, make_scenes, render_depth, run_trials, scene_settings)
@@ -68,9 +70,11 @@ from gg.sim.objects import is_validation_object, random_urdfs_paths  # noqa: E40
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
 from gg.types import GGError  # noqa: E402
-from configs.offnadir import MODELS, PIPELINES, Config  # noqa: E402
+from configs.offnadir import MODELS, PIPELINES, PRESETS, Config  # noqa: E402
 
-MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+", "rss": "RSS 2018 weights"}
+MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+", "rss": "RSS 2018 weights",
+                "analytic": "antipodal + analytic score"}
+ANALYTIC_VERSION = 1  # bump when the baseline's rule changes: its stored rows are then refused
 FAILURE_STAGES = (NO_GRASP,) + STAGE_NAMES[1:]
 WORK_FORMAT = 2  # version of the work files' layout; files of another version are refused
 
@@ -193,9 +197,39 @@ def check_config(cfg: Config) -> Config:
     if backend == "auto":
         backend = "mjx" if jax.default_backend() == "gpu" else "c"
     cfg = dataclasses.replace(cfg, models=models, pipelines=pipelines, elevations=elevations, backend=backend)
+    ortho_settings(cfg)
     if not row_specs(cfg):
         raise GGError("no rows to run (top_down runs only at elevation 90)")
     return cfg
+
+
+def ortho_settings(cfg: Config) -> OrthoSettings:
+    """The orthographic rows' `OrthoSettings`: the defaults, cfg.threshold, and the fields of the
+    JSON object cfg.ortho (lists become tuples, a "jaws" object a `Jaws`).
+
+    Raises:
+      GGError: cfg.ortho is not a JSON object of OrthoSettings fields, or a value is out of range.
+    """
+    from gg.ortho import Jaws  # pylint: disable=import-outside-toplevel
+    from gg.ortho.pipeline import check_settings  # pylint: disable=import-outside-toplevel
+
+    try:
+        over = json.loads(cfg.ortho) if cfg.ortho.strip() else {}
+    except json.JSONDecodeError as e:
+        raise GGError(f"ortho must be a JSON object of OrthoSettings fields, got {cfg.ortho!r} ({e})") from None
+    names = [f.name for f in dataclasses.fields(OrthoSettings) if f.name != "threshold"]
+    if not isinstance(over, dict) or any(k not in names for k in over):
+        bad = sorted(set(over) - set(names)) if isinstance(over, dict) else over
+        raise GGError(f"ortho: {bad!r} are not OrthoSettings fields (the threshold is its own setting); "
+                      f"fields: {', '.join(names)}")
+    over = {k: (Jaws(**v) if k == "jaws" and isinstance(v, dict) else tuple(v) if isinstance(v, list) else v)
+            for k, v in over.items()}
+    try:
+        s = OrthoSettings(**{**over, "threshold": cfg.threshold})
+    except TypeError as e:
+        raise GGError(f"ortho: {e}") from None
+    check_settings(s)
+    return s
 
 
 def params_digest(params) -> str:
@@ -207,7 +241,12 @@ def params_digest(params) -> str:
 
 def load_model(name: str, path: str) -> Model:
     """Weights of model slot `name`: the file `path` (.hdf5 Keras or .msgpack gg checkpoint), or
-    gg.nets.load_pretrained(name) when no path is given."""
+    gg.nets.load_pretrained(name) when no path is given; "analytic" has no weights (arch and
+    params None, its digest names the rule)."""
+    if name == "analytic":
+        return Model(None, None, "none: the antipodal sampler's candidates picked by the analytic score "
+                     "(gg.sim.baselines; orthographic rows: gg.pipelines.ortho_analytic_grasps)",
+                     _sha({"model": "analytic", "version": ANALYTIC_VERSION}))
     if path:
         p = Path(path)
         arch, params = load_weights(p)
@@ -277,10 +316,11 @@ def row_grasps(model: Model, pipeline: str, depth: np.ndarray, camera: Camera, p
     inference: a planar row's validated settings (`cfg.inference_from`): the images resampled by
     cfg.distance_m / scale_reference_m, its threshold and TTA; None: predict_grasp's defaults
     with cfg.threshold."""
+    if model.arch is None:  # the analytic baseline
+        return analytic_grasps(pipeline, depth, camera, poses, key, cfg)
     if pipeline == "ortho":
         return ortho_grasps(model.arch, model.params, depth, poses, camera, key, k=cfg.k, view=cfg.view,
-                            padding=cfg.padding, settings=OrthoSettings(threshold=cfg.threshold),
-                            batch=cfg.ortho_batch)
+                            padding=cfg.padding, settings=ortho_settings(cfg), batch=cfg.ortho_batch)
     kw = dict(threshold=cfg.threshold)
     if inference is not None:
         ref = inference.scale_reference_m
@@ -289,6 +329,23 @@ def row_grasps(model: Model, pipeline: str, depth: np.ndarray, camera: Camera, p
     res = planar_grasps(model.arch, model.params, depth, poses, camera, k=cfg.k, mode=pipeline, batch=cfg.net_batch,
                         check_table=cfg.clearance_check, **kw)
     return scene_grasps(res)
+
+
+def analytic_grasps(pipeline: str, depth: np.ndarray, camera: Camera, poses: np.ndarray, key: jax.Array,
+                    cfg: Config) -> SceneGrasps:
+    """The analytic baseline's grasps: on the orthographic top view for "ortho", else the
+    candidates on the image, executed top-down or straight in along the optical axis."""
+    if pipeline == "ortho":
+        return ortho_analytic_grasps(depth, poses, camera, key, n=cfg.candidates, padding=cfg.padding,
+                                     settings=ortho_settings(cfg), batch=cfg.ortho_batch)
+    cand = sample_image_candidates(depth, poses, camera, key, n=cfg.candidates)
+    grasp, found, _ = analytic_choice(depth, poses, camera, cand, mode=pipeline)
+    found = found[:, 0]
+    reason = np.where(found, "", REASON_NO_CANDIDATE_PLANAR)
+    return SceneGrasps(Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found, reason, np.full(len(found), -1))
+
+
+REASON_NO_CANDIDATE_PLANAR = "no antipodal candidate whose gripper clears the table"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,9 +385,16 @@ def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str
     planar, ortho = cameras(cfg, elevation)
     camera = ortho if pipeline == "ortho" else planar
     knobs = dict(k=cfg.k, threshold=cfg.threshold)
-    if pipeline == "ortho":
-        knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed,
-                     settings=dataclasses.asdict(OrthoSettings(threshold=cfg.threshold)))
+    if model.arch is None:  # the analytic baseline: no peaks, no threshold
+        knobs = dict(candidates=cfg.candidates)
+        if pipeline == "ortho":
+            knobs.update(padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed,
+                         settings=dataclasses.asdict(ortho_settings(cfg)))
+    elif pipeline == "ortho":
+        settings = dataclasses.asdict(ortho_settings(cfg))
+        if settings["collision"] == OrthoSettings.collision:  # absent at its default, so that rows made
+            del settings["collision"]  # before this field still load
+        knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
     else:
         knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)
         if inference is not None:  # absent otherwise, so that rows made before this knob still load
@@ -405,6 +469,9 @@ def markdown(rows: list[dict], meta: dict) -> str:
                      + "; ".join(f"{MODEL_LABELS[m]} {how(v)}" for m, v in meta["inference"].items()))
     else:
         lines.append("- planar rows: predict_grasp's defaults (no scale resampling, no TTA)")
+    if meta.get("ortho"):
+        lines.append(f"- orthographic rows with these `gg.ortho.OrthoSettings` changed from the defaults: "
+                     f"`{meta['ortho']}`")
     for note in meta["notes"]:
         lines.append(f"- **{note}**")
     lines += ["", "Every scene counts: *no grasp* (the pipeline gave none) is a failure, not an exclusion. "
@@ -440,7 +507,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt  # pylint: disable=import-outside-toplevel
 
     colors = {"straight_in": "tab:blue", "ortho": "tab:orange", "top_down": "tab:green"}
-    styles = {"ggcnn": ("o", "-"), "ggcnn_plus": ("s", "--"), "rss": ("^", ":")}
+    styles = {"ggcnn": ("o", "-"), "ggcnn_plus": ("s", "--"), "rss": ("^", ":"), "analytic": ("x", "-.")}
     series: dict[tuple[str, str], list[dict]] = {}
     for r in rows:
         series.setdefault((r["model"], r["pipeline"]), []).append(r)
@@ -518,11 +585,11 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     sc = scene_set(cfg, work)
     sc_digest = scenes_digest(sc)
     specs = row_specs(cfg)
-    models = {m: load_model(m, getattr(cfg, f"weights_{m}") or (str(rss_weights_path()) if m == "rss" else ""))
+    models = {m: load_model(m, getattr(cfg, f"weights_{m}", "") or (str(rss_weights_path()) if m == "rss" else ""))
               for m in cfg.models}
-    inference = (validated_settings(cfg.inference_from, {m: models[m].params for m in cfg.models})
-                 if cfg.inference_from else {})
-    planar_inf = {(m, p): inference.get(m) if p != "ortho" else None for m, p, _ in specs}
+    nets = {m: v.params for m, v in models.items() if v.arch is not None}
+    inference = validated_settings(cfg.inference_from, nets) if cfg.inference_from and nets else {}
+    planar_inf = {(m, p): inference.get(m) if p != "ortho" and m in nets else None for m, p, _ in specs}
     preds = {(m, p, e): prediction_settings(cfg, sc_digest, models[m], p, e, planar_inf[m, p]) for m, p, e in specs}
     base = jax.random.key(cfg.seed)
 
@@ -571,7 +638,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
 
     ordered = [rows[s] for s in sorted(specs, key=lambda s: (cfg.models.index(s[0]), PIPELINES.index(s[1]), s[2]))]
     notes = []
-    if len(models) == 2 and models["ggcnn"].digest == models["ggcnn_plus"].digest:
+    if {"ggcnn", "ggcnn_plus"} <= models.keys() and models["ggcnn"].digest == models["ggcnn_plus"].digest:
         notes.append("the GG-CNN+ rows use the same weights as the GG-CNN rows (no GG-CNN+ weights were given): "
                      "they repeat the GG-CNN result and say nothing about GG-CNN+")
     meta = dict(
@@ -584,7 +651,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
         size_planar=cfg.size_planar, size_ortho=cfg.size_ortho,
         weights={m: dict(source=v.source, digest=v.digest) for m, v in models.items()}, notes=notes,
         inference={m: v._asdict() for m, v in inference.items()}, inference_from=cfg.inference_from,
-        config=dataclasses.asdict(cfg), wall_s=time.perf_counter() - t_start,
+        ortho=cfg.ortho, config=dataclasses.asdict(cfg), wall_s=time.perf_counter() - t_start,
     )
     summary = dict(meta=meta, rows=[{k: v for k, v in r.items() if k != "scenes"} for r in ordered],
                    computed=computed)
@@ -615,7 +682,7 @@ def parse_args(argv: list[str] | None = None) -> Config:
     from gg.config import parse_config
 
     aliases = {f.name.replace("_", "-"): f.name for f in dataclasses.fields(Config)}
-    return parse_config(Config, {"full": {}}, argv, description=__doc__.splitlines()[0], aliases=aliases)[0]
+    return parse_config(Config, PRESETS, argv, description=__doc__.splitlines()[0], aliases=aliases)[0]
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 from gg.types import GGError
+from configs.offnadir import ABLATIONS
 from configs.results_page import PRESETS, Config
 
 
@@ -497,6 +498,62 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
     return lines + [""]
 
 
+def paired_difference(a: list[bool], b: list[bool]) -> tuple[float, float, float]:
+    """(mean of a - b, 95 % interval) of two paired 0/1 verdict lists (the same scenes): the normal
+    approximation of the mean of the per-scene differences."""
+    import numpy as np
+
+    d = np.asarray(a, float) - np.asarray(b, float)
+    half = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
+    return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
+
+
+def ablation_section(results: Path, shipped) -> list[str]:
+    """Issue 20 item 3: each deviation from the thesis put back on its own, on validation objects."""
+    lines = ["## 2c. Ablations: our deviations from the thesis's orthographic pipeline, one at a time", ""]
+    files = {name: load(results / "ablation" / f"{name}.json") for name in ABLATIONS}
+    command = "python experiments/offnadir.py --preset ablation_{" + ",".join(ABLATIONS) + "}"
+    ours = files.get("ours")
+    if ours is None:
+        return lines + [not_run(command), ""]
+    what = {"table_fill": "top view's background filled with the lowest object point (thesis) instead of the table",
+            "roi": "the thesis code's ROI (±2 m, up to 2 m) instead of ±0.5 m, up to 1 m",
+            "sigma": "post-processing σ quality 5, no angle smoothing (thesis code) instead of 2 / 2 / 1",
+            "collision": "the thesis's table test on the grasp's end points instead of the jaw boxes on every view"}
+    meta = ours.get("meta", {})
+    digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
+    lines += [provenance(ours, "experiments/offnadir.py", "ablation/ours.json"), weights_line(digests, shipped),
+              f"- {meta.get('n_scenes', NOT_RECORDED)} scenes of validation objects (train-split folders ending in 5; "
+              "never the test split), orthographic pipeline with its defaults (view rule "
+              f"`{meta.get('config', {}).get('view', NOT_RECORDED)}`, padding "
+              f"{meta.get('config', {}).get('padding', NOT_RECORDED)}); each other file changes one setting back to "
+              "the thesis's, on the same scenes and trial keys",
+              "- Δ = thesis setting − ours, in points, with the 95 % interval of the paired per-scene difference; "
+              "a deviation stays the default only where it helps (Δ < 0)", ""]
+    base = {r["key"]: r for r in ours.get("rows", [])}
+    base_scenes = ours.get("per_scene", {})
+    body, missing = [], []
+    for name in (n for n in ABLATIONS if n != "ours"):
+        d = files[name]
+        if d is None:
+            cmd = f"python experiments/offnadir.py --preset ablation_{name}"
+            missing.append(f"- {what.get(name, name)}: {not_run(cmd)}")
+            continue
+        per = d.get("per_scene", {})
+        for r in sorted(d.get("rows", []), key=lambda r: (r["model"], float(r["elevation"]))):
+            b = base.get(r["key"])
+            if b is None:
+                continue
+            a_ok = [x["success"] for x in per.get(r["key"], [])]
+            b_ok = [x["success"] for x in base_scenes.get(r["key"], [])]
+            diff = paired_difference(a_ok, b_ok) if a_ok and len(a_ok) == len(b_ok) else None
+            body.append([what.get(name, name), MODELS.get(r["model"], r["model"]), f"{float(r['elevation']):g}°",
+                         rate_cell(b["success"], b["n"]), rate_cell(r["success"], r["n"]),
+                         f"{100 * diff[0]:+.1f} ({100 * diff[1]:+.1f}, {100 * diff[2]:+.1f})" if diff else "—"])
+    lines += table(["thesis setting", "model", "elev.", "ours", "thesis setting", "Δ (95 % CI)"], body)
+    return lines + ([""] + missing if missing else []) + [""]
+
+
 def view_select_section(d: dict | None, shipped) -> list[str]:
     rel, script, command = SOURCES["view_select"]
     lines = ["## 3. View selection, Table 5.3 extended", ""]
@@ -694,6 +751,7 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += offnadir_section(data["offnadir"], data["clearance"], plots.get("offnadir.png"), shipped)
     lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_top",
                                                            "offnadir_1000_validated", "offnadir_1000")], shipped)
+    lines += ablation_section(results, shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     lines += search_section(data["search"], results)

@@ -10,6 +10,9 @@
   depth images, one `SceneGrasps` per image; a scene whose status is not OK (or whose pose is not
   finite) has no grasp, with the status name as its reason. `ortho_to_grasp` is its adapter from
   `gg.ortho.OrthoResult` to `gg.types.Grasp6D`.
+- `ortho_analytic_grasps`: the non-learned baseline off nadir: the orthographic pipeline's
+  geometry up to its top view, then the antipodal sampler's candidates on that height map, picked
+  by the analytic score (`gg.sim.baselines`), with the pipeline's table check.
 - `scored_candidates`: the data engine's antipodal candidates (`gg.sim.baselines`), ranked by a
   planar network's smoothed quality at their centres: the sampler proposes, the network picks.
 - `sim_success`: runs the found grasps as trials and returns namespaced metrics. **A scene
@@ -26,9 +29,11 @@ transforms (OpenCV camera frame); grasps are `gg.types.Grasp6D` in the world fra
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from gg.sim.camera import Camera, intrinsics
@@ -38,13 +43,15 @@ from gg.sim.types import Scenes
 from gg.types import GGError, Grasp6D, PixelGrasps
 
 __all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp", "jaws_of",
-           "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "sim_success", "NO_GRASP",
-           "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE"]
+           "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "ortho_analytic_grasps",
+           "sim_success", "NO_GRASP",
+           "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE"]
 
 NO_GRASP = "no_grasp"
 REASON_NO_PEAK = "no peak above the quality threshold"
 REASON_TABLE = "every peak's gripper hits the table"
 REASON_NONFINITE = "non-finite grasp"
+REASON_NO_CANDIDATE = "no antipodal candidate on the top view that clears the table"
 
 
 class PlanarResult(NamedTuple):
@@ -311,6 +318,113 @@ def ortho_grasps(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *
         parts.append((grasp, found, reason, np.asarray(r.view)[:m].astype(int)))
     grasp = Grasp6D(*(np.concatenate([p[0][f] for p in parts]) for f in range(3)))
     return SceneGrasps(grasp, *(np.concatenate([p[i] for p in parts]) for i in (1, 2, 3)))
+
+
+@functools.partial(jax.jit, static_argnames=("n", "padding", "settings", "max_steps", "max_width_m", "friction"))
+def _ortho_top_candidates(depth, intr, extrinsics, keys, *, n, padding, settings, max_steps, max_width_m, friction):
+    """Per scene (vmapped): the top view's height map, the sampler's n candidates on it, their
+    world poses and whether each passes the pipeline's checks (`ortho_analytic_grasps`)."""
+    from gg.geometry import transform_points  # pylint: disable=import-outside-toplevel
+    from gg.ortho import OK, VIEW_NAMES, ortho_scene  # pylint: disable=import-outside-toplevel
+    from gg.ortho.grasp import endpoint_clearance, grasp_rotation, jaw_clearance, pixel_to_object  # noqa
+    from gg.sim.dataset import sample_candidates  # pylint: disable=import-outside-toplevel
+
+    top, size, min_height = VIEW_NAMES.index("top"), settings.size, 0.005
+
+    def one(d, ext, key):
+        sc = ortho_scene(d, intr, key, padding=padding, settings=settings)
+        axes, surface, near, known = sc.axes[top], sc.surface[top], sc.near[top], sc.known[top]
+        to_obj = lambda r, c: pixel_to_object(r, c, axes, sc.centre, sc.pixel_size, surface, near, size)
+        grid = jnp.arange(size)
+        points = jax.vmap(lambda r: jax.vmap(lambda c: to_obj(r, c))(grid))(grid)  # (l, l, 3) object frame
+        height = jnp.where(known, points[..., 2], 0.0)
+        # orthographic: a pixel is pixel_size metres at any depth (w_m = w_px · depth / focal, focal 1)
+        cand = sample_candidates(jax.random.fold_in(key, 1), height, jnp.full((size, size), sc.pixel_size),
+                                 n=n, focal_px=1.0, max_width_m=max_width_m, max_steps=max_steps, friction=friction,
+                                 min_height_m=min_height, margin_px=2.0, oversample=4)
+        ri = jnp.clip(jnp.round(cand.row).astype(jnp.int32), 0, size - 1)
+        ci = jnp.clip(jnp.round(cand.col).astype(jnp.int32), 0, size - 1)
+        p = points[ri, ci]
+        rot = jax.vmap(lambda a: grasp_rotation(a, axes))(cand.angle)
+        w = cand.width_px * sc.pixel_size
+        clearance = jaw_clearance(p, rot, w, settings.jaws) if settings.collision == "jaws" else \
+            endpoint_clearance(p, rot, w)
+        ok = cand.valid & known[ri, ci] & (clearance >= settings.jaws.margin) & (sc.status == OK)
+        t_ow = jnp.asarray(ext, jnp.float32) @ sc.plane_to_camera @ sc.object_to_plane
+        return dict(row=cand.row, col=cand.col, width_m=w, ok=ok, mask=known & (height > min_height),
+                    position=transform_points(t_ow, p), rotation=t_ow[:3, :3] @ rot, status=sc.status)
+
+    return jax.vmap(one)(depth, extrinsics, keys)
+
+
+def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64, padding: int = 125,
+                          settings=None, batch: int = 8, gripper: GripperSpec = DEFAULT_GRIPPER) -> SceneGrasps:
+    """The non-learned baseline off nadir, one world-frame grasp (or a reason) per image.
+
+    The orthographic pipeline's geometry (`gg.ortho.ortho_scene`: table plane, object frame,
+    synthetic views) up to its top view, which is an orthographic height map of the object above
+    the table; on it, `gg.sim.dataset.sample_candidates` draws n antipodal candidates as on a nadir
+    image (openings: pixels × the view's pixel size; the views' dilation, `OrthoSettings.radius`,
+    widens them by up to that many pixels at each end, which leaves the jaws room), the pipeline's
+    table check
+    (`OrthoSettings.collision`) and its "centre on the object" rule drop some, and the analytic
+    score (`gg.sim.baselines.silhouette_scores`) picks one. The grasp approaches along the top
+    view's axis, as the orthographic pipeline's top-view grasps do.
+
+    Args:
+      depth_m: (S, H, W) float32 z-depth of `camera`, metres. poses: (S, 4, 4) camera-to-world.
+      camera: the images' intrinsics (`Camera`; its placement is not used).
+      key: scene s of batch b uses fold_in(key, b) split S ways, as `ortho_grasps` (RANSAC), and
+        fold_in(that, 1) for the sampler.
+      n: candidates per image. padding, settings: as `ortho_grasps` (settings None: the default
+        `OrthoSettings` with `gripper`'s jaws). batch: scenes per jitted call.
+      gripper: its maximum opening bounds the candidates; its pad friction sets the cone.
+
+    Returns:
+      `SceneGrasps` with view 2 (top) wherever a grasp is found.
+    """
+    from gg.ortho import STATUS_NAMES, OrthoSettings, VIEW_NAMES  # pylint: disable=import-outside-toplevel
+    from gg.ortho.pipeline import check_settings  # pylint: disable=import-outside-toplevel
+    from gg.sim.baselines import silhouette_scores  # pylint: disable=import-outside-toplevel
+
+    depth_m = np.asarray(depth_m, np.float32)
+    poses = np.asarray(poses, np.float32)
+    if depth_m.ndim != 3 or depth_m.shape[0] == 0 or poses.shape != (depth_m.shape[0], 4, 4):
+        raise GGError(f"ortho_analytic_grasps needs depth (S, H, W) with S >= 1 and poses (S, 4, 4), got "
+                      f"{depth_m.shape} and {poses.shape}")
+    if int(batch) != batch or batch < 1 or int(n) != n or n < 1:
+        raise GGError(f"ortho_analytic_grasps needs integers n >= 1 and batch >= 1, got n={n!r}, batch={batch!r}")
+    settings = OrthoSettings(jaws=jaws_of(gripper)) if settings is None else settings
+    check_settings(settings)
+    if not settings.radius <= int(padding) <= (settings.size - 2) // 2:
+        raise GGError(f"padding must be in [{settings.radius}, {(settings.size - 2) // 2}] pixels, got {padding!r}")
+    s_all, size = depth_m.shape[0], min(int(batch), depth_m.shape[0])
+    k_int = intrinsics(camera)
+    found, reason = np.zeros(s_all, bool), np.full(s_all, "", dtype=object)
+    pos, rot, width = np.zeros((s_all, 3), np.float32), np.tile(np.eye(3, dtype=np.float32), (s_all, 1, 1)), \
+        np.zeros(s_all, np.float32)
+    for b, start in enumerate(range(0, s_all, size)):
+        idx = np.minimum(np.arange(start, start + size), s_all - 1)
+        keys = jax.random.split(jax.random.fold_in(key, b), size)
+        out = jax.device_get(_ortho_top_candidates(
+            depth_m[idx], k_int, poses[idx], keys, n=int(n), padding=int(padding), settings=settings,
+            max_steps=settings.size - 2 * int(padding) + 2, max_width_m=float(gripper.max_opening),
+            friction=float(gripper.pad_friction)))
+        for j in range(min(size, s_all - start)):
+            i = start + j
+            scores = silhouette_scores(out["mask"][j], out["row"][j], out["col"][j], out["width_m"][j], out["ok"][j],
+                                       max_opening=gripper.max_opening)
+            pick = int(np.argmax(scores))
+            if int(out["status"][j]) != 0:
+                reason[i] = STATUS_NAMES[int(out["status"][j])]
+            elif not np.isfinite(scores[pick]):
+                reason[i] = REASON_NO_CANDIDATE
+            else:
+                found[i] = True
+                pos[i], rot[i], width[i] = out["position"][j][pick], out["rotation"][j][pick], out["width_m"][j][pick]
+    grasp = Grasp6D(pos, rot, np.clip(width, 0.0, gripper.max_opening).astype(np.float32))
+    found &= usable(grasp, found, check_table=False)
+    return SceneGrasps(grasp, found, reason.astype(str), np.where(found, VIEW_NAMES.index("top"), -1))
 
 
 def sim_success(scenes: Scenes, grasp: Grasp6D, found, key: jax.Array, *, backend: str = "c",

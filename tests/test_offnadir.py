@@ -33,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 offnadir = load_script("experiments/offnadir.py")
+from configs.offnadir import ABLATIONS  # noqa: E402  (load_script put experiments/ on the path)
 
 
 def test_summarize_row_reports_sim_success_verdicts():
@@ -87,6 +88,32 @@ def test_bad_config():
         offnadir.check_config(offnadir.Config(split="train"))
     with pytest.raises(offnadir.GGError, match="trial_chunk=0"):
         offnadir.check_config(offnadir.Config(trial_chunk=0))
+
+
+def test_ortho_overrides_and_ablation_presets():
+    cfg = offnadir.Config(ortho='{"collision": "endpoints", "roi": [-2, 2, -2, 2, -0.01, 2]}', threshold=0.3)
+    s = offnadir.ortho_settings(cfg)
+    assert s.collision == "endpoints" and s.roi == (-2, 2, -2, 2, -0.01, 2) and s.threshold == 0.3
+    assert offnadir.ortho_settings(offnadir.Config()) == offnadir.OrthoSettings(threshold=0.2)
+    for bad, msg in (('{"bogus": 1}', "not OrthoSettings fields"), ('{"threshold": 0.5}', "threshold is its own"),
+                     ("[1", "JSON object"), ('{"collision": "none"}', "collision must be one of"),
+                     ('{"sigma_quality": -1}', "sigma_quality")):
+        with pytest.raises(offnadir.GGError, match=msg):
+            offnadir.check_config(offnadir.Config(ortho=bad))
+    defaults = offnadir.OrthoSettings()
+    for name, over in ABLATIONS.items():
+        cfg = offnadir.parse_args(["--preset", f"ablation_{name}"])
+        assert cfg.split == "val" and cfg.out == f"results/ablation/{name}" and cfg.pipelines == ("ortho",)
+        s = offnadir.ortho_settings(cfg)
+        changed = {f for f in over if getattr(s, f) != getattr(defaults, f)}
+        assert changed == set(over), name  # each preset changes exactly its own deviation
+        assert offnadir.parse_args(offnadir._cli_args(cfg)) == cfg
+    # a default orthographic row stores its settings as before the collision field, so old rows still load
+    model = offnadir.Model(None, None, "x", "d")
+    keys = lambda c: offnadir.prediction_settings(c, "sc", model._replace(arch=object()), "ortho", 60.0)[
+        "knobs"]["settings"]
+    assert "collision" not in keys(offnadir.Config())
+    assert keys(offnadir.Config(ortho='{"collision": "endpoints"}'))["collision"] == "endpoints"
 
 
 def test_plot_draws_every_model_and_pipeline(tmp_path):

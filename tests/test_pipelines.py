@@ -210,6 +210,34 @@ def test_ortho_grasps_batches_keys_and_keeps_failed_scenes():
 
 
 
+def test_ortho_analytic_grasps_on_the_top_view_of_a_box():
+    """The baseline off nadir: antipodal candidates on the orthographic top view of a 12 × 6 × 6 cm
+    box, picked by the analytic score: the grasp comes down on the top face (approach world -z),
+    closes across the narrow 6 cm side near the centre, and an empty scene keeps its status."""
+    size = 200
+    cam = Camera(elevation_deg=60.0, height=size, width=size)
+    k = intrinsics(cam)
+    exts = np.stack([ortho_camera(e, size=size)[1] for e in (30, 60, 60)]).astype(np.float32)
+    depth = np.stack([ortho_render(k, exts[0], size, (BOX,)), ortho_render(k, exts[1], size, (BOX,)),
+                      ortho_render(k, exts[2], size, ())]).astype(np.float32)
+    sg = pipelines.ortho_analytic_grasps(depth, exts, cam, jax.random.key(0), batch=2)
+    np.testing.assert_array_equal(sg.found, [True, True, False])
+    assert list(sg.reason) == ["", "", STATUS_NAMES[EMPTY_OBJECT]] and list(sg.view[:2]) == [2, 2]
+    for i in range(2):
+        pos, rot, width = sg.grasp.position[i], sg.grasp.rotation[i], float(sg.grasp.width[i])
+        np.testing.assert_allclose(rot[:, 2], [0, 0, -1], atol=0.05)  # approach: straight down
+        assert abs(rot[1, 0]) > 0.95  # closing along world y, the box's 6 cm side
+        assert pos[2] == pytest.approx(0.06, abs=0.006) and abs(pos[0]) < 0.03 and abs(pos[1]) < 0.01
+        # the chord across 6 cm, widened by the views' dilation (3 px of ~2.3 mm a side) and the 2 px margin
+        assert 0.06 < width < 0.085
+    again = pipelines.ortho_analytic_grasps(depth, exts, cam, jax.random.key(0), batch=2)
+    np.testing.assert_array_equal(sg.grasp.position, again.grasp.position)  # same key, same bits
+    with pytest.raises(GGError, match="poses"):
+        pipelines.ortho_analytic_grasps(depth, exts[:2], cam, jax.random.key(0))
+    with pytest.raises(GGError, match="padding"):
+        pipelines.ortho_analytic_grasps(depth, exts, cam, jax.random.key(0), padding=10_000)
+
+
 def test_scored_candidates_picks_the_candidate_the_network_scores_best(cube_scenes, monkeypatch):
     import gg.nets.postprocess as pp
     from gg.sim.baselines import best_candidate, sample_image_candidates

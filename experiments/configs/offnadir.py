@@ -1,15 +1,17 @@
-"""`experiments/offnadir.py`'s settings: its `Config` and the model and pipeline names.
+"""`experiments/offnadir.py`'s settings: its `Config`, `PRESETS` and the model and pipeline names.
 
     python experiments/offnadir.py --backend c --out results/offnadir_1000    # MuJoCo C, every core
     python experiments/offnadir.py --backend mjx --out results/offnadir_1000  # MJX on a GPU
+    python experiments/offnadir.py --preset ablation_collision               # one ablation (see ABLATIONS)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 
 
-MODELS = ("ggcnn", "ggcnn_plus", "rss")
+MODELS = ("ggcnn", "ggcnn_plus", "rss", "analytic")  # analytic: the non-learned baseline (no weights)
 PIPELINES = ("straight_in", "ortho", "top_down")
 
 
@@ -23,7 +25,10 @@ class Config:
 
     Weights: `gg.nets.load_pretrained(model)` for ggcnn and ggcnn_plus, and the published Keras
     file in ../shared/weights for rss, unless --weights-ggcnn / --weights-ggcnn-plus /
-    --weights-rss give a Keras .hdf5 or a gg .msgpack checkpoint.
+    --weights-rss give a Keras .hdf5 or a gg .msgpack checkpoint. "analytic" has none: the
+    antipodal sampler's candidates picked by the analytic score (`gg.sim.baselines`), on the
+    image itself for the planar pipelines (straight-in: executed along the optical axis) and on
+    the orthographic top view for "ortho" (`gg.pipelines.ortho_analytic_grasps`).
     """
 
     objects: int = 100  # first N objects of the split
@@ -43,6 +48,7 @@ class Config:
     size_planar: int = 300  # straight-in and top-down images (thesis)
     size_ortho: int = 500  # orthographic pipeline input (thesis)
     k: int = 5  # peaks tried per scene (thesis n_attempts)
+    candidates: int = 64  # the analytic baseline's antipodal candidates per scene (gg.sim.baselines)
     threshold: float = 0.2  # peak quality threshold (both pipelines)
     clearance_check: bool = False  # planar pipelines: skip peaks whose gripper hits the table
     view: str = "entropy"  # orthographic view selection
@@ -56,3 +62,25 @@ class Config:
     # (e.g. results/scale/scale_select.json) = each network's settings chosen on validation objects: the image
     # resampled by distance_m / its reference distance, its threshold and TTA (refused if chosen for other weights)
     inference_from: str = ""
+    # orthographic rows: a JSON object of `gg.ortho.OrthoSettings` fields to override (ablations), e.g.
+    # '{"collision": "endpoints"}' or '{"roi": [-2, 2, -2, 2, -0.01, 2]}'; "" = the defaults
+    ortho: str = ""
+
+
+# Our deviations from the thesis's orthographic pipeline, one at a time (issue 20): each preset runs the
+# orthographic rows of GG-CNN+ and GG-CNN at 30° and 60° on the validation objects (train-split folders
+# ending in 5: 90 objects × 10 drops), with that one setting put back to the thesis's. "ablation_ours" is
+# the defaults on the same scenes. Outputs: results/ablation/<name>.{md,json,png}; the results page's
+# ablation table reads them.
+ABLATIONS = {
+    "ours": {},
+    "table_fill": {"table_background": False},  # top view's background: the lowest object point
+    "roi": {"roi": [-2.0, 2.0, -2.0, 2.0, -0.01, 2.0]},  # the thesis code's ROI, plane frame, metres
+    "sigma": {"sigma_quality": 5.0, "sigma_angle": 0.0},  # the thesis code's σ 5 / – / 1 (width σ 1 as ours)
+    "collision": {"collision": "endpoints"},  # the thesis's ground test on the grasp's end points
+}
+ABLATION_BASE = dict(split="val", elevations=(30.0, 60.0), pipelines=("ortho",), models=("ggcnn_plus", "ggcnn"),
+                     backend="c")
+PRESETS = {"full": {}} | {
+    f"ablation_{name}": dict(ABLATION_BASE, out=f"results/ablation/{name}", ortho=json.dumps(over) if over else "")
+    for name, over in ABLATIONS.items()}

@@ -85,6 +85,19 @@ def jaw_clearance(position: jax.Array, rotation: jax.Array, width_m: jax.Array, 
                             tip_depth=jaws.tip_depth)
 
 
+def endpoint_clearance(position: jax.Array, rotation: jax.Array, width_m: jax.Array) -> jax.Array:
+    """Height (metres, object frame z) of the lower of the grasp's two end points p ± x·w/2.
+
+    x is the closing axis (rotation column 0) and w the opening: the points where the jaws'
+    inner faces meet the object's outline. This is the thesis's ground collision test for the
+    front and side views (docs/original_code.md §6, "Grasp"; its code's version always passed,
+    §9.2 item 4c); it ignores the jaws' own size, which `jaw_clearance` accounts for.
+    """
+    r = jnp.asarray(rotation, jnp.float32)
+    return (jnp.asarray(position, jnp.float32)[..., 2]
+            - 0.5 * jnp.abs(r[..., 2, 0]) * jnp.asarray(width_m, jnp.float32))
+
+
 def clears_table(position: jax.Array, rotation: jax.Array, width_m: jax.Array, jaws: Jaws) -> jax.Array:
     """() bool: both jaws stay at least `jaws.margin` above the table."""
     return jaw_clearance(position, rotation, width_m, jaws) >= jaws.margin

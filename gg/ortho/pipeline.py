@@ -28,7 +28,7 @@ from gg.nets.arch import Arch, check_arch, check_params, init
 from gg.nets.arch import apply
 from gg.nets.postprocess import MAX_K, MAX_SIGMA_PX, grasps_from_maps, smooth_maps
 from gg.geometry import depth_to_points, rotate_directions, transform_points
-from gg.ortho.grasp import Jaws, grasp_rotation, jaw_clearance, pixel_to_object
+from gg.ortho.grasp import Jaws, endpoint_clearance, grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
 from gg.ortho.segment import DEFAULT_ROI, object_to_plane, plane_to_camera, segment_object, to_frame
 from gg.ortho.views import VIEW_NAMES, view_geometry, synthesize_views
@@ -39,6 +39,7 @@ STATUS_NAMES = ("ok", "no valid depth (all NaN, inf or <= 0)", "no table plane f
                 "no object points above the table", "object outside the ROI",
                 "no grasp on the object whose jaws clear the table")
 VIEWS = ("entropy", "mass") + VIEW_NAMES
+COLLISIONS = ("jaws", "endpoints")  # OrthoSettings.collision
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +62,11 @@ class OrthoSettings:
         the table-height fill is the height map a top-down network was trained on. See
         `gg.ortho.views.synthesize_views`.
     jaws: gripper jaw geometry for the table collision check.
+    collision: the table collision check every view's candidates must pass (`COLLISIONS`):
+        "jaws" (default): both jaw boxes clear the table by `jaws.margin`
+        (`gg.ortho.grasp.jaw_clearance`); "endpoints": the thesis's test, the grasp's two end
+        points stay `jaws.margin` above the table (`gg.ortho.grasp.endpoint_clearance`; it lets
+        front and side grasps whose jaws reach into the table through).
     sigma_quality, sigma_angle, sigma_width, min_distance, threshold: network post-processing
         (`gg.nets.postprocess`; the defaults are PyTorch GG-CNN's, the thesis used σ_q = 5, no
         angle smoothing).
@@ -80,6 +86,7 @@ class OrthoSettings:
     soft_temperature: float | None = None
     table_background: bool = True
     jaws: Jaws = Jaws()
+    collision: str = "jaws"
     sigma_quality: float = 2.0
     sigma_angle: float = 2.0
     sigma_width: float = 1.0
@@ -129,7 +136,8 @@ class OrthoResult(NamedTuple):
         for "mass"). entropy, mass: (3,) both scores.
     grasps: `PixelGrasps` with fields (k,), the pixel grasps of the chosen view.
     choice: () int32, the index into `grasps` of the grasp taken.
-    clearance: (k,) metres, lowest jaw point above the table for each candidate.
+    clearance: (k,) metres, each candidate's height above the table by `OrthoSettings.collision`'s
+      rule (the lowest jaw point, or the lower grasp end point).
     pixel_size: () metres per pixel of the synthetic images.
     plane_normal: (3,) world frame, the table normal (up).
     object_to_world: (4, 4) the object frame (origin on the table under the object centroid).
@@ -312,7 +320,8 @@ def _view_candidates(arch, params, sc: OrthoScene, v, k: int, s: OrthoSettings) 
         p = pixel_to_object(row, col, axes, sc.centre, sc.pixel_size, sc.surface[v], sc.near[v], s.size)
         r = grasp_rotation(angle, axes)
         w = width_px * sc.pixel_size
-        return p, r, w, jaw_clearance(p, r, w, s.jaws), sc.known[v, row, col]
+        clearance = jaw_clearance(p, r, w, s.jaws) if s.collision == "jaws" else endpoint_clearance(p, r, w)
+        return p, r, w, clearance, sc.known[v, row, col]
 
     p, r, w, clearance, on_object = jax.vmap(candidate)(g.row, g.col, g.angle, g.width_px)
     # a centre on the fill has no surface to aim at; a jaw below the table collides
@@ -427,6 +436,8 @@ def check_settings(settings) -> None:
         as_float("settings.soft_temperature", s.soft_temperature, lo=1e-9)
     if not isinstance(s.table_background, bool):
         raise GGError(f"settings.table_background must be True or False, got {s.table_background!r}")
+    if s.collision not in COLLISIONS:
+        raise GGError(f"settings.collision must be one of {', '.join(COLLISIONS)}, got {s.collision!r}")
     if not isinstance(s.jaws, Jaws):
         raise GGError(f"settings.jaws must be a gg.ortho.grasp.Jaws, got {type(s.jaws).__name__}")
     for name in Jaws._fields:

@@ -1,4 +1,4 @@
-"""Non-learned top-down baselines: the antipodal sampler's candidates, picked by a rule.
+"""Non-learned baselines: the antipodal sampler's candidates, picked by a rule.
 
 - `analytic_choice`: the candidate with the best analytic score
   `score = -‖c - centroid‖ / r - w / w_max`: grasp centres near the silhouette's centroid (c
@@ -11,7 +11,11 @@
 Both pick among usable candidates only (`gg.sim.executors.usable`: the gripper clears the table).
 
 Both are the candidates of `gg.sim.dataset.sample_candidates` (antipodal test on the depth
-silhouette, friction cone of the gripper's pads), so the baselines differ only in the pick.
+silhouette, friction cone of the gripper's pads), so the baselines differ only in the pick. They
+are executed top-down (approach = world -z) or, off nadir, straight in along the optical axis,
+where the chords lie in the image plane that the jaws close in. `silhouette_scores` is the score
+alone, for candidates on any image (`gg.pipelines.ortho_analytic_grasps` uses it on the
+orthographic top view).
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from gg.sim.executors import execute_pixels, usable
 from gg.sim.gripper import DEFAULT_GRIPPER
 from gg.types import Grasp6D
 
-__all__ = ["sample_image_candidates", "analytic_scores", "best_candidate", "analytic_choice", "random_choice"]
+__all__ = ["sample_image_candidates", "analytic_scores", "silhouette_scores", "best_candidate", "analytic_choice",
+           "random_choice"]
 
 
 def sample_image_candidates(depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64) -> Candidates:
@@ -65,25 +70,40 @@ def analytic_scores(depth_m, poses, camera: Camera, cand: Candidates) -> np.ndar
     k = intrinsics(camera)
     height = np.asarray(_heights(jnp.asarray(depth), jnp.asarray(poses, jnp.float32), k.fx, k.fy, k.cx, k.cy))
     mask = (height > 0.005) & (depth < camera.far)
-    s = depth.shape[0]
     scores = np.full(np.asarray(cand.row).shape, -np.inf)
-    for i in range(s):
-        rows, cols = np.nonzero(mask[i])
-        if len(rows) == 0:
-            continue
-        centroid = np.array([rows.mean(), cols.mean()])
-        radius = math.sqrt(len(rows) / math.pi)
+    for i in range(depth.shape[0]):
         r, c = np.asarray(cand.row[i]), np.asarray(cand.col[i])
         ri = np.clip(np.round(r).astype(int), 0, depth.shape[1] - 1)
         ci = np.clip(np.round(c).astype(int), 0, depth.shape[2] - 1)
         width_m = np.asarray(cand.width_px[i]) * depth[i][ri, ci] / k.fx
-        score = -np.hypot(r - centroid[0], c - centroid[1]) / radius - width_m / DEFAULT_GRIPPER.max_opening
-        scores[i] = np.where(np.asarray(cand.valid[i]), score, -np.inf)
+        scores[i] = silhouette_scores(mask[i], r, c, width_m, cand.valid[i])
     return scores
 
 
-def _all_grasps(depth_m, poses, camera, cand: Candidates):
-    grasp = execute_pixels(depth_m, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode="top_down")
+def silhouette_scores(mask, row, col, width_m, valid, *,
+                      max_opening: float = DEFAULT_GRIPPER.max_opening) -> np.ndarray:
+    """(n,) analytic scores (module docstring) of n candidates on one image's silhouette.
+
+    Args:
+      mask: (H, W) bool, the object's pixels. row, col: (n,) candidate centres, pixels.
+      width_m: (n,) openings, metres. valid: (n,) bool, slots that hold a candidate.
+      max_opening: the gripper's widest opening, metres.
+
+    Returns:
+      float64 scores, -inf for invalid slots and for every slot of an empty silhouette.
+    """
+    rows, cols = np.nonzero(np.asarray(mask, bool))
+    row, col = np.asarray(row, np.float64), np.asarray(col, np.float64)
+    if len(rows) == 0:
+        return np.full(row.shape, -np.inf)
+    centroid = np.array([rows.mean(), cols.mean()])
+    radius = math.sqrt(len(rows) / math.pi)
+    score = -np.hypot(row - centroid[0], col - centroid[1]) / radius - np.asarray(width_m) / max_opening
+    return np.where(np.asarray(valid, bool), score, -np.inf)
+
+
+def _all_grasps(depth_m, poses, camera, cand: Candidates, mode: str = "top_down"):
+    grasp = execute_pixels(depth_m, poses, cand.row, cand.col, cand.angle, cand.width_px, camera, mode=mode)
     grasp = Grasp6D(*(np.asarray(x) for x in grasp))
     return grasp, usable(grasp, cand.valid)
 
@@ -93,21 +113,22 @@ def _pick(grasp: Grasp6D, ok: np.ndarray, pick: np.ndarray):
     return Grasp6D(*(np.asarray(x)[s, pick][:, None] for x in grasp)), ok[s, pick][:, None]
 
 
-def best_candidate(depth_m, poses, camera: Camera, cand: Candidates, scores):
+def best_candidate(depth_m, poses, camera: Camera, cand: Candidates, scores, *, mode: str = "top_down"):
     """(grasp (S, 1), found (S, 1), score (S, 1)): the usable candidate with the highest of the (S, n)
     `scores` in each image (usable: its gripper clears the table, `gg.sim.executors.usable`; ties: the
-    earlier candidate); found is False where no candidate is usable."""
-    grasp, ok = _all_grasps(depth_m, poses, camera, cand)
+    earlier candidate); found is False where no candidate is usable. mode: how the pixel grasps are
+    executed (`gg.sim.executors.execute_pixels`: "top_down", or "straight_in" along the optical axis)."""
+    grasp, ok = _all_grasps(depth_m, poses, camera, cand, mode)
     scores = np.where(ok, np.asarray(scores, float), -np.inf)
     pick = np.argmax(scores, axis=1)
     g, found = _pick(grasp, ok, pick)
     return g, found, np.where(found, scores[np.arange(len(pick)), pick][:, None], 0.0)
 
 
-def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates):
+def analytic_choice(depth_m, poses, camera: Camera, cand: Candidates, *, mode: str = "top_down"):
     """(grasp (S, 1), found (S, 1), score (S, 1)): the candidate of each image with the best analytic
-    score (`best_candidate`)."""
-    return best_candidate(depth_m, poses, camera, cand, analytic_scores(depth_m, poses, camera, cand))
+    score (`best_candidate`, executed by `mode`)."""
+    return best_candidate(depth_m, poses, camera, cand, analytic_scores(depth_m, poses, camera, cand), mode=mode)
 
 
 def random_choice(depth_m, poses, camera: Camera, cand: Candidates):

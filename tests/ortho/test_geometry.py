@@ -266,6 +266,18 @@ def test_jaw_clearance_hand_derived():
     assert float(grasp.jaw_clearance(jnp.array([0, 0, 0.03]), down, 0.04, deep)) == pytest.approx(0.01, abs=1e-7)
 
 
+def test_endpoint_clearance_hand_derived():
+    # closing axis tilted 30° out of the horizontal: the lower end point is sin 30° · w/2 below p
+    c, sn = math.cos(math.pi / 6), math.sin(math.pi / 6)
+    closing = jnp.array([c, 0.0, sn])
+    approach = jnp.array([0.0, 1.0, 0.0])
+    rot = jnp.stack([closing, jnp.cross(approach, closing), approach], axis=1)
+    assert float(grasp.endpoint_clearance(jnp.array([0, 0, 0.03]), rot, 0.04)) == pytest.approx(0.02, abs=1e-7)
+    # a horizontal closing axis: both end points at the grasp point's height, whatever the jaws' size
+    down = jnp.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])
+    assert float(grasp.endpoint_clearance(jnp.array([0, 0, 0.03]), down, 0.1)) == pytest.approx(0.03, abs=1e-7)
+
+
 # ----------------------------------------------------------------------------- gradients
 
 def _fd(f, x, v, eps):

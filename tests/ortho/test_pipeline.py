@@ -124,6 +124,25 @@ def test_bad_scenes_give_their_status_or_error(params):
         predict_grasp_6dof(TOY, toy_params(-1.0), d, k, ext, jax.random.key(0))
 
 
+def test_collision_rule_endpoints_against_jaws(params):
+    """The toy network's angle is 0, so a front-view grasp closes horizontally with the jaws'
+    width (column 1) vertical: the jaw rule's clearance is the end points' minus finger_width / 2,
+    candidate by candidate, and the end-point rule accepts what the jaw rule accepts and more."""
+    d, k, ext = scene(60, (BOX,), size=SIZE)
+    out = {}
+    for rule in P.COLLISIONS:
+        out[rule] = jax.device_get(predict_grasp_6dof(TOY, params, d, k, ext, jax.random.key(0), view="front",
+                                                      settings=OrthoSettings(collision=rule), raw_status=True))
+    jaws, ends = out["jaws"], out["endpoints"]
+    valid = np.asarray(jaws.grasps.valid)
+    assert valid.sum() >= 2
+    np.testing.assert_array_equal(np.asarray(ends.grasps.row), np.asarray(jaws.grasps.row))
+    np.testing.assert_allclose(np.asarray(jaws.clearance)[valid],
+                               np.asarray(ends.clearance)[valid] - P.Jaws().finger_width / 2, atol=1e-5)
+    with pytest.raises(GGError, match="collision"):
+        predict_grasp_6dof(TOY, params, d, k, ext, jax.random.key(0), settings=OrthoSettings(collision="none"))
+
+
 def test_bad_input_raises(params):
     d, k, ext = scene(60, (BOX,), size=SIZE)
     key = jax.random.key(0)
