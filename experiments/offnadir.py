@@ -392,8 +392,8 @@ def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str
                          settings=dataclasses.asdict(ortho_settings(cfg)))
     elif pipeline == "ortho":
         settings = dataclasses.asdict(ortho_settings(cfg))
-        if settings["collision"] == OrthoSettings.collision:  # absent at its default, so that rows made
-            del settings["collision"]  # before this field still load
+        if settings["collision"] == "jaws":  # absent for the rule of the rows made before this field
+            del settings["collision"]  # existed, so that they still load
         knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
     else:
         knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)

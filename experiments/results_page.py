@@ -117,7 +117,7 @@ SOURCES = {
                              "python experiments/offnadir.py --backend c --out results/offnadir_1000_pad125"),
     "offnadir_1000_top": ("offnadir_1000_top.json", "experiments/offnadir.py",
                           "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines ortho --view top "
-                          "--out results/offnadir_1000_top"),
+                          "--models ggcnn ggcnn_plus rss --out results/offnadir_1000_top"),
     "offnadir_1000_validated": ("offnadir_1000_validated.json", "experiments/offnadir.py",
                                 "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines "
                                 "straight_in --out results/offnadir_1000_validated "

@@ -9,6 +9,7 @@ evaluation dropped such scenes). Same architecture, so both slots share one comp
 from __future__ import annotations
 
 import gg.ortho as ortho_status
+import dataclasses
 import json
 import os
 import shutil
@@ -33,7 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 offnadir = load_script("experiments/offnadir.py")
-from configs.offnadir import ABLATIONS  # noqa: E402  (load_script put experiments/ on the path)
+from configs.offnadir import ABLATION_OURS, ABLATIONS  # noqa: E402  (load_script put experiments/ on the path)
 
 
 def test_summarize_row_reports_sim_success_verdicts():
@@ -100,20 +101,20 @@ def test_ortho_overrides_and_ablation_presets():
                      ('{"sigma_quality": -1}', "sigma_quality")):
         with pytest.raises(offnadir.GGError, match=msg):
             offnadir.check_config(offnadir.Config(ortho=bad))
-    defaults = offnadir.OrthoSettings()
+    ours = offnadir.ortho_settings(offnadir.Config(ortho=json.dumps(ABLATION_OURS)))
     for name, over in ABLATIONS.items():
         cfg = offnadir.parse_args(["--preset", f"ablation_{name}"])
         assert cfg.split == "val" and cfg.out == f"results/ablation/{name}" and cfg.pipelines == ("ortho",)
         s = offnadir.ortho_settings(cfg)
-        changed = {f for f in over if getattr(s, f) != getattr(defaults, f)}
-        assert changed == set(over), name  # each preset changes exactly its own deviation
+        changed = {f.name for f in dataclasses.fields(s) if getattr(s, f.name) != getattr(ours, f.name)}
+        assert changed == set(over), name  # each preset changes exactly its own deviation from ours
         assert offnadir.parse_args(offnadir._cli_args(cfg)) == cfg
     # a default orthographic row stores its settings as before the collision field, so old rows still load
     model = offnadir.Model(None, None, "x", "d")
     keys = lambda c: offnadir.prediction_settings(c, "sc", model._replace(arch=object()), "ortho", 60.0)[
         "knobs"]["settings"]
-    assert "collision" not in keys(offnadir.Config())
-    assert keys(offnadir.Config(ortho='{"collision": "endpoints"}'))["collision"] == "endpoints"
+    assert "collision" not in keys(offnadir.Config(ortho='{"collision": "jaws"}'))  # as rows made before it
+    assert keys(offnadir.Config())["collision"] == "endpoints"
 
 
 def test_plot_draws_every_model_and_pipeline(tmp_path):

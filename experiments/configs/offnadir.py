@@ -69,9 +69,12 @@ class Config:
 
 # Our deviations from the thesis's orthographic pipeline, one at a time (issue 20): each preset runs the
 # orthographic rows of GG-CNN+ and GG-CNN at 30° and 60° on the validation objects (train-split folders
-# ending in 5: 90 objects × 10 drops), with that one setting put back to the thesis's. "ablation_ours" is
-# the defaults on the same scenes. Outputs: results/ablation/<name>.{md,json,png}; the results page's
-# ablation table reads them.
+# ending in 5: 100 objects × 10 drops) with the settings we deviated with (ABLATION_OURS, the defaults when
+# the ablation ran) and that one setting put back to the thesis's (ABLATIONS); "ablation_ours" changes
+# none. Outputs: results/ablation/<name>.{md,json,png}; the results page's ablation table reads them.
+# Where the thesis's setting did as well or better, it is now the default (gg.ortho.OrthoSettings).
+ABLATION_OURS = {"table_background": True, "roi": [-0.5, 0.5, -0.5, 0.5, -0.01, 1.0], "sigma_quality": 2.0,
+                 "sigma_angle": 2.0, "sigma_width": 1.0, "collision": "jaws"}
 ABLATIONS = {
     "ours": {},
     "table_fill": {"table_background": False},  # top view's background: the lowest object point
@@ -82,5 +85,5 @@ ABLATIONS = {
 ABLATION_BASE = dict(split="val", elevations=(30.0, 60.0), pipelines=("ortho",), models=("ggcnn_plus", "ggcnn"),
                      backend="c")
 PRESETS = {"full": {}} | {
-    f"ablation_{name}": dict(ABLATION_BASE, out=f"results/ablation/{name}", ortho=json.dumps(over) if over else "")
+    f"ablation_{name}": dict(ABLATION_BASE, out=f"results/ablation/{name}", ortho=json.dumps(ABLATION_OURS | over))
     for name, over in ABLATIONS.items()}

@@ -63,10 +63,11 @@ class OrthoSettings:
         `gg.ortho.views.synthesize_views`.
     jaws: gripper jaw geometry for the table collision check.
     collision: the table collision check every view's candidates must pass (`COLLISIONS`):
-        "jaws" (default): both jaw boxes clear the table by `jaws.margin`
-        (`gg.ortho.grasp.jaw_clearance`); "endpoints": the thesis's test, the grasp's two end
-        points stay `jaws.margin` above the table (`gg.ortho.grasp.endpoint_clearance`; it lets
-        front and side grasps whose jaws reach into the table through).
+        "endpoints" (default): the thesis's test, the grasp's two end points stay `jaws.margin`
+        above the table (`gg.ortho.grasp.endpoint_clearance`); "jaws": both jaw boxes clear the
+        table by `jaws.margin` (`gg.ortho.grasp.jaw_clearance`), which also rejects front and
+        side grasps whose jaws would reach into the table, and succeeded less often in the
+        simulator (docs/results.md §2c).
     sigma_quality, sigma_angle, sigma_width, min_distance, threshold: network post-processing
         (`gg.nets.postprocess`; the defaults are PyTorch GG-CNN's, the thesis used σ_q = 5, no
         angle smoothing).
@@ -86,7 +87,7 @@ class OrthoSettings:
     soft_temperature: float | None = None
     table_background: bool = True
     jaws: Jaws = Jaws()
-    collision: str = "jaws"
+    collision: str = "endpoints"
     sigma_quality: float = 2.0
     sigma_angle: float = 2.0
     sigma_width: float = 1.0

@@ -21,9 +21,10 @@ import jax.numpy as jnp
 from gg.geometry import make_transform, normalize
 from gg.ortho.plane import CAMERA_AIM, Plane, weighted_pca
 
-# thesis ROI is [-2, 2] x [-2, 2] x [-0.01, 2] m around the inlier centroid; ours is centred on the
-# aim point, so a tighter box keeps clutter at the image border out.
-DEFAULT_ROI = (-0.5, 0.5, -0.5, 0.5, -0.01, 1.0)
+# the thesis's ROI extents, [-2, 2] x [-2, 2] x [-0.01, 2] m, centred on the aim point (the thesis
+# centred it on the inlier centroid). A tighter box (±0.5 m, up to 1 m) changed no verdict on the
+# validation objects (docs/results.md §2c), so the thesis's extents are the default.
+DEFAULT_ROI = (-2.0, 2.0, -2.0, 2.0, -0.01, 2.0)
 
 
 class Segmentation(NamedTuple):

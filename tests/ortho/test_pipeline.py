@@ -100,7 +100,7 @@ def test_same_key_same_output_and_no_recompile(results, params):
 def _status_scenes():
     k, ext = camera(60, size=SIZE)
     rng = np.random.default_rng(0)
-    far_box = Box(centre=(0.0, -0.65, 0.03), half=(0.06, 0.03, 0.03))  # visible, but beyond the ±0.5 m ROI
+    far_box = Box(centre=(0.0, -0.65, 0.03), half=(0.06, 0.03, 0.03))  # visible, but beyond TIGHT_ROI
     return k, ext, {
         NO_DEPTH: np.full((SIZE, SIZE), np.nan, np.float32),
         NO_PLANE: rng.uniform(0.5, 3.0, (SIZE, SIZE)).astype(np.float32),
@@ -109,13 +109,19 @@ def _status_scenes():
     }
 
 
+TIGHT_ROI = OrthoSettings(roi=(-0.5, 0.5, -0.5, 0.5, -0.01, 1.0))  # ±0.5 m, up to 1 m (plane frame)
+
+
 def test_bad_scenes_give_their_status_or_error(params):
     k, ext, cases = _status_scenes()
     for status, depth in cases.items():
-        r = predict_grasp_6dof(TOY, params, depth, k, ext, jax.random.key(0), raw_status=True)
+        r = predict_grasp_6dof(TOY, params, depth, k, ext, jax.random.key(0), raw_status=True, settings=TIGHT_ROI)
         assert int(r.status) == status, P.STATUS_NAMES[status]
         with pytest.raises(GGError, match=P.STATUS_NAMES[status].split(" (")[0]):
-            predict_grasp_6dof(TOY, params, depth, k, ext, jax.random.key(0))
+            predict_grasp_6dof(TOY, params, depth, k, ext, jax.random.key(0), settings=TIGHT_ROI)
+    # with the default (the thesis's ±2 m) ROI the far box is the object
+    far = cases[OUTSIDE_ROI]
+    assert int(predict_grasp_6dof(TOY, params, far, k, ext, jax.random.key(0), raw_status=True).status) == OK
     # a network that finds no peak: status NO_GRASP, never a silent pose
     d, k, ext = scene(60, (BOX,), size=SIZE)
     r = predict_grasp_6dof(TOY, toy_params(-1.0), d, k, ext, jax.random.key(0), raw_status=True)
