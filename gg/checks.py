@@ -138,8 +138,10 @@ def _is_tracer(x: Any) -> bool:
 
 
 @jax.jit
-def _report(params, depth):
-    """(params all finite, per-image (valid, beyond max, below min) pixel counts) of (B, H, W) depth."""
+def value_report(params, depth):
+    """(params all finite, per-image (valid, beyond max, below min) pixel counts) of (B, H, W) depth.
+
+    Traceable: a caller's jit inlines it (see `raise_for_report`)."""
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(l)) for l in jax.tree_util.tree_leaves(params)]
                                or [jnp.bool_(True)]))
     d = depth.astype(jnp.float32)
@@ -176,9 +178,21 @@ def check_values(params: Any, depth, *, batched: bool, check_depth: bool = True)
       depth: (H, W) or (B, H, W) float depth, metres (`batched` says which).
       check_depth: False skips the depth plausibility test (params are always checked).
     """
-    if _is_tracer(depth) or any(_is_tracer(l) for l in jax.tree_util.tree_leaves(params)):
+    if is_traced(params, depth):
         return
-    finite, counts = jax.device_get(_report(params, depth if batched else depth[None]))
+    finite, counts = jax.device_get(value_report(params, depth if batched else depth[None]))
+    raise_for_report(finite, counts, batched=batched, check_depth=check_depth)
+
+
+def is_traced(params: Any, depth) -> bool:
+    """Whether the inputs are being traced (under the caller's jit/vmap): their values are unknown."""
+    return _is_tracer(depth) or any(_is_tracer(l) for l in jax.tree_util.tree_leaves(params))
+
+
+def raise_for_report(finite, counts, *, batched: bool, check_depth: bool = True) -> None:
+    """`check_values`' verdict on a `value_report` already on the host: a GGError for non-finite
+    params or (when `check_depth`) implausible depth units, nothing otherwise. A jitted caller
+    computes the report inside its own computation and fetches it with its result (one round trip)."""
     if not finite:
         raise GGError("params hold NaN or inf values (a diverged training run or a damaged file); "
                       "load other weights or retrain")

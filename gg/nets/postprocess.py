@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from gg.checks import as_array, as_float, as_int, check_float_dtype, check_image_size, check_values
+from gg.checks import (as_array, as_float, as_int, check_float_dtype, check_image_size, is_traced, raise_for_report,
+                       value_report)
 from gg.image import FILL_SMOOTH_ITERATIONS, fill_holes, invalid_mask
 from gg.nets.arch import Arch, apply, check_params, init
 from gg.nets.tta import dihedral_mean
@@ -308,18 +309,32 @@ def _unbatch(tree, batched: bool):
 @functools.partial(jax.jit, static_argnames=("arch", "batched", "k", "sigmas", "mode", "min_distance",
                                              "threshold", "border", "tta"))
 def _predict_grasp_jit(arch, params, depth_m, *, batched, k, sigmas, mode, min_distance, threshold, border, tta):
-    pre = _preprocess_batch(depth_m if batched else depth_m[None])  # whole batch: one hole-filling cond
+    """(grasps, per-image "has a valid pixel", the inputs' `gg.checks.value_report`): the report
+    rides along so that one call checks and predicts with one dispatch and one host transfer."""
+    d = depth_m if batched else depth_m[None]
+    pre = _preprocess_batch(d)  # whole batch: one hole-filling cond
     peaks = jax.vmap(functools.partial(grasps_from_maps, k=k, min_distance=min_distance, threshold=threshold,
                                        border=border))
     g = _per_chunk(lambda x, ok: peaks(_smoothed(arch, params, Preprocessed(x, ok), sigmas, mode, tta)),
                    pre.net_input, pre.ok)
-    return _unbatch(g, batched), pre.ok
+    return _unbatch(g, batched), pre.ok, value_report(params, d)
 
 
 @functools.partial(jax.jit, static_argnames=("arch", "batched", "sigmas", "mode", "tta"))
 def _predict_maps_jit(arch, params, depth_m, *, batched, sigmas, mode, tta):
-    sm, ok = _maps_batch(arch, params, depth_m if batched else depth_m[None], sigmas, mode, tta)
-    return _unbatch(sm, batched), ok
+    d = depth_m if batched else depth_m[None]
+    sm, ok = _maps_batch(arch, params, d, sigmas, mode, tta)
+    return _unbatch(sm, batched), ok, value_report(params, d)
+
+
+def _check_report(params, x, ok, report, *, batched: bool, check_depth: bool) -> None:
+    """The checks of `gg.checks.check_values` and `_raise_if_empty` on a jitted call's outputs
+    (one host transfer); nothing to check when the inputs are traced."""
+    if is_traced(params, x):
+        return
+    ok, (finite, counts) = jax.device_get((ok, report))
+    raise_for_report(finite, counts, batched=batched, check_depth=check_depth)
+    _raise_if_empty(ok, batched)
 
 
 @functools.partial(jax.jit, static_argnames=("batched", "k", "min_distance", "threshold", "border"))
@@ -430,10 +445,9 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
     sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
     peaks = _check_peaks(k, min_distance, threshold, border, x.shape[-2:])
     x = jnp.asarray(x)
-    check_values(params, x, batched=batched, check_depth=bool(check_depth))
-    g, ok = _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode, tta=_check_tta(tta),
-                               **peaks)
-    _raise_if_empty(ok, batched)
+    g, ok, report = _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode,
+                                       tta=_check_tta(tta), **peaks)
+    _check_report(params, x, ok, report, batched=batched, check_depth=bool(check_depth))
     return g
 
 
@@ -454,9 +468,9 @@ def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 
     x, batched = _check_inputs(arch, params, depth_m)
     sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
     x = jnp.asarray(x)
-    check_values(params, x, batched=batched, check_depth=bool(check_depth))
-    sm, ok = _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode, tta=_check_tta(tta))
-    _raise_if_empty(ok, batched)
+    sm, ok, report = _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode,
+                                       tta=_check_tta(tta))
+    _check_report(params, x, ok, report, batched=batched, check_depth=bool(check_depth))
     return sm
 
 
