@@ -7,9 +7,17 @@ grasped once per scene, model and pipeline in the MuJoCo grasp trial (gg.sim.run
 
 - straight_in: the network on the oblique 300×300 depth image (gg.predict_grasp), the pixel
   grasp executed along the camera's optical axis (gg.sim.grasps_from_pixels, "straight_in").
-- ortho: the orthographic pipeline on the 500×500 image (gg.ortho.predict_grasp_6dof_batch,
-  entropy view selection, 80 px padding as the thesis's evaluation).
+- ortho: the orthographic pipeline on the 500×500 image (gg.ortho.predict_grasp_6dof_batch;
+  by default the thesis's entropy view rule, and 125 px padding, chosen on validation objects:
+  the thesis's evaluation used 80).
 - top_down: the nadir baseline, 300×300, approach = world -z (only at 90°).
+
+Models: GG-CNN, GG-CNN+, the RSS 2018 weights, and "analytic", the non-learned baseline: the
+antipodal sampler's candidates picked by the analytic score (`gg.sim.baselines`), on the image for
+the planar pipelines and on the orthographic top view for "ortho"
+(`gg.pipelines.ortho_analytic_grasps`). `--set ortho=<JSON>` overrides `gg.ortho.OrthoSettings`
+fields of the orthographic rows; the `ablation_*` presets (experiments/configs/offnadir.py) put
+each of our deviations from the thesis back, one at a time, on validation objects.
 
 The pipelines are `gg.pipelines.planar_grasps` and `gg.pipelines.ortho_grasps`, and the trials
 `gg.pipelines.sim_success`. The planar pipelines execute the best valid peak, as the thesis
@@ -331,6 +339,9 @@ def row_grasps(model: Model, pipeline: str, depth: np.ndarray, camera: Camera, p
     return scene_grasps(res)
 
 
+REASON_NO_CANDIDATE_PLANAR = "no antipodal candidate whose gripper clears the table"
+
+
 def analytic_grasps(pipeline: str, depth: np.ndarray, camera: Camera, poses: np.ndarray, key: jax.Array,
                     cfg: Config) -> SceneGrasps:
     """The analytic baseline's grasps: on the orthographic top view for "ortho", else the
@@ -343,9 +354,6 @@ def analytic_grasps(pipeline: str, depth: np.ndarray, camera: Camera, poses: np.
     found = found[:, 0]
     reason = np.where(found, "", REASON_NO_CANDIDATE_PLANAR)
     return SceneGrasps(Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found, reason, np.full(len(found), -1))
-
-
-REASON_NO_CANDIDATE_PLANAR = "no antipodal candidate whose gripper clears the table"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -470,8 +478,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
     else:
         lines.append("- planar rows: predict_grasp's defaults (no scale resampling, no TTA)")
     if meta.get("ortho"):
-        lines.append(f"- orthographic rows with these `gg.ortho.OrthoSettings` changed from the defaults: "
-                     f"`{meta['ortho']}`")
+        lines.append(f"- orthographic rows with these `gg.ortho.OrthoSettings` fields set (the others: the "
+                     f"defaults): `{meta['ortho']}`")
     for note in meta["notes"]:
         lines.append(f"- **{note}**")
     lines += ["", "Every scene counts: *no grasp* (the pipeline gave none) is a failure, not an exclusion. "

@@ -44,8 +44,7 @@ from gg.types import GGError, Grasp6D, PixelGrasps
 
 __all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp", "jaws_of",
            "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "ortho_analytic_grasps",
-           "sim_success", "NO_GRASP",
-           "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE"]
+           "sim_success", "NO_GRASP", "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE"]
 
 NO_GRASP = "no_grasp"
 REASON_NO_PEAK = "no peak above the quality threshold"
@@ -366,10 +365,9 @@ def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: 
     the table; on it, `gg.sim.dataset.sample_candidates` draws n antipodal candidates as on a nadir
     image (openings: pixels × the view's pixel size; the views' dilation, `OrthoSettings.radius`,
     widens them by up to that many pixels at each end, which leaves the jaws room), the pipeline's
-    table check
-    (`OrthoSettings.collision`) and its "centre on the object" rule drop some, and the analytic
-    score (`gg.sim.baselines.silhouette_scores`) picks one. The grasp approaches along the top
-    view's axis, as the orthographic pipeline's top-view grasps do.
+    table check (`OrthoSettings.collision`) and its "centre on the object" rule drop some, and the
+    analytic score (`gg.sim.baselines.silhouette_scores`) picks one. The grasp approaches along
+    the top view's axis, as the orthographic pipeline's top-view grasps do.
 
     Args:
       depth_m: (S, H, W) float32 z-depth of `camera`, metres. poses: (S, 4, 4) camera-to-world.
@@ -383,7 +381,7 @@ def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: 
     Returns:
       `SceneGrasps` with view 2 (top) wherever a grasp is found.
     """
-    from gg.ortho import STATUS_NAMES, OrthoSettings, VIEW_NAMES  # pylint: disable=import-outside-toplevel
+    from gg.ortho import OK, STATUS_NAMES, OrthoSettings, VIEW_NAMES  # pylint: disable=import-outside-toplevel
     from gg.ortho.pipeline import check_settings  # pylint: disable=import-outside-toplevel
     from gg.sim.baselines import silhouette_scores  # pylint: disable=import-outside-toplevel
 
@@ -415,7 +413,7 @@ def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: 
             scores = silhouette_scores(out["mask"][j], out["row"][j], out["col"][j], out["width_m"][j], out["ok"][j],
                                        max_opening=gripper.max_opening)
             pick = int(np.argmax(scores))
-            if int(out["status"][j]) != 0:
+            if int(out["status"][j]) != OK:
                 reason[i] = STATUS_NAMES[int(out["status"][j])]
             elif not np.isfinite(scores[pick]):
                 reason[i] = REASON_NO_CANDIDATE

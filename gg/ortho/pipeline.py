@@ -37,7 +37,7 @@ from gg.types import GGError, Grasp6D, PixelGrasps, Params, PRNGKey
 OK, NO_DEPTH, NO_PLANE, EMPTY_OBJECT, OUTSIDE_ROI, NO_GRASP = range(6)
 STATUS_NAMES = ("ok", "no valid depth (all NaN, inf or <= 0)", "no table plane found",
                 "no object points above the table", "object outside the ROI",
-                "no grasp on the object whose jaws clear the table")
+                "no grasp on the object that passes the table check")
 VIEWS = ("entropy", "mass") + VIEW_NAMES
 COLLISIONS = ("jaws", "endpoints")  # OrthoSettings.collision
 
@@ -239,7 +239,7 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
       extrinsics: (4, 4) camera-to-world transform.
       key: PRNG key (RANSAC).
       view: "entropy" | "mass" | "front" | "side" | "top" (static).
-      k: peaks tried, best first; the first centred on the object whose jaws clear the table is
+      k: peaks tried, best first; the first centred on the object that passes the table check is
         taken (static).
       padding: synthetic image padding, pixels (static).
       settings: OrthoSettings (static).
@@ -287,7 +287,7 @@ def select_view_by_quality(quality: jax.Array, usable: jax.Array, entropy: jax.A
 
     Args:
       quality: (3,) the smoothed quality of the grasp each view would execute (its first peak
-        that is on the object and whose jaws clear the table).
+        that is on the object and passes the table check).
       usable: (3,) bool, the view has such a grasp.
       entropy: (3,) the views' entropy scores, the fallback when no view is usable.
 
@@ -508,7 +508,7 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
       extrinsics: (4, 4) camera-to-world transform (p_world = R p_cam + t).
       key: PRNG key for RANSAC; the same key gives the same result.
       view: "entropy" (default, Eq. 4.5) or "mass" selection, or "front" / "side" / "top" forced.
-      k: peaks tried in order of quality; the first whose jaws clear the table is taken.
+      k: peaks tried in order of quality; the first that passes the table check (`OrthoSettings.collision`) is taken.
       padding: synthetic image padding, pixels (thesis evaluation: 80).
       settings: OrthoSettings (thresholds, ROI, jaws, post-processing).
       raw_status: return failed results with their status instead of raising.
