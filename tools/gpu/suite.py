@@ -127,11 +127,16 @@ PARTS: dict[str, Part] = {p.name: p for p in (
         py(80, f"benchmarks/ortho_latency.py --weights {W} --batch 1 64 --repeats 10", "ortho_gpu.json", tail=12),
         py(85, "benchmarks/search_cost.py --measure-depth 1", "search_gpu.json", tail=12),
     ), wall="about 4.5 min"),
+    # batch 1024 in its own process, JAX allocating on demand: with JAX's preallocation and the CUDA-graph
+    # pools of torch.compile's smaller batches it ran out of the H200's memory (results/gpu_h200/README.md)
     Part("torch", "gg against the PyTorch reference (GPU net, CPU post-processing) and a strong PyTorch (GPU"
-         " post-processing, cudnn.benchmark, TF32, torch.compile) in one process: batch 1, 64, 256, 1024, parity,"
-         " FLOPs and bytes an image", (
-        py(480, f"benchmarks/torch_compare.py --weights {W} --batches 1 64 256 1024 --rounds 5",
+         " post-processing, cudnn.benchmark, TF32, torch.compile): batch 1, 64, 256 in one process, 1024 in a"
+         " second; parity, FLOPs and bytes an image", (
+        py(330, f"benchmarks/torch_compare.py --weights {W} --batches 1 64 256 --rounds 5",
            "torch_compare.json", tail=12),
+        py(250, f"benchmarks/torch_compare.py --weights {W} --batches 1024 --rounds 5", "torch_compare_1024.json",
+           tail=6, env={"XLA_PYTHON_CLIENT_PREALLOCATE": "false", "XLA_PYTHON_CLIENT_MEM_FRACTION": "0.5",
+                        "PYTORCH_CUDA_ALLOC_CONF": "expandable_segments:True"}),
     )),
     Part("orthoprofile", "the orthographic pipeline's stages (plane fit, segmentation, views, network, peaks,"
          " clearance), interleaved, on the GPU and the host's CPU", (
