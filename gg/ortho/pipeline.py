@@ -66,8 +66,8 @@ class OrthoSettings:
         "endpoints" (default): the thesis's test, the grasp's two end points stay `jaws.margin`
         above the table (`gg.ortho.grasp.endpoint_clearance`); "jaws": both jaw boxes clear the
         table by `jaws.margin` (`gg.ortho.grasp.jaw_clearance`), which also rejects front and
-        side grasps whose jaws would reach into the table, and succeeded less often in the
-        simulator (docs/results.md §2c).
+        side grasps whose jaws would reach into the table. The default was chosen by ablation
+        (docs/results.md §2c).
     sigma_quality, sigma_angle, sigma_width, min_distance, threshold: network post-processing
         (`gg.nets.postprocess`; the defaults are PyTorch GG-CNN's, the thesis used σ_q = 5, no
         angle smoothing).

@@ -22,8 +22,7 @@ from gg.geometry import make_transform, normalize
 from gg.ortho.plane import CAMERA_AIM, Plane, weighted_pca
 
 # the thesis's ROI extents, [-2, 2] x [-2, 2] x [-0.01, 2] m, centred on the aim point (the thesis
-# centred it on the inlier centroid). A tighter box (±0.5 m, up to 1 m) changed no verdict on the
-# validation objects (docs/results.md §2c), so the thesis's extents are the default.
+# centred it on the inlier centroid); chosen by ablation against a tighter box (docs/results.md §2c).
 DEFAULT_ROI = (-2.0, 2.0, -2.0, 2.0, -0.01, 2.0)
 
 
