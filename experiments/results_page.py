@@ -524,12 +524,14 @@ def ablation_section(results: Path, shipped) -> list[str]:
     digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
     lines += [provenance(ours, "experiments/offnadir.py", "ablation/ours.json"), weights_line(digests, shipped),
               f"- {meta.get('n_scenes', NOT_RECORDED)} scenes of validation objects (train-split folders ending in 5; "
-              "never the test split), orthographic pipeline with its defaults (view rule "
+              "never the test split), orthographic pipeline (view rule "
               f"`{meta.get('config', {}).get('view', NOT_RECORDED)}`, padding "
-              f"{meta.get('config', {}).get('padding', NOT_RECORDED)}); each other file changes one setting back to "
-              "the thesis's, on the same scenes and trial keys",
+              f"{meta.get('config', {}).get('padding', NOT_RECORDED)}) with the settings we deviated with "
+              f"(`{meta.get('ortho') or NOT_RECORDED}`: `ABLATION_OURS` in experiments/configs/offnadir.py); each "
+              "other file changes one of them back to the thesis's, on the same scenes and trial keys",
               "- Δ = thesis setting − ours, in points, with the 95 % interval of the paired per-scene difference; "
-              "a deviation stays the default only where it helps (Δ < 0)", ""]
+              "a deviation stays the default only where it helps (Δ < 0): the thesis's ROI and end-point table "
+              "test are now `gg.ortho.OrthoSettings`' defaults, the table-filled top view and σ 2 / 2 / 1 stay", ""]
     base = {r["key"]: r for r in ours.get("rows", [])}
     base_scenes = ours.get("per_scene", {})
     body, missing = [], []
