@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gg.io import write_bytes_atomic
 from gg.types import GGError
 
 ONNX_EXTRA = "pip install 'gg[onnx]' (jax2onnx, onnx, onnxruntime)"
@@ -73,9 +74,7 @@ def export_onnx(arch, params, path: str | Path, *, height: int = 300, width: int
         detail = " ".join(str(e).split())[:300]
         raise GGError(f"jax2onnx could not export the network: {type(e).__name__}: {detail}") from None
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(model.SerializeToString())
-    tmp.replace(path)
+    write_bytes_atomic(path, model.SerializeToString())  # a unique temporary file, then os.replace
     return path
 
 

@@ -317,7 +317,7 @@ class DatasetWriter:
             return self.n_written
         start = self.n_written
         target = self.parts / f"part_{start:09d}_{n:06d}.npz"
-        tmp = self.parts / f".{target.name}.tmp.npz"
+        tmp = self.parts / f".{target.name}.{os.getpid()}.{time.time_ns()}.tmp.npz"  # unique to this writer
         np.savez(tmp, depth=chunk[0], rects=chunk[1], rect_valid=chunk[2], ids=chunk[3],
                  object_names=chunk[4], seeds=chunk[5])
         os.replace(tmp, target)

@@ -30,6 +30,7 @@ import math
 import sys
 from pathlib import Path
 
+from gg.io import write_bytes_atomic
 from gg.types import GGError
 
 
@@ -187,10 +188,9 @@ def run_search_cli(args: argparse.Namespace) -> int:
                           allow_changed=[n.strip() for n in args.allow_changed.split(",") if n.strip()])
     finally:
         bar.close()
-    tmp = out / "report.md.tmp"
-    tmp.write_text(f"# Search {out.name}\n\nSettings: `{cfg}`\n\n## Chosen path\n\n"
-                   + search_table(res, chosen_only=True) + "\n## All nodes\n\n" + search_table(res))
-    tmp.replace(out / "report.md")
+    write_bytes_atomic(out / "report.md", (f"# Search {out.name}\n\nSettings: `{cfg}`\n\n## Chosen path\n\n"
+                                           + search_table(res, chosen_only=True) + "\n## All nodes\n\n"
+                                           + search_table(res)).encode())
     plot_search(res, out / "search.png")
     best = res.best
     print(json.dumps({"out": str(out), "path": list(res.path), "best": best.id, "score": best.score,

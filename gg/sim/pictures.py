@@ -23,6 +23,7 @@ range of the object's neighbourhood as colour scale.
 
 from __future__ import annotations
 
+import io
 import os
 import sys
 from collections.abc import Mapping, Sequence
@@ -32,6 +33,7 @@ import jax
 import mujoco
 import numpy as np
 
+from gg.io import write_bytes_atomic
 from gg.sim import mjcf, trials
 from gg.sim.camera import Camera
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
@@ -261,18 +263,15 @@ def save_gif(frames: np.ndarray, path: str, *, fps: float = 10.0) -> str:
     """Writes frames (K, H, W, 3) uint8 as an animated GIF (imageio); returns path."""
     import imageio.v3 as iio  # pylint: disable=import-outside-toplevel
 
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = path + ".tmp.gif"
-    iio.imwrite(tmp, np.asarray(frames, np.uint8), duration=1000.0 / fps, loop=0)
-    os.replace(tmp, path)
+    data = iio.imwrite("<bytes>", np.asarray(frames, np.uint8), extension=".gif", duration=1000.0 / fps, loop=0)
+    write_bytes_atomic(path, data)  # a unique temporary file, then os.replace
     return path
 
 
 def _savefig(fig, path: str) -> None:
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def scene_images(scenes: Scenes, *, height: int = 200, width: int = 200, distance: float = 0.35,
