@@ -28,6 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from gg.stats import paired_diff_ci
 from gg.types import GGError
 from configs.headline import PRESETS, Config
 
@@ -226,7 +227,7 @@ def summarise(rows: list[dict], model: str, cam_name: str, distance: float, k_pe
         cell["top5_found_mean_success"] = float(succ[found].mean()) if found.any() else None
         cell["peaks_found_mean"] = float(found.sum(1).mean())
         cell["top1_minus_top5_mean"] = float(top1.mean() - succ.mean())
-        cell["top1_minus_top5_ci95"] = paired_diff_ci(top1, succ.mean(1))
+        cell["top1_minus_top5_ci95"] = list(paired_diff_ci(top1, succ.mean(1)))
         cell["max_quality_median"] = float(np.median(q1))
         cell["max_quality_p90"] = float(np.quantile(q1, 0.9))
         cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
@@ -235,13 +236,6 @@ def summarise(rows: list[dict], model: str, cam_name: str, distance: float, k_pe
         cell["max_quality_median"] = float(np.median(q1))
         cell["share_max_quality_ge_0.8"] = float(np.mean(q1 >= 0.8))
     return cell, calib
-
-
-def paired_diff_ci(a, b, z: float = 1.96) -> list[float]:
-    """Normal 95 % interval of mean(a - b) over paired per-scene values (a, b: (n,) floats)."""
-    d = np.asarray(a, float) - np.asarray(b, float)
-    half = z * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("inf")
-    return [float(d.mean() - half), float(d.mean() + half)]
 
 
 def calibration_bins(quality, success, edges=(-np.inf, 0.2, 0.4, 0.6, 0.8, 0.9, 1.0, np.inf)):

@@ -26,6 +26,7 @@ import os
 import sys
 from pathlib import Path
 
+from gg.stats import paired_diff_ci
 from gg.types import GGError
 from configs.offnadir import ABLATIONS
 from configs.results_page import PRESETS, Config
@@ -498,16 +499,6 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
     return lines + [""]
 
 
-def paired_difference(a: list[bool], b: list[bool]) -> tuple[float, float, float]:
-    """(mean of a - b, 95 % interval) of two paired 0/1 verdict lists (the same scenes): the normal
-    approximation of the mean of the per-scene differences."""
-    import numpy as np
-
-    d = np.asarray(a, float) - np.asarray(b, float)
-    half = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("nan")
-    return float(d.mean()), float(d.mean() - half), float(d.mean() + half)
-
-
 def ablation_section(results: Path, shipped) -> list[str]:
     """Issue 20 item 3: each deviation from the thesis put back on its own, on validation objects."""
     lines = ["## 2c. Ablations: our deviations from the thesis's orthographic pipeline, one at a time", ""]
@@ -548,7 +539,8 @@ def ablation_section(results: Path, shipped) -> list[str]:
                 continue
             a_ok = [x["success"] for x in per.get(r["key"], [])]
             b_ok = [x["success"] for x in base_scenes.get(r["key"], [])]
-            diff = paired_difference(a_ok, b_ok) if a_ok and len(a_ok) == len(b_ok) else None
+            paired = bool(a_ok) and len(a_ok) == len(b_ok)
+            diff = ((sum(a_ok) - sum(b_ok)) / len(a_ok), *paired_diff_ci(a_ok, b_ok)) if paired else None
             body.append([what.get(name, name), MODELS.get(r["model"], r["model"]), f"{float(r['elevation']):g}°",
                          rate_cell(b["success"], b["n"]), rate_cell(r["success"], r["n"]),
                          f"{100 * diff[0]:+.1f} ({100 * diff[1]:+.1f}, {100 * diff[2]:+.1f})" if diff else "—"])

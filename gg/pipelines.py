@@ -382,7 +382,7 @@ def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: 
       `SceneGrasps` with view 2 (top) wherever a grasp is found.
     """
     from gg.ortho import OK, STATUS_NAMES, OrthoSettings, VIEW_NAMES  # pylint: disable=import-outside-toplevel
-    from gg.ortho.pipeline import check_settings  # pylint: disable=import-outside-toplevel
+    from gg.ortho.pipeline import check_padding, check_settings  # pylint: disable=import-outside-toplevel
     from gg.sim.baselines import silhouette_scores  # pylint: disable=import-outside-toplevel
 
     depth_m = np.asarray(depth_m, np.float32)
@@ -394,8 +394,7 @@ def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: 
         raise GGError(f"ortho_analytic_grasps needs integers n >= 1 and batch >= 1, got n={n!r}, batch={batch!r}")
     settings = OrthoSettings(jaws=jaws_of(gripper)) if settings is None else settings
     check_settings(settings)
-    if not settings.radius <= int(padding) <= (settings.size - 2) // 2:
-        raise GGError(f"padding must be in [{settings.radius}, {(settings.size - 2) // 2}] pixels, got {padding!r}")
+    padding = check_padding(padding, settings)
     s_all, size = depth_m.shape[0], min(int(batch), depth_m.shape[0])
     k_int = intrinsics(camera)
     found, reason = np.zeros(s_all, bool), np.full(s_all, "", dtype=object)
@@ -405,8 +404,8 @@ def ortho_analytic_grasps(depth_m, poses, camera: Camera, key: jax.Array, *, n: 
         idx = np.minimum(np.arange(start, start + size), s_all - 1)
         keys = jax.random.split(jax.random.fold_in(key, b), size)
         out = jax.device_get(_ortho_top_candidates(
-            depth_m[idx], k_int, poses[idx], keys, n=int(n), padding=int(padding), settings=settings,
-            max_steps=settings.size - 2 * int(padding) + 2, max_width_m=float(gripper.max_opening),
+            depth_m[idx], k_int, poses[idx], keys, n=int(n), padding=padding, settings=settings,
+            max_steps=settings.size - 2 * padding + 2, max_width_m=float(gripper.max_opening),
             friction=float(gripper.pad_friction)))
         for j in range(min(size, s_all - start)):
             i = start + j

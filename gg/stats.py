@@ -1,4 +1,5 @@
-"""Statistics for reported rates: confidence intervals of a success rate over n trials."""
+"""Statistics for reported rates: confidence intervals of a success rate over n trials, and of a
+paired difference."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numbers
 
 from gg.types import GGError
 
-__all__ = ["wilson_interval"]
+__all__ = ["wilson_interval", "paired_diff_ci"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -48,3 +49,13 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     half = z / denom * math.sqrt(p * (1.0 - p) / n + z2 / (4 * n * n))
     # rounding can push the ends a few ulps past p at 0 or n successes
     return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
+
+
+def paired_diff_ci(a, b, z: float = 1.96) -> tuple[float, float]:
+    """Normal interval of mean(a - b) over paired per-scene values (a, b: (n,) numbers on the same
+    scenes): mean ± z · std(a - b, ddof=1) / √n; (-inf, inf) for fewer than two pairs."""
+    import numpy as np  # pylint: disable=import-outside-toplevel
+
+    d = np.asarray(a, float) - np.asarray(b, float)
+    half = z * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("inf")
+    return float(d.mean() - half), float(d.mean() + half)

@@ -446,6 +446,16 @@ def check_settings(settings) -> None:
     _check_roi(s.roi)
 
 
+def check_padding(padding, settings: OrthoSettings) -> int:
+    """`padding` as an int in [settings.radius, (settings.size - 2) // 2] pixels, else a GGError."""
+    lo, hi = settings.radius, (settings.size - 2) // 2
+    padding = as_int("padding", padding)
+    if not lo <= padding <= hi:
+        raise GGError(f"padding must be in [{lo}, {hi}] pixels (at least the dilation radius) for "
+                      f"{settings.size}-pixel views, got {padding}")
+    return padding
+
+
 def _check_common(arch, params, depth_m, view, k, padding, settings, batched: bool) -> tuple:
     """Validate everything but the camera; return (depth, k, padding) with k and padding as ints."""
     check_arch(arch)
@@ -453,11 +463,7 @@ def _check_common(arch, params, depth_m, view, k, padding, settings, batched: bo
         raise GGError(f"view must be one of {', '.join(VIEWS)}; got {view!r}")
     check_settings(settings)
     k = as_int("k", k, lo=1, hi=MAX_K)
-    lo, hi = settings.radius, (settings.size - 2) // 2
-    padding = as_int("padding", padding)
-    if not lo <= padding <= hi:
-        raise GGError(f"padding must be in [{lo}, {hi}] pixels (at least the dilation radius) for "
-                      f"{settings.size}-pixel views, got {padding}")
+    padding = check_padding(padding, settings)
     d = as_array("depth", depth_m)
     check_float_dtype("depth", d)
     want = 3 if batched else 2
