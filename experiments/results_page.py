@@ -92,6 +92,8 @@ PEERS = (
 )
 
 MODELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
+          "ggcnn_plus_ensemble": "GG-CNN+ ensemble (ours)", "ggcnn_plus_ensemble_ranked": "antipodal + GG-CNN+ "
+          "ensemble score",
           "ggcnn_plus_ranked": "antipodal + GG-CNN+ score", "ggcnn_ranked": "antipodal + GG-CNN score",
           "rss_ranked": "antipodal + RSS score", "analytic": "antipodal + analytic score",
           "random": "random antipodal candidate", "narrow": "narrow", "shallow": "shallow"}
@@ -548,6 +550,41 @@ def ablation_section(results: Path, shipped) -> list[str]:
     return lines + ([""] + missing if missing else []) + [""]
 
 
+PADDINGS = (80, 110, 125, 145)
+
+
+def padding_section(results: Path, shipped) -> list[str]:
+    """Issue 20: the orthographic pipeline's padding per network, on validation objects."""
+    lines = ["## 2d. Padding of the orthographic views, per network, on validation objects", ""]
+    command = ("python experiments/offnadir.py --split val --elevations 30 60 --pipelines ortho --models ggcnn_plus "
+               "ggcnn --backend c --padding P --out results/padding_val/padP")
+    files = {p: load(results / "padding_val" / f"pad{p}.json") for p in PADDINGS}
+    first = next((d for d in files.values() if d is not None), None)
+    if first is None:
+        return lines + [not_run(command), ""]
+    meta = first.get("meta", {})
+    digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
+    lines += [f"- command: `{command}`, P = {', '.join(str(p) for p in PADDINGS)} (files "
+              "`results/padding_val/padP.json`)",
+              provenance(first, "experiments/offnadir.py",
+                         f"padding_val/pad{next(p for p in PADDINGS if files[p])}.json"),
+              weights_line(digests, shipped),
+              f"- {meta.get('n_scenes', NOT_RECORDED)} scenes of validation objects a cell (never the test split), "
+              "the orthographic pipeline's other defaults; the padding with the best mean of 30° and 60° is the "
+              "default of both networks (`experiments/offnadir.py --padding`)", ""]
+    keys = sorted({r["key"]: (r["model"], float(r["elevation"])) for d in files.values() if d
+                   for r in d.get("rows", [])}.items(), key=lambda kv: (kv[1][0] != "ggcnn_plus", kv[1]))
+    body = []
+    for key, (model, elev) in keys:
+        cells = []
+        for p in PADDINGS:
+            r = next((r for r in (files[p] or {}).get("rows", []) if r["key"] == key), None)
+            cells.append(rate_cell(r["success"], r["n"]) if r else "—")
+        body.append([MODELS.get(model, model), f"{elev:g}°", *cells])
+    lines += table(["model", "elev.", *(f"padding {p} px" for p in PADDINGS)], body)
+    return lines + [""]
+
+
 def view_select_section(d: dict | None, shipped) -> list[str]:
     rel, script, command = SOURCES["view_select"]
     lines = ["## 3. View selection, Table 5.3 extended", ""]
@@ -746,6 +783,7 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_top",
                                                            "offnadir_1000_validated", "offnadir_1000")], shipped)
     lines += ablation_section(results, shipped)
+    lines += padding_section(results, shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     lines += search_section(data["search"], results)

@@ -61,6 +61,18 @@ def main(argv=None) -> int:
     return 0
 
 
+def stored(res: dict) -> dict:
+    """A cell's stored value: the `sim/` metrics and the per-scene verdicts (0/1, for paired comparisons)."""
+    return {**{k: v for k, v in res.items() if k.startswith("sim/")},
+            "per_scene/success": np.asarray(res["per_scene/success"], int).tolist()}
+
+
+def best_cell(result: dict, m: str, cam: str) -> dict:
+    """The cell of model m's chosen reference and variant on camera `cam`."""
+    b, first = result["best"][m], result["config"]["variants"][0][0]
+    return result["cells"][f"{cam}/{m}/{b['reference_m']}" + ("" if b["variant"] == first else f"/{b['variant']}")]
+
+
 def run(cfg: Config) -> dict:
     from gg.nets.scale import scale_for_distance
     from gg.nets.weights import load_model
@@ -73,6 +85,8 @@ def run(cfg: Config) -> dict:
     from gg.types import Grasp6D
 
     t0 = time.perf_counter()
+    if cfg.paired_with and cfg.paired_with not in cfg.models:
+        raise GGError(f"paired_with={cfg.paired_with!r} is not one of the models {', '.join(cfg.models)}")
     man = json.loads((Path(cfg.data) / "manifest.json").read_text())
     ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
     objects = load_objects(ecfg.split, indices=spaced_indices(ecfg.objects, len(random_urdfs_paths(ecfg.split))))
@@ -115,7 +129,7 @@ def run(cfg: Config) -> dict:
                                 batch=16 if tta else 64)  # eight passes: a smaller batch bounds the memory
             grasp, found, _ = choose(res)
             res = sim_success(scenes, grasp, found, jax.random.fold_in(key, 1))
-            cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
+            cell = run_dir.store(name, ident, stored(res))
         log(f"{cam_name} {m} reference {ref or 'none'} {name_v}: {cell['sim/successes']}/{n} = "
             f"{cell['sim/success']:.3f}")
         return cell
@@ -152,7 +166,7 @@ def run(cfg: Config) -> dict:
                 grasp, found, _ = analytic_choice(depth, poses, camera, cand)
                 res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
                                   jax.random.fold_in(key, 1))
-                cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
+                cell = run_dir.store(name, ident, stored(res))
             cells[f"{cam_name}/analytic"] = cell
             log(f"{cam_name} analytic: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
             for m in (m for m in cfg.ranked if m in nets):  # the same candidates, ranked by the network
@@ -170,7 +184,7 @@ def run(cfg: Config) -> dict:
                                                         batch=16 if b["tta"] else 64)
                     res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
                                       jax.random.fold_in(key, 1))
-                    cell = run_dir.store(name, ident, {k: v for k, v in res.items() if k.startswith("sim/")})
+                    cell = run_dir.store(name, ident, stored(res))
                 cells[f"{cam_name}/{m}_ranked"] = cell
                 log(f"{cam_name} {m} ranking the candidates: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
     result = {"command": "python experiments/scale_select.py " + " ".join(sys.argv[1:]), "machine": machine(),
@@ -186,13 +200,14 @@ def run(cfg: Config) -> dict:
 
 def ship(cfg: Config, result: dict) -> None:
     """Write the chosen `gg.nets.InferenceSettings` into the meta of the checkpoints they were chosen
-    for (`--weights-dir`, else the packaged ones), refusing a file whose params are not the evaluated ones."""
+    for (every model's file in `--weights-dir`, else the packaged ones), refusing a file whose params
+    are not the evaluated ones."""
     from gg.nets.checkpoint import load_checkpoint, save_checkpoint
     from gg.nets.pretrained import PRETRAINED, pretrained_path
     from gg.rundir import tree_digest
 
     for m in cfg.models:
-        if m not in PRETRAINED:
+        if m == "rss" or (m not in PRETRAINED and not cfg.weights_dir):
             continue
         path = Path(cfg.weights_dir) / f"{m}.msgpack" if cfg.weights_dir else pretrained_path(m)
         ck = load_checkpoint(path)
@@ -248,6 +263,23 @@ def markdown(result: dict) -> str:
                              + f" | {np.mean([v['sim/success'] for v in vals]):.1%} |")
     lines += ["", "Chosen: " + ", ".join(f"{m}: reference {b['reference_m'] or 'none'}, {b['variant']}"
                                           for m, b in result["best"].items()), ""]
+    base = cfg.get("paired_with")
+    if base:
+        from gg.stats import paired_diff_ci
+
+        lines += [f"## Paired against {base} (each at its chosen setting; the same scenes and trial key)", "",
+                  "Δ = success of the model − success of " + base + ", percentage points, 95 % interval over "
+                  "scene pairs (`gg.stats.paired_diff_ci`).", "",
+                  "| model | " + " | ".join(f"{c} {d} m" for c, d in cfg["cameras"]) + " | both cameras |",
+                  "|---|" + "---|" * (len(cfg["cameras"]) + 1)]
+        for m in (m for m in cfg["models"] if m != base):
+            a = [best_cell(result, m, c)["per_scene/success"] for c, _ in cfg["cameras"]]
+            b = [best_cell(result, base, c)["per_scene/success"] for c, _ in cfg["cameras"]]
+            fmt = lambda x, y: (f"{100 * (np.mean(x) - np.mean(y)):+.1f} "
+                                "({:+.1f}, {:+.1f})".format(*(100 * v for v in paired_diff_ci(x, y))))
+            lines.append(f"| {m} | " + " | ".join(fmt(x, y) for x, y in zip(a, b))
+                         + f" | {fmt(sum(a, []), sum(b, []))} |")
+        lines.append("")
     return "\n".join(lines)
 
 

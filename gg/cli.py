@@ -917,6 +917,40 @@ register("train", "train a grasp network on an HDF5 dataset (resumes automatical
 register("import-keras", "convert a Keras GG-CNN HDF5 file to a gg checkpoint", _import_keras_args, _import_keras)
 
 
+# ----------------------------------------------------------------------------- ensemble
+
+def _ensemble_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("members", nargs="+", metavar="CHECKPOINT", help="gg checkpoints (.msgpack) of one architecture")
+    p.add_argument("--out", required=True, help="ensemble checkpoint to write (.msgpack)")
+
+
+def _ensemble(args: argparse.Namespace) -> int:
+    from gg.nets import count_params, ensemble
+    from gg.nets.checkpoint import load_checkpoint, save_checkpoint
+
+    out = check_out_path(args.out, suffixes=(".msgpack",), kind="checkpoint")
+    cks = [load_checkpoint(p) for p in args.members]
+    for p, ck in zip(args.members, cks):
+        if ensemble.members(ck.arch, ck.params):
+            raise _error(f"{p} is already an ensemble; list its member checkpoints instead")
+        if ck.arch != cks[0].arch:
+            raise _error(f"{p} is a {ck.arch.name or ck.arch}, {args.members[0]} a {cks[0].arch.name or cks[0].arch}: "
+                         "an ensemble's members share one architecture")
+    params = ensemble.stack([ck.params for ck in cks])
+    meta = {"made_by": "gg ensemble", "members": [
+        {"source": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest(), "meta": ck.meta,
+         "config": ck.config}
+        for p, ck in zip(args.members, cks)]}
+    save_checkpoint(out, arch=cks[0].arch, params=params, meta=meta)
+    print(json.dumps({"out": str(out), "arch": cks[0].arch.name or str(cks[0].arch), "members": len(cks),
+                      "params_per_member": count_params(cks[0].params), "bytes": out.stat().st_size}))
+    return 0
+
+
+register("ensemble", "stack gg checkpoints of one architecture into one ensemble checkpoint (their mean maps)",
+         _ensemble_args, _ensemble)
+
+
 # ----------------------------------------------------------------------------- convert
 
 def _convert_args(p: argparse.ArgumentParser) -> None:

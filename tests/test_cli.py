@@ -501,3 +501,36 @@ def test_json_safe_replaces_non_finite_numbers():
     x = {"a": [1.0, float("nan"), {"b": float("inf")}], "c": (float("-inf"), 2), "d": "NaN", "e": None}
     assert cli.json_safe(x) == {"a": [1.0, None, {"b": None}], "c": [None, 2], "d": "NaN", "e": None}
     json.dumps(cli.json_safe(x), allow_nan=False)
+
+
+def test_ensemble_of_checkpoints_predicts_their_mean(capsys, tmp_path, images, keras_weights):
+    import jax
+
+    from gg.nets import ensemble, get_arch, init
+    from gg.nets.checkpoint import save_checkpoint
+
+    arch = get_arch("ggcnn")
+    paths = [save_checkpoint(tmp_path / f"m{i}.msgpack", arch=arch, params=init(jax.random.key(i), arch))
+             for i in range(2)]
+    rc, out, err = _run(capsys, ["ensemble", *paths, "--out", tmp_path / "e.msgpack"])
+    assert rc == 0, err
+    info = json.loads(out)
+    assert info["members"] == 2 and info["params_per_member"] == 62_420
+    ck = load_checkpoint(tmp_path / "e.msgpack")
+    assert ensemble.members(ck.arch, ck.params) == 2 and len(ck.meta["members"][1]["sha256"]) == 64
+    # two copies of the RSS weights: the mean of equal maps is the network's own
+    _run(capsys, ["import-keras", keras_weights, "--out", tmp_path / "rss.msgpack"])
+    _run(capsys, ["ensemble", tmp_path / "rss.msgpack", tmp_path / "rss.msgpack", "--out", tmp_path / "rr.msgpack"])
+    a = _predict(capsys, [images / "depth.npy", "--weights", tmp_path / "rss.msgpack", "--k", "3",
+                          "--out", tmp_path / "a.png"])
+    b = _predict(capsys, [images / "depth.npy", "--weights", tmp_path / "rr.msgpack", "--arch", "ggcnn", "--k", "3",
+                          "--out", tmp_path / "b.png"])
+    assert a["grasps"] and [(g["row"], g["col"]) for g in a["grasps"]] == [(g["row"], g["col"]) for g in b["grasps"]]
+    np.testing.assert_allclose([g["quality"] for g in b["grasps"]], [g["quality"] for g in a["grasps"]], atol=1e-5)
+    plus = save_checkpoint(tmp_path / "p.msgpack", arch=get_arch("ggcnn_plus"),
+                           params=init(jax.random.key(0), get_arch("ggcnn_plus")))
+    _bad(capsys, ["ensemble", paths[0], plus, "--out", tmp_path / "x.msgpack"], "share one architecture")
+    _bad(capsys, ["ensemble", tmp_path / "e.msgpack", paths[0], "--out", tmp_path / "x.msgpack"],
+         "already an ensemble")
+    _bad(capsys, ["ensemble", paths[0], "--out", tmp_path / "x.png"], "unknown checkpoint type")
+    _bad(capsys, ["ensemble", tmp_path / "none.msgpack", "--out", tmp_path / "x.msgpack"], "not found")

@@ -15,6 +15,10 @@ class Config:
 
     data: the data engine folder whose validation scenes are used. scenes: at most this many.
     references_m: reference distances tried (0 = the image as it is).
+    models: names of `gg.nets.weights.load_model` ("rss", or `<weights_dir>/<name>.msgpack`: one network
+        or an ensemble, `gg.nets.ensemble`).
+    paired_with: "" or one of models: every other model's chosen setting is compared with this one's,
+        scene by scene (`gg.stats.paired_diff_ci`).
     """
 
     data: str = "data/simgrasp"
@@ -32,9 +36,16 @@ class Config:
     weights_dir: str = ""
     rss_weights: str = ""  # "" = ../shared/weights/ggcnn_rss_epoch29.hdf5
     seed: int = 0
+    paired_with: str = ""
     out: str = "results/scale"
 
 
-PRESETS = {"full": dict(), "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
-                                      variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
-                                      out="runs/scale_ci")}
+PRESETS = {"full": dict(),
+           # session 18: ensembles of the shipped GG-CNN+'s campaign (seeds 0-4) against its seed 0, on
+           # validation objects (runs/cand_s18: `gg ensemble`, commands in gg/weights/MODEL_CARD.md)
+           "ensemble": dict(models=("ggcnn_plus_s0", "ggcnn_plus_e3", "ggcnn_plus_e5"), references_m=(1.0,),
+                            variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
+                            weights_dir="runs/cand_s18", paired_with="ggcnn_plus_s0", out="results/ensemble"),
+           "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
+                      variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
+                      out="runs/scale_ci")}

@@ -5,11 +5,12 @@ The file is `flax.serialization.msgpack_serialize` of the state dict
     {"format": "gg-checkpoint", "version": 1,
      "arch": <json of Arch.to_dict()>, "params": <state dict of params>,
      "opt_state": <state dict of the optax state> | None,
-     "config": <json> | None, "meta": <json>}
+     "config": <json> | None, "meta": <json>, "members": M (an ensemble's; absent for one network)}
 
 so it can be read without gg (msgpack + numpy). Net2Net changes shapes, so params are
 always stored together with the architecture that gives them meaning (STYLE.md). The same
-format, without the optimizer state, holds shipped default weights.
+format, without the optimizer state, holds shipped default weights. An ensemble
+(`gg.nets.ensemble`) is stored as its stacked params with its member count.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ import numpy as np
 from flax import serialization
 
 from gg.io import write_bytes_atomic
-from gg.nets.arch import Arch, check_params, init
+from gg.nets.arch import Arch, init
+from gg.nets.ensemble import check_network
 from gg.types import GGError, Params
 
 FORMAT = "gg-checkpoint"
@@ -35,7 +37,7 @@ class Checkpoint(NamedTuple):
     """What `load_checkpoint` returns.
 
     arch: the architecture the params belong to.
-    params: param pytree (jax arrays) that fits `arch`.
+    params: param pytree (jax arrays) that fits `arch` (stacked for an ensemble: `gg.nets.ensemble`).
     opt_state: the optax state restored against `optimizer.init(params)` when
         `load_checkpoint(..., optimizer=...)` was given one; otherwise the raw state dict
         (nested dicts of numpy arrays), or None when the file holds none.
@@ -75,7 +77,7 @@ def save_checkpoint(path: str | Path, *, arch: Arch, params: Params, opt_state: 
     Args:
       path: destination file (conventionally `*.msgpack`); parent folders are created.
       arch: the architecture of `params`.
-      params: param pytree; checked against `arch` before writing.
+      params: param pytree, or an ensemble's stacked params; checked against `arch` before writing.
       opt_state: optional optax state (any pytree of arrays) to resume training.
       config: optional JSON-able dict (the settings that produced this checkpoint).
       meta: optional JSON-able dict (epoch, history, RNG key data, provenance...).
@@ -83,7 +85,7 @@ def save_checkpoint(path: str | Path, *, arch: Arch, params: Params, opt_state: 
     Returns:
       The path written.
     """
-    check_params(arch, params)
+    m = check_network(arch, params)
     state = {
         "format": FORMAT,
         "version": VERSION,
@@ -93,6 +95,8 @@ def save_checkpoint(path: str | Path, *, arch: Arch, params: Params, opt_state: 
         "config": None if config is None else _to_json(config),
         "meta": _to_json(meta or {}),
     }
+    if m:
+        state["members"] = m
     path = Path(path)
     write_bytes_atomic(path, serialization.msgpack_serialize(state))
     return path
@@ -178,14 +182,21 @@ def _stored_arch(path: Path, state: dict) -> Arch:
 def _stored_params(path: Path, state: dict, arch: Arch) -> Params:
     if not isinstance(state.get("params"), dict):
         raise GGError(f"{path} has no 'params' entry; re-save it with gg.nets.checkpoint.save_checkpoint")
+    m = state.get("members", 0)
+    if isinstance(m, bool) or not isinstance(m, int) or m < 0:
+        raise GGError(f"{path}: 'members' must be an ensemble's member count, got {m!r}; the file is damaged")
     template = jax.eval_shape(lambda: init(jax.random.key(0), arch))
+    if m:
+        template = jax.tree.map(lambda a: jax.ShapeDtypeStruct((m, *a.shape), a.dtype), template)
     try:
         params = serialization.from_state_dict(template, state["params"])
         params = jax.tree.map(jnp.asarray, params)
     except (KeyError, ValueError, TypeError, AttributeError) as e:
         raise GGError(f"{path}: params do not match the stored architecture {arch}: {e}") from None
     try:
-        check_params(arch, params)
+        got = check_network(arch, params)
     except GGError as e:
         raise GGError(f"{path}: {e}") from None
+    if got != m:
+        raise GGError(f"{path}: the file says {m} ensemble members but its params hold {got}; the file is damaged")
     return params

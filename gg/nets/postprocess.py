@@ -26,8 +26,8 @@ from jax import lax
 from gg.checks import (as_array, as_float, as_int, check_float_dtype, check_image_size, is_traced, raise_for_report,
                        value_report)
 from gg.image import FILL_SMOOTH_ITERATIONS, fill_holes, invalid_mask
-from gg.nets.arch import Arch, apply, check_params, init
-from gg.nets.tta import dihedral_mean
+from gg.nets.arch import Arch, apply, init
+from gg.nets.ensemble import check_network, forward as network_forward
 from gg.types import GGError, GraspMaps, PixelGrasps, Params
 
 WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (docs/original_code.md §2.1)
@@ -287,8 +287,7 @@ def _per_chunk(fn, *xs: jax.Array):
 
 def _smoothed(arch: Arch, params: Params, pre: Preprocessed, sigmas: tuple[float, float, float], mode: Mode,
               tta: bool) -> SmoothedMaps:
-    x = pre.net_input[..., None]
-    raw = dihedral_mean(arch, params, x) if tta else apply(arch, params, x)
+    raw = network_forward(arch, params, pre.net_input[..., None], tta=tta)
     sm = jax.vmap(functools.partial(smooth_maps, sigma_quality=sigmas[0], sigma_angle=sigmas[1],
                                     sigma_width=sigmas[2], mode=mode))(raw)
     nan = jnp.where(pre.ok[:, None, None], 0.0, jnp.nan)
@@ -355,7 +354,7 @@ def _out_hw(arch: Arch, h: int, w: int) -> tuple[int, int]:
 
 def _check_inputs(arch: Arch, params: Params, depth_m) -> tuple[jax.Array, bool]:
     """Validate arch, params and depth (dtype, rank, size caps, strides); return (depth, batched)."""
-    check_params(arch, params)  # arch, structure, each layer's shapes and dtype
+    check_network(arch, params)  # arch, structure, each layer's shapes and dtype (one network or an ensemble)
     depth_m = as_array("depth", depth_m)
     check_float_dtype("depth", depth_m)
     if depth_m.ndim not in (2, 3):
@@ -414,7 +413,8 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
 
     Args:
       arch: the architecture (hashable; static).
-      params: its param pytree; every value must be finite.
+      params: its param pytree, or an ensemble's (`gg.nets.ensemble.stack`: the members' mean
+        maps); every value must be finite.
       depth_m: (H, W) or (B, H, W) float, metres; NaN / inf / ≤ 0 pixels are holes. Each side at
         most `gg.checks.MAX_SIDE_PX`, each image at most `MAX_IMAGE_PIXELS`, the batch at most
         `MAX_BATCH_PIXELS`.

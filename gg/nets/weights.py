@@ -5,8 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from gg.nets.arch import Arch, check_params, get_arch
+from gg.nets.arch import Arch, get_arch
 from gg.nets.checkpoint import load_checkpoint
+from gg.nets.ensemble import check_network
 from gg.nets.keras_import import load_keras
 from gg.nets.pretrained import PRETRAINED
 from gg.types import GGError, Params
@@ -54,7 +55,7 @@ def load_weights(path: str | Path, arch_name: str | None = None) -> tuple[Arch, 
                       f"(.hdf5/.h5) or a packaged model name ({', '.join(PRETRAINED)})")
     if arch_name is not None:
         want = get_arch(arch_name)
-        check_params(want, params)
+        check_network(want, params)
         if (want.layers, want.head_kernel, want.head_padding) != (arch.layers, arch.head_kernel, arch.head_padding):
             raise GGError(f"weights in {path} are for architecture {arch}, not {want.name} ({want})")
         arch = want

@@ -24,8 +24,8 @@ import numpy as np
 
 from gg.checks import (MAX_SIDE_PX, as_array, as_float, as_int, check_float_dtype, check_image_size, check_key,
                        check_values)
-from gg.nets.arch import Arch, check_arch, check_params, init
-from gg.nets.arch import apply
+from gg.nets.arch import Arch, apply, check_arch, init
+from gg.nets.ensemble import check_network, forward as network_forward
 from gg.nets.postprocess import MAX_K, MAX_SIGMA_PX, grasps_from_maps, smooth_maps
 from gg.geometry import depth_to_points, rotate_directions, transform_points
 from gg.ortho.grasp import Jaws, endpoint_clearance, grasp_rotation, jaw_clearance, pixel_to_object
@@ -221,7 +221,7 @@ def view_grasps(arch: Arch, params: Params, image: jax.Array, *, k: int, setting
     """
     s = settings
     x = jnp.clip(image - jnp.mean(image), -1.0, 1.0)
-    raw = apply(arch, params, x[None, :, :, None])
+    raw = network_forward(arch, params, x[None, :, :, None])
     maps = smooth_maps(jax.tree.map(lambda a: a[0], raw), sigma_quality=s.sigma_quality,
                        sigma_angle=s.sigma_angle, sigma_width=s.sigma_width)
     return grasps_from_maps(maps, k=k, min_distance=s.min_distance, threshold=s.threshold)
@@ -233,7 +233,8 @@ def grasp_6dof(arch: Arch, params: Params, depth_m: jax.Array, intrinsics: Any, 
     """The whole pipeline for one scene, traceable (jit / vmap it; `predict_grasp_6dof` does).
 
     Args:
-      arch, params: any gg network whose output maps have the input's size.
+      arch, params: any gg network whose output maps have the input's size, or an ensemble of
+        such networks (`gg.nets.ensemble`).
       depth_m: (H, W) float, z-depth in metres, OpenCV camera.
       intrinsics: fx, fy, cx, cy in pixels.
       extrinsics: (4, 4) camera-to-world transform.
@@ -485,7 +486,7 @@ def _check_network(arch: Arch, params: Params, size: int) -> None:
     if not isinstance(params, dict) or "layers" not in params or "head" not in params:
         raise GGError(f"params must be a gg param pytree {{'layers': [...], 'head': {{...}}}}, got "
                       f"{type(params).__name__}")
-    check_params(arch, params)
+    check_network(arch, params)
     if _out_size(arch, size) != (size, size):
         raise GGError(f"{arch.name or 'this arch'} maps a {size}x{size} view to {_out_size(arch, size)}; the "
                       "orthographic pipeline needs maps of the input's size")
@@ -507,7 +508,7 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
 
     Args:
       arch: the network architecture (static).
-      params: its params.
+      params: its params, or an ensemble's (`gg.nets.ensemble.stack`).
       depth_m: (H, W) float, z-depth in metres (OpenCV camera: x right, y down, z forward).
         NaN, inf and values <= 0 are missing pixels.
       intrinsics: fx, fy, cx, cy in pixels (`gg.geometry.Intrinsics`).

@@ -250,3 +250,17 @@ def test_end_to_end_500px_with_published_ggcnn(shared_weights):
         else:
             p = np.asarray(r.grasp.position)
             assert (abs(p[2] - 0.10) < 2e-3 and np.hypot(*p[:2]) < 0.031) or abs(np.hypot(*p[:2]) - 0.03) < 3e-3
+
+
+def test_an_ensemble_runs_as_the_mean_network():
+    # The toy's heads are linear in their bias, so an ensemble of quality biases -0.2 and -0.4 has the
+    # raw maps of one toy with bias -0.3 (gg.nets.ensemble: the members' mean maps): the same result.
+    from gg.nets import ensemble
+
+    d, k, ext = scene(60, (BOX,), size=SIZE)
+    pair = ensemble.stack([toy_params(-0.2), toy_params(-0.4)])
+    got = jax.device_get(predict_grasp_6dof(TOY, pair, d, k, ext, jax.random.key(0)))
+    want = jax.device_get(predict_grasp_6dof(TOY, toy_params(-0.3), d, k, ext, jax.random.key(0)))
+    assert int(got.status) == OK
+    np.testing.assert_allclose(got.grasp.position, want.grasp.position, atol=1e-6)
+    np.testing.assert_allclose(got.grasps.quality, want.grasps.quality, atol=1e-6)
