@@ -33,9 +33,8 @@ from gg.types import GGError
 from configs.headline import PRESETS, Config
 
 
-LEARNED = ("rss", "ggcnn", "ggcnn_plus", "ggcnn_plus_ensemble")
+LEARNED = ("rss", "ggcnn", "ggcnn_plus")
 LABELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
-          "ggcnn_plus_ensemble": "GG-CNN+ ensemble (ours)",
           "analytic": "antipodal + analytic score", "random": "random antipodal candidate"}
 RANKED = {f"{m}_ranked": m for m in LEARNED}  # the sampler's candidates, ranked by the network
 LABELS.update({r: f"antipodal + {LABELS[m].split(' (')[0]} score" for r, m in RANKED.items()})
@@ -59,31 +58,15 @@ def main(argv=None) -> int:
     return 0
 
 
-def inference_files(v) -> str:
-    """The stored `inference_from` (a path, or a list of them in newer runs) as text."""
-    return v if isinstance(v, str) else "`, `".join(v)
-
-
 def inference_from_validation(cfg: Config, nets: dict) -> Config:
     """`cfg` with scale_reference_m, threshold and tta read from `cfg.inference_from` (the
-    `best` of `experiments/scale_select.py`'s JSONs: per network the first that has its weights)
-    for the loaded networks."""
+    `best` of `experiments/scale_select.py`'s JSON) for the loaded networks."""
     from gg.nets.pretrained import validated_settings
 
     if cfg.scale_reference_m or cfg.threshold or cfg.tta:
         raise GGError("give the inference settings either by inference_from or by scale_reference_m / threshold / "
                       "tta, not both (set inference_from= to use the fields)")
-    chosen = {}
-    for m, (_, params) in nets.items():
-        errors = []
-        for path in cfg.inference_from:
-            try:
-                chosen.update(validated_settings(path, {m: params}))
-                break
-            except GGError as e:
-                errors.append(str(e))
-        else:
-            raise GGError(f"no validated inference settings for {m}: " + "; ".join(errors))
+    chosen = validated_settings(cfg.inference_from, {m: params for m, (_, params) in nets.items()})
     refs = [(m, s.scale_reference_m) for m, s in chosen.items() if s.scale_reference_m]
     thresholds = [(m, s.threshold) for m, s in chosen.items() if s.threshold != 0.2]
     tta = [m for m, s in chosen.items() if s.tta]
@@ -320,7 +303,7 @@ def markdown(result: dict, calib: dict) -> str:
             f"{n} {d:g} m" for n, d in cfg["cameras"]) + "; simulator sha256 " + result["simulator"][:12],
         "- every scene counts; a scene without a grasp is a failure (`no_grasp`). Intervals: Wilson 95 %.",
         "- inference scale (`gg.nets.scale`, chosen on validation objects by `experiments/scale_select.py`"
-        + (f", read from `{inference_files(cfg['inference_from'])}`" if cfg.get("inference_from") else "") + "): "
+        + (f", read from `{cfg['inference_from']}`" if cfg.get("inference_from") else "") + "): "
         + (", ".join(f"{LABELS[m]}: images resampled by distance / {r:g} m" for m, r in cfg["scale_reference_m"])
            if cfg["scale_reference_m"] else "none (every network sees the images as they are)"),
         "- quality threshold (chosen there too): " + ", ".join(

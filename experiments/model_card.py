@@ -14,7 +14,6 @@ A shipped network is matched to the campaign run whose per-epoch history its met
 
 from __future__ import annotations
 
-import ast
 import json
 import shutil
 import sys
@@ -177,7 +176,6 @@ def main(argv=None) -> int:
                                           if ref else "the image as it is, ")
                          + f"quality threshold {inf['threshold']:g}, test-time augmentation "
                          f"{'on (`predict_grasp(..., tta=True)`, 8 network passes)' if inf['tta'] else 'off'}.")
-    lines += ensemble_lines(Path(a.weights_dir))
     refs = dict(head["config"].get("scale_reference_m") or [])
     lines += ["", "The headline above ran each network so: scale " + (", ".join(
         f"{m} distance / {r:g} m" for m, r in refs.items()) or "none") + "; threshold " + (", ".join(
@@ -206,40 +204,6 @@ def main(argv=None) -> int:
     write_bytes_atomic(Path(a.weights_dir) / "MODEL_CARD.md", text.encode())
     print(f"wrote {Path(a.weights_dir) / 'MODEL_CARD.md'} ({len(text)} bytes)")
     return 0
-
-
-def ensemble_lines(weights_dir: Path) -> list[str]:
-    """The card's lines on each shipped ensemble (`gg.nets.ensemble`): its members and how they were made."""
-    from gg.nets.ensemble import members
-    from gg.nets.pretrained import PRETRAINED
-
-    lines = []
-    for name in PRETRAINED:
-        path = weights_dir / f"{name}.msgpack"
-        if not path.is_file():
-            continue
-        ck = load_checkpoint(path)
-        m = members(ck.arch, ck.params)
-        if not m:
-            continue
-        rows = []
-        for i, mem in enumerate((ck.meta or {}).get("members", [])):
-            seed = (mem.get("config") or {}).get("settings", {}).get("seed", "?")
-            hist = mem.get("meta", {}).get("history")
-            hist = ast.literal_eval(hist) if isinstance(hist, str) else hist or []
-            best = max(hist, key=lambda h: h.get("val/sim_success", 0.0)) if hist else {}
-            rows.append(f"  - member {i}: seed {seed}, epoch {best.get('epoch', '?')}, validation success "
-                        f"{pct(best.get('val/sim_success'))} (`{mem.get('source', '?')}`)")
-        inf = (ck.meta or {}).get("inference") or {}
-        lines += ["", f"- {name}: an ensemble of {m} {ck.arch.name} networks (`gg.nets.ensemble`: the members' mean "
-                  "raw maps, then the usual post-processing), made by `gg ensemble` from the best epochs of the "
-                  "shipped GG-CNN+'s campaign run with other seeds (`python experiments/train_weights.py --preset "
-                  "shipped_ggcnn_plus --set seed=S --set out=runs/train_s18_plus_seedS`); " + (
-                      f"resample by camera distance / {inf['scale_reference_m']:g} m, threshold "
-                      f"{inf['threshold']:g}, TTA {'on' if inf['tta'] else 'off'} "
-                      f"(`{inf.get('chosen_by', '?')}`, `results/ensemble/scale_select.md`)"
-                      if inf.get("scale_reference_m") else "its settings not chosen yet") + ". Its members:", *rows]
-    return lines
 
 
 if __name__ == "__main__":

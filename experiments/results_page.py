@@ -92,8 +92,6 @@ PEERS = (
 )
 
 MODELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
-          "ggcnn_plus_ensemble": "GG-CNN+ ensemble (ours)", "ggcnn_plus_ensemble_ranked": "antipodal + GG-CNN+ "
-          "ensemble score",
           "ggcnn_plus_ranked": "antipodal + GG-CNN+ score", "ggcnn_ranked": "antipodal + GG-CNN score",
           "rss_ranked": "antipodal + RSS score", "analytic": "antipodal + analytic score",
           "random": "random antipodal candidate", "narrow": "narrow", "shallow": "shallow"}
@@ -129,6 +127,8 @@ SOURCES = {
                     "python experiments/view_select.py --preset full"),
     "scale": ("scale/scale_select.json", "experiments/scale_select.py",
               "python experiments/scale_select.py --preset full --ship"),
+    "ensemble": ("ensemble/scale_select.json", "experiments/scale_select.py",
+                 "python experiments/scale_select.py --preset ensemble"),
     "search": ("search/search.json", "experiments/search_runs.py",
                "python experiments/search_runs.py --preset gpu --stage evaluate"),
 }
@@ -668,6 +668,39 @@ def scale_section(d: dict | None, shipped) -> list[str]:
     return lines + [""]
 
 
+def ensemble_section(d: dict | None, shipped) -> list[str]:
+    """Issue 18: ensembles of GG-CNN+ runs (`gg.nets.ensemble`) against one run, on validation objects."""
+    rel, script, command = SOURCES["ensemble"]
+    lines = ["## 4b. Ensembles of GG-CNN+ runs, on validation objects", ""]
+    if d is None:
+        return lines + [not_run(command), ""]
+    cfg, cells, best = d.get("config", {}), d.get("cells", {}), d.get("best", {})
+    cams = [c for c, _ in cfg.get("cameras", [])]
+    base = cfg.get("paired_with")
+    lines += [provenance(d, script, rel),
+              f"- {d.get('n_scenes', NOT_RECORDED)} validation scenes per camera; each model at the members' reference "
+              "distance, with and without TTA; an ensemble's maps are its members' mean (`gg.nets.ensemble`); "
+              f"Δ: paired per scene against `{base}` at the same variant (`gg.stats.paired_diff_ci`)",
+              weights_line({m: b["params"] for m, b in best.items() if "params" in b}, shipped), ""]
+    body = []
+    for m in cfg.get("models", []):
+        ref = float(best.get(m, {}).get("reference_m", 0.0))
+        for i, (v, _, _) in enumerate(cfg.get("variants", [])):
+            key = f"{m}/{ref}" + ("" if i == 0 else f"/{v}")
+            row = [m, v]
+            for c in cams:
+                a, b = cells.get(f"{c}/{key}"), cells.get(f"{c}/{key.replace(m, base, 1)}") if base else None
+                rate = f"{pct(a['sim/success'])} [{ci(a.get('sim/wilson95'))}]" if a else "—"
+                if a and b and m != base and "per_scene/success" in a and "per_scene/success" in b:
+                    x, y = a["per_scene/success"], b["per_scene/success"]
+                    lo, hi = paired_diff_ci(x, y)
+                    rate += f", Δ {100 * (sum(x) - sum(y)) / len(x):+.1f} ({100 * lo:+.1f}, {100 * hi:+.1f})"
+                row.append(rate)
+            body.append(row)
+    lines += table(["model", "variant"] + [f"validation, {c} camera" for c in cams], body)
+    return lines + [""]
+
+
 def search_section(d: dict | None, results: Path) -> list[str]:
     rel, script, command = SOURCES["search"]
     lines = ["## 5a. Architecture search (beam search with Net2Net, thesis §5.2)", ""]
@@ -786,6 +819,7 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += padding_section(results, shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
+    lines += ensemble_section(data["ensemble"], shipped)
     lines += search_section(data["search"], results)
     lines += agreement_section(results)
     lines += peers_section()

@@ -200,14 +200,13 @@ def run(cfg: Config) -> dict:
 
 def ship(cfg: Config, result: dict) -> None:
     """Write the chosen `gg.nets.InferenceSettings` into the meta of the checkpoints they were chosen
-    for (every model's file in `--weights-dir`, else the packaged ones), refusing a file whose params
-    are not the evaluated ones."""
+    for (`--weights-dir`, else the packaged ones), refusing a file whose params are not the evaluated ones."""
     from gg.nets.checkpoint import load_checkpoint, save_checkpoint
     from gg.nets.pretrained import PRETRAINED, pretrained_path
     from gg.rundir import tree_digest
 
     for m in cfg.models:
-        if m == "rss" or (m not in PRETRAINED and not cfg.weights_dir):
+        if m not in PRETRAINED:
             continue
         path = Path(cfg.weights_dir) / f"{m}.msgpack" if cfg.weights_dir else pretrained_path(m)
         ck = load_checkpoint(path)

@@ -119,6 +119,9 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         raise GGError(f"train_reference_m must be 0 (off) or a distance > 0 m, got {cfg.train_reference_m}")
     if cfg.ggcnn_init not in ("scratch", "rss"):
         raise GGError(f"ggcnn_init must be 'scratch' or 'rss', got {cfg.ggcnn_init!r}")
+    from gg.nets.arch import INIT_SCHEMES
+    if cfg.init_scheme not in INIT_SCHEMES:
+        raise GGError(f"init_scheme must be one of {', '.join(INIT_SCHEMES)}, got {cfg.init_scheme!r}")
     rss_path = rss_weights_path(cfg.rss_weights)
     if cfg.ggcnn_init == "rss" and "ggcnn" in cfg.models and not rss_path.is_file():
         raise GGError(f"ggcnn_init=rss needs the published weights at {rss_path}: put ../shared/weights beside "
@@ -189,10 +192,14 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
             settings = {**base, "init": "scratch"}
             epochs = cfg.epochs if model == "ggcnn" else cfg.scratch_epochs
         log(f"{model}: {epochs} epochs into {folder}")
-        res = train_run(arch, data, folder, epochs=epochs, settings=settings, init_params=init_params, **common)
+        res = train_run(arch, data, folder, epochs=epochs, settings=settings, init_params=init_params,
+                        init_scheme=cfg.init_scheme, **common)
         results[model] = res
         write_bytes_atomic(folder / "history.json", (json.dumps(res, indent=1) + "\n").encode())
         log(f"{model}: best epoch {res['best_epoch']}: {res['best']}")
+        if dead(res):
+            log(f"WARNING: {model} never found a grasp on a validation scene in {epochs} epochs: a dead network "
+                "(constant maps: its ReLUs went inactive); it is never shipped, rerun it with another seed")
     summary = {"preset": preset, "config": dataclasses.asdict(cfg), "models": results,
                "train_images": len(train_rows), "val_scenes": len(val_rows)}
     write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
@@ -228,11 +235,24 @@ def plot_history(results: dict, path: Path) -> None:
     tmp.replace(path)
 
 
+def dead(res: dict) -> bool:
+    """A run none of whose epochs found a grasp on any validation scene (constant maps)."""
+    return all(h["val/sim_success"] == 0.0 for h in res["history"])
+
+
 def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
-    """gg/weights/ggcnn.msgpack and ggcnn_plus.msgpack: the best GG-CNN and the better GG-CNN+ run."""
+    """gg/weights/ggcnn.msgpack and ggcnn_plus.msgpack: the best GG-CNN and the better GG-CNN+ run.
+
+    Raises GGError instead of shipping a dead run (`dead`)."""
     from gg.nets.verdict_train import BEST
 
-    plus = [m for m in ("ggcnn_plus_net2net", "ggcnn_plus_scratch") if m in results]
+    plus_runs = [m for m in ("ggcnn_plus_net2net", "ggcnn_plus_scratch") if m in results]
+    plus = [m for m in plus_runs if not dead(results[m])]
+    for name, runs, live in (("ggcnn", ["ggcnn"] if "ggcnn" in results else [], "ggcnn" in results
+                              and not dead(results["ggcnn"])), ("ggcnn_plus", plus_runs, bool(plus))):
+        if name in cfg.ship_models and runs and not live:
+            raise GGError(f"{' and '.join(runs)} never found a grasp on a validation scene (a dead network); not "
+                          f"shipping {name}: rerun the campaign with another seed (--set seed=N)")
     winner_plus = max(plus, key=lambda m: results[m]["best"]["val/sim_success"]) if plus else None
     unknown = sorted(set(cfg.ship_models) - {"ggcnn", "ggcnn_plus"})
     if unknown:

@@ -33,3 +33,25 @@ def test_a_bad_train_reference_is_refused_before_any_work(tmp_path):
         with pytest.raises(GGError, match="train_reference_m must be 0"):
             tw.run(cfg, "cpu", None)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_dead_run_is_never_shipped(tmp_path):
+    # Seed 4 of the shipped GG-CNN+'s campaign died (session 18): every epoch found no grasp on any
+    # validation scene. Such a run is refused for shipping; a live run of the same network still ships.
+    alive = {"history": [{"epoch": 1, "val/sim_success": 0.8}], "best_epoch": 1, "best": {"val/sim_success": 0.8}}
+    gone = {"history": [{"epoch": e, "val/sim_success": 0.0} for e in (1, 2)], "best_epoch": 1,
+            "best": {"val/sim_success": 0.0}}
+    assert tw.dead(gone) and not tw.dead(alive)
+    cfg = dataclasses.replace(tw.Config(), out=str(tmp_path / "run"), ship_models=("ggcnn_plus",))
+    with pytest.raises(GGError, match="ggcnn_plus_scratch never found a grasp .* not shipping ggcnn_plus"):
+        tw.ship(cfg, {"ggcnn_plus_scratch": gone}, tmp_path, {})
+    cfg = dataclasses.replace(cfg, ship_models=("ggcnn",))
+    with pytest.raises(GGError, match="ggcnn never found a grasp"):
+        tw.ship(cfg, {"ggcnn": gone, "ggcnn_plus_scratch": alive}, tmp_path, {})
+
+
+def test_an_unknown_init_scheme_is_refused_before_any_work(tmp_path):
+    cfg = dataclasses.replace(tw.Config(), init_scheme="orthogonal", out=str(tmp_path / "run"))
+    with pytest.raises(GGError, match="init_scheme must be one of glorot, he"):
+        tw.run(cfg, "cpu", None)
+    assert not (tmp_path / "run").exists()

@@ -32,13 +32,13 @@ class Config:
     # eight-fold test-time augmentation (gg.nets.tta); chosen by experiments/scale_select.py too
     threshold: tuple[tuple[str, float], ...] = ()
     tta: tuple[str, ...] = ()
-    # or all three from the validation runs that chose them (the first of these files whose "best" has
-    # an entry for a network's weights; refused if none has); () = the fields above
-    inference_from: tuple[str, ...] = ("results/scale/scale_select.json",)
+    # or all three from the validation run that chose them (its "best" per network; refused if it
+    # was made for other weights); "" = the fields above
+    inference_from: str = "results/scale/scale_select.json"
 
 
 PRESETS = {
     "full": dict(),
     "ci": dict(objects=3, scenes_per_object=1, models=("ggcnn", "analytic", "random"), peaks=2, chunk=2,
-               out="runs/headline_ci", inference_from=()),
+               out="runs/headline_ci", inference_from=""),
 }

@@ -41,9 +41,10 @@ class Config:
 
 
 PRESETS = {"full": dict(),
-           # session 18: ensembles of the shipped GG-CNN+'s campaign (seeds 0-4) against its seed 0, on
-           # validation objects (runs/cand_s18: `gg ensemble`, commands in gg/weights/MODEL_CARD.md)
-           "ensemble": dict(models=("ggcnn_plus_s0", "ggcnn_plus_e3", "ggcnn_plus_e5"), references_m=(1.0,),
+           # session 18: ensembles of the shipped GG-CNN+'s campaign run with seeds 0-2 and 0-3 (seed 4's run
+           # died: constant maps) against its seed 0, on validation objects (runs/cand_s18: `gg ensemble`,
+           # commands in gg/weights/MODEL_CARD.md)
+           "ensemble": dict(models=("ggcnn_plus_s0", "ggcnn_plus_e3", "ggcnn_plus_e4"), references_m=(1.0,),
                             variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
                             weights_dir="runs/cand_s18", paired_with="ggcnn_plus_s0", out="results/ensemble"),
            "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),

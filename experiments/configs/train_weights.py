@@ -27,6 +27,8 @@ class Config:
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
         RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
+    init_scheme: the random init of the runs from scratch (`gg.nets.arch.init`: "glorot", the original's
+        Keras default, or "he").
     train_reference_m: 0 = train on the images as rendered (objects at every camera's scale);
         r > 0 = train at one object scale: every image resampled by its camera distance / r
         (`gg.nets.verdict_train.rescale_verdict_data`), and validated the way such a network
@@ -52,6 +54,7 @@ class Config:
     ggcnn_init: str = "scratch"
     rss_weights: str = ""
     train_reference_m: float = 0.0
+    init_scheme: str = "glorot"
 
 
 PRESETS = {

@@ -227,22 +227,39 @@ def _kernel_shapes(arch: Arch, in_channels: int) -> list[tuple[tuple[int, ...], 
     return shapes
 
 
-def init(key: PRNGKey, arch: Arch, in_channels: int = 1) -> Params:
-    """Glorot-uniform kernels and zero biases (the Keras defaults of the original).
+INIT_SCHEMES = ("glorot", "he")
+
+
+def init(key: PRNGKey, arch: Arch, in_channels: int = 1, *, scheme: str = "glorot") -> Params:
+    """Uniform kernels and zero biases.
+
+    scheme "glorot": Glorot-uniform, limit √(6 / (fan_in + fan_out)) (the Keras defaults of the
+    original). "he": He-uniform for the ReLU layers, limit √(6 / fan_in) with fan_in the taps one
+    output pixel sees (k²·C for a conv, k²·C / s² for a transposed conv of stride s), so that the
+    activations keep their scale through deep stacks (Glorot shrinks them at every layer and at
+    every strided transposed conv by about s; a 9-layer GG-CNN+ can start with a layer whose ReLUs
+    are all off); the linear head keeps Glorot.
 
     All kernels come from one uniform draw (one small compiled op whatever the arch, which
     keeps creating many search candidates cheap), cut and scaled per layer.
     """
+    if scheme not in INIT_SCHEMES:
+        raise GGError(f"unknown init scheme {scheme!r}; use one of {', '.join(INIT_SCHEMES)}")
     shapes = _kernel_shapes(arch, in_channels)
     sizes = [math.prod(s[0]) if s else 0 for s in shapes]
     u = jax.random.uniform(key, (sum(sizes),), jnp.float32, -1.0, 1.0)
     kernels, offset = [], 0
-    for s, n in zip(shapes, sizes):
+    for s, n, layer in zip(shapes, sizes, (*arch.layers, None)):
         if s is None:
             kernels.append(None)
             continue
         shape, fan_in, fan_out = s
-        kernels.append(u[offset:offset + n].reshape(shape) * math.sqrt(6.0 / (fan_in + fan_out)))
+        if scheme == "he" and layer is not None:
+            taps = fan_in / (layer.stride ** 2 if layer.kind == "conv_transpose" else 1)
+            limit = math.sqrt(6.0 / taps)
+        else:
+            limit = math.sqrt(6.0 / (fan_in + fan_out))
+        kernels.append(u[offset:offset + n].reshape(shape) * limit)
         offset += n
     layers = [{} if k is None else {"kernel": k, "bias": jnp.zeros((k.shape[-1] if l.kind == "conv" else k.shape[2],),
                                                                       jnp.float32)}

@@ -34,15 +34,14 @@ class InferenceSettings(NamedTuple):
 
 def validated_settings(path: str | Path, params_of: dict[str, Params]) -> dict[str, InferenceSettings]:
     """Each network's `InferenceSettings` as chosen on validation objects by
-    `experiments/scale_select.py` (the "best" entry of its JSON at `path` made for these params:
-    under the network's name, else under the name its file had there).
+    `experiments/scale_select.py` (the "best" entry of its JSON at `path`), for these params.
 
     Args:
       path: a scale_select JSON. params_of: {model name: its params}.
 
     Raises:
-      GGError: the file is missing or unreadable, or no entry was chosen for a network's params
-        (`gg.rundir.tree_digest`).
+      GGError: the file is missing or unreadable, a network has no entry, or its entry was
+        chosen for other params (`gg.rundir.tree_digest` differs).
     """
     import json  # pylint: disable=import-outside-toplevel
 
@@ -57,15 +56,12 @@ def validated_settings(path: str | Path, params_of: dict[str, Params]) -> dict[s
         raise GGError(f"{path} is not a scale_select JSON ({type(e).__name__}: {e})") from None
     out = {}
     for name, params in sorted(params_of.items()):
-        digest = tree_digest(params)
-        # the entry of these params: under this name, else under any name (a candidate's file name in the
-        # validation run may differ from the name it ships as)
-        b = best.get(name) if isinstance(best.get(name), dict) and best[name].get("params") == digest else \
-            next((v for v in best.values() if isinstance(v, dict) and v.get("params") == digest), None)
-        if b is None:
-            raise GGError(f"{path} has no settings for {name}" + (" with these weights (it chose them for other "
-                          "weights)" if name in best else "") + "; rerun scale_select on these")
+        if name not in best:
+            raise GGError(f"{path} has no settings for {name}; rerun scale_select with it")
+        if not isinstance(best[name], dict) or best[name].get("params") != tree_digest(params):
+            raise GGError(f"{path} chose the settings of {name} for other weights; rerun scale_select on these")
         try:
+            b = best[name]
             out[name] = InferenceSettings(scale_reference_m=float(b["reference_m"]) if b["reference_m"] else None,
                                           threshold=float(b["threshold"]), tta=bool(b["tta"]))
         except (KeyError, TypeError, ValueError) as e:

@@ -270,11 +270,12 @@ def epoch_path(out_dir: Path, epoch: int) -> Path:
 def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed: int, batch_size: int,
         lr: float, crop: int, max_shift: int, settings: dict, evaluate_fn: Callable[[Arch, Params, int], dict],
         select: str, loss: str = "dense", schedule: str = "constant", init_params: Params | None = None,
-        progress: bool = True, log: Callable[[dict], None] | None = None) -> dict:
+        init_scheme: str = "glorot", progress: bool = True, log: Callable[[dict], None] | None = None) -> dict:
     """A resumable training run with an evaluation after every epoch.
 
     Args:
-      arch: the architecture. init_params: where to start (None: `init(key, arch)`).
+      arch: the architecture. init_params: where to start (None: `init(key, arch, scheme=init_scheme)`,
+        `gg.nets.arch.INIT_SCHEMES`).
       data: training images (`make_verdict_data`).
       out_dir: checkpoints: `last.msgpack` (resume point), `epoch_NNN.msgpack` (params of each
         epoch) and `best.msgpack` (the epoch with the highest `select` metric).
@@ -297,6 +298,8 @@ def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed
                     "max_shift": max_shift, "loss": loss, "schedule": schedule, **settings}
     if schedule != "constant":  # the schedule's length: a run extended by more epochs is another run
         run_settings["total_steps"] = total_steps
+    if init_params is None and init_scheme != "glorot":  # absent for Glorot, so that earlier runs still resume
+        run_settings["init_scheme"] = init_scheme
     run_settings = _json_normal(run_settings)
     opt = make_optimizer(lr, schedule, total_steps)
     k_init, run_key = jax.random.split(jax.random.key(seed))
@@ -310,7 +313,7 @@ def run(arch: Arch, data: VerdictData, out_dir: str | Path, *, epochs: int, seed
                           "or the same settings to resume")
         params, opt_state, history = ck.params, ck.opt_state, list(ck.meta["history"])
     else:
-        params = init(k_init, arch) if init_params is None else init_params
+        params = init(k_init, arch, scheme=init_scheme) if init_params is None else init_params
         opt_state = opt.init(params)
         history = []
     data = VerdictData(*(jax.device_put(a) for a in data))

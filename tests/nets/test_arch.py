@@ -94,3 +94,25 @@ def test_keras_import_reference_path_too(shared_weights):
     out = nets.apply(arch, params, jnp.asarray(ref["net_input"]), subpixel=False)
     for key, got in zip(("pos", "cos", "sin", "width"), out):
         assert float(np.abs(np.asarray(got) - ref[key][..., 0]).max()) <= 1e-4, key
+
+
+def test_he_init_keeps_the_activation_scale_through_ggcnn_plus():
+    # Glorot's limit √(6 / (fan_in + fan_out)) shrinks the signal at every ReLU layer, and a transposed
+    # conv of stride s sees only k²·C / s² taps per output pixel, not its fan_in k²·C: through GG-CNN+'s
+    # nine layers the output's std falls by orders of magnitude. He-uniform, √(6 / taps), keeps it
+    # within a small factor (a ReLU halves the second moment, the uniform's variance is limit² / 3 =
+    # 2 / taps: the two cancel).
+    from gg.nets.arch import get_arch, init, layer_forward
+
+    arch = get_arch("ggcnn_plus")
+    x = jax.random.normal(jax.random.key(9), (2, 120, 120, 1))
+    ratios = {}
+    for scheme in ("glorot", "he"):
+        h = x
+        for layer, p in zip(arch.layers, init(jax.random.key(0), arch, scheme=scheme)["layers"]):
+            h = layer_forward(layer, p, h)
+        ratios[scheme] = float(h.std() / x.std())
+    assert 0.1 < ratios["he"] < 10.0, ratios
+    assert ratios["glorot"] < 0.01, ratios
+    with pytest.raises(GGError, match="unknown init scheme 'xavier'"):
+        init(jax.random.key(0), arch, scheme="xavier")

@@ -112,13 +112,10 @@ def test_validated_settings_reads_scale_select_and_refuses_other_weights(tmp_pat
         "rss": {"params": tree_digest(b), "reference_m": 0.0, "threshold": 0.0, "tta": False}}}))
     got = validated_settings(path, {"ggcnn": a, "rss": b})
     assert got == {"ggcnn": InferenceSettings(1.0, 0.2, True), "rss": InferenceSettings(None, 0.0, False)}
-    # the entry is found by the params' digest when the name differs (a candidate file shipped under a new name)
-    assert validated_settings(path, {"ggcnn_plus": a}) == {"ggcnn_plus": InferenceSettings(1.0, 0.2, True)}
-    c = {"w": np.full(3, 2.0, np.float32)}
-    with pytest.raises(GGError, match="no settings for ggcnn with these weights"):
-        validated_settings(path, {"ggcnn": c})
-    with pytest.raises(GGError, match="no settings for ggcnn_plus; rerun"):
-        validated_settings(path, {"ggcnn_plus": c})
+    with pytest.raises(GGError, match="chose the settings of ggcnn for other weights"):
+        validated_settings(path, {"ggcnn": b})
+    with pytest.raises(GGError, match="no settings for ggcnn_plus"):
+        validated_settings(path, {"ggcnn_plus": a})
     with pytest.raises(GGError, match="is missing: run experiments/scale_select.py"):
         validated_settings(tmp_path / "none.json", {"ggcnn": a})
     entry = {"params": tree_digest(a), "reference_m": 1.0}  # no threshold
