@@ -99,7 +99,7 @@ def run(cfg: Config, command: str) -> dict:
             for m in {RANKED.get(m, m) for m in cfg.models} if m in LEARNED}
     if cfg.inference_from:
         cfg = inference_from_validation(cfg, nets)
-    cells, calib = {}, {}
+    cells, calib, top1 = {}, {}, {}
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)
         depth, poses = render_nadir(scenes, distance, camera)
@@ -121,18 +121,40 @@ def run(cfg: Config, command: str) -> dict:
                 rows.append(cell)
             cell, cal = summarise(rows, model, cam_name, distance, ident["peaks"])
             cells[f"{cam_name}/{model}"] = cell
+            top1[f"{cam_name}/{model}"] = np.concatenate([np.asarray(r["top1"], float) for r in rows])
             if cal is not None:
                 calib[f"{cam_name}/{model}"] = cal
             lo, hi = cell["wilson95"]
             log(f"{cam_name} {model}: {cell['successes']}/{n} = {cell['success']:.3f} [{lo:.3f}, {hi:.3f}]")
     result = {**run_dir.provenance(), "config": dataclasses.asdict(cfg), "simulator": sim_digest,
-              "n_scenes": n, "cells": cells, "seconds": time.perf_counter() - t0}
+              "n_scenes": n, "cells": cells, "differences": differences(top1, scenes.object_index, cfg),
+              "seconds": time.perf_counter() - t0}
     run_dir.write_json("headline.json", result)
     run_dir.write_json("calibration.json", calib, indent=None)
     run_dir.write_text("headline.md", markdown(result, calib))
     plot_calibration(calib, out / "calibration.png")
     log(f"done in {time.perf_counter() - t0:.0f} s: {out / 'headline.md'}")
     return result
+
+
+REFERENCES = ("rss", "analytic")  # the rows every network of ours is compared with, scene by scene
+
+
+def differences(top1: dict, objects, cfg: Config) -> dict:
+    """{"<camera>/<ours> - <reference>": Δ top-1 success, the scene-paired 95 % interval and the one that
+    resamples objects (`gg.stats.clustered_diff_ci`)} for each network row of ours against each of
+    `REFERENCES` that ran."""
+    from gg.stats import clustered_diff_ci
+
+    out = {}
+    for cam_name, _ in cfg.cameras:
+        for m in (m for m in cfg.models if m not in REFERENCES and RANKED.get(m, m) in LEARNED):
+            for ref in (r for r in REFERENCES if r in cfg.models):
+                a, b = top1[f"{cam_name}/{m}"], top1[f"{cam_name}/{ref}"]
+                out[f"{cam_name}/{m} - {ref}"] = {"diff": float(np.mean(a - b)),
+                                                  "paired95": list(paired_diff_ci(a, b)),
+                                                  "objects95": list(clustered_diff_ci(a, b, objects, seed=cfg.seed))}
+    return out
 
 
 def model_ident(cfg: Config, model: str, nets: dict, cam_name: str, distance: float, scenes_digest: str,
@@ -323,6 +345,20 @@ def markdown(result: dict, calib: dict) -> str:
             row += [f"{cell['successes']}/{cell['trials']} = {pct(cell['success'])}",
                     f"{pct(cell['wilson95'][0])} – {pct(cell['wilson95'][1])}"] if cell else ["–", "–"]
         lines.append("| " + " | ".join(row) + " |")
+    diffs = result.get("differences") or {}
+    if diffs:
+        lines += ["", "## Ours against the RSS weights and the analytic baseline, scene by scene", "",
+                  "Δ = top-1 success of ours − the other row's, in points, on the same scenes. The scene-paired "
+                  "interval treats the 1,000 scenes as independent; the object interval resamples the 100 "
+                  "objects (`gg.stats.clustered_diff_ci`, percentile bootstrap), which is the one that says "
+                  "whether the ordering would hold on another set of objects.", "",
+                  "| ours | other | camera | Δ | scene-paired 95 % | objects 95 % |", "|---|---|---|---|---|---|"]
+        for key, d in diffs.items():
+            cam, pair = key.split("/", 1)
+            m, ref = pair.split(" - ")
+            lines.append(f"| {LABELS[m]} | {LABELS[ref]} | {cam} | {100 * d['diff']:+.1f} | "
+                         f"{100 * d['paired95'][0]:+.1f} – {100 * d['paired95'][1]:+.1f} | "
+                         f"{100 * d['objects95'][0]:+.1f} – {100 * d['objects95'][1]:+.1f} |")
     lines += ["", "## Failure stages (top-1)", "", "| model | camera | stages |", "|---|---|---|"]
     for m in cfg["models"]:
         for c in cams:

@@ -197,7 +197,7 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         results[model] = res
         write_bytes_atomic(folder / "history.json", (json.dumps(res, indent=1) + "\n").encode())
         log(f"{model}: best epoch {res['best_epoch']}: {res['best']}")
-        if dead(res):
+        if dead(res, len(val_rows)):
             log(f"WARNING: {model} never found a grasp on a validation scene in {epochs} epochs: a dead network "
                 "(constant maps: its ReLUs went inactive); it is never shipped, rerun it with another seed")
     summary = {"preset": preset, "config": dataclasses.asdict(cfg), "models": results,
@@ -235,9 +235,10 @@ def plot_history(results: dict, path: Path) -> None:
     tmp.replace(path)
 
 
-def dead(res: dict) -> bool:
-    """A run none of whose epochs found a grasp on any validation scene (constant maps)."""
-    return all(h["val/sim_success"] == 0.0 for h in res["history"])
+def dead(res: dict, val_scenes: int) -> bool:
+    """A run none of whose epochs found a grasp on any of its `val_scenes` validation scenes (its maps
+    are constant: every ReLU of a layer went inactive)."""
+    return all(h.get("val/no_grasp", 0) >= val_scenes for h in res["history"])
 
 
 def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
@@ -247,10 +248,11 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
     from gg.nets.verdict_train import BEST
 
     plus_runs = [m for m in ("ggcnn_plus_net2net", "ggcnn_plus_scratch") if m in results]
-    plus = [m for m in plus_runs if not dead(results[m])]
-    for name, runs, live in (("ggcnn", ["ggcnn"] if "ggcnn" in results else [], "ggcnn" in results
-                              and not dead(results["ggcnn"])), ("ggcnn_plus", plus_runs, bool(plus))):
-        if name in cfg.ship_models and runs and not live:
+    n_val = summary["val_scenes"]
+    plus = [m for m in plus_runs if not dead(results[m], n_val)] or (plus_runs if cfg.ship_dead else [])
+    dead_ggcnn = "ggcnn" in results and dead(results["ggcnn"], n_val) and not cfg.ship_dead
+    for name, runs in (("ggcnn", ["ggcnn"] if dead_ggcnn else []), ("ggcnn_plus", [] if plus else plus_runs)):
+        if name in cfg.ship_models and runs:
             raise GGError(f"{' and '.join(runs)} never found a grasp on a validation scene (a dead network); not "
                           f"shipping {name}: rerun the campaign with another seed (--set seed=N)")
     winner_plus = max(plus, key=lambda m: results[m]["best"]["val/sim_success"]) if plus else None
@@ -268,6 +270,8 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
                 "best_epoch": results[run_name]["best_epoch"], "history": results[run_name]["history"],
                 "select": "val/sim_success", "train_images": summary["train_images"],
                 "train_reference_m": cfg.train_reference_m}
+        if cfg.init_scheme != "glorot":
+            meta["init_scheme"] = cfg.init_scheme
         save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)
         log(f"shipped {run_name} epoch {meta['best_epoch']} as {to / (name + '.msgpack')}")
 

@@ -1,5 +1,5 @@
 """Statistics for reported rates: confidence intervals of a success rate over n trials, and of a
-paired difference."""
+paired difference (scenes independent, or resampled by object)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numbers
 
 from gg.types import GGError
 
-__all__ = ["wilson_interval", "paired_diff_ci"]
+__all__ = ["clustered_diff_ci", "paired_diff_ci", "wilson_interval"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -59,3 +59,44 @@ def paired_diff_ci(a, b, z: float = 1.96) -> tuple[float, float]:
     d = np.asarray(a, float) - np.asarray(b, float)
     half = z * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else float("inf")
     return float(d.mean() - half), float(d.mean() + half)
+
+
+def clustered_diff_ci(a, b, groups, *, seed: int = 0, n_resamples: int = 4000,
+                      level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of mean(a - b) over paired per-scene values that resamples
+    whole groups (objects) with replacement (`scipy.stats.bootstrap` on the groups' sums).
+
+    Scenes of one object are not independent trials: an object that one method grasps and the
+    other does not tends to decide all its scenes the same way. `paired_diff_ci` treats every scene
+    as independent and is too narrow then; this interval counts objects, which is what a new object
+    set would resample. The statistic is Σ(a - b) / Σ n over the drawn groups.
+
+    Args:
+      a, b: (n,) numbers on the same scenes (e.g. top-1 success 0/1 of two models).
+      groups: (n,) group label of each scene (e.g. its object index).
+      seed: the resampling's seed (the same seed gives the same interval).
+      n_resamples, level: bootstrap resamples and two-sided level.
+
+    Returns:
+      (lo, hi); (-inf, inf) with fewer than two groups.
+
+    Raises:
+      GGError: a, b and groups of different lengths, or none.
+    """
+    import numpy as np  # pylint: disable=import-outside-toplevel
+    from scipy import stats  # pylint: disable=import-outside-toplevel
+
+    a, b, g = np.asarray(a, float), np.asarray(b, float), np.asarray(groups)
+    if a.ndim != 1 or len(a) == 0 or b.shape != a.shape or g.shape != a.shape:
+        raise GGError(f"clustered_diff_ci: a, b and groups must be (n,) with n > 0, got {np.shape(a)}, "
+                      f"{np.shape(b)}, {np.shape(groups)}")
+    d = a - b
+    labels, inverse = np.unique(g, return_inverse=True)
+    if len(labels) < 2:
+        return float("-inf"), float("inf")
+    sums = np.bincount(inverse, weights=d)
+    counts = np.bincount(inverse).astype(float)
+    res = stats.bootstrap((sums, counts), lambda s, c, axis=-1: s.sum(axis) / c.sum(axis), paired=True,
+                          vectorized=True, n_resamples=n_resamples, confidence_level=level, method="percentile",
+                          rng=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)

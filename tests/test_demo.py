@@ -56,6 +56,9 @@ def test_engine_train_headline_ci_end_to_end_and_resume(tmp_path, capsys):
         assert cell["trials"] == 3 and sum(cell["stages"].values()) == 3, key
     md = (head / "headline.md").read_text()
     assert "antipodal + analytic score" in md and "Wilson 95 %" in md
+    d = result["differences"]["thesis/ggcnn - analytic"]  # scene by scene, and resampling the 3 objects
+    assert d["paired95"][0] <= d["diff"] <= d["paired95"][1] and d["objects95"][0] <= d["diff"] <= d["objects95"][1]
+    assert "scene by scene" in md
     # resumed: every cell is read back, nothing is simulated again
     capsys.readouterr()
     assert hl.main(["--preset", "ci", "--weights-dir", str(tmp_path / "w"), "--out", str(head)]) == 0

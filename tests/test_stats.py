@@ -67,3 +67,31 @@ def test_no_trials_and_bad_input():
     for z in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(GGError, match="z must"):
             wilson_interval(1, 4, z=z)
+
+
+def test_clustered_diff_ci_counts_objects_not_scenes():
+    from gg.stats import clustered_diff_ci, paired_diff_ci
+
+    rng = np.random.default_rng(3)
+    # 60 objects × 10 scenes; within an object every scene has the same outcome difference (an object
+    # one method grasps and the other does not), so the information is in 60 objects, not 600 scenes:
+    # the interval must be about √10 ≈ 3.2 times the scene-paired one.
+    per_object = rng.choice([-1.0, 0.0, 0.0, 1.0], size=60)
+    groups = np.repeat(np.arange(60), 10)
+    a = np.repeat(per_object, 10).clip(0, 1)
+    b = (a - np.repeat(per_object, 10)).clip(0, 1)
+    np.testing.assert_array_equal(a - b, np.repeat(per_object, 10))
+    lo, hi = clustered_diff_ci(a, b, groups)
+    plo, phi = paired_diff_ci(a, b)
+    assert lo <= (a - b).mean() <= hi
+    assert 2.0 < (hi - lo) / (phi - plo) < 5.0
+    # one scene per group: the bootstrap of scenes, within 20 % of the normal interval's width
+    lo1, hi1 = clustered_diff_ci(a, b, np.arange(600))
+    assert 0.8 < (hi1 - lo1) / (phi - plo) < 1.2
+    assert clustered_diff_ci(a, b, groups) == (lo, hi)  # the same seed, the same interval
+    # every object the same difference: no spread to resample
+    same = clustered_diff_ci(np.ones(20), np.zeros(20), np.repeat(np.arange(4), 5))
+    assert same == pytest.approx((1.0, 1.0))
+    assert clustered_diff_ci([1.0, 0.0], [0.0, 0.0], [7, 7]) == (-np.inf, np.inf)
+    with pytest.raises(GGError, match="must be \\(n,\\)"):
+        clustered_diff_ci([1.0, 0.0], [0.0], [0, 1])

@@ -38,16 +38,18 @@ def test_a_bad_train_reference_is_refused_before_any_work(tmp_path):
 def test_a_dead_run_is_never_shipped(tmp_path):
     # Seed 4 of the shipped GG-CNN+'s campaign died (session 18): every epoch found no grasp on any
     # validation scene. Such a run is refused for shipping; a live run of the same network still ships.
-    alive = {"history": [{"epoch": 1, "val/sim_success": 0.8}], "best_epoch": 1, "best": {"val/sim_success": 0.8}}
-    gone = {"history": [{"epoch": e, "val/sim_success": 0.0} for e in (1, 2)], "best_epoch": 1,
-            "best": {"val/sim_success": 0.0}}
-    assert tw.dead(gone) and not tw.dead(alive)
+    alive = {"history": [{"epoch": 1, "val/sim_success": 0.0, "val/no_grasp": 449}], "best_epoch": 1,
+             "best": {"val/sim_success": 0.0}}  # one grasp found (and failed): alive
+    gone = {"history": [{"epoch": e, "val/sim_success": 0.0, "val/no_grasp": 450} for e in (1, 2)],
+            "best_epoch": 1, "best": {"val/sim_success": 0.0}}
+    assert tw.dead(gone, 450) and not tw.dead(alive, 450)
     cfg = dataclasses.replace(tw.Config(), out=str(tmp_path / "run"), ship_models=("ggcnn_plus",))
+    summary = {"val_scenes": 450}
     with pytest.raises(GGError, match="ggcnn_plus_scratch never found a grasp .* not shipping ggcnn_plus"):
-        tw.ship(cfg, {"ggcnn_plus_scratch": gone}, tmp_path, {})
+        tw.ship(cfg, {"ggcnn_plus_scratch": gone}, tmp_path, summary)
     cfg = dataclasses.replace(cfg, ship_models=("ggcnn",))
     with pytest.raises(GGError, match="ggcnn never found a grasp"):
-        tw.ship(cfg, {"ggcnn": gone, "ggcnn_plus_scratch": alive}, tmp_path, {})
+        tw.ship(cfg, {"ggcnn": gone, "ggcnn_plus_scratch": alive}, tmp_path, summary)
 
 
 def test_an_unknown_init_scheme_is_refused_before_any_work(tmp_path):

@@ -27,6 +27,8 @@ class Config:
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
         RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
+    ship_dead: let `--ship` write a run that found no grasp on any validation scene (a smoke run's
+        weights; otherwise such a run is refused as dead).
     init_scheme: the random init of the runs from scratch (`gg.nets.arch.init`: "glorot", the original's
         Keras default, or "he").
     train_reference_m: 0 = train on the images as rendered (objects at every camera's scale);
@@ -55,6 +57,7 @@ class Config:
     rss_weights: str = ""
     train_reference_m: float = 0.0
     init_scheme: str = "glorot"
+    ship_dead: bool = False
 
 
 PRESETS = {
@@ -76,5 +79,5 @@ PRESETS = {
                            models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",)),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
-               crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net")),
+               crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net"), ship_dead=True),
 }
