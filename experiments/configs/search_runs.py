@@ -1,5 +1,6 @@
 """`experiments/search_runs.py`'s settings: its `Config`, `PRESETS` and the search variants.
 
+    python experiments/search_runs.py --preset cpu_all --variant narrow_sim          # every variant: cpu_all
     python experiments/search_runs.py --preset gpu --variant ggcnn_iou               # the thesis's setting, a GPU
     python experiments/search_runs.py --preset ci --variant ggcnn_iou                # seconds
 """
@@ -71,6 +72,12 @@ PRESETS = {
                 evaluate=tuple(["ggcnn_iou", "ggcnn_sim", "ggcnn_iou_nolookahead", "ggcnn_iou_noretrain",
                                 "ggcnn_iou_transpose", "ggcnn_sim_nolookahead", "narrow_iou", "narrow_sim",
                                 "shallow_iou", "shallow_sim"])),
+    # every variant of Fig 5.2 and 5.5 at the cpu preset's search settings (the same folders), tested on the
+    # headline's 1,000 scenes at both cameras
+    "cpu_all": dict(test_scenes_per_object=10, test_distances=(1.5, 0.5),
+                    evaluate=("ggcnn_iou", "ggcnn_sim", "ggcnn_iou_nolookahead", "ggcnn_sim_nolookahead",
+                              "ggcnn_iou_noretrain", "ggcnn_iou_transpose", "narrow_iou", "narrow_sim",
+                              "shallow_iou", "shallow_sim")),
     "ci": dict(data="runs/search_ci_data", out="runs/search_ci", k=1, depth=1, epochs=1, retrain=1, train_images=3,
                val_images=1, val_scenes=1, batch_size=1, crop=72, max_shift=6, pretrain_epochs=1, final_epochs=1,
                final_images=3, test_objects=2, test_scenes_per_object=1, test_distances=(1.5,), latency_reps=2,

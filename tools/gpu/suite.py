@@ -242,8 +242,8 @@ PARTS: dict[str, Part] = {p.name: p for p in (
         Step(("tar", "-cJf", "{OUT}/train_gpu.tar.xz", "--exclude=epoch_*", "--exclude=*.npy", "--exclude=.*", "."),
              50, outputs=("train_gpu.tar.xz",), cwd="runs/train_weights_gpu"),
     )),
-    Part("search", "issue 21's search in the thesis's setting from GG-CNN, IoU heuristic (`search_runs.py --preset gpu`),"
-         " resumable over calls on one held machine; tars the search folder", (
+    Part("search", "issue 21's search in the thesis's setting from GG-CNN, IoU heuristic (`search_runs.py --preset"
+         " gpu`), resumable over calls on one held machine; tars the search folder", (
         py(540, "experiments/search_runs.py --preset gpu --variant ggcnn_iou --set out=runs/search_gpu",
            timeout_env="GG_SEARCH_S", log="{OUT}/search_gpu.log", outputs=("search_gpu.log",), drop="step/s|it/s",
            tail=40),
