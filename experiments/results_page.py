@@ -354,6 +354,18 @@ def headline_section(d: dict | None, calib: dict | None, plot: str | None, shipp
                           if "top1_minus_top5_mean" in c else "—"),
                          f"{c['max_quality_median']:.3f}" if "max_quality_median" in c else "—",
                          pct(c.get("share_max_quality_ge_0.8"))] for c in q])
+    diffs = d.get("differences") or {}
+    if diffs:
+        lines += ["", "Ours against the RSS weights and the analytic baseline on the same scenes (Δ in points; "
+                  "scene-paired 95 % interval, and the one that resamples the objects, `gg.stats.clustered_diff_ci`):",
+                  ""]
+        body = []
+        for key, x in diffs.items():
+            cam, pair = key.split("/", 1)
+            m, other = pair.split(" - ")
+            body.append([MODELS.get(m, m), MODELS.get(other, other), cam, f"{100 * x['diff']:+.1f}",
+                         ci(x.get("paired95")), ci(x.get("objects95"))])
+        lines += table(["ours", "other", "camera", "Δ", "scenes 95 %", "objects 95 %"], body)
     lines += [""] + calibration_lines(calib)
     return lines + [""]
 
