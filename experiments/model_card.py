@@ -127,13 +127,14 @@ def main(argv=None) -> int:
         if (res_dir / f"fig5_1_{campaign}.png").is_file():
             lines += [f"![Fig 5.1, {campaign}: validation IoU and simulated success per epoch]"
                       f"(../../results/weights/fig5_1_{campaign}.png)", ""]
-    lines += ["| campaign | loss, schedule, lr, batch, crop | object scale | run | starts from | epochs | best epoch "
+    lines += ["| campaign | loss, schedule, lr, batch, crop, seed | object scale | run | starts from | epochs | best epoch "
               "| val sim success (95 % CI) | val IoU | shipped as |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for campaign, summ in summaries.items():
         c = summ["config"]
         how = (f"{c.get('loss', 'dense')}, {c.get('schedule', 'constant')}, {c['lr']}, {c['batch_size']}, "
-               f"{c['crop']} px ±{c['max_shift']}")
+               f"{c['crop']} px ±{c['max_shift']}, seed {c.get('seed', 0)}"
+               + ("" if c.get("init_scheme", "glorot") == "glorot" else f", {c['init_scheme']} init"))
         for run, r in summ["models"].items():
             b = r["best"]
             lo, hi = b["val/sim_wilson95"]
