@@ -127,8 +127,8 @@ def main(argv=None) -> int:
         if (res_dir / f"fig5_1_{campaign}.png").is_file():
             lines += [f"![Fig 5.1, {campaign}: validation IoU and simulated success per epoch]"
                       f"(../../results/weights/fig5_1_{campaign}.png)", ""]
-    lines += ["| campaign | loss, schedule, lr, batch, crop, seed | object scale | run | starts from | epochs | best epoch "
-              "| val sim success (95 % CI) | val IoU | shipped as |",
+    lines += ["| campaign | loss, schedule, lr, batch, crop, seed | object scale | run | starts from | epochs "
+              "| best epoch | val sim success (95 % CI) | val IoU | shipped as |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for campaign, summ in summaries.items():
         c = summ["config"]
