@@ -236,9 +236,9 @@ def init(key: PRNGKey, arch: Arch, in_channels: int = 1, *, scheme: str = "gloro
     scheme "glorot": Glorot-uniform, limit √(6 / (fan_in + fan_out)) (the Keras defaults of the
     original). "he": He-uniform for the ReLU layers, limit √(6 / fan_in) with fan_in the taps one
     output pixel sees (k²·C for a conv, k²·C / s² for a transposed conv of stride s), so that the
-    activations keep their scale through deep stacks (Glorot shrinks them at every layer and at
-    every strided transposed conv by about s; a 9-layer GG-CNN+ can start with a layer whose ReLUs
-    are all off); the linear head keeps Glorot.
+    activations keep their scale through deep stacks (Glorot shrinks them at every ReLU layer, and
+    at a strided transposed conv by about s more: a deep stack's output starts orders of magnitude
+    below its input's scale); the linear head keeps Glorot.
 
     All kernels come from one uniform draw (one small compiled op whatever the arch, which
     keeps creating many search candidates cheap), cut and scaled per layer.

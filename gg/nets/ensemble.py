@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from gg.nets.arch import Arch, _template, apply, check_params
+from gg.nets.arch import Arch, _template, apply, check_arch, check_params
 from gg.nets.tta import dihedral_mean
 from gg.types import GGError, GraspMaps, Params
 
@@ -46,27 +46,37 @@ def stack(params_list) -> Params:
     if len(params_list) > MAX_MEMBERS:
         raise GGError(f"an ensemble has at most {MAX_MEMBERS} members, got {len(params_list)}")
     first = jax.tree.structure(params_list[0])
-    shapes = [tuple(jnp.shape(a)) for a in jax.tree.leaves(params_list[0])]
+    shapes = [_shape(a) for a in jax.tree.leaves(params_list[0])]
+    if None in shapes:
+        raise GGError("ensemble member 0 holds entries that are not arrays; pass param pytrees (gg.nets.init or "
+                      "gg.nets.checkpoint.load_checkpoint(...).params)")
     for i, p in enumerate(params_list[1:], 1):
-        if jax.tree.structure(p) != first or [tuple(jnp.shape(a)) for a in jax.tree.leaves(p)] != shapes:
+        if jax.tree.structure(p) != first or [_shape(a) for a in jax.tree.leaves(p)] != shapes:
             raise GGError(f"ensemble member {i} does not have member 0's structure and shapes: "
                           "every member must be a network of the same architecture")
     return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, jnp.float32) for x in a]), *params_list)
 
 
+def _shape(a) -> tuple | None:
+    """The shape of an array-like leaf (numpy, JAX, ShapeDtypeStruct), None for anything else."""
+    shape = getattr(a, "shape", None)
+    return tuple(shape) if isinstance(shape, tuple) and getattr(a, "dtype", None) is not None else None
+
+
 def members(arch: Arch, params: Params) -> int:
-    """0 for one network's params, M for an ensemble of M stacked members (read from the shapes).
+    """M for an ensemble of M stacked members, else 0 (read from the head kernel's rank; 0 also for
+    anything that is no param pytree: `check_network` says what is wrong with it).
 
     Raises:
-      GGError: params that are neither (`check_network` names the first misfit).
+      GGError: a bad `arch` (`check_arch`).
     """
+    check_arch(arch)
     want, _ = _template(arch, 1)
-    try:
-        got = jnp.ndim(params["head"]["kernel"])
-        m = int(jnp.shape(params["head"]["kernel"])[0]) if got else 0
-    except (KeyError, TypeError, IndexError):
-        return 0  # not a param pytree at all: check_params says why
-    return m if got == len(want["head"]["kernel"].shape) + 1 else 0
+    head = params.get("head") if isinstance(params, dict) else None
+    shape = _shape(head.get("kernel")) if isinstance(head, dict) else None
+    if shape is None or len(shape) != len(want["head"]["kernel"].shape) + 1:
+        return 0
+    return int(shape[0])
 
 
 def check_network(arch: Arch, params: Params) -> int:
@@ -83,11 +93,12 @@ def check_network(arch: Arch, params: Params) -> int:
         return 0
     if m > MAX_MEMBERS:
         raise GGError(f"an ensemble has at most {MAX_MEMBERS} members, got {m}")
-    lead = {jnp.shape(a)[0] if jnp.ndim(a) else None for a in jax.tree.leaves(params)}
+    shapes = [_shape(a) for a in jax.tree.leaves(params)]
+    lead = {s[0] if s else None for s in shapes}
     if lead != {m}:
         raise GGError(f"ensemble params must have {m} members on every leaf's leading axis, got leading sizes "
                       f"{sorted(lead, key=str)}; build them with gg.nets.ensemble.stack")
-    one = jax.tree.map(lambda a: jax.ShapeDtypeStruct(jnp.shape(a)[1:], jnp.result_type(a)), params)
+    one = jax.tree.map(lambda a: jax.ShapeDtypeStruct(tuple(a.shape)[1:], a.dtype), params)
     try:
         check_params(arch, one)
     except GGError as e:
