@@ -385,9 +385,10 @@ def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> di
                 log(f"test {name} {d:g} m: {ok}/{n} = {ok / n:.3f}")
             cells[f"{name}/{d:g}"] = cell
     latency = latency_ms(models, scenes, cfg) if test else {}
+    vs_control = against_control(cells, scenes.object_index, cfg) if test else {}
     out = {**run.provenance(), "preset": preset, "stage": "evaluate" if test else "report",
            "config": dataclasses.asdict(cfg), "seconds": time.perf_counter() - t0,
-           "test_scenes": n, "cells": cells, "latency_ms": latency,
+           "test_scenes": n, "cells": cells, "vs_control": vs_control, "latency_ms": latency,
            "params": {m: count_params(p) for m, (_, p) in models.items()},
            "arch": {m: str(a) for m, (a, _) in models.items()},
            "finals": {m: c.meta for m, c in finals.items()},
@@ -403,6 +404,23 @@ def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> di
         write_bytes_atomic(Path(cfg.out) / v / "tree.json", json.dumps(tree_json(r), indent=1).encode())
     run.write_text("search.md", markdown(out))
     log(f"evaluate done in {time.perf_counter() - t0:.0f} s: {Path(cfg.out) / 'search.md'}")
+    return out
+
+
+def against_control(cells: dict, objects, cfg: Config) -> dict:
+    """{"<model>/<distance>": Δ success against `ggcnn_control` on the same test scenes, with the scene-paired
+    95 % interval and the one that resamples the test objects (`gg.stats.clustered_diff_ci`)}."""
+    from gg.stats import clustered_diff_ci, paired_diff_ci
+
+    out = {}
+    for key, c in cells.items():
+        name, d = key.rsplit("/", 1)
+        base = cells.get(f"ggcnn_control/{d}")
+        if name == "ggcnn_control" or base is None or "per_scene" not in c or "per_scene" not in base:
+            continue
+        a, b = np.asarray(c["per_scene"], float), np.asarray(base["per_scene"], float)
+        out[key] = {"diff": float(np.mean(a - b)), "paired95": list(paired_diff_ci(a, b)),
+                    "objects95": list(clustered_diff_ci(a, b, objects, seed=cfg.seed))}
     return out
 
 
@@ -520,6 +538,15 @@ def markdown(out: dict) -> str:
             row += [f"{c['successes']}/{c['trials']} = {pct(c['success'])}",
                     f"{pct(c['wilson95'][0])} – {pct(c['wilson95'][1])}"]
         lines.append("| " + " | ".join(row) + " |")
+    if out.get("vs_control"):
+        lines += ["", "Against the control on the same test scenes (Δ in points; the scene-paired 95 % interval and "
+                  "the one that resamples the test objects, `gg.stats.clustered_diff_ci`):", "",
+                  "| model | camera | Δ | scenes 95 % | objects 95 % |", "|---|---|---|---|---|"]
+        for key, x in out["vs_control"].items():
+            m, d = key.rsplit("/", 1)
+            lines.append(f"| {m} | {d} m | {100 * x['diff']:+.1f} | {100 * x['paired95'][0]:+.1f} … "
+                         f"{100 * x['paired95'][1]:+.1f} | {100 * x['objects95'][0]:+.1f} … "
+                         f"{100 * x['objects95'][1]:+.1f} |")
     lines += ["", "Plots: `score_vs_depth.png` (chosen paths; grey: every candidate), `tree_<variant>.png`.", ""]
     missing = [v for v in VARIANTS if v not in out["searches"] and v != "ci_tiny"]
     lines += ["## Not run here", "",

@@ -103,3 +103,20 @@ def test_search_killed_with_sigkill_resumes_and_refuses_other_settings(ci_data, 
                          timeout=1800)
     assert bad.returncode == 2
     assert "another settings" in bad.stderr and '"epochs": 2' in bad.stderr, bad.stderr[-1000:]
+
+
+def test_against_control_pairs_each_model_with_the_control_per_camera():
+    from helpers import load_script
+
+    sr = load_script("experiments/search_runs.py")
+    objects = np.repeat(np.arange(4), 5)
+    ctrl = [1, 0, 1, 0, 1] * 4
+    better = [1, 1, 1, 1, 1] * 4  # +2 of every object's 5 scenes: +40 points, on every object alike
+    cells = {"ggcnn_control/1.5": {"per_scene": ctrl}, "found/1.5": {"per_scene": better},
+             "found/0.5": {"per_scene": better}}  # no control at 0.5 m: nothing to compare
+    got = sr.against_control(cells, objects, sr.Config())
+    assert list(got) == ["found/1.5"]
+    d = got["found/1.5"]
+    assert d["diff"] == pytest.approx(0.4)
+    assert d["objects95"] == pytest.approx([0.4, 0.4])  # every object the same difference
+    assert d["paired95"][0] < 0.4 < d["paired95"][1]
