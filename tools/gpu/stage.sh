@@ -12,8 +12,8 @@ if [[ "${1:-}" != "--stable" ]]; then
   if [[ ! -d .whl ]]; then
     python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
       --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
-      --platform manylinux2014_x86_64 -d .whl.tmp mujoco==4.0.1 mujoco-core==4.0.1 mujoco-studio==4.0.1 \
-      mujoco-studio-wasm==4.0.1 mujoco-mjx==3.17.0 trimesh==5.2.4 glfw pyopengl websockets imageio tifffile
+      --platform manylinux2014_x86_64 -d .whl.tmp mujoco==4.0.1 mujoco-core==4.0.1 mujoco-mjx==3.17.0 \
+      trimesh==5.2.4 glfw websockets imageio tifffile
     mv .whl.tmp .whl
   fi
   if [[ ! -f .gpu/pybullet_data.tar.xz ]]; then
