@@ -199,7 +199,8 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         log(f"{model}: best epoch {res['best_epoch']}: {res['best']}")
         if dead(res, len(val_rows)):
             log(f"WARNING: {model} never found a grasp on a validation scene in {epochs} epochs: a dead network "
-                "(constant maps: its ReLUs went inactive); it is never shipped, rerun it with another seed")
+                "(no quality above the threshold anywhere, e.g. constant maps once its ReLUs went inactive); "
+                "--ship refuses it unless ship_dead is set: rerun it with another seed")
     summary = {"preset": preset, "config": dataclasses.asdict(cfg), "models": results,
                "train_images": len(train_rows), "val_scenes": len(val_rows)}
     write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
@@ -236,8 +237,8 @@ def plot_history(results: dict, path: Path) -> None:
 
 
 def dead(res: dict, val_scenes: int) -> bool:
-    """A run none of whose epochs found a grasp on any of its `val_scenes` validation scenes (its maps
-    are constant: every ReLU of a layer went inactive)."""
+    """A run none of whose epochs found a grasp on any of its `val_scenes` validation scenes (no quality
+    above the threshold anywhere: e.g. constant maps once every ReLU of a layer went inactive)."""
     return all(h.get("val/no_grasp", 0) >= val_scenes for h in res["history"])
 
 
