@@ -144,17 +144,13 @@ def differences(top1: dict, objects, cfg: Config) -> dict:
     """{"<camera>/<ours> - <reference>": Δ top-1 success, the scene-paired 95 % interval and the one that
     resamples objects (`gg.stats.clustered_diff_ci`)} for each network row of ours against each of
     `REFERENCES` that ran."""
-    from gg.stats import clustered_diff_ci
+    from gg.stats import paired_difference
 
-    out = {}
-    for cam_name, _ in cfg.cameras:
-        for m in (m for m in cfg.models if m not in REFERENCES and RANKED.get(m, m) in LEARNED):
-            for ref in (r for r in REFERENCES if r in cfg.models):
-                a, b = top1[f"{cam_name}/{m}"], top1[f"{cam_name}/{ref}"]
-                out[f"{cam_name}/{m} - {ref}"] = {"diff": float(np.mean(a - b)),
-                                                  "paired95": list(paired_diff_ci(a, b)),
-                                                  "objects95": list(clustered_diff_ci(a, b, objects, seed=cfg.seed))}
-    return out
+    return {f"{cam_name}/{m} - {ref}": paired_difference(top1[f"{cam_name}/{m}"], top1[f"{cam_name}/{ref}"],
+                                                         objects, seed=cfg.seed)
+            for cam_name, _ in cfg.cameras
+            for m in cfg.models if m not in REFERENCES and RANKED.get(m, m) in LEARNED
+            for ref in REFERENCES if ref in cfg.models}
 
 
 def model_ident(cfg: Config, model: str, nets: dict, cam_name: str, distance: float, scenes_digest: str,

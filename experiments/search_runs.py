@@ -410,7 +410,7 @@ def evaluate(cfg: Config, command: str, preset: str, *, test: bool = True) -> di
 def against_control(cells: dict, objects, cfg: Config) -> dict:
     """{"<model>/<distance>": Δ success against `ggcnn_control` on the same test scenes, with the scene-paired
     95 % interval and the one that resamples the test objects (`gg.stats.clustered_diff_ci`)}."""
-    from gg.stats import clustered_diff_ci, paired_diff_ci
+    from gg.stats import paired_difference
 
     out = {}
     for key, c in cells.items():
@@ -418,9 +418,7 @@ def against_control(cells: dict, objects, cfg: Config) -> dict:
         base = cells.get(f"ggcnn_control/{d}")
         if name == "ggcnn_control" or base is None or "per_scene" not in c or "per_scene" not in base:
             continue
-        a, b = np.asarray(c["per_scene"], float), np.asarray(base["per_scene"], float)
-        out[key] = {"diff": float(np.mean(a - b)), "paired95": list(paired_diff_ci(a, b)),
-                    "objects95": list(clustered_diff_ci(a, b, objects, seed=cfg.seed))}
+        out[key] = paired_difference(c["per_scene"], base["per_scene"], objects, seed=cfg.seed)
     return out
 
 

@@ -8,7 +8,7 @@ import numbers
 
 from gg.types import GGError
 
-__all__ = ["clustered_diff_ci", "paired_diff_ci", "wilson_interval"]
+__all__ = ["clustered_diff_ci", "paired_diff_ci", "paired_difference", "wilson_interval"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -100,3 +100,13 @@ def clustered_diff_ci(a, b, groups, *, seed: int = 0, n_resamples: int = 4000,
                           vectorized=True, n_resamples=n_resamples, confidence_level=level, method="percentile",
                           rng=np.random.default_rng(seed))
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def paired_difference(a, b, groups, *, seed: int = 0) -> dict:
+    """{"diff": mean(a - b), "paired95": `paired_diff_ci`, "objects95": `clustered_diff_ci` over
+    `groups`}: the record the experiments keep for one row against another on the same scenes."""
+    import numpy as np  # pylint: disable=import-outside-toplevel
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return {"diff": float(np.mean(a - b)), "paired95": list(paired_diff_ci(a, b)),
+            "objects95": list(clustered_diff_ci(a, b, groups, seed=seed))}

@@ -19,13 +19,14 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from gg.nets.arch import Arch, _template, apply, check_arch, check_params
+from gg.nets.arch import Arch, apply, check_params
 from gg.nets.tta import dihedral_mean
 from gg.types import GGError, GraspMaps, Params
 
 __all__ = ["MAX_MEMBERS", "check_network", "forward", "members", "stack", "unstack"]
 
 MAX_MEMBERS = 64
+HEAD_KERNEL_RANK = 4  # (hk, hk, C, 4): the rank of one network's head kernel, whatever its arch
 
 
 def stack(params_list) -> Params:
@@ -64,19 +65,13 @@ def _shape(a) -> tuple | None:
 
 
 def members(arch: Arch, params: Params) -> int:
-    """M for an ensemble of M stacked members, else 0 (read from the head kernel's rank; 0 also for
-    anything that is no param pytree: `check_network` says what is wrong with it).
-
-    Raises:
-      GGError: a bad `arch` (`check_arch`).
-    """
-    check_arch(arch)
-    want, _ = _template(arch, 1)
+    """M for an ensemble of M stacked members, else 0: read from the head kernel's rank, 4 for one
+    network of any arch ((hk, hk, C, 4)) and 5 stacked; 0 also for anything that is no param pytree
+    (`check_network` says what is wrong with it). `arch` is not needed for the count."""
+    del arch
     head = params.get("head") if isinstance(params, dict) else None
     shape = _shape(head.get("kernel")) if isinstance(head, dict) else None
-    if shape is None or len(shape) != len(want["head"]["kernel"].shape) + 1:
-        return 0
-    return int(shape[0])
+    return int(shape[0]) if shape is not None and len(shape) == HEAD_KERNEL_RANK + 1 else 0
 
 
 def check_network(arch: Arch, params: Params) -> int:
