@@ -255,6 +255,12 @@ def gap(ours, thesis) -> str:
     return "—" if ours is None or thesis is None else f"{100 * (ours - thesis):+.1f} pts"
 
 
+def delta_cell(a, b) -> str:
+    """Mean(a - b) over paired per-scene verdicts and its 95 % interval, in points: "+1.2 (-0.3, +2.7)"."""
+    lo, hi = paired_diff_ci(a, b)
+    return f"{100 * (sum(a) - sum(b)) / len(a):+.1f} ({100 * lo:+.1f}, {100 * hi:+.1f})"
+
+
 def rate_cell(k: int, n: int) -> str:
     return f"{k}/{n} = {pct(k / n) if n else '—'}"
 
@@ -554,10 +560,9 @@ def ablation_section(results: Path, shipped) -> list[str]:
             a_ok = [x["success"] for x in per.get(r["key"], [])]
             b_ok = [x["success"] for x in base_scenes.get(r["key"], [])]
             paired = bool(a_ok) and len(a_ok) == len(b_ok)
-            diff = ((sum(a_ok) - sum(b_ok)) / len(a_ok), *paired_diff_ci(a_ok, b_ok)) if paired else None
             body.append([what.get(name, name), MODELS.get(r["model"], r["model"]), f"{float(r['elevation']):g}°",
                          rate_cell(b["success"], b["n"]), rate_cell(r["success"], r["n"]),
-                         f"{100 * diff[0]:+.1f} ({100 * diff[1]:+.1f}, {100 * diff[2]:+.1f})" if diff else "—"])
+                         delta_cell(a_ok, b_ok) if paired else "—"])
     lines += table(["thesis setting", "model", "elev.", "ours", "thesis setting", "Δ (95 % CI)"], body)
     return lines + ([""] + missing if missing else []) + [""]
 
@@ -704,9 +709,7 @@ def ensemble_section(d: dict | None, shipped) -> list[str]:
                 a, b = cells.get(f"{c}/{key}"), cells.get(f"{c}/{key.replace(m, base, 1)}") if base else None
                 rate = f"{pct(a['sim/success'])} [{ci(a.get('sim/wilson95'))}]" if a else "—"
                 if a and b and m != base and "per_scene/success" in a and "per_scene/success" in b:
-                    x, y = a["per_scene/success"], b["per_scene/success"]
-                    lo, hi = paired_diff_ci(x, y)
-                    rate += f", Δ {100 * (sum(x) - sum(y)) / len(x):+.1f} ({100 * lo:+.1f}, {100 * hi:+.1f})"
+                    rate += f", Δ {delta_cell(a['per_scene/success'], b['per_scene/success'])}"
                 row.append(rate)
             body.append(row)
     lines += table(["model", "variant"] + [f"validation, {c} camera" for c in cams], body)
