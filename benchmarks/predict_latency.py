@@ -36,19 +36,24 @@ import statistics
 import sys
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+# The reference's OpenMP threads sleep between its calls instead of spinning on the cores that the
+# interleaved gg calls (and its own skimage post-processing) then need; both sides ran faster so.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import gg
-from gg.nets import apply, load_pretrained
-from gg.nets import postprocess as pp
-from gg.nets.postprocess import predict_grasp
-from gg.provenance import cpu_model, machine_info
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import gg  # noqa: E402
+from gg.nets import apply, load_pretrained  # noqa: E402
+from gg.nets import postprocess as pp  # noqa: E402
+from gg.nets.postprocess import predict_grasp  # noqa: E402
+from gg.provenance import cpu_model, machine_info  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import (depth_images, load_params, make_reference, time_calls,  # noqa: E402
                           time_interleaved, time_rounds)
+from torch_compare import network_cost  # noqa: E402
 
 
 # --------------------------------------------------------------------------- per-image time against batch size
@@ -183,6 +188,20 @@ def main(argv=None) -> int:
                             repeats=max(3, args.repeats // 4), min_time_s=args.min_time / 2)
             results["jax"]["network_only_ms"][f"{name}/batch{b}"] = 1e3 * statistics.median(tb)
 
+    # The fraction of the machine's FLOP rate reached: the network's FLOPs (by hand, as torch_compare's
+    # roofline) against XLA's rate on a large square matmul on this machine, timed here.
+    n = 2048
+    a = jax.device_put(jnp.ones((n, n), jnp.float32))
+    mm = jax.jit(lambda a: a @ a)
+    tg = time_calls(lambda: jax.block_until_ready(mm(a)), warmup=2, repeats=10, min_time_s=args.min_time / 2)
+    gemm = 2 * n ** 3 / statistics.median(tg)
+    flops = network_cost(arch, 300, 300)["flops"]
+    results["flops_per_image"] = flops
+    results["gemm_gflops"] = gemm / 1e9
+    results["fraction_of_gemm_rate"] = {
+        "predict_grasp": flops / (results["jax"]["latency_ms"]["median"] / 1e3) / gemm,
+        "network": flops / (results["jax"]["network_only_ms"]["subpixel/batch1"] / 1e3) / gemm}
+
     ref, ref_info = (None, "skipped: --no-reference") if args.no_reference else make_reference(params)
     results["reference"] = {"info": ref_info}
     if ref is not None:
@@ -226,6 +245,10 @@ def main(argv=None) -> int:
                 f"{results['speedup_one_image']:.2f}x"
     print(line)
     print("network only (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in results["jax"]["network_only_ms"].items()))
+    fr = results["fraction_of_gemm_rate"]
+    print(f"{flops / 1e9:.2f} GFLOP an image; a 2048² matmul runs at {gemm / 1e9:.0f} GFLOP/s here: "
+          f"predict_grasp reaches {100 * fr['predict_grasp']:.0f} % of it, "
+          f"the network alone {100 * fr['network']:.0f} %")
     print(f"{'batch':>6} {'gg img/s':>12} {'ref img/s':>12} {'ratio':>7}")
     for b in batches:
         g = results["jax"]["throughput"][b]["images_per_s"]

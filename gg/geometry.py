@@ -114,6 +114,21 @@ def rotate_directions(transform: jax.Array, directions: jax.Array) -> jax.Array:
     return directions @ transform[:3, :3].T
 
 
+def dot_rows(x: jax.Array, m: jax.Array, *, group: int = 8) -> jax.Array:
+    """x (N, K) @ m (K, J) -> (N, J) for a short K (a point cloud through a 3×3 map).
+
+    XLA's CPU dot is slow for a contraction this short over many rows; as `group` rows at a time,
+    (N/g, g·K) @ kron(I_g, m), the same products run in one well-shaped dot (the added terms are
+    exact zeros), and round the same way jitted alone and under vmap (a multiply-add per column
+    does not: XLA fuses it differently in the two, and a point near a threshold flips).
+    """
+    n, k = x.shape
+    pad = (-n) % group
+    xg = jnp.pad(x, ((0, pad), (0, 0))).reshape(-1, group * k)
+    y = xg @ jnp.kron(jnp.eye(group, dtype=m.dtype), m)
+    return y.reshape(-1, m.shape[1])[:n]
+
+
 def normalize(v: jax.Array, eps: float = 1e-12) -> jax.Array:
     """v / |v| along the last axis (0 stays 0)."""
     n = jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))

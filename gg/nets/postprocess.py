@@ -16,6 +16,7 @@ Public entry points, jitted once: `predict_grasp`, `predict_maps`, `find_grasps`
 from __future__ import annotations
 
 import functools
+from concurrent.futures import ThreadPoolExecutor
 from typing import Literal, NamedTuple
 
 import jax
@@ -144,6 +145,29 @@ def gaussian_filter(img: jax.Array, sigma: float, *, mode: Mode = "nearest", tru
     return img
 
 
+def atan2(y: jax.Array, x: jax.Array) -> jax.Array:
+    """`jnp.arctan2(y, x)` elementwise, float32, as a polynomial that vectorises.
+
+    XLA's CPU atan2 is a scalar libm call per element (most of `smooth_maps`' time on a 300×300
+    image); this is Cephes' atanf (one reduction at tan(π/8), a degree-9 odd polynomial) over
+    min(|x|, |y|) / max(|x|, |y|), then the octant. Within 3e-7 rad of the exact value (XLA's
+    own is within 2.5e-7); signed zeros, infinities and NaN as IEEE atan2.
+    """
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    hi, lo = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
+    t = jnp.where(hi == lo, 1.0, lo / jnp.where(hi == 0, 1.0, hi))  # in [0, 1]; inf/inf -> 1
+    t = jnp.where(hi == 0, 0.0, t)
+    big = t > 0.41421356237309503  # tan(π/8)
+    u = jnp.where(big, (t - 1.0) / (t + 1.0), t)
+    z = u * u
+    r = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1) * z * u + u
+    r = jnp.where(big, np.float32(np.pi / 4) + r, r)
+    r = jnp.where(ay > ax, np.float32(np.pi / 2) - r, r)
+    r = jnp.where(jnp.signbit(x), np.float32(np.pi) - r, r)
+    r = jnp.where(jnp.isnan(x) | jnp.isnan(y), jnp.nan, r)
+    return jnp.where(jnp.signbit(y), -r, r)
+
+
 def smooth_maps(maps: GraspMaps, *, sigma_quality: float = 2.0, sigma_angle: float = 2.0,
                 sigma_width: float = 1.0, mode: Mode = "nearest") -> SmoothedMaps:
     """Raw network maps of one image -> smoothed quality, angle and width in pixels.
@@ -157,7 +181,7 @@ def smooth_maps(maps: GraspMaps, *, sigma_quality: float = 2.0, sigma_angle: flo
     Returns:
       SmoothedMaps with each field (H, W) float32.
     """
-    angle = 0.5 * jnp.arctan2(maps.sin2, maps.cos2)
+    angle = 0.5 * atan2(maps.sin2, maps.cos2)
     return SmoothedMaps(gaussian_filter(maps.quality, sigma_quality, mode=mode),
                         gaussian_filter(angle, sigma_angle, mode=mode),
                         gaussian_filter(maps.width * WIDTH_SCALE_PX, sigma_width, mode=mode))
@@ -165,10 +189,17 @@ def smooth_maps(maps: GraspMaps, *, sigma_quality: float = 2.0, sigma_angle: flo
 
 # --------------------------------------------------------------------------- peaks
 
-def _max_filter(img: jax.Array, radius: int) -> jax.Array:
-    # Max over the (2r+1)² window clipped to the image. Equal to scipy's maximum_filter with
-    # mode 'nearest' (replicated edge pixels are already inside the clipped window).
-    # Window maxima by doubling: ~log2(2r+1) max ops per axis instead of 2r+1.
+def max_filter(img: jax.Array, radius: int) -> jax.Array:
+    """Max over each pixel's (2r+1)² window clipped to the image, for (H, W) float images.
+
+    Equal to scipy's `maximum_filter` with mode 'nearest' (replicated edge pixels are already
+    inside the clipped window) and to a (2r+1)² `lax.reduce_window` max with -inf padding. Separable,
+    with window maxima by doubling: ~log2(2r+1) max ops per axis instead of (2r+1)².
+
+    Args:
+      img: (H, W) float.
+      radius: r, pixels (static).
+    """
     size = 2 * radius + 1
     for axis in (0, 1):
         n = img.shape[axis]
@@ -220,7 +251,7 @@ def peak_local_max(img: jax.Array, *, k: int = 1, min_distance: int = 20, thresh
     if min_distance == 0:
         cand = img > threshold
     else:
-        cand = img == _max_filter(img, min_distance)
+        cand = img == max_filter(img, min_distance)
         cand = cand & ~jnp.all(cand) & (img > threshold)
     rows = jnp.arange(h)[:, None]
     cols = jnp.arange(w)[None, :]
@@ -229,9 +260,13 @@ def peak_local_max(img: jax.Array, *, k: int = 1, min_distance: int = 20, thresh
         cand = cand & inside
     vals = jnp.where(cand, img, -jnp.inf)
 
+    index = jnp.arange(h * w, dtype=jnp.int32)
+
     def step(vals, _):
-        i = jnp.argmax(vals)
-        v = vals.ravel()[i]
+        # argmax (first index on ties) as a max and a min: two vectorised reductions (XLA's CPU
+        # argmax is a scalar loop); vals holds no NaN (candidates are above the threshold)
+        v = jnp.max(vals)
+        i = jnp.min(jnp.where(vals.ravel() == v, index, h * w))
         r, c = i // w, i % w
         ok = v > -jnp.inf
         near = (jnp.abs(rows - r) < min_distance) & (jnp.abs(cols - c) < min_distance)
@@ -402,6 +437,35 @@ def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
         raise GGError("depth image has no valid pixel (all NaN, inf or <= 0)")
 
 
+# Concurrent calls a CPU batch of at least two images is split into (`_split_batch`): each call runs
+# its images one by one, and two calls keep both cores of a small machine busy between the
+# network's multi-threaded matmuls.
+CPU_PARALLEL_CALLS = 2
+
+
+@functools.lru_cache(maxsize=1)
+def _pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(CPU_PARALLEL_CALLS, thread_name_prefix="gg-predict")
+
+
+def _split_batch(call, params: Params, x: jax.Array, batched: bool):
+    """call(x) -> (out, ok, (finite, counts)), on a CPU batch as CPU_PARALLEL_CALLS concurrent calls
+    on equal parts (the last padded with copies of its last image), joined; the same per-image
+    results, since each image is computed on its own either way. One call elsewhere, for one
+    image, or when traced."""
+    n = x.shape[0] if batched else 1
+    parts = min(CPU_PARALLEL_CALLS, n)
+    if parts < 2 or is_traced(params, x) or {d.platform for d in x.devices()} != {"cpu"}:
+        return call(x)
+    size = -(-n // parts)
+    x = jnp.concatenate([x, jnp.repeat(x[-1:], parts * size - n, axis=0)]) if parts * size > n else x
+    outs = list(_pool().map(lambda i: call(x[i * size:(i + 1) * size]), range(parts)))
+    join = lambda *a: jnp.concatenate(a)[:n]
+    out, ok = (jax.tree.map(join, *(o[j] for o in outs)) for j in (0, 1))
+    finite = functools.reduce(jnp.logical_and, [o[2][0] for o in outs])
+    return out, ok, (finite, join(*(o[2][1] for o in outs)))
+
+
 def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_quality: float = 2.0,
                   sigma_angle: float = 2.0, sigma_width: float = 1.0, min_distance: int = 20,
                   threshold: float = 0.2, border: int | None = None, mode: Mode = "nearest",
@@ -445,8 +509,9 @@ def predict_grasp(arch: Arch, params: Params, depth_m, *, k: int = 1, sigma_qual
     sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
     peaks = _check_peaks(k, min_distance, threshold, border, x.shape[-2:])
     x = jnp.asarray(x)
-    g, ok, report = _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode,
-                                       tta=_check_tta(tta), **peaks)
+    tta = _check_tta(tta)
+    g, ok, report = _split_batch(lambda x: _predict_grasp_jit(arch, params, x, batched=batched, sigmas=sigmas,
+                                                              mode=mode, tta=tta, **peaks), params, x, batched)
     _check_report(params, x, ok, report, batched=batched, check_depth=bool(check_depth))
     return g
 
@@ -468,8 +533,9 @@ def predict_maps(arch: Arch, params: Params, depth_m, *, sigma_quality: float = 
     x, batched = _check_inputs(arch, params, depth_m)
     sigmas = _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode)
     x = jnp.asarray(x)
-    sm, ok, report = _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas, mode=mode,
-                                       tta=_check_tta(tta))
+    tta = _check_tta(tta)
+    sm, ok, report = _split_batch(lambda x: _predict_maps_jit(arch, params, x, batched=batched, sigmas=sigmas,
+                                                              mode=mode, tta=tta), params, x, batched)
     _check_report(params, x, ok, report, batched=batched, check_depth=bool(check_depth))
     return sm
 

@@ -11,7 +11,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gg.geometry import normalize
+from gg.geometry import dot_rows, normalize
 from gg.types import PRNGKey
 
 CAMERA_AIM = (0.0, 0.0, 1.0)  # the optical axis in the (OpenCV) camera frame
@@ -37,7 +37,10 @@ def weighted_pca(points: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.A
     wsum = jnp.maximum(jnp.sum(weight), 1e-12)
     mean = jnp.sum(points * weight[:, None], axis=0) / wsum
     d = (points - mean) * jnp.sqrt(weight)[:, None]
-    cov = d.T @ d / wsum
+    # one reduction per entry: XLA's CPU dot runs d.T @ d over many rows slowly and, in one running
+    # float32 sum, loses digits; these round alike jitted alone and under vmap (a batch = its scenes)
+    k = points.shape[1]
+    cov = jnp.stack([jnp.stack([jnp.sum(d[:, i] * d[:, j]) for j in range(k)]) for i in range(k)]) / wsum
     evals, evecs = jnp.linalg.eigh(cov)
     return mean, evals, evecs
 
@@ -50,7 +53,7 @@ def _sample_valid(key: PRNGKey, valid: jax.Array, n: int) -> jax.Array:
 
 
 def _refit(points: jax.Array, valid: jax.Array, normal: jax.Array, point: jax.Array, threshold: float):
-    dist = jnp.abs((points - point) @ normal)
+    dist = jnp.abs(dot_rows(points - point, normal[:, None])[:, 0])
     inlier = valid & (dist < threshold)
     mean, _, evecs = weighted_pca(points, inlier.astype(points.dtype))
     return evecs[:, 0], mean, jnp.sum(inlier).astype(jnp.int32)
@@ -88,7 +91,9 @@ def fit_plane(key: PRNGKey, points: jax.Array, valid: jax.Array, *, threshold: f
     cross = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area2 = jnp.linalg.norm(cross, axis=-1)
     normals = cross / jnp.maximum(area2, 1e-12)[:, None]
-    dist = jnp.abs(jnp.einsum("hd,hnd->hn", normals, sample[None] - tri[:, :1]))
+    # distance of every sample to every hypothesis, (n_eval, n_hyp): n·s - n·t0, without the
+    # (n_hyp, n_eval, 3) differences
+    dist = jnp.abs(dot_rows(sample, normals.T) - jnp.sum(normals * tri[:, 0], axis=1)).T
     score = jnp.sum(dist < threshold, axis=1)
     score = jnp.where(area2 > 1e-9, score, -1)  # repeated or collinear samples
     best = jnp.argmax(score)

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from gg.geometry import make_transform, normalize
+from gg.geometry import dot_rows, make_transform, normalize
 from gg.ortho.plane import CAMERA_AIM, Plane, weighted_pca
 
 # the thesis's ROI extents, [-2, 2] x [-2, 2] x [-0.01, 2] m, centred on the aim point (the thesis
@@ -117,5 +117,5 @@ def object_to_plane(points_plane: jax.Array, object_mask: jax.Array, aim_plane: 
 def to_frame(transform_to_parent: jax.Array, points_parent: jax.Array) -> jax.Array:
     """Express points (N, 3) given in a parent frame in the child frame of `transform_to_parent`."""
     r, t = transform_to_parent[:3, :3], transform_to_parent[:3, 3]
-    return (points_parent - t) @ r
+    return dot_rows(points_parent - t, r)
 

@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from gg.nets.postprocess import gaussian_filter
+from gg.geometry import dot_rows
+from gg.nets.postprocess import gaussian_filter, max_filter
 
 VIEW_NAMES = ("front", "side", "top")
 FRONT, SIDE, TOP = 0, 1, 2
@@ -96,9 +97,9 @@ def view_geometry(points_obj: jax.Array, mask: jax.Array, aim_obj: jax.Array, *,
       size: image side l in pixels (300 for GG-CNN).
       padding: d in pixels (80 as the thesis's evaluation scripts).
     """
-    m = mask[:, None]
-    hi = jnp.max(jnp.where(m, points_obj, -jnp.inf), axis=0)
-    lo = jnp.min(jnp.where(m, points_obj, jnp.inf), axis=0)
+    # per coordinate: a column reduction of the (N, 3) cloud is a strided pass on the CPU
+    hi = jnp.stack([jnp.max(jnp.where(mask, points_obj[:, d], -jnp.inf)) for d in range(3)])
+    lo = jnp.stack([jnp.min(jnp.where(mask, points_obj[:, d], jnp.inf)) for d in range(3)])
     any_pt = jnp.any(mask)
     hi, lo = jnp.where(any_pt, hi, 0.0), jnp.where(any_pt, lo, 0.0)
     pixel_size = jnp.max(hi - lo) / (size - 2 * padding - 1)
@@ -113,7 +114,11 @@ def project(points_obj: jax.Array, axes: jax.Array, centre: jax.Array, pixel_siz
     Returns col, row (N,) in pixels, with pixel (r, c) covering [c, c+1) × [r, r+1), and height
     (N,) metres towards the virtual camera, relative to the box centre.
     """
-    u = (points_obj - centre) @ axes.T
+    return _image_coords(dot_rows(points_obj - centre, axes.T), pixel_size, size)
+
+
+def _image_coords(u: jax.Array, pixel_size: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    # (N, 3) view-frame offsets (right, down, forward) -> col, row, height.
     return u[:, 0] / pixel_size + size / 2, u[:, 1] / pixel_size + size / 2, -u[:, 2]
 
 
@@ -194,8 +199,7 @@ def finish_view(z: jax.Array, *, radius: int = 3, sigma: float = 2.0,
     Returns (depth (l, l) smoothed distances, surface (l, l) unsmoothed distances, known (l, l)
     bool, near ()).
     """
-    w = 2 * radius + 1
-    dil = lax.reduce_window(z, -jnp.inf, lax.max, (w, w), (1, 1), "SAME")
+    dil = max_filter(z, radius)  # separable: equal to a (2r+1)² reduce_window with -inf padding
     known = jnp.isfinite(dil)
     any_known = jnp.any(known)
     lowest = jnp.where(any_known, jnp.min(jnp.where(known, dil, jnp.inf)), 0.0)
@@ -242,8 +246,12 @@ def synthesize_views(points_obj: jax.Array, mask: jax.Array, geom: ViewGeometry,
     table_h = -geom.centre[2]  # height of the table z = 0 towards the top camera, relative to the centre
     background = jnp.stack([-jnp.inf, -jnp.inf, table_h if table_background else -jnp.inf]).astype(jnp.float32)
 
-    def one(axes, background):
-        col, row, h = project(points_obj, axes, geom.centre, geom.pixel_size, size)
+    # every view's offsets (right, down, forward) in one dot, (3, N, 3), as `project` gives them per view
+    n = points_obj.shape[0]
+    u = dot_rows(points_obj - geom.centre, geom.axes.reshape(9, 3).T).reshape(n, 3, 3).transpose(1, 0, 2)
+
+    def one(u, background):
+        col, row, h = _image_coords(u, geom.pixel_size, size)
         if temperature is None:
             z, counts = zbuffer(col, row, h, mask, size)
         else:
@@ -252,4 +260,4 @@ def synthesize_views(points_obj: jax.Array, mask: jax.Array, geom: ViewGeometry,
         entropy, mass = view_scores(counts)
         return Views(depth, surface, known, near, entropy, mass)
 
-    return jax.vmap(one)(geom.axes, background)
+    return jax.vmap(one)(u, background)

@@ -9,6 +9,7 @@ import pytest
 
 from gg import nets
 from gg.nets import postprocess as pp
+from gg.types import GGError
 
 
 @pytest.fixture(scope="module")
@@ -44,3 +45,28 @@ def test_chunks_with_a_remainder_give_the_same_grasps(model, monkeypatch):
         np.testing.assert_array_equal(np.asarray(chunked.row)[i], alone[i].row)
         np.testing.assert_array_equal(np.asarray(chunked.col)[i], alone[i].col)
         np.testing.assert_allclose(np.asarray(chunked.quality)[i], alone[i].quality, atol=1e-6)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the concurrent calls are the CPU's")
+def test_concurrent_parts_join_to_one_calls_result(model, monkeypatch):
+    # An odd batch as two concurrent calls (the last part padded) against one call; the value checks
+    # of the joined parts name the image by its index in the whole batch.
+    arch, params = model
+    d = _depths(5, 44)
+    split = pp.predict_grasp(arch, params, d, k=2, min_distance=4)
+    maps = pp.predict_maps(arch, params, d)
+    monkeypatch.setattr(pp, "CPU_PARALLEL_CALLS", 1)
+    one = pp.predict_grasp(arch, params, d, k=2, min_distance=4)
+    for a, b in zip(split, one):
+        assert np.asarray(a).shape == np.asarray(b).shape
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(maps, pp.predict_maps(arch, params, d)):
+        np.testing.assert_array_equal(a, b)
+    monkeypatch.setattr(pp, "CPU_PARALLEL_CALLS", 2)
+    d[4] *= 1000.0
+    with pytest.raises(GGError, match="depth image 4 of the batch"):
+        pp.predict_grasp(arch, params, d)
+    bad = jax.tree.map(lambda a: a, params)
+    bad["head"]["bias"] = bad["head"]["bias"].at[0].set(np.nan)
+    with pytest.raises(GGError, match="NaN or inf"):
+        pp.predict_maps(arch, bad, _depths(4, 44))

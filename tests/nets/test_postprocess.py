@@ -46,6 +46,43 @@ def test_subpixel_apply_equals_reference_apply(name):
         np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+@pytest.mark.parametrize("k,s,hk,shape,cells", [(9, 3, 2, (1, 20, 20), 5000), (9, 3, 2, (3, 13, 17), 40),
+                                                (5, 2, 3, (2, 11, 9), 30), (3, 2, 1, (1, 16, 8), 20),
+                                                (4, 2, 4, (2, 10, 12), 25)])
+def test_row_blocks_equal_the_whole_image_form(k, s, hk, shape, cells, monkeypatch):
+    # The CPU's blocked last layer + heads against the one-conv form (the GPU's), with halos above and
+    # below (hk 3, 4), none (hk 1), blocks that do not divide the rows, and one block.
+    from gg.nets import subpixel as sp
+
+    monkeypatch.setattr(sp, "CELLS_PER_BLOCK", cells)
+    rng = np.random.default_rng(k * 100 + hk)
+    x = jnp.asarray(rng.normal(size=(*shape, 5)), jnp.float32)
+    kernel = jnp.asarray(rng.normal(size=(k, k, 6, 5)), jnp.float32)
+    bias = jnp.asarray(rng.normal(size=(6,)), jnp.float32)
+    head = {"kernel": jnp.asarray(rng.normal(size=(hk, hk, 6, 4)), jnp.float32),
+            "bias": jnp.asarray(rng.normal(size=(4,)), jnp.float32)}
+    whole = sp._fused_whole(kernel, bias, s, "SAME", head, hk, "SAME", x)
+    blocks = jax.jit(lambda x: sp._fused_row_blocks(kernel, bias, s, "SAME", head, hk, x))(x)
+    assert blocks.shape == whole.shape == (shape[0], shape[1] * s, shape[2] * s, 4)
+    np.testing.assert_allclose(blocks, whole, atol=1e-4 * float(jnp.abs(whole).max()))
+
+
+def test_atan2_matches_numpy_with_ieee_special_values():
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=20000).astype(np.float32) * np.float32(10.0) ** rng.integers(-6, 6, 20000)
+    x = rng.normal(size=20000).astype(np.float32) * np.float32(10.0) ** rng.integers(-6, 6, 20000)
+    special = [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0), (1.0, 0.0), (-1.0, -0.0), (np.inf, np.inf),
+               (-np.inf, 1.0), (np.inf, -np.inf), (2.0, -np.inf), (np.nan, 1.0), (1.0, np.nan), (3.0, 3.0),
+               (-2.0, 2.0)]
+    y = np.concatenate([y, np.float32([a for a, _ in special])])
+    x = np.concatenate([x, np.float32([b for _, b in special])])
+    got = np.asarray(jax.jit(pp.atan2)(y, x))
+    want = np.arctan2(y.astype(np.float64), x.astype(np.float64))
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(want)], want[~np.isnan(want)], rtol=0, atol=3e-7)
+    np.testing.assert_array_equal(np.signbit(got[-len(special):]), np.signbit(want[-len(special):]))
+
+
 # --------------------------------------------------------------------------- smoothing and peaks
 
 
@@ -68,7 +105,7 @@ def test_gaussian_default_mode_is_skimage_filters_gaussian():
 @pytest.mark.parametrize("radius", [1, 3, 20])
 def test_max_filter_matches_scipy(radius):
     img = np.random.default_rng(radius).normal(size=(47, 61)).astype(np.float32)
-    np.testing.assert_array_equal(jax.jit(lambda x: pp._max_filter(x, radius))(jnp.asarray(img)),
+    np.testing.assert_array_equal(jax.jit(lambda x: pp.max_filter(x, radius))(jnp.asarray(img)),
                                   ndi.maximum_filter(img, size=2 * radius + 1, mode="nearest"))
 
 

@@ -58,6 +58,19 @@ def test_rotate_directions_ignores_translation():
     np.testing.assert_allclose(geometry.invert_transform(t) @ t, np.eye(4), atol=1e-6)
 
 
+@pytest.mark.parametrize("n,k,j", [(1, 3, 3), (13, 3, 3), (64, 3, 9), (1001, 3, 1), (7, 2, 5)])
+def test_dot_rows_is_the_matrix_product(n, k, j):
+    rng = np.random.default_rng(n + k + j)
+    x = jnp.asarray(rng.normal(size=(n, k)), jnp.float32)
+    m = jnp.asarray(rng.normal(size=(k, j)), jnp.float32)
+    got = jax.jit(geometry.dot_rows)(x, m)
+    assert got.shape == (n, j)
+    np.testing.assert_allclose(got, np.asarray(x, np.float64) @ np.asarray(m, np.float64), rtol=1e-5, atol=1e-5)
+    # the same rounding jitted alone and under vmap (the orthographic batch equals its scenes)
+    both = jax.jit(jax.vmap(geometry.dot_rows))(jnp.stack([x, 2 * x]), jnp.stack([m, m]))
+    np.testing.assert_array_equal(both[0], got)
+
+
 # ----------------------------------------------------------------------------- plane
 
 @pytest.mark.parametrize("elev", [30, 60, 90])
