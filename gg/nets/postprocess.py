@@ -437,10 +437,11 @@ def _raise_if_empty(ok: jax.Array, batched: bool) -> None:
         raise GGError("depth image has no valid pixel (all NaN, inf or <= 0)")
 
 
-# Concurrent calls a CPU batch of at least two images is split into (`_split_batch`): each call runs
-# its images one by one, and two calls keep both cores of a small machine busy between the
-# network's multi-threaded matmuls.
+# Concurrent calls a CPU batch of at least CPU_SPLIT_MIN_BATCH images is split into (`_split_batch`):
+# each call runs its images one by one, and two calls keep both cores of a small machine busy between
+# the network's multi-threaded matmuls (two single images at once contend for them instead).
 CPU_PARALLEL_CALLS = 2
+CPU_SPLIT_MIN_BATCH = 4
 
 
 @functools.lru_cache(maxsize=1)
@@ -451,10 +452,10 @@ def _pool() -> ThreadPoolExecutor:
 def _split_batch(call, params: Params, x: jax.Array, batched: bool):
     """call(x) -> (out, ok, (finite, counts)), on a CPU batch as CPU_PARALLEL_CALLS concurrent calls
     on equal parts (the last padded with copies of its last image), joined; the same per-image
-    results, since each image is computed on its own either way. One call elsewhere, for one
-    image, or when traced."""
+    results, since each image is computed on its own either way. One call elsewhere, for fewer
+    than CPU_SPLIT_MIN_BATCH images, or when traced."""
     n = x.shape[0] if batched else 1
-    parts = min(CPU_PARALLEL_CALLS, n)
+    parts = min(CPU_PARALLEL_CALLS, n) if n >= CPU_SPLIT_MIN_BATCH else 1
     if parts < 2 or is_traced(params, x) or {d.platform for d in x.devices()} != {"cpu"}:
         return call(x)
     size = -(-n // parts)

@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 import numpy as np
 
 from gg.checks import (MAX_SIDE_PX, as_array, as_float, as_int, check_float_dtype, check_image_size, check_key,
@@ -359,16 +360,24 @@ def _grasp_6dof_jit(arch, params, depth_m, intrinsics, extrinsics, key, *, view,
                       settings=settings)
 
 
+def _over_scenes(one, depth_m, extrinsics, key):
+    # one(depth, extrinsics, key) over the leading scene axis: on the CPU scene by scene (a lax.map:
+    # a vmapped batch of scatters and point-cloud passes costs more per scene there than one scene
+    # alone), elsewhere vmapped.
+    return lax.platform_dependent(depth_m, extrinsics, key, cpu=lambda *a: lax.map(lambda t: one(*t), a),
+                                  default=jax.vmap(one))
+
+
 @functools.partial(jax.jit, static_argnames=("arch", "k", "padding", "settings"))
 def _grasp_6dof_views_batch_jit(arch, params, depth_m, intrinsics, extrinsics, key, *, k, padding, settings):
     one = functools.partial(grasp_6dof_views, arch, params, k=k, padding=padding, settings=settings)
-    return jax.vmap(one, in_axes=(0, None, 0, 0))(depth_m, intrinsics, extrinsics, key)
+    return _over_scenes(lambda d, e, kk: one(d, intrinsics, e, kk), depth_m, extrinsics, key)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _grasp_6dof_batch_jit(arch, params, depth_m, intrinsics, extrinsics, key, *, view, k, padding, settings):
     one = functools.partial(grasp_6dof, arch, params, view=view, k=k, padding=padding, settings=settings)
-    return jax.vmap(one, in_axes=(0, None, 0, 0))(depth_m, intrinsics, extrinsics, key)
+    return _over_scenes(lambda d, e, kk: one(d, intrinsics, e, kk), depth_m, extrinsics, key)
 
 
 def _as_intrinsics(intrinsics: Any):

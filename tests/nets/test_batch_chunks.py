@@ -52,6 +52,7 @@ def test_concurrent_parts_join_to_one_calls_result(model, monkeypatch):
     # An odd batch as two concurrent calls (the last part padded) against one call; the value checks
     # of the joined parts name the image by its index in the whole batch.
     arch, params = model
+    assert pp.CPU_SPLIT_MIN_BATCH <= 5
     d = _depths(5, 44)
     split = pp.predict_grasp(arch, params, d, k=2, min_distance=4)
     maps = pp.predict_maps(arch, params, d)
