@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import inspect
 import os
 import platform
 from pathlib import Path
@@ -38,7 +39,12 @@ def machine_info() -> dict:
 
 def code_fingerprint(source: str) -> str:
     """The code of a Python module without its comments and docstrings (`ast.dump` of the rest),
-    so that editing documentation does not change a digest."""
+    so that editing documentation does not change a digest.
+
+    The same text on every Python from 3.11 on: the empty `type_params` that 3.12 added to
+    functions and classes are left out, and 3.13's dump is asked to show empty fields as 3.11's
+    does (a GPU image with another Python then computes the same simulator digest).
+    """
     tree = ast.parse(source)
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
@@ -46,7 +52,9 @@ def code_fingerprint(source: str) -> str:
                 and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
                 and isinstance(body[0].value.value, str)):
             node.body = body[1:] or [ast.Pass()]
-    return ast.dump(tree)
+        if "type_params" in node._fields and not getattr(node, "type_params", None):
+            delattr(node, "type_params")
+    return ast.dump(tree, **({"show_empty": True} if "show_empty" in inspect.signature(ast.dump).parameters else {}))
 
 
 # gg.sim modules whose code changes a trial's physics or verdict: the trial entry point, the protocol,

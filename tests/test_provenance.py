@@ -24,6 +24,16 @@ def test_fingerprint_ignores_docstrings_and_comments():
     assert code_fingerprint('def g():\n    """Doc."""\n') == code_fingerprint("def g():\n    pass\n")
 
 
+def test_fingerprint_is_the_python_3_11_dump_on_every_python():
+    # 3.12 added empty `type_params` to functions and classes and 3.13 hides empty fields; the
+    # fingerprint (and so the simulator digest of stored results) must not depend on either.
+    src = "def f(x):\n    'doc'\n    return x\nclass C:\n    pass\n"
+    assert code_fingerprint(src) == (
+        "Module(body=[FunctionDef(name='f', args=arguments(posonlyargs=[], args=[arg(arg='x')], kwonlyargs=[], "
+        "kw_defaults=[], defaults=[]), body=[Return(value=Name(id='x', ctx=Load()))], decorator_list=[]), "
+        "ClassDef(name='C', bases=[], keywords=[], body=[Pass()], decorator_list=[])], type_ignores=[])")
+
+
 def test_fingerprint_changes_with_code():
     assert code_fingerprint(CODE.replace("2 * x", "3 * x")) != code_fingerprint(CODE)
     assert code_fingerprint(CODE.replace('"""Doubles x."""', 'y = "Doubles x."')) != code_fingerprint(CODE)
