@@ -148,10 +148,10 @@ def gaussian_filter(img: jax.Array, sigma: float, *, mode: Mode = "nearest", tru
 def atan2(y: jax.Array, x: jax.Array) -> jax.Array:
     """`jnp.arctan2(y, x)` elementwise, float32, as a polynomial that vectorises.
 
-    XLA's CPU atan2 is a scalar libm call per element (most of `smooth_maps`' time on a 300×300
-    image); this is Cephes' atanf (one reduction at tan(π/8), a degree-9 odd polynomial) over
-    min(|x|, |y|) / max(|x|, |y|), then the octant. Within 3e-7 rad of the exact value (XLA's
-    own is within 2.5e-7); signed zeros, infinities and NaN as IEEE atan2.
+    XLA's CPU atan2 is a scalar libm call per element; this is Cephes' atanf (one reduction at
+    tan(π/8), a degree-9 odd polynomial) over min(|x|, |y|) / max(|x|, |y|), then the octant.
+    Within 3e-7 rad of the exact value, about XLA's own accuracy; signed zeros, infinities and
+    NaN as IEEE atan2.
     """
     ax, ay = jnp.abs(x), jnp.abs(y)
     hi, lo = jnp.maximum(ax, ay), jnp.minimum(ax, ay)

@@ -4,7 +4,8 @@ XLA lowers `lax.conv_transpose` with stride s to a convolution over the input di
 (mostly zeros). A stride-s transposed conv is instead s² stride-1 convs on the undilated
 input, one per output phase, whose outputs interleave (depth-to-space). `gg.nets.apply`
 uses this form for every strided transposed conv, and `fused_last_and_heads` also applies
-the linear heads before interleaving when that is cheaper.
+the linear heads before interleaving when that is cheaper (on the CPU in row blocks of
+im2col matmuls, whose intermediates stay in the caches).
 """
 
 from __future__ import annotations
@@ -133,7 +134,7 @@ def _fused_row_blocks(kernel, bias, stride, padding, head, head_kernel, x) -> ja
     # (B, H', W', 4), as `_fused_whole` with SAME heads, in blocks of phase-grid rows (a `lax.map`):
     # each block is an im2col matmul, the bias and ReLU, the head taps' matmul and their shifted sum,
     # on its rows plus the halo rows the head kernel reaches; head taps of pixels outside the
-    # output are zeroed, as the heads' zero padding. The same products in the same order.
+    # output are zeroed, as the heads' zero padding. Equal to `_fused_whole` to float rounding.
     k, s = kernel.shape[0], stride
     b, h, w, c_in = x.shape
     c_out, hk = kernel.shape[2], head_kernel
