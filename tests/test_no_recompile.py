@@ -60,7 +60,7 @@ def _depths(seed: int, batch: int | None = None) -> np.ndarray:
     return (0.6 + 0.02 * rng.random(shape)).astype(np.float32)
 
 
-@pytest.mark.parametrize("batch", [None, 3])
+@pytest.mark.parametrize("batch", [None, 3, 7])  # 7: two concurrent calls of 4 on the CPU
 @pytest.mark.parametrize("tta", [False, True])
 def test_predict_grasp(model, caplog, batch, tta):
     arch, params = model
