@@ -3,6 +3,7 @@ and the original PyTorch + skimage pipeline that the speed figures are ratios ag
 
 from __future__ import annotations
 
+import math
 import time
 
 import jax
@@ -165,3 +166,28 @@ def time_rounds(fns: dict, *, rounds: int, chunk_s: float) -> tuple[dict, dict]:
                 fn()
             out[name].append((time.perf_counter() - t) / n[name])
     return out, n
+
+
+def network_cost(arch, h: int, w: int) -> dict:
+    """FLOPs (2 per multiply-add) and activation bytes of one image through `arch`, by hand.
+
+    A conv costs H_out·W_out·k²·C_in·C_out multiply-adds; a strided transposed conv the same over
+    its input pixels (each scatters k² taps; the zeros a dilated form multiplies are not counted);
+    the heads H·W·hk²·C·4. `activation_bytes` is float32 input plus every layer's output written
+    once and read once (what a network without fusion moves, weights aside).
+    """
+    flops, act, c = 0, 4 * h * w, 1
+    for layer in arch.layers:
+        if layer.kind == "conv":
+            h, w = math.ceil(h / layer.stride), math.ceil(w / layer.stride)
+            flops += 2 * h * w * layer.kernel ** 2 * c * layer.features
+        elif layer.kind == "conv_transpose":
+            flops += 2 * h * w * layer.kernel ** 2 * c * layer.features
+            h, w = h * layer.stride, w * layer.stride
+        else:
+            raise SystemExit(f"network_cost: layer kind {layer.kind!r} is not counted here")
+        c = layer.features
+        act += 2 * 4 * h * w * c
+    flops += 2 * h * w * arch.head_kernel ** 2 * c * 4
+    act += 2 * 4 * h * w * 4
+    return {"flops": flops, "activation_bytes": act}

@@ -51,9 +51,8 @@ from gg.nets.postprocess import predict_grasp  # noqa: E402
 from gg.provenance import cpu_model, machine_info  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import (depth_images, load_params, make_reference, time_calls,  # noqa: E402
+from bench_common import (depth_images, load_params, make_reference, network_cost, time_calls,  # noqa: E402
                           time_interleaved, time_rounds)
-from torch_compare import network_cost  # noqa: E402
 
 
 # --------------------------------------------------------------------------- per-image time against batch size

@@ -52,7 +52,7 @@ from gg.nets import postprocess as pp  # noqa: E402
 from gg.provenance import machine_info  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import depth_images, make_reference, time_rounds  # noqa: E402
+from bench_common import depth_images, make_reference, network_cost, time_rounds  # noqa: E402
 from gg.nets.weights import rss_weights_path  # noqa: E402
 
 SIGMAS = (2.0, 2.0, 1.0)  # quality, angle, width: the original post-processing's
@@ -72,31 +72,6 @@ def _transpose_crop(k: int, s: int) -> int:
     # (gg.nets.subpixel._conv_transpose_pads: padding pad_a instead of k - 1 before).
     pad_a = k - 1 if s > k - 1 else math.ceil((k + s - 2) / 2)
     return k - 1 - pad_a
-
-
-def network_cost(arch, h: int, w: int) -> dict:
-    """FLOPs (2 per multiply-add) and activation bytes of one image through `arch`, by hand.
-
-    A conv costs H_out·W_out·k²·C_in·C_out multiply-adds; a strided transposed conv the same over
-    its input pixels (each scatters k² taps; the zeros a dilated form multiplies are not counted);
-    the heads H·W·hk²·C·4. `activation_bytes` is float32 input plus every layer's output written
-    once and read once (what a network without fusion moves, weights aside).
-    """
-    flops, act, c = 0, 4 * h * w, 1
-    for layer in arch.layers:
-        if layer.kind == "conv":
-            h, w = math.ceil(h / layer.stride), math.ceil(w / layer.stride)
-            flops += 2 * h * w * layer.kernel ** 2 * c * layer.features
-        elif layer.kind == "conv_transpose":
-            flops += 2 * h * w * layer.kernel ** 2 * c * layer.features
-            h, w = h * layer.stride, w * layer.stride
-        else:
-            raise SystemExit(f"network_cost: layer kind {layer.kind!r} is not counted here")
-        c = layer.features
-        act += 2 * 4 * h * w * c
-    flops += 2 * h * w * arch.head_kernel ** 2 * c * 4
-    act += 2 * 4 * h * w * 4
-    return {"flops": flops, "activation_bytes": act}
 
 
 def xla_cost(arch, params, x) -> dict:
