@@ -1,7 +1,7 @@
 """The shipped weights (issue 18): GG-CNN and GG-CNN+ trained on the data engine's verdicts.
 
     python experiments/train_weights.py --preset cpu     # 2 CPU cores: 120 px crops
-    python experiments/train_weights.py --preset gpu     # a GPU: GG-CNN+'s campaign, 240 px crops, 20 epochs
+    python experiments/train_weights.py --preset gpu     # a GPU: GG-CNN+'s shipped campaign with 20 epochs
     python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
     python experiments/train_weights.py --preset shipped_ggcnn --ship        # the shipped GG-CNN's campaign
     python experiments/train_weights.py --preset shipped_ggcnn_plus --ship   # the shipped GG-CNN+'s

@@ -1,7 +1,7 @@
 """`experiments/train_weights.py`'s settings: its `Config` and `PRESETS`.
 
     python experiments/train_weights.py --preset cpu     # 2 CPU cores: 120 px crops
-    python experiments/train_weights.py --preset gpu     # a GPU: GG-CNN+'s campaign, 240 px crops, 20 epochs
+    python experiments/train_weights.py --preset gpu     # a GPU: GG-CNN+'s shipped campaign with 20 epochs
     python experiments/train_weights.py --preset ci      # a smoke run on runs/simgrasp_ci
     python experiments/train_weights.py --preset shipped_ggcnn --ship        # the shipped GG-CNN's campaign
     python experiments/train_weights.py --preset shipped_ggcnn_plus --ship   # the shipped GG-CNN+'s
@@ -62,8 +62,10 @@ class Config:
 
 PRESETS = {
     "cpu": dict(),
-    # the shipped GG-CNN+'s campaign at a GPU's scale: 240 px crops of the one-scale windows, 20 epochs
-    "gpu": dict(out="runs/train_weights_gpu", loss="dense", lr=3e-4, scratch_epochs=20, crop=240, max_shift=30,
+    # the shipped GG-CNN+'s campaign with 20 epochs (the best by validation success is kept); its 120 px
+    # crops, since 168 px ones overfit on the CPU (session 19: training loss 1.03 -> 0.51 in 4 epochs,
+    # validation success 82.4 -> 78.4 %, against the shipped run's 83.6 -> 87.6 % at epoch 2)
+    "gpu": dict(out="runs/train_weights_gpu", loss="dense", lr=3e-4, scratch_epochs=20,
                 models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",), train_reference_m=0.75),
     # the campaigns of the shipped networks (gg/weights/MODEL_CARD.md): each ships one of them; both train
     # at one object scale (every image resampled as if seen from 0.75 m)
