@@ -9,6 +9,8 @@ weights (`gg.nets.load_pretrained`; a tree without them uses the published RSS w
   * one 300×300 image through `predict_grasp` (k=1, default σ's), from a device array;
   * a batch of `--batch` images, per image;
   * with --ortho, one 500×500 frame through `gg.ortho.predict_grasp_6dof`.
+The inputs are made once, here (`bench_common.depth_images`, `ortho_latency.box_scene`), and read by
+both trees' children, so that both time the same arrays.
 
     python benchmarks/predict_ab.py --base e3b9f02 --out results/predict_ab_cpu.json
 
@@ -26,6 +28,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = r"""
@@ -33,13 +37,11 @@ import json, statistics, sys, time
 import numpy as np, jax, jax.numpy as jnp
 import gg
 from gg.nets import load_pretrained
-batch, reps, ortho, model = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1", sys.argv[4]
+inputs, reps, model = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 arch, params = load_pretrained(model)
-rng = np.random.default_rng(0)
-yy, xx = np.mgrid[:300, :300]
-base = (0.7 - 0.05 * np.exp(-((yy - 150) ** 2 + (xx - 140) ** 2) / 800.0)).astype(np.float32)
-imgs = jnp.asarray(base[None] + rng.normal(0, 1e-3, (batch, 300, 300)).astype(np.float32))
-one = imgs[0]
+data = np.load(inputs)
+imgs = jnp.asarray(data["images"])
+batch, one = imgs.shape[0], imgs[0]
 def timed(fn, n):
     for _ in range(3):
         jax.block_until_ready(fn())
@@ -49,20 +51,34 @@ def timed(fn, n):
     return 1e3 * statistics.median(ts)
 out = {"one_image_ms": timed(lambda: gg.predict_grasp(arch, params, one), reps),
        f"batch{batch}_ms_per_image": timed(lambda: gg.predict_grasp(arch, params, imgs), max(3, reps // batch)) / batch}
-if ortho:
-    sys.path.insert(0, "benchmarks")
-    from ortho_latency import box_scene
+if "ortho_depth" in data:
+    from gg.geometry import Intrinsics
     from gg.ortho import predict_grasp_6dof
-    depth, intr, ext = box_scene(500)
+    depth, intr, ext = data["ortho_depth"], Intrinsics(*map(float, data["ortho_intrinsics"])), data["ortho_extrinsics"]
     out["ortho_frame_ms"] = timed(lambda: predict_grasp_6dof(arch, params, depth, intr, ext, jax.random.key(0)),
                                   max(5, reps // 4))
 print("RESULT " + json.dumps(out))
 """
 
 
-def run_child(tree: Path, args) -> dict:
+def write_inputs(path: Path, args) -> None:
+    """The inputs both trees time, made once here: `--batch` depth images (`bench_common.depth_images`)
+    and, with --ortho, `ortho_latency.box_scene(500)`."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_common import depth_images  # pylint: disable=import-outside-toplevel
+
+    arrays = {"images": depth_images(args.batch, np.random.default_rng(0))}
+    if args.ortho:
+        from ortho_latency import box_scene  # pylint: disable=import-outside-toplevel
+
+        depth, intr, ext = box_scene(500)
+        arrays.update(ortho_depth=depth, ortho_intrinsics=np.asarray(tuple(intr), np.float64), ortho_extrinsics=ext)
+    np.savez(path, **arrays)
+
+
+def run_child(tree: Path, inputs: Path, args) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
-    cmd = [sys.executable, "-c", CHILD, str(args.batch), str(args.repeats), "1" if args.ortho else "0", args.model]
+    cmd = [sys.executable, "-c", CHILD, str(inputs), str(args.repeats), args.model]
     res = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, check=False)
     line = [l for l in res.stdout.splitlines() if l.startswith("RESULT ")]
     if res.returncode or not line:
@@ -92,12 +108,14 @@ def main(argv=None) -> int:
                                 capture_output=True, text=True).stdout.strip())
     rounds: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="gg-ab-") as tmp:
+        inputs = Path(tmp) / "inputs.npz"
+        write_inputs(inputs, args)
         tree = Path(tmp) / "base"
         subprocess.run(["git", "worktree", "add", "--detach", str(tree), base_rev], cwd=ROOT, check=True,
                        capture_output=True)
         try:
             for r in range(args.rounds):
-                rounds.append({"base": run_child(tree, args), "this": run_child(ROOT, args)})
+                rounds.append({"base": run_child(tree, inputs, args), "this": run_child(ROOT, inputs, args)})
                 print(f"round {r + 1}: base {rounds[-1]['base']}  this {rounds[-1]['this']}", flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False,
