@@ -109,17 +109,16 @@ def view_geometry(points_obj: jax.Array, mask: jax.Array, aim_obj: jax.Array, *,
 
 def project(points_obj: jax.Array, axes: jax.Array, centre: jax.Array, pixel_size: jax.Array,
             size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Continuous image coordinates of points (N, 3) in one view (axes (3, 3)).
+    """Continuous image coordinates of points (N, 3) in one view (axes (3, 3)) or in V views at once
+    (axes (V, 3, 3), one dot for all of them).
 
-    Returns col, row (N,) in pixels, with pixel (r, c) covering [c, c+1) × [r, r+1), and height
-    (N,) metres towards the virtual camera, relative to the box centre.
+    Returns col, row, (N,) or (V, N), in pixels, with pixel (r, c) covering [c, c+1) × [r, r+1), and
+    height, of the same shape, metres towards the virtual camera, relative to the box centre.
     """
-    return _image_coords(dot_rows(points_obj - centre, axes.T), pixel_size, size)
-
-
-def _image_coords(u: jax.Array, pixel_size: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    # (N, 3) view-frame offsets (right, down, forward) -> col, row, height.
-    return u[:, 0] / pixel_size + size / 2, u[:, 1] / pixel_size + size / 2, -u[:, 2]
+    n = points_obj.shape[0]
+    u = dot_rows(points_obj - centre, axes.reshape(-1, 3).T).reshape(n, -1, 3).swapaxes(0, 1)  # (V, N, 3)
+    u = u[0] if axes.ndim == 2 else u
+    return u[..., 0] / pixel_size + size / 2, u[..., 1] / pixel_size + size / 2, -u[..., 2]
 
 
 def zbuffer(col: jax.Array, row: jax.Array, height: jax.Array, mask: jax.Array,
@@ -246,12 +245,9 @@ def synthesize_views(points_obj: jax.Array, mask: jax.Array, geom: ViewGeometry,
     table_h = -geom.centre[2]  # height of the table z = 0 towards the top camera, relative to the centre
     background = jnp.stack([-jnp.inf, -jnp.inf, table_h if table_background else -jnp.inf]).astype(jnp.float32)
 
-    # every view's offsets (right, down, forward) in one dot, (3, N, 3), as `project` gives them per view
-    n = points_obj.shape[0]
-    u = dot_rows(points_obj - geom.centre, geom.axes.reshape(9, 3).T).reshape(n, 3, 3).transpose(1, 0, 2)
+    cols, rows, heights = project(points_obj, geom.axes, geom.centre, geom.pixel_size, size)  # (3, N) each
 
-    def one(u, background):
-        col, row, h = _image_coords(u, geom.pixel_size, size)
+    def one(col, row, h, background):
         if temperature is None:
             z, counts = zbuffer(col, row, h, mask, size)
         else:
@@ -260,4 +256,4 @@ def synthesize_views(points_obj: jax.Array, mask: jax.Array, geom: ViewGeometry,
         entropy, mass = view_scores(counts)
         return Views(depth, surface, known, near, entropy, mass)
 
-    return jax.vmap(one)(u, background)
+    return jax.vmap(one)(cols, rows, heights, background)
