@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from gg.nets import GGCNN, init, load_keras
+from gg.geometry import intrinsics_from_fov
 from gg.nets.weights import rss_weights_path, shared_dir
 
 SHARED_WEIGHTS = shared_dir() / "weights"
@@ -191,3 +192,25 @@ def network_cost(arch, h: int, w: int) -> dict:
     flops += 2 * h * w * arch.head_kernel ** 2 * c * 4
     act += 2 * 4 * h * w * 4
     return {"flops": flops, "activation_bytes": act}
+
+
+def box_scene(size: int, elevation_deg: float = 60.0, distance: float = 1.5, fov_deg: float = 40.0):
+    """Ray-cast a 12×6×6 cm box on the plane z = 0 (the tests' analytic scene): depth, intrinsics, extrinsics."""
+    e = math.radians(elevation_deg)
+    pos = distance * np.array([0.0, math.cos(e), math.sin(e)])
+    fwd = -pos / np.linalg.norm(pos)
+    right = np.array([-1.0, 0.0, 0.0])
+    down = np.cross(fwd, right)
+    ext = np.eye(4)
+    ext[:3, :3], ext[:3, 3] = np.stack([right, down, fwd], 1), pos
+    k = intrinsics_from_fov(size, size, fov_deg)
+    f, c = k.fx, k.cx
+    cols, rows = np.meshgrid(np.arange(size), np.arange(size))
+    d = np.stack([(cols - c) / f, (rows - c) / f, np.ones((size, size))], -1) @ ext[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(-pos[2] / d[..., 2] > 0, -pos[2] / d[..., 2], np.inf)
+        half, centre = np.array([0.06, 0.03, 0.03]), np.array([0.0, 0.0, 0.03])
+        t1, t2 = (centre - half - pos) / d, (centre + half - pos) / d
+        tmin, tmax = np.minimum(t1, t2).max(-1), np.maximum(t1, t2).min(-1)
+    t = np.where((tmin <= tmax) & (tmin > 0), np.minimum(t, tmin), t)
+    return t.astype(np.float32), k, ext.astype(np.float32)

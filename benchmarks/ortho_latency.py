@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +34,7 @@ import numpy as np
 
 from gg.nets.arch import apply, get_arch, init
 from gg.nets.postprocess import grasps_from_maps, smooth_maps
-from gg.geometry import depth_to_points, intrinsics_from_fov
+from gg.geometry import depth_to_points
 from gg.ortho import pipeline as P
 from gg.ortho.grasp import grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
@@ -41,27 +42,8 @@ from gg.ortho.segment import object_to_plane, plane_to_camera, segment_object, t
 from gg.ortho.views import synthesize_views, view_geometry
 from gg.provenance import cpu_model as cpu_name, machine_info
 
-
-def box_scene(size: int, elevation_deg: float = 60.0, distance: float = 1.5, fov_deg: float = 40.0):
-    """Ray-cast a 12×6×6 cm box on the plane z = 0 (the tests' analytic scene): depth, intrinsics, extrinsics."""
-    e = math.radians(elevation_deg)
-    pos = distance * np.array([0.0, math.cos(e), math.sin(e)])
-    fwd = -pos / np.linalg.norm(pos)
-    right = np.array([-1.0, 0.0, 0.0])
-    down = np.cross(fwd, right)
-    ext = np.eye(4)
-    ext[:3, :3], ext[:3, 3] = np.stack([right, down, fwd], 1), pos
-    k = intrinsics_from_fov(size, size, fov_deg)
-    f, c = k.fx, k.cx
-    cols, rows = np.meshgrid(np.arange(size), np.arange(size))
-    d = np.stack([(cols - c) / f, (rows - c) / f, np.ones((size, size))], -1) @ ext[:3, :3].T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(-pos[2] / d[..., 2] > 0, -pos[2] / d[..., 2], np.inf)
-        half, centre = np.array([0.06, 0.03, 0.03]), np.array([0.0, 0.0, 0.03])
-        t1, t2 = (centre - half - pos) / d, (centre + half - pos) / d
-        tmin, tmax = np.minimum(t1, t2).max(-1), np.maximum(t1, t2).min(-1)
-    t = np.where((tmin <= tmax) & (tmin > 0), np.minimum(t, tmin), t)
-    return t.astype(np.float32), k, ext.astype(np.float32)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import box_scene  # noqa: E402
 
 
 def timeit(fn, repeats: int, warmup: int = 2) -> list[float]:

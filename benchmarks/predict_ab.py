@@ -9,7 +9,7 @@ weights (`gg.nets.load_pretrained`; a tree without them uses the published RSS w
   * one 300×300 image through `predict_grasp` (k=1, default σ's), from a device array;
   * a batch of `--batch` images, per image;
   * with --ortho, one 500×500 frame through `gg.ortho.predict_grasp_6dof`.
-The inputs are made once, here (`bench_common.depth_images`, `ortho_latency.box_scene`), and read by
+The inputs are made once, here (`bench_common.depth_images`, `bench_common.box_scene`), and read by
 both trees' children, so that both time the same arrays.
 
     python benchmarks/predict_ab.py --base e3b9f02 --out results/predict_ab_cpu.json
@@ -63,14 +63,12 @@ print("RESULT " + json.dumps(out))
 
 def write_inputs(path: Path, args) -> None:
     """The inputs both trees time, made once here: `--batch` depth images (`bench_common.depth_images`)
-    and, with --ortho, `ortho_latency.box_scene(500)`."""
+    and, with --ortho, `bench_common.box_scene(500)`."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from bench_common import depth_images  # pylint: disable=import-outside-toplevel
+    from bench_common import box_scene, depth_images  # pylint: disable=import-outside-toplevel
 
     arrays = {"images": depth_images(args.batch, np.random.default_rng(0))}
     if args.ortho:
-        from ortho_latency import box_scene  # pylint: disable=import-outside-toplevel
-
         depth, intr, ext = box_scene(500)
         arrays.update(ortho_depth=depth, ortho_intrinsics=np.asarray(tuple(intr), np.float64), ortho_extrinsics=ext)
     np.savez(path, **arrays)
