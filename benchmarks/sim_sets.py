@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 
 import jax
 import mujoco
@@ -23,11 +24,16 @@ def sim_object(spec: str):
 
 
 def top_down_grasps(sc: Scenes, rng) -> Grasp6D:
-    """A top-down grasp at each scene's centre of mass (x, y), at the surface (downward ray)."""
-    m = mjcf.build_model(sc.objects[0], with_gripper=False)
-    d = mujoco.MjData(m)
+    """A top-down grasp at each scene's centre of mass (x, y), at the surface (downward ray); the
+    scenes may hold several objects (one model each)."""
+    models = {}
     pos, rot, width = [], [], []
     for i in range(len(sc)):
+        o = int(sc.object_index[i])
+        if o not in models:
+            models[o] = mjcf.build_model(sc.objects[o], with_gripper=False)
+        m = models[o]
+        d = mujoco.MjData(m)
         d.qpos[:3], d.qpos[3:7] = sc.position[i], sc.quaternion[i]
         mujoco.mj_forward(m, d)
         xy = sc.position[i, :2]
@@ -45,6 +51,19 @@ def top_down_grasps(sc: Scenes, rng) -> Grasp6D:
 def top_down_set(obj, n_scenes: int = 8, world: mjcf.WorldSpec = mjcf.DEFAULT_WORLD) -> tuple[Scenes, Grasp6D]:
     """`n_scenes` resting scenes of `obj` (key 0) with a top-down grasp each (rng 0): every benchmark's trial set."""
     sc = scenes.make_scenes([obj], n_scenes, jax.random.key(0), world=world)
+    return sc, top_down_grasps(sc, np.random.default_rng(0))
+
+
+def mixed_set(n_objects: int = 100) -> tuple[Scenes, Grasp6D]:
+    """The headline's stored test scenes (`results/headline/scenes.npz`: 100 test objects × 10
+    resting poses) of `n_objects` objects (evenly spaced), with a top-down grasp each: a batch that
+    mixes objects, as the data engine's and the headline's batches do."""
+    from gg.sim.datagen import spaced_indices, stored_scenes  # pylint: disable=import-outside-toplevel
+
+    objs = objects.load_objects("test", indices=spaced_indices(100, len(objects.random_urdfs_paths("test"))))
+    sc = stored_scenes(Path("results/headline"), objs, 10, jax.random.fold_in(jax.random.key(0), 1000))
+    keep = np.asarray(spaced_indices(n_objects, len(objs)))
+    sc = sc.take(np.flatnonzero(np.isin(np.asarray(sc.object_index), keep)))
     return sc, top_down_grasps(sc, np.random.default_rng(0))
 
 

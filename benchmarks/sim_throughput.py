@@ -3,11 +3,14 @@
     python benchmarks/sim_throughput.py --object box --batches 1,16,256,1024,4096,16384 \
         --c-max 1024 --out results/sim_throughput_box.json
     python benchmarks/sim_throughput.py --object test:0 --batches 1,256,4096,16384 --out ...
+    python benchmarks/sim_throughput.py --object mixed:100 --batches 1000,4000,16000 --c-max 4000 --out ...
 
 MJX runs on whatever `jax.devices()` gives; the C backend runs `mujoco.rollout` with
 os.cpu_count() threads on the same machine. Each row is one full `run_trials` call (host set-up,
 the simulation and the summary), timed after a first call that compiles; the compile time is
-reported separately. Also reported: simulated steps per trial, contact slots per world (MJX
+reported separately. `mixed:N` is a batch over N test objects (the headline's stored scenes,
+10 each, `sim_sets.mixed_set`) tiled to the batch size: the mix of the data engine and the headline.
+Also reported: simulated steps per trial, contact slots per world (MJX
 evaluates every slot every step) and the verdicts' success rate (a sanity check that the
 batch did real grasps). `GG_STOCK_MJX_COLLIDERS=1 python benchmarks/sim_throughput.py ...` runs
 MJX with its own mesh colliders instead of gg.sim.colliders' (the baseline of what they cost).
@@ -23,10 +26,11 @@ import time
 
 import jax
 import mujoco
+import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.sim import colliders, mjcf, trials
-from sim_sets import add_world_args, sim_object, tile, top_down_set, world_from_args  # noqa: E402  (same folder)
+from sim_sets import add_world_args, mixed_set, sim_object, tile, top_down_set, world_from_args  # noqa: E402  (same folder)
 
 
 def main():
@@ -43,14 +47,19 @@ def main():
     p.add_argument("--out", default="")
     a = p.parse_args()
 
-    obj = sim_object(a.object)
+    if a.object.startswith("mixed:"):
+        sc, g = mixed_set(int(a.object[6:]))
+        obj = max(sc.objects, key=lambda o: len(o.pieces))  # the largest model structure of the mix
+    else:
+        obj = sim_object(a.object)
     world, protocol = mjcf.DEFAULT_WORLD, trials.DEFAULT_PROTOCOL
     if a.timestep > 0:
         world = dataclasses.replace(world, timestep=a.timestep)
     world = world_from_args(a, world)
     if a.close_time > 0:
         protocol = dataclasses.replace(protocol, close_time=a.close_time)
-    sc, g = top_down_set(obj, world=world)
+    if not a.object.startswith("mixed:"):
+        sc, g = top_down_set(obj, world=world)
     batches = [b for b in map(int, a.batches.split(",")) if b <= a.max_batch]
     steps = int(sum(trials.phase_steps(protocol, world.timestep)))
     from mujoco.mjx._src import collision_driver  # pylint: disable=import-outside-toplevel
@@ -58,7 +67,9 @@ def main():
     batch_model = trials.runner("mjx", world=world).object_batch([obj], trials.piece_bucket(len(obj.pieces)))
     contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
     info = dict(
-        object=obj.name, pieces=len(obj.pieces), iterations=world.iterations, ls_iterations=world.ls_iterations,
+        object=a.object if a.object.startswith("mixed:") else obj.name, scenes=len(sc),
+        objects_in_batch=len(np.unique(np.asarray(sc.object_index))), pieces=len(obj.pieces),
+        iterations=world.iterations, ls_iterations=world.ls_iterations,
         solver=world.solver, cone=world.cone,
         max_contact_points=world.max_contact_points, matmul_precision=str(jax.config.jax_default_matmul_precision),
         slots=batch_model.structure.n_slots,

@@ -2,6 +2,7 @@
 
     python experiments/data_engine.py --preset full                # CPU, MuJoCo C, every core, resumable
     python experiments/data_engine.py --preset full --backend mjx  # the same records' GPU path
+    python experiments/data_engine.py --preset full_seed1          # a second, independent set
 
 The engine is `gg.sim.datagen.run_engine`; this script only picks the preset and the folder.
 Rerun the same command after an interruption (kill -9 included): finished chunks are kept.
@@ -17,7 +18,7 @@ from gg.sim.datagen import EngineConfig, run_engine
 from gg.types import GGError
 from configs.data_engine import PRESETS
 
-FOLDERS = {"full": "data/simgrasp", "ci": "runs/simgrasp_ci"}
+FOLDERS = {"full": "data/simgrasp", "full_seed1": "data/simgrasp_seed1", "ci": "runs/simgrasp_ci"}
 
 
 def main(argv=None) -> int:

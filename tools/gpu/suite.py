@@ -234,6 +234,15 @@ PARTS: dict[str, Part] = {p.name: p for p in (
            "sim_throughput_test13.json", tail=20),
     ), wall="up to 10 min"),
     Part("all", "`nets`, then `sim`", ("nets", "sim"), one_call=False),
+    Part("mixed", "trials/s of a batch mixing the 100 test objects (the headline's scenes): the JAX implementation"
+         " on the GPU, MuJoCo C on the host's cores, side by side; `predict_grasp`'s host overhead by stage", (
+        py(380, "benchmarks/sim_throughput.py --object mixed:100 --batches 16000 --backends mjx --repeats 1",
+           "mixed_mjx.json", keep=BATCH),
+        py(100, "benchmarks/sim_throughput.py --object mixed:100 --batches 4000 --backends c --c-max 4000"
+           " --repeats 1", "mixed_c.json", keep=BATCH),
+        py(90, "benchmarks/predict_overhead.py --size 300 --stages --rounds 200 --weights ggcnn_plus",
+           "predict_overhead_gpu.json", tail=3),
+    )),
     Part("weights", "issue 18's weights: `train_weights --preset gpu`, resumable over calls on one held machine;"
          " tars the run folder", (
         py(540, "experiments/train_weights.py --preset gpu --ship --weights-dir runs/train_weights_gpu/shipped",
