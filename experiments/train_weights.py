@@ -51,6 +51,29 @@ def records_digest(records) -> str:
     return h.hexdigest()
 
 
+def engine_set(folder: str, cache: Path):
+    """(records, manifest, EngineConfig, (S, H, W) depth, records digest) of a data-engine folder; the
+    depth is re-rendered once and cached at `cache`.npy, keyed by the records' digest."""
+    from gg.sim.datagen import EngineConfig, load_records, render_records
+
+    records = load_records(folder)
+    man = json.loads((Path(folder) / "manifest.json").read_text())
+    ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+    digest = records_digest(records)
+    npy, sha = cache.with_suffix(".npy"), cache.with_suffix(".sha")
+    if npy.is_file() and sha.is_file() and sha.read_text() == digest:
+        depth = np.asarray(np.load(npy, mmap_mode="r"))
+    else:
+        depth = render_records(records, ecfg, progress=True)
+        tmp = cache.with_name(f".{cache.name}.{time.monotonic_ns()}.npy")
+        np.save(tmp, depth)
+        tmp.replace(npy)
+        write_bytes_atomic(sha, digest.encode())
+    log(f"{folder}: {len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} "
+        "successes)")
+    return records, man, ecfg, depth, digest
+
+
 def split_rows(records, val_scenes: int):
     """(train rows, validation rows): by object; validation rows are pass-major, capped at val_scenes."""
     names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
@@ -113,7 +136,7 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     from gg.rundir import tree_digest
     from gg.nets.verdict_train import BEST, make_verdict_data, run as train_run
     from gg.search.net2net import PLUS_OPS, grow_ggcnn_plus
-    from gg.sim.datagen import EngineConfig, load_records, manifest_digest, render_records
+    from gg.sim.datagen import manifest_digest
 
     if not (np.isfinite(cfg.train_reference_m) and cfg.train_reference_m >= 0):
         raise GGError(f"train_reference_m must be 0 (off) or a distance > 0 m, got {cfg.train_reference_m}")
@@ -129,38 +152,35 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    records = load_records(cfg.data)
-    man = json.loads((Path(cfg.data) / "manifest.json").read_text())
-    ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+    records, man, ecfg, depth, digest = engine_set(cfg.data, out / "depth")
     camera = ecfg.camera()
-    depth_cache = out / "depth.npy"
-    digest = records_digest(records)
-    if depth_cache.is_file() and (out / "depth.sha").is_file() and (out / "depth.sha").read_text() == digest:
-        depth = np.load(depth_cache, mmap_mode="r")
-        depth = np.asarray(depth)
-    else:
-        depth = render_records(records, ecfg, progress=True)
-        tmp = out / f".depth.{time.monotonic_ns()}.npy"
-        np.save(tmp, depth)
-        tmp.replace(depth_cache)
-        write_bytes_atomic(out / "depth.sha", digest.encode())
-    log(f"{len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} successes) "
-        f"ready in {time.perf_counter() - t0:.0f} s")
     train_rows, val_rows = split_rows(records, cfg.val_scenes)
-    data = make_verdict_data(depth[train_rows], records.row[train_rows], records.col[train_rows],
-                             records.angle[train_rows], records.width_px[train_rows], records.valid[train_rows],
-                             records.success[train_rows])
+    parts = [(depth, records, train_rows)]
+    extra = []
+    for i, folder in enumerate(cfg.extra_data):
+        r2, man2, ecfg2, depth2, digest2 = engine_set(folder, out / f"depth_extra{i}")
+        if r2.scenes.objects and [o.name for o in r2.scenes.objects] != [o.name for o in records.scenes.objects]:
+            raise GGError(f"extra_data {folder} covers other objects than {cfg.data}; make it with the same split")
+        if dataclasses.replace(ecfg2, seed=ecfg.seed) != ecfg:
+            raise GGError(f"extra_data {folder} was made with other engine settings than {cfg.data} "
+                          "(only the seed may differ): its images would not match")
+        parts.append((depth2, r2, split_rows(r2, 0)[0]))  # its training objects only: validation stays held out
+        extra.append([manifest_digest(man2), digest2])
+    cat = lambda f: np.concatenate([f(d, r, rows) for d, r, rows in parts])
+    data = make_verdict_data(cat(lambda d, r, rows: d[rows]), *(cat(lambda d, r, rows, k=k: getattr(r, k)[rows])
+                             for k in ("row", "col", "angle", "width_px", "valid", "success")))
+    train_distance = cat(lambda d, r, rows: r.view[rows, 0].astype(np.float64))
+    n_train = int(data.x.shape[0])
     val_scale = None
     if cfg.train_reference_m > 0:
         from gg.nets.verdict_train import rescale_verdict_data
 
-        distance = records.view[:, 0].astype(np.float64)
-        data = rescale_verdict_data(data, distance[train_rows] / cfg.train_reference_m,
-                                    cfg.crop + 2 * cfg.max_shift)
-        val_scale = distance[val_rows] / cfg.train_reference_m
+        data = rescale_verdict_data(data, train_distance / cfg.train_reference_m, cfg.crop + 2 * cfg.max_shift)
+        val_scale = records.view[val_rows, 0].astype(np.float64) / cfg.train_reference_m
         log(f"training at one object scale: images resampled by distance / {cfg.train_reference_m} m "
             f"({data.x.shape[1]} px windows)")
-    log(f"train {len(train_rows)} images, validation {len(val_rows)} scenes of held-out objects")
+    log(f"train {n_train} images ({len(cfg.extra_data)} extra sets), validation {len(val_rows)} scenes of "
+        "held-out objects")
     root = jax.random.key(cfg.seed)
     evaluate = make_evaluate(records, depth, val_rows, camera, jax.random.fold_in(root, 7), scale=val_scale)
     common = dict(seed=cfg.seed, batch_size=cfg.batch_size, lr=cfg.lr, crop=cfg.crop, max_shift=cfg.max_shift,
@@ -168,8 +188,9 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
                   evaluate_fn=evaluate, select="val/sim_success", progress=True,
                   log=lambda m: log(json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
                                                for k, v in m.items()})))
-    base = {"data": manifest_digest(man), "records": digest, "train_rows": len(train_rows),
-            "val_rows": len(val_rows)}
+    base = {"data": manifest_digest(man), "records": digest, "train_rows": n_train, "val_rows": len(val_rows)}
+    if extra:  # absent without extra sets, so that earlier runs still resume
+        base["extra_data"] = extra
     if cfg.train_reference_m > 0:  # absent when off, so that earlier runs still resume
         base["train_reference_m"] = cfg.train_reference_m
     results = {}
@@ -202,7 +223,7 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
                 "(no quality above the threshold anywhere, e.g. constant maps once its ReLUs went inactive); "
                 "--ship refuses it unless ship_dead is set: rerun it with another seed")
     summary = {"preset": preset, "config": dataclasses.asdict(cfg), "models": results,
-               "train_images": len(train_rows), "val_scenes": len(val_rows)}
+               "train_images": n_train, "val_scenes": len(val_rows)}
     write_bytes_atomic(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
     plot_history(results, out / "fig5_1.png")
     if ship_to is not None:

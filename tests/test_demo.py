@@ -49,6 +49,18 @@ def test_engine_train_headline_ci_end_to_end_and_resume(tmp_path, capsys):
     capsys.readouterr()
     assert tw.main([*scaled, "--set", "train_reference_m=0.6"]) == 2
     assert "train_reference_m" in capsys.readouterr().err
+    # a second set of the same objects and settings (another seed) adds its training objects' images;
+    # a set made with other engine settings is refused
+    data2, data3 = tmp_path / "data2", tmp_path / "data3"
+    assert _script("data_engine").main(["--preset", "ci", "--set", "seed=1", "--out", str(data2)]) == 0
+    both = ["--preset", "ci", "--data", str(data), "--set", "models=ggcnn", "--set", "epochs=1"]
+    assert tw.main([*both, "--out", str(tmp_path / "both"), "--set", f"extra_data=[\"{data2}\"]"]) == 0
+    one = json.loads((runs / "summary.json").read_text())["train_images"]
+    assert json.loads((tmp_path / "both" / "summary.json").read_text())["train_images"] == 2 * one
+    assert _script("data_engine").main(["--preset", "ci", "--set", "candidates=4", "--out", str(data3)]) == 0
+    capsys.readouterr()
+    assert tw.main([*both, "--out", str(tmp_path / "bad"), "--set", f"extra_data=[\"{data3}\"]"]) == 2
+    assert "other engine settings" in capsys.readouterr().err
     hl = _script("headline")
     assert hl.main(["--preset", "ci", "--weights-dir", str(tmp_path / "w"), "--out", str(head)]) == 0
     result = json.loads((head / "headline.json").read_text())

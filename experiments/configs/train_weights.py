@@ -16,7 +16,11 @@ import dataclasses
 class Config:
     """One training campaign. Command: `python experiments/train_weights.py --preset cpu`.
 
-    data: the engine folder. out: work folder (checkpoints, histories).
+    data: the engine folder (its validation objects are the validation set). out: work folder
+        (checkpoints, histories).
+    extra_data: more engine folders over the same objects and engine settings but another seed
+        (`data_engine.py --preset full_seed1`); their training objects' images are added to the
+        training set, their validation objects' left out.
     epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
     batch_size, lr, crop, max_shift, loss, schedule: `gg.nets.verdict_train.run` settings
         (`gg.nets.verdict_train.training_maps` defines the losses "dense", "success_mean" and
@@ -38,6 +42,7 @@ class Config:
     """
 
     data: str = "data/simgrasp"
+    extra_data: tuple[str, ...] = ()
     out: str = "runs/train_weights"
     epochs: int = 5
     plus_epochs: int = 2
@@ -73,6 +78,10 @@ PRESETS = {
                           epochs=4, models=("ggcnn",), ship_models=("ggcnn",), train_reference_m=0.75),
     "shipped_ggcnn_plus": dict(out="runs/train_s16_ref75_plus", loss="dense", lr=3e-4, scratch_epochs=4,
                                models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",), train_reference_m=0.75),
+    # the shipped GG-CNN+'s campaign on twice the scenes (data/simgrasp and data/simgrasp_seed1)
+    "plus_2x": dict(out="runs/train_s20_plus_2x", loss="dense", lr=3e-4, scratch_epochs=4,
+                    models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
+                    extra_data=("data/simgrasp_seed1",)),
     # the other campaigns of the model card: the same RSS fine-tune with the success_mean loss at one scale,
     # and the two earlier shipped campaigns (images as rendered)
     "scaled_ggcnn_success_mean": dict(out="runs/train_s16_ref75_rss", ggcnn_init="rss", lr=2.5e-4, epochs=4,
