@@ -8,10 +8,9 @@ import dataclasses
 from pathlib import Path
 
 import jax
-import mujoco
 import numpy as np
 
-from gg.sim import Grasp6D, Scenes, mjcf, objects, scenes
+from gg.sim import Grasp6D, Scenes, agreement, mjcf, objects, scenes
 
 
 def sim_object(spec: str):
@@ -29,21 +28,10 @@ def top_down_grasps(sc: Scenes, rng) -> Grasp6D:
     models = {}
     pos, rot, width = [], [], []
     for i in range(len(sc)):
-        o = int(sc.object_index[i])
-        if o not in models:
-            models[o] = mjcf.build_model(sc.objects[o], with_gripper=False)
-        m = models[o]
-        d = mujoco.MjData(m)
-        d.qpos[:3], d.qpos[3:7] = sc.position[i], sc.quaternion[i]
-        mujoco.mj_forward(m, d)
         xy = sc.position[i, :2]
-        gid = np.zeros(1, np.int32)
-        dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], 1.0]), np.array([0, 0, -1.0]), None, 1, -1, gid)
-        yaw = rng.uniform(-np.pi / 2, np.pi / 2)
-        x = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-        z = np.array([0.0, 0.0, -1.0])
-        rot.append(np.stack([x, np.cross(z, x), z], 1))
-        pos.append([xy[0], xy[1], 1.0 - dist if dist >= 0 else 0.0])
+        z = agreement.surface_height(sc, i, xy, models)
+        rot.append(agreement.top_down_rotation(rng.uniform(-np.pi / 2, np.pi / 2)))
+        pos.append([xy[0], xy[1], z])
         width.append(0.08)
     return Grasp6D(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
 

@@ -183,6 +183,29 @@ def load_test_objects(spec: str) -> list:
     return objects.load_objects("test", indices=[int(i) for i in spec.split(",")])
 
 
+def surface_height(sc, i: int, xy, models: dict) -> float:
+    """World z (m) where a ray straight down from (x, y, 1 m) first meets scene i's object or the
+    table; 0 when it meets nothing. `models` caches one MuJoCo model per object index."""
+    o = int(sc.object_index[i])
+    if o not in models:
+        models[o] = mjcf.build_model(sc.objects[o], with_gripper=False)
+    m = models[o]
+    d = mujoco.MjData(m)
+    d.qpos[:3], d.qpos[3:7] = sc.position[i], sc.quaternion[i]
+    mujoco.mj_forward(m, d)
+    dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], 1.0]), np.array([0, 0, -1.0]), None, 1, -1,
+                         np.zeros(1, np.int32))
+    return 1.0 - dist if dist >= 0 else 0.0
+
+
+def top_down_rotation(yaw: float) -> np.ndarray:
+    """(3, 3) world rotation of a top-down grasp: closing axis x = (cos yaw, sin yaw, 0), approach
+    z = (0, 0, -1), y = z × x (docs/conventions.md's columns)."""
+    x_axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    z_axis = np.array([0.0, 0.0, -1.0])
+    return np.stack([x_axis, np.cross(z_axis, x_axis), z_axis], axis=1)
+
+
 def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp6D]:
     """n top-down grasps (the stress set of the module docstring) on scenes drawn round-robin from `sc`.
 
@@ -193,22 +216,9 @@ def top_down_grasps(sc, n, rng, cfg: Config) -> tuple[np.ndarray, Grasp6D]:
     pos, rot, width = [], [], []
     models = {}
     for i in ids:
-        o = int(sc.object_index[i])
-        if o not in models:
-            models[o] = mjcf.build_model(sc.objects[o], with_gripper=False)
-        m = models[o]
-        d = mujoco.MjData(m)
-        d.qpos[:3], d.qpos[3:7] = sc.position[i], sc.quaternion[i]
-        mujoco.mj_forward(m, d)
         xy = sc.position[i, :2] + rng.uniform(-cfg.offset, cfg.offset, 2)
-        geomid = np.zeros(1, np.int32)
-        dist = mujoco.mj_ray(m, d, np.array([xy[0], xy[1], 1.0]), np.array([0, 0, -1.0]), None, 1, -1, geomid)
-        z = 1.0 - dist if dist >= 0 else 0.0
-        yaw = rng.uniform(-np.pi / 2, np.pi / 2)
-        c, s = np.cos(yaw), np.sin(yaw)
-        x_axis = np.array([c, s, 0.0])
-        z_axis = np.array([0.0, 0.0, -1.0])
-        rot.append(np.stack([x_axis, np.cross(z_axis, x_axis), z_axis], axis=1))
+        z = surface_height(sc, int(i), xy, models)
+        rot.append(top_down_rotation(rng.uniform(-np.pi / 2, np.pi / 2)))
         pos.append([xy[0], xy[1], z])
         width.append(rng.uniform(cfg.min_width, cfg.max_width))
     g = Grasp6D(np.array(pos, np.float32), np.array(rot, np.float32), np.array(width, np.float32))
