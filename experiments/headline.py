@@ -28,6 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from gg.progress import emit, make_bar
 from gg.stats import paired_diff_ci
 from gg.types import GGError
 from configs.headline import PRESETS, Config
@@ -41,7 +42,7 @@ LABELS.update({r: f"antipodal + {LABELS[m].split(' (')[0]} score" for r, m in RA
 
 
 def log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+    emit(f"[{time.strftime('%H:%M:%S')}] {msg}")  # stdout, without tearing the progress bar
 
 
 def main(argv=None) -> int:
@@ -100,6 +101,9 @@ def run(cfg: Config, command: str) -> dict:
     if cfg.inference_from:
         cfg = inference_from_validation(cfg, nets)
     cells, calib, top1 = {}, {}, {}
+    n_chunks = len(range(0, n, cfg.chunk))
+    bar = make_bar(enabled=True, desc="headline chunks", unit="chunk",  # stderr, terminals only
+                   total=len(cfg.cameras) * len(cfg.models) * n_chunks)
     for cam_name, distance in cfg.cameras:
         camera = Camera(distance_m=distance)
         depth, poses = render_nadir(scenes, distance, camera)
@@ -119,6 +123,8 @@ def run(cfg: Config, command: str) -> dict:
                                                                       camera, distance, ident["peaks"], predict_kw))
                     log(f"{cam_name} {model} rows {idx[0]}-{idx[-1]}: top-1 {np.mean(cell['top1']):.3f}")
                 rows.append(cell)
+                bar.set_postfix_str(f"{cam_name} {model}", refresh=False)
+                bar.update(1)
             cell, cal = summarise(rows, model, cam_name, distance, ident["peaks"])
             cells[f"{cam_name}/{model}"] = cell
             top1[f"{cam_name}/{model}"] = np.concatenate([np.asarray(r["top1"], float) for r in rows])
@@ -126,6 +132,7 @@ def run(cfg: Config, command: str) -> dict:
                 calib[f"{cam_name}/{model}"] = cal
             lo, hi = cell["wilson95"]
             log(f"{cam_name} {model}: {cell['successes']}/{n} = {cell['success']:.3f} [{lo:.3f}, {hi:.3f}]")
+    bar.close()
     result = {**run_dir.provenance(), "config": dataclasses.asdict(cfg), "simulator": sim_digest,
               "n_scenes": n, "cells": cells, "differences": differences(top1, scenes.object_index, cfg),
               "seconds": time.perf_counter() - t0}

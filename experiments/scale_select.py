@@ -33,12 +33,13 @@ import jax
 import numpy as np
 
 from gg.io import write_bytes_atomic
+from gg.progress import emit, make_bar
 from gg.types import GGError
 from configs.scale_select import PRESETS, Config
 
 
 def log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+    emit(f"[{time.strftime('%H:%M:%S')}] {msg}")  # stdout, without tearing the progress bar
 
 
 def main(argv=None) -> int:
@@ -107,6 +108,15 @@ def run(cfg: Config) -> dict:
     base = {"scenes": tree_digest((scenes.object_index, scenes.position, scenes.quaternion)),
             "simulator": simulator_digest(), "seed": cfg.seed, "k": 5}
     cells, images = {}, {}
+    # cells a camera: each reference per model, the other variants per model, the baseline and its rankings
+    per_camera = (len(nets) * len(cfg.references_m) + len(cfg.models) * (len(cfg.variants) - 1)
+                  + (1 + sum(m in nets for m in cfg.ranked) if cfg.baseline else 0))
+    bar = make_bar(enabled=True, desc="scale_select cells", unit="cell",  # stderr, terminals only
+                   total=len(cfg.cameras) * per_camera)
+
+    def step(text):
+        bar.set_postfix_str(text, refresh=False)
+        bar.update(1)
 
     def rendered(cam_name, distance):
         if cam_name not in images:
@@ -132,6 +142,7 @@ def run(cfg: Config) -> dict:
             cell = run_dir.store(name, ident, stored(res))
         log(f"{cam_name} {m} reference {ref or 'none'} {name_v}: {cell['sim/successes']}/{n} = "
             f"{cell['sim/success']:.3f}")
+        step(f"{cam_name} {m} {ref:g} {name_v}")
         return cell
 
     default = cfg.variants[0]
@@ -169,6 +180,7 @@ def run(cfg: Config) -> dict:
                 cell = run_dir.store(name, ident, stored(res))
             cells[f"{cam_name}/analytic"] = cell
             log(f"{cam_name} analytic: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
+            step(f"{cam_name} analytic")
             for m in (m for m in cfg.ranked if m in nets):  # the same candidates, ranked by the network
                 b = best[m]
                 ident = {**base, "camera": [cam_name, distance], "model": f"{m}_ranked", "candidates": cfg.candidates,
@@ -187,6 +199,8 @@ def run(cfg: Config) -> dict:
                     cell = run_dir.store(name, ident, stored(res))
                 cells[f"{cam_name}/{m}_ranked"] = cell
                 log(f"{cam_name} {m} ranking the candidates: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
+                step(f"{cam_name} {m} ranked")
+    bar.close()
     result = {"command": "python experiments/scale_select.py " + " ".join(sys.argv[1:]), "machine": machine(),
               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "config": dataclasses.asdict(cfg),
               "n_scenes": n, "cells": cells, "best": best, "seconds": time.perf_counter() - t0}

@@ -47,6 +47,7 @@ import jax
 import mujoco
 import numpy as np
 
+from gg.progress import make_bar
 from gg.provenance import cpu_model
 from gg.sim import trials
 from gg.sim.agreement import (Config, c_noise_floor, check, gripper_of, parse_config, protocol_of, trial_grasps,
@@ -134,8 +135,11 @@ def main(cfg: Config) -> dict:
         "scene_time_s": t_scenes,
     }
     res = {}
+    # the three long runs: the trials in C, in MJX (or Warp), then C's noise floor
+    bar = make_bar(enabled=True, desc="sim_agreement", unit="run", total=3)  # stderr, terminals only
     for backend in ("c", "mjx"):
         name = "warp" if backend == "mjx" and cfg.mjx_impl == "warp" else backend
+        bar.set_postfix_str(f"{name} trials")
         log = trials.runner(name, protocol=protocol, gripper=gripper, world=world).compile_log
         n_log = len(log)
         t0 = time.perf_counter()
@@ -150,10 +154,14 @@ def main(cfg: Config) -> dict:
                 (dataclasses.asdict(s) if dataclasses.is_dataclass(s) else list(s), t)
                 for s, t in log[n_log:]
             ]
+        bar.update(1)
     c, x = res["c"], res["mjx"]
     same = c.success == x.success
+    bar.set_postfix_str("C noise floor")
     flips = c_noise_floor(sub, grasps, c.success, jax.random.fold_in(key, 1), rng, cfg, protocol=protocol,
                           gripper=gripper, world=world)
+    bar.update(1)
+    bar.close()
     robust = np.all([f == 0 for f in flips.values()], axis=0)
     out["c_self_agreement"] = {f"{s:g}": float(1.0 - f.mean() / cfg.c_replicas) for s, f in flips.items()}
     out["n_robust"] = int(robust.sum())

@@ -42,6 +42,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from gg.progress import emit, make_bar
 from gg.types import GGError
 from configs.view_select import PRESETS, Config
 
@@ -57,7 +58,7 @@ CELL_FORMAT = 1
 
 
 def log(msg: str) -> None:
-    print(f"[view_select {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+    emit(f"[view_select {time.strftime('%H:%M:%S')}] {msg}")  # stdout, without tearing the progress bar
 
 
 def main(argv=None) -> int:
@@ -345,6 +346,8 @@ def run(cfg: Config, command: str) -> dict:
     cameras = {e: Camera(elevation_deg=e, distance_m=cfg.distance_m, fov_y_deg=cfg.fov_y_deg, height=cfg.size,
                          width=cfg.size) for e in cfg.elevations}
     cells, computed = {(m, e): [] for e in cfg.elevations for m in cfg.models}, 0
+    bar = make_bar(enabled=True, desc="view_select cells", unit="cell",  # stderr, terminals only
+                   total=len(range(0, n, cfg.chunk)) * len(cameras) * len(nets))
     # chunk-major, so that a run stopped early has the same scenes in every (model, elevation)
     for start in range(0, n, cfg.chunk):
         stop = min(start + cfg.chunk, len(scenes))
@@ -368,6 +371,9 @@ def run(cfg: Config, command: str) -> dict:
                     log(f"{m} {e:g}°: scenes {start}-{stop - 1} in {time.perf_counter() - t1:.0f} s "
                         f"(views ok {ok.sum(0).tolist()}, any {int(ok.any(1).sum())}/{stop - start})")
                 cells[(m, e)].append(cell)
+                bar.set_postfix_str(f"{m} {e:g}° {start}-{stop - 1}", refresh=False)
+                bar.update(1)
+    bar.close()
     n = sum(len(c["success"]) for c in cells[next(iter(cells))])
     if n < len(scenes):
         scene_text = f"the first {n} of {scene_text}"

@@ -3,6 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from flax import serialization
 
 import gg.nets as nets
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
@@ -72,7 +73,10 @@ def test_bad_files_raise_gg_error(tmp_path):
         load_checkpoint(tmp_path / "missing.msgpack")
     junk = tmp_path / "junk.msgpack"
     junk.write_bytes(b"\x00\x01not msgpack at all")
-    with pytest.raises(GGError, match="gg checkpoint"):
+    with pytest.raises(GGError, match="gg checkpoint.*damaged or was not written by gg.*save_checkpoint"):
+        load_checkpoint(junk)
+    junk.write_bytes(serialization.msgpack_serialize({"format": "other"}))  # msgpack, but not ours
+    with pytest.raises(GGError, match="not a gg checkpoint.*damaged or was not written by gg.*save_checkpoint"):
         load_checkpoint(junk)
     with pytest.raises(GGError, match="do not match"):
         save_checkpoint(tmp_path / "x.msgpack", arch=nets.GGCNN, params=_trained_state(nets.NARROW)[0])

@@ -1,5 +1,6 @@
 """The new commands end to end on the shipped samples: predict6d, convert, export onnx, samples; the light install."""
 
+import io
 import json
 import os
 import subprocess
@@ -200,12 +201,21 @@ def _write_jacquard(folder: Path) -> None:
         (d / f"{i}_{obj}_grasps.txt").write_text("".join(lines))
 
 
-def test_convert_cornell_and_jacquard(capsys, tmp_path):
+class _Tty(io.StringIO):
+    """A stderr that says it is a terminal, so that gg.progress.make_bar draws into it."""
+
+    def isatty(self):
+        return True
+
+
+def test_convert_cornell_and_jacquard(capsys, monkeypatch, tmp_path):
     pytest.importorskip("imagecodecs")
     from gg.data import read_dataset
 
     _write_cornell(tmp_path / "cornell")
-    a = _ok(capsys, ["convert", "cornell", tmp_path / "cornell", tmp_path / "c.h5"])
+    rc, out, err = _run(capsys, ["convert", "cornell", tmp_path / "cornell", tmp_path / "c.h5"])
+    assert rc == 0 and "convert cornell" not in err, err  # stderr is not a terminal: no bar
+    a = json.loads(out)
     ds = read_dataset(tmp_path / "c.h5")
     assert a["images"] == 3 and ds.depth.shape == (3, 300, 300) and a["max_rects"] == 3
     assert np.isfinite(ds.depth).all() and abs(float(np.median(ds.depth)) - 0.7) < 1e-3  # z-depth, holes filled
@@ -215,9 +225,11 @@ def test_convert_cornell_and_jacquard(capsys, tmp_path):
     assert b["shape"] == [240, 240]
 
     _write_jacquard(tmp_path / "jacquard")
+    monkeypatch.setattr(sys, "stderr", tty := _Tty())
     rc, out, err = _run(capsys, ["convert", "jacquard", tmp_path / "jacquard", tmp_path / "j.h5"])
+    monkeypatch.undo()
     assert rc == 0, err
-    assert "convert jacquard" in err and "3/3" in err  # the progress bar, on stderr
+    assert "convert jacquard" in tty.getvalue() and "3/3" in tty.getvalue()  # the bar, on a terminal's stderr
     j = json.loads(out)
     ds = read_dataset(tmp_path / "j.h5")
     assert j["images"] == 3 and ds.depth.shape == (3, 300, 300) and ds.rects.shape[1] == 9
@@ -243,7 +255,7 @@ def test_jacquard_grasps_in_numpy_match_rect_to_corners(tmp_path):
     np.testing.assert_allclose(got, want, atol=1e-4)
 
 
-def test_lzw_tiff_without_imagecodecs_names_the_extra(tmp_path):
+def test_lzw_tiff_without_imagecodecs_says_how_to_install_it(tmp_path):
     pytest.importorskip("imagecodecs")
     depth = np.full((60, 72), 0.6, np.float32)
     tifffile.imwrite(tmp_path / "d.tiff", depth, compression="lzw")
@@ -253,7 +265,7 @@ def test_lzw_tiff_without_imagecodecs_names_the_extra(tmp_path):
     r = _python(code)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert "imagecodecs" in lines[0] and "gg[data]" in lines[0], lines[0]
+    assert "pip install imagecodecs" in lines[0] and "reinstalling gg" in lines[0], lines[0]
     from gg.data.cornell import read_depth_tiff  # with imagecodecs the same file reads
 
     np.testing.assert_array_equal(read_depth_tiff(tmp_path / "d.tiff"), depth)
@@ -296,7 +308,7 @@ def test_export_without_the_extra_names_it(tmp_path):
 
 BLOCK_SIM = """
 import importlib.abc, sys
-BLOCKED = ("mujoco", "trimesh", "pybullet", "pybullet_data", "coacd", "warp", "imagecodecs", "jax2onnx")
+BLOCKED = ("mujoco", "trimesh", "pybullet", "pybullet_data", "coacd", "warp", "jax2onnx")
 class Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name.split(".")[0] in BLOCKED:
@@ -306,7 +318,7 @@ sys.meta_path.insert(0, Block())
 
 
 def test_import_gg_and_predict_need_no_sim_extras(tmp_path):
-    # A base install has no simulator, imagecodecs or jax2onnx: gg predict must not touch gg.sim;
+    # A base install has no simulator or jax2onnx: gg predict must not touch gg.sim;
     # gg.ortho / gg.predict6d must import (gg.ortho.grasp takes its default jaw sizes from gg.geometry).
     sample, k = gg.samples.path("nadir_300_b"), gg.samples.path("nadir_300_b.json")
     code = BLOCK_SIM + f"""

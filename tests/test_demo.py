@@ -112,6 +112,26 @@ def test_demo_cli_top_down_batch(tmp_path, capsys):
     assert (tmp_path / "demo.png").stat().st_size > 10_000
 
 
+def test_demo_cli_user_mesh_and_weights_file(tmp_path, capsys):
+    # A user's object (a box written as .obj) grasped by a checkpoint file (the packaged GG-CNN saved
+    # again), through the command line: one object, a small image, no frame strip.
+    _require_weights("ggcnn")
+    trimesh = pytest.importorskip("trimesh")
+    mesh, weights = tmp_path / "box.obj", tmp_path / "w.msgpack"
+    trimesh.creation.box(extents=(0.05, 0.03, 0.04)).export(mesh)
+    arch, params = pretrained.load_pretrained("ggcnn")
+    save_checkpoint(weights, arch=arch, params=params)
+    code = cli.main(["demo", "--mesh", str(mesh), "--weights", str(weights), "--size", "120",
+                     "--out", str(tmp_path / "out"), "--no-frames"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "model w.msgpack" in out.splitlines()[0]
+    verdicts = [line for line in out.splitlines() if ": SUCCESS (" in line or ": FAILURE (" in line]
+    assert len(verdicts) == 1 and "box" in verdicts[0].split(":")[0], out
+    assert "\nsuccess: " in out and "/1 = " in out
+    assert (tmp_path / "out" / "demo.png").is_file()
+
+
 def test_demo_ortho_single_object(tmp_path):
     _require_weights("ggcnn_plus")
     cfg = demo.DemoConfig(objects=(1,), pipeline="ortho", size=240, view_size=120, padding=30, out=str(tmp_path),

@@ -122,6 +122,19 @@ def test_train_step(caplog):
                              lambda: T.train_step(tiny, p1, s1, x2, targets, lr=2e-3))
 
 
+def test_convert_fill_holes(caplog):
+    """`gg convert` fills every image: a second image of the same shape, other holes, compiles nothing."""
+    from gg.data.convert import fill_holes
+
+    def image(seed):
+        d = _depths(seed)[:, : SIZE - 7].copy()  # (52, 45): a shape no other test fills
+        d[np.random.default_rng(seed).random(d.shape) < 0.2] = np.nan if seed % 2 else 0.0
+        return d
+
+    d1, d2 = image(6), image(7)
+    _assert_second_call_free(caplog, lambda: fill_holes(d1), lambda: fill_holes(d2))
+
+
 @pytest.mark.slow
 def test_run_trials_mjx(caplog):
     from gg.sim import Grasp6D, Scenes, objects, trials

@@ -29,12 +29,17 @@ from gg.types import GGError
 
 _CHUNK = 16  # images per DatasetWriter chunk
 
+# Jitted once here, at the edge: called eagerly, its `fori_loop` body is a fresh closure per image,
+# so each image compiled again. Compiles once per image shape.
+_fill_holes_jit = jax.jit(_fill_holes)
+
 
 def fill_holes(depth_m: np.ndarray) -> np.ndarray:
     """Replaces missing depth (NaN, inf or <= 0) the way `predict_grasp` does at inference.
 
     A NumPy-in, NumPy-out front of `gg.image.fill_holes` (push-pull fill + Laplace
-    smoothing), so that stored training images and network inputs are filled alike.
+    smoothing), so that stored training images and network inputs are filled alike. Compiled
+    once per image shape.
 
     Args:
       depth_m: (H, W) float depth, metres.
@@ -50,7 +55,7 @@ def fill_holes(depth_m: np.ndarray) -> np.ndarray:
         raise GGError("depth image has no valid pixel")
     if not holes.any():
         return depth_m
-    return np.asarray(_fill_holes(jnp.asarray(np.where(holes, 0.0, depth_m)), jnp.asarray(holes)))
+    return np.asarray(_fill_holes_jit(jnp.asarray(np.where(holes, 0.0, depth_m)), jnp.asarray(holes)))
 
 
 def crop_cornell(depth_m: np.ndarray, rects: np.ndarray, *, size: int = 300,
@@ -92,11 +97,14 @@ def _pad(rects: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _bar(prefixes: list, done: int, progress: bool, name: str):
-    """The prefixes still to convert (an interrupted earlier run wrote the first `done`), in a tqdm bar."""
-    from tqdm import tqdm  # pylint: disable=import-outside-toplevel
+    """The prefixes still to convert (an interrupted earlier run wrote the first `done`), counted on a
+    `gg.progress.make_bar` bar: on stderr, drawn only when it is a terminal."""
+    from gg.progress import make_bar  # pylint: disable=import-outside-toplevel
 
-    return tqdm(prefixes[done:], total=len(prefixes), initial=done, disable=not progress, unit="img",
-                desc=f"convert {name}", dynamic_ncols=True)
+    with make_bar(enabled=progress, desc=f"convert {name}", unit="img", total=len(prefixes), initial=done) as bar:
+        for prefix in prefixes[done:]:
+            yield prefix
+            bar.update(1)
 
 
 class _Buffer:
@@ -146,7 +154,7 @@ def convert_cornell(folder: str | Path, out_path: str | Path, *, size: int = 300
       source, depth: see `gg.data.cornell.iter_cornell`.
       max_rects: R; default the largest count in the folder.
       command: the command line that ran this, for the provenance.
-      progress: show a tqdm progress bar on stderr.
+      progress: a progress bar on stderr, drawn only when stderr is a terminal (`gg.progress.make_bar`).
 
     Returns:
       `out_path`.

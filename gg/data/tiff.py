@@ -1,8 +1,8 @@
 """TIFF reading for depth images (gg predict, Cornell's pcdXXXXd.tiff, Jacquard's *_perfect_depth.tiff).
 
 tifffile reads uncompressed and deflate TIFFs itself; LZW (real Jacquard depth files), zstd,
-JPEG and other codecs need the `imagecodecs` package, the `gg[data]` extra. Without it a
-compressed file ends with a GGError that names the extra, not tifffile's ValueError.
+JPEG and other codecs need the `imagecodecs` package, a base dependency of gg. Should it be
+missing, a compressed file ends with a GGError that says how to install it, not tifffile's ValueError.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 
 from gg.types import GGError
 
-DATA_EXTRA = "pip install 'gg[data]' (or pip install imagecodecs)"
+INSTALL_IMAGECODECS = "pip install imagecodecs (a dependency of gg: reinstalling gg installs it too)"
 
 
 def read_tiff(path: str | Path, what: str = "depth TIFF") -> np.ndarray:
@@ -27,7 +27,7 @@ def read_tiff(path: str | Path, what: str = "depth TIFF") -> np.ndarray:
 
     Raises:
       GGError: missing file; a compression that needs `imagecodecs` when it is not installed
-        (the message names the `gg[data]` extra); a corrupt or unreadable file.
+        (the message says how to install it); a corrupt or unreadable file.
     """
     import tifffile
 
@@ -40,5 +40,5 @@ def read_tiff(path: str | Path, what: str = "depth TIFF") -> np.ndarray:
         msg = " ".join(str(e).split())
         if "imagecodecs" in msg:
             raise GGError(f"{path}: this {what} is compressed ({msg}); reading it needs the imagecodecs package: "
-                          f"{DATA_EXTRA}") from None
+                          f"{INSTALL_IMAGECODECS}") from None
         raise GGError(f"cannot read {what} {path}: {type(e).__name__}: {msg[:200]}") from None

@@ -139,6 +139,11 @@ def load_checkpoint(path: str | Path, *, optimizer: Any = None) -> Checkpoint:
     return Checkpoint(arch, params, opt_state, config, meta)
 
 
+_NOT_OURS_FIX = ("the file is damaged or was not written by gg: download it again, or write it with "
+                 "gg.nets.checkpoint.save_checkpoint(path, arch=..., params=...) (gg train writes these; "
+                 "gg import-keras converts Keras .hdf5 weights)")
+
+
 def _read_state(path: Path) -> dict:
     """The checkpoint's top-level dict, its format marker and version checked."""
     if not path.is_file():
@@ -146,9 +151,10 @@ def _read_state(path: Path) -> dict:
     try:
         state = serialization.msgpack_restore(path.read_bytes())
     except Exception as e:  # msgpack raises several unrelated types on garbage
-        raise GGError(f"cannot read {path} as a gg checkpoint: {type(e).__name__}: {e}") from None
+        why = f"{type(e).__name__}: {str(e).rstrip('.')}"
+        raise GGError(f"cannot read {path} as a gg checkpoint ({why}); {_NOT_OURS_FIX}") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise GGError(f"{path} is not a gg checkpoint (no format={FORMAT!r} marker)")
+        raise GGError(f"{path} is not a gg checkpoint (no format={FORMAT!r} marker); {_NOT_OURS_FIX}")
     version = state.get("version", 0)
     if isinstance(version, bool) or not isinstance(version, int):
         raise GGError(f"{path}: checkpoint version must be an integer, got {version!r}; the file is damaged")

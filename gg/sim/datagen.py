@@ -379,7 +379,8 @@ def run_engine(cfg: EngineConfig, folder: str | Path, *, max_chunks: int | None 
     """Generate (or continue) the dataset in `folder`; returns {"chunks", "done", "trials", "seconds", ...}.
 
     Finished chunks are skipped (checked against the manifest); `max_chunks` stops after that
-    many new chunks. Safe to kill at any point: only whole chunks are ever written.
+    many new chunks. Safe to kill at any point: only whole chunks are ever written. `progress`:
+    a bar over the new chunks on stderr, drawn only when stderr is a terminal (`gg.progress.make_bar`).
     """
     from gg.sim.render import make_depth_renderer  # pylint: disable=import-outside-toplevel
 
@@ -396,13 +397,11 @@ def run_engine(cfg: EngineConfig, folder: str | Path, *, max_chunks: int | None 
         todo = todo[:max_chunks]
     render_fn = make_depth_renderer(scenes.objects, cfg.camera())
     k_chunks = jax.random.fold_in(jax.random.key(cfg.seed), 2)
-    it = todo
-    if progress:
-        from tqdm import tqdm  # pylint: disable=import-outside-toplevel
-        it = tqdm(todo, desc="chunks", unit="chunk")
+    from gg.progress import make_bar  # pylint: disable=import-outside-toplevel
+    bar = make_bar(enabled=progress, desc="chunks", unit="chunk", total=len(todo))  # stderr, terminals only
     n_trials = n_ok = 0
     t0 = time.perf_counter()
-    for p, b, index in it:
+    for p, b, index in todo:
         t1 = time.perf_counter()
         arrays = simulate_chunk(scenes, index, views[index], cfg, jax.random.fold_in(k_chunks, p * 10_000 + b),
                                 render_fn, pad_to=cfg.block, run_trials_fn=run_trials_fn)
@@ -416,6 +415,8 @@ def run_engine(cfg: EngineConfig, folder: str | Path, *, max_chunks: int | None 
         log(json.dumps({"chunk": f"pass{p}_block{b:03d}", "scenes": len(index), "trials": t,
                         "success": round(float(arrays["success"].sum()) / max(t, 1), 4),
                         "seconds": round(dt, 1), "trials_per_s": round(t / dt, 1)}))
+        bar.update(1)
+    bar.close()
     dt = time.perf_counter() - t0
     done = sum(chunk_path(folder, p, b).is_file() for p, b, _ in plan)
     return {"chunks": len(plan), "done": done, "new_chunks": len(todo), "trials": n_trials,
@@ -474,15 +475,16 @@ def render_records(records: Records, cfg_or_camera, *, batch: int = 64, progress
     n = len(records.scene)
     out = np.empty((n,) + camera.shape, np.float32)
     starts = range(0, n, batch)
-    if progress:
-        from tqdm import tqdm  # pylint: disable=import-outside-toplevel
-        starts = tqdm(starts, desc="render", unit="batch")
+    from gg.progress import make_bar  # pylint: disable=import-outside-toplevel
+    bar = make_bar(enabled=progress, desc="render", unit="batch", total=len(starts))  # stderr, terminals only
     dmin = float(records.view[:, 0].min())
     for s in starts:
         idx = np.arange(s, min(s + batch, n))
         pad = np.concatenate([idx, np.full(batch - len(idx), idx[-1])])
         sub = records.scenes.take(records.scene[pad])
         out[idx] = np.asarray(render_fn(sub, records.pose[pad], window_depth_m=dmin))[:len(idx)]
+        bar.update(1)
+    bar.close()
     return out
 
 
