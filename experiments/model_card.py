@@ -77,7 +77,9 @@ def main(argv=None) -> int:
     n_img = len(rec.scene)
     n_obj = len(set(rec.scenes.object_index[rec.scene].tolist()))
     trials = int(rec.valid.sum())
-    summary = next(iter(summaries.values()))
+    # the Data section describes the shipped GG-CNN+'s campaign (else the newest campaign)
+    summary = next((summaries[c] for (c, _), name in shipped.items() if name == "ggcnn_plus"),
+                   next(iter(summaries.values())))
     lines = [
         "# gg shipped weights: GG-CNN and GG-CNN+ trained on simulated grasp verdicts",
         "",
@@ -115,6 +117,10 @@ def main(argv=None) -> int:
         "- one object scale (`--set train_reference_m=r`): every training image resampled by its camera distance / "
         "r (`gg.nets.verdict_train.rescale_verdict_data`), so that objects appear as from r metres, the way "
         "`gg.nets.scale` runs the network.",
+        "- more data (`--set extra_data=[...]`, e.g. `--preset plus_2x`): the training objects' images of a second "
+        "engine set over the same objects (`data/simgrasp_seed1`: `data_engine.py --preset full_seed1`, other "
+        "resting poses, cameras and candidates) join the training set; validation stays on `data`'s validation "
+        "objects. Marked `+ <folder>` in the table.",
         "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
         "success of the top-1 grasp on the validation scenes (their own random cameras; default inference, or "
         "resampled as in training for a one-scale campaign). A campaign's candidate is its best epoch by that "
@@ -134,7 +140,8 @@ def main(argv=None) -> int:
         c = summ["config"]
         how = (f"{c.get('loss', 'dense')}, {c.get('schedule', 'constant')}, {c['lr']}, {c['batch_size']}, "
                f"{c['crop']} px ±{c['max_shift']}, seed {c.get('seed', 0)}"
-               + ("" if c.get("init_scheme", "glorot") == "glorot" else f", {c['init_scheme']} init"))
+               + ("" if c.get("init_scheme", "glorot") == "glorot" else f", {c['init_scheme']} init")
+               + "".join(f", + {x}" for x in c.get("extra_data", ())))
         for run, r in summ["models"].items():
             b = r["best"]
             lo, hi = b["val/sim_wilson95"]

@@ -47,9 +47,10 @@ PRESETS = {"full": dict(),
            "ensemble": dict(models=("ggcnn_plus_s0", "ggcnn_plus_e3", "ggcnn_plus_e4"), references_m=(1.0,),
                             variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
                             weights_dir="runs/cand_s18", paired_with="ggcnn_plus_s0", out="results/ensemble"),
-           # session 20: the shipped GG-CNN+'s campaign on twice the scenes (train_weights --preset plus_2x,
-           # shipped with --weights-dir runs/cand_s20 and renamed ggcnn_plus_2x) against the shipped GG-CNN+
-           # (copied there as ggcnn_plus_shipped), on validation objects
+           # session 20: the shipped GG-CNN+'s campaign on twice the scenes in as many steps (train_weights
+           # --preset plus_2x --set scratch_epochs=2 --out runs/train_s20_plus_2x_e2; its best.msgpack copied to
+           # runs/cand_s20/ggcnn_plus_2x.msgpack) against the shipped GG-CNN+ (copied there as
+           # ggcnn_plus_shipped), on validation objects
            "data2x": dict(models=("ggcnn_plus_shipped", "ggcnn_plus_2x"), references_m=(0.75, 1.0),
                           variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
                           weights_dir="runs/cand_s20", paired_with="ggcnn_plus_shipped", out="results/data2x"),
