@@ -47,7 +47,8 @@ def main():
     p.add_argument("--out", default="")
     a = p.parse_args()
 
-    if a.object.startswith("mixed:"):
+    mixed = a.object.startswith("mixed:")
+    if mixed:
         sc, g = mixed_set(int(a.object[6:]))
         obj = max(sc.objects, key=lambda o: len(o.pieces))  # the largest model structure of the mix
     else:
@@ -58,7 +59,7 @@ def main():
     world = world_from_args(a, world)
     if a.close_time > 0:
         protocol = dataclasses.replace(protocol, close_time=a.close_time)
-    if not a.object.startswith("mixed:"):
+    if not mixed:
         sc, g = top_down_set(obj, world=world)
     batches = [b for b in map(int, a.batches.split(",")) if b <= a.max_batch]
     steps = int(sum(trials.phase_steps(protocol, world.timestep)))
@@ -67,7 +68,7 @@ def main():
     batch_model = trials.runner("mjx", world=world).object_batch([obj], trials.piece_bucket(len(obj.pieces)))
     contact_slots = int(len(collision_driver.make_condim(batch_model.mj_models[0])))
     info = dict(
-        object=a.object if a.object.startswith("mixed:") else obj.name, scenes=len(sc),
+        object=a.object if mixed else obj.name, scenes=len(sc),
         objects_in_batch=len(np.unique(np.asarray(sc.object_index))), pieces=len(obj.pieces),
         iterations=world.iterations, ls_iterations=world.ls_iterations,
         solver=world.solver, cone=world.cone,

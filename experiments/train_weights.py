@@ -171,6 +171,7 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
                              for k in ("row", "col", "angle", "width_px", "valid", "success")))
     train_distance = cat(lambda d, r, rows: r.view[rows, 0].astype(np.float64))
     n_train = int(data.x.shape[0])
+    log(f"{n_train} training images ready in {time.perf_counter() - t0:.0f} s")
     val_scale = None
     if cfg.train_reference_m > 0:
         from gg.nets.verdict_train import rescale_verdict_data
