@@ -1061,7 +1061,8 @@ register("export", "export a grasp network to ONNX (pip install 'gg[onnx]'), che
 # ----------------------------------------------------------------------------- samples
 
 def _samples_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--copy", metavar="DIR", help="copy the sample files into DIR (created if missing)")
+    p.add_argument("--copy", metavar="DIR",
+                   help="copy the sample files into DIR (created if missing; the Cornell folder as DIR/cornell)")
 
 
 def _samples(args: argparse.Namespace) -> int:
@@ -1073,7 +1074,8 @@ def _samples(args: argparse.Namespace) -> int:
     return 0
 
 
-register("samples", "list the shipped sample depth frames (rendered by gg's simulator), or --copy them to a folder",
+register("samples", "list the shipped samples rendered by gg's simulator (depth frames with their intrinsics, a "
+         "Cornell-format folder), or --copy them to a folder",
          _samples_args, _samples)
 
 

@@ -51,8 +51,14 @@ def _python(code: str, **kw) -> subprocess.CompletedProcess:
 
 def test_samples_are_small_consistent_and_copyable(capsys, tmp_path):
     files = gg.samples.files()
-    assert len(files) == 3 * len(gg.samples.NAMES) and all(f.is_file() for f in files)
-    assert sum(f.stat().st_size for f in files) < 300_000
+    cornell = gg.samples.cornell_files()
+    frames = files[: len(files) - len(cornell)]
+    assert len(frames) == 3 * len(gg.samples.NAMES) and all(f.is_file() for f in files)
+    assert sum(f.stat().st_size for f in frames) < 300_000
+    assert gg.samples.path("cornell") == gg.samples.CORNELL and files[len(frames):] == cornell
+    assert sorted(f.relative_to(gg.samples.CORNELL).as_posix() for f in cornell) == [
+        f"01/pcd01{i:02d}{s}" for i in range(6) for s in (".txt", "cpos.txt")]
+    assert sum(f.stat().st_size for f in cornell) < 600_000
     for name in gg.samples.NAMES:
         depth = iio.imread(gg.samples.path(name))
         k = json.loads(gg.samples.path(f"{name}.json").read_text())
@@ -65,9 +71,28 @@ def test_samples_are_small_consistent_and_copyable(capsys, tmp_path):
         gg.samples.path("nope")
     with pytest.raises(ValueError, match="no sample"):
         gg.samples.path("../__init__.py")
+    rc, out, _ = _run(capsys, ["samples"])
+    assert rc == 0 and out.split() == [str(f) for f in files]
     rc, out, _ = _run(capsys, ["samples", "--copy", tmp_path / "s"])
-    assert rc == 0 and sorted(Path(p).name for p in out.split()) == sorted(f.name for f in files)
+    assert rc == 0 and out.split() == [str(tmp_path / "s" / f.relative_to(gg.samples.FOLDER)) for f in files]
     assert (tmp_path / "s" / "nadir_300_a.png").read_bytes() == gg.samples.path("nadir_300_a").read_bytes()
+    assert (tmp_path / "s" / "cornell" / "01" / "pcd0105cpos.txt").read_bytes() == cornell[-1].read_bytes()
+
+
+def test_cornell_sample_converts_to_the_engine_images_and_successful_grasps(capsys, tmp_path):
+    # The shipped Cornell folder (tools/make_samples.py): its centre crop is a data-engine image, its
+    # rectangles the candidates that succeeded in their MuJoCo trial, inside the crop.
+    from gg.data import read_dataset
+
+    a = _ok(capsys, ["convert", "cornell", gg.samples.path("cornell"), tmp_path / "c.h5", "--no-progress"])
+    ds = read_dataset(tmp_path / "c.h5")
+    assert a["images"] == 6 and ds.depth.shape == (6, 300, 300) and np.isfinite(ds.depth).all()
+    assert list(ds.ids) == [f"01/pcd01{i:02d}" for i in range(6)]
+    assert 0.8 < float(np.median(ds.depth)) < 1.2  # the engine's cameras: 0.9-1.1 m from the object
+    n = ds.rect_valid.sum(1)
+    assert n.min() >= 50 and a["max_rects"] == n.max() == 64
+    corners = ds.rects[ds.rect_valid]
+    assert corners.min() > 0 and corners.max() < 300
 
 
 def test_predict_on_a_shipped_sample_with_a_packaged_name(capsys, tmp_path):
