@@ -3,9 +3,11 @@ the shell entry work (no GPU: the commands are printed, or are tiny stand-ins)."
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
+import tarfile
 import sys
 from pathlib import Path
 
@@ -76,7 +78,7 @@ def test_the_shell_script_steps_are_kept():
         "solver_lsiterations4iterations2.json"]
     (_, train), (_, tar) = suite.flatten("weights")
     assert train.timeout({}) == 540 and train.timeout({"GG_TRAIN_S": "30"}) == 30
-    assert tar.argv[0] == "tar" and tar.cwd == "runs/train_weights_gpu"
+    assert "tar -cJf - " in tar.argv[-1] and tar.cwd == "runs/train_weights_gpu"
     assert [h for h, _ in suite.flatten("sidebyside")] == ["warp", "headline", "sidebyside", *["repeat"] * 3]
 
 
@@ -133,3 +135,20 @@ def test_runner_filters_and_timeouts_end_only_their_step(tmp_path):
     assert (tmp_path / "chatty.log").read_text().count("batch") == 5
     assert "[t 4] exit 127" in text and "cannot start" in text  # e.g. a run folder that is not there
     assert "failed steps: t 1 (timed out), t 3 (exit 3), t 4 (exit 127)" in text
+
+
+def test_pack_splits_an_archive_into_returnable_pieces(tmp_path):
+    # A state over one returned file's limit comes back as pieces that join into the archive.
+    assert suite.PIECE_MIB < 16  # the device tool returns files of at most 16 MiB
+    (tmp_path / "src").mkdir()
+    payload = os.urandom(2_500_000)  # incompressible: 3 pieces of 1 MiB
+    (tmp_path / "src" / "state.bin").write_bytes(payload)
+    step = suite.pack("s.tar.xz", "src", cwd="{OUT}", piece_mib=1)
+    assert suite.run_step(step, tmp_path, write=lambda _: None) == 0
+    pieces = sorted(tmp_path.glob("s.tar.xz.*"))
+    assert [p.name for p in pieces] == ["s.tar.xz.00", "s.tar.xz.01", "s.tar.xz.02"]
+    assert all(p.stat().st_size <= 1 << 20 for p in pieces)
+    joined = tmp_path / "joined.tar.xz"
+    joined.write_bytes(b"".join(p.read_bytes() for p in pieces))
+    with tarfile.open(joined) as tar:
+        assert tar.extractfile("src/state.bin").read() == payload

@@ -2,6 +2,7 @@
 
     python experiments/search_runs.py --preset cpu_all --variant narrow_sim          # every variant: cpu_all
     python experiments/search_runs.py --preset gpu --variant ggcnn_iou               # the thesis's setting, a GPU
+    python experiments/search_runs.py --preset cpu_thesis --variant ggcnn_iou        # its k, depth, e, r on a CPU
     python experiments/search_runs.py --preset ci --variant ggcnn_iou                # seconds
 """
 
@@ -78,6 +79,11 @@ PRESETS = {
                     evaluate=("ggcnn_iou", "ggcnn_sim", "ggcnn_iou_nolookahead", "ggcnn_sim_nolookahead",
                               "ggcnn_iou_noretrain", "ggcnn_iou_transpose", "narrow_iou", "narrow_sim",
                               "shallow_iou", "shallow_sim")),
+    # the thesis's search settings (k 3, depth 5, e 2, r 8) on the CPU, with fewer images than the gpu preset
+    # (480 training images, 120 px crops, 120 held-out-object images / scenes for the heuristics)
+    "cpu_thesis": dict(k=3, depth=5, epochs=2, retrain=8, train_images=480, val_images=120, val_scenes=120,
+                       final_epochs=4, final_images=480, test_scenes_per_object=10, test_distances=(1.5, 0.5),
+                       out="results/search_cpu_thesis", evaluate=("ggcnn_iou", "ggcnn_sim")),
     "ci": dict(data="runs/search_ci_data", out="runs/search_ci", k=1, depth=1, epochs=1, retrain=1, train_images=3,
                val_images=1, val_scenes=1, batch_size=1, crop=72, max_shift=6, pretrain_epochs=1, final_epochs=1,
                final_images=3, test_objects=2, test_scenes_per_object=1, test_distances=(1.5,), latency_reps=2,

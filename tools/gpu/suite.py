@@ -109,6 +109,17 @@ def py(timeout_s: int, args: str, out: str | None = None, **kw) -> Step:
     return Step(argv, timeout_s, **kw)
 
 
+# The device tool returns at most 8 files of 16 MiB from $OUT: an archive comes back in pieces of PIECE_MIB.
+PIECE_MIB = 12
+
+
+def pack(name: str, what: str, timeout_s: int = 50, cwd: str | None = None, piece_mib: int = PIECE_MIB) -> Step:
+    """`tar -cJ` of `what` (tar's arguments) split into {OUT}/`name`.00, .01, ... of `piece_mib` MiB each,
+    so that a state larger than one returned file still comes back; `cat name.* > name` joins them."""
+    line = f"set -o pipefail; tar -cJf - {what} | split -b {piece_mib}M -d - {{OUT}}/{name}."
+    return Step(("bash", "-c", line), timeout_s, outputs=(f"{name}.",), cwd=cwd)
+
+
 F32 = {"JAX_DEFAULT_MATMUL_PRECISION": "highest"}
 STOCK = {"GG_STOCK_MJX_COLLIDERS": "1"}
 DET = {"XLA_FLAGS": "--xla_gpu_deterministic_ops=true"}
@@ -248,23 +259,21 @@ PARTS: dict[str, Part] = {p.name: p for p in (
         py(540, "experiments/train_weights.py --preset gpu --ship --weights-dir runs/train_weights_gpu/shipped",
            timeout_env="GG_TRAIN_S", log="{OUT}/train_gpu.log", outputs=("train_gpu.log",), drop="step/s|it/s",
            tail=40),
-        Step(("tar", "-cJf", "{OUT}/train_gpu.tar.xz", "--exclude=epoch_*", "--exclude=*.npy", "--exclude=.*", "."),
-             50, outputs=("train_gpu.tar.xz",), cwd="runs/train_weights_gpu"),
+        pack("train_gpu.tar.xz", "--exclude='epoch_*' --exclude='*.npy' --exclude='.*' .",
+             cwd="runs/train_weights_gpu"),
     )),
     Part("search", "issue 21's search in the thesis's setting from GG-CNN, IoU heuristic (`search_runs.py --preset"
-         " gpu`), resumable over calls on one held machine; tars the search folder", (
+         " gpu`), resumable over calls on one held machine; tars the search folder (in pieces: `pack`)", (
         py(540, "experiments/search_runs.py --preset gpu --variant ggcnn_iou --set out=runs/search_gpu",
            timeout_env="GG_SEARCH_S", log="{OUT}/search_gpu.log", outputs=("search_gpu.log",), drop="step/s|it/s",
            tail=40),
-        Step(("tar", "-cJf", "{OUT}/search_gpu.tar.xz", "-C", "runs", "search_gpu"), 50,
-             outputs=("search_gpu.tar.xz",)),
+        pack("search_gpu.tar.xz", "-C runs search_gpu"),
     )),
     Part("table", "the headline table with the GPU run's weights, MuJoCo C on the host's cores; tars the run folder", (
         py(540, "experiments/headline.py --preset full --weights-dir runs/train_weights_gpu/shipped"
            f" --rss-weights {W} --out runs/headline_gpu", timeout_env="GG_TABLE_S", log="{OUT}/headline_gpu.log",
            outputs=("headline_gpu.log",), tail=20),
-        Step(("tar", "-cJf", "{OUT}/headline_gpu.tar.xz", "-C", "runs", "headline_gpu"), 50,
-             outputs=("headline_gpu.tar.xz",)),
+        pack("headline_gpu.tar.xz", "-C runs headline_gpu"),
     )),
 )}
 
