@@ -922,6 +922,9 @@ register("import-keras", "convert a Keras GG-CNN HDF5 file to a gg checkpoint", 
 def _ensemble_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("members", nargs="+", metavar="CHECKPOINT", help="gg checkpoints (.msgpack) of one architecture")
     p.add_argument("--out", required=True, help="ensemble checkpoint to write (.msgpack)")
+    p.add_argument("--average", action="store_true",
+                   help="write one network, the members' mean weights (epoch checkpoints of one training run), "
+                        "instead of an ensemble")
 
 
 def _ensemble(args: argparse.Namespace) -> int:
@@ -936,18 +939,20 @@ def _ensemble(args: argparse.Namespace) -> int:
         if ck.arch != cks[0].arch:
             raise _error(f"{p} is a {ck.arch.name or ck.arch}, {args.members[0]} a {cks[0].arch.name or cks[0].arch}: "
                          "an ensemble's members share one architecture")
-    params = ensemble.stack([ck.params for ck in cks])
-    meta = {"made_by": "gg ensemble", "members": [
+    params = (ensemble.average if args.average else ensemble.stack)([ck.params for ck in cks])
+    meta = {"made_by": "gg ensemble --average" if args.average else "gg ensemble", "members": [
         {"source": str(p), "sha256": hashlib.sha256(Path(p).read_bytes()).hexdigest(), "meta": ck.meta,
          "config": ck.config}
         for p, ck in zip(args.members, cks)]}
     save_checkpoint(out, arch=cks[0].arch, params=params, meta=meta)
     print(json.dumps({"out": str(out), "arch": cks[0].arch.name or str(cks[0].arch), "members": len(cks),
+                      "kind": "average" if args.average else "ensemble",
                       "params_per_member": count_params(cks[0].params), "bytes": out.stat().st_size}))
     return 0
 
 
-register("ensemble", "stack gg checkpoints of one architecture into one ensemble checkpoint (their mean maps)",
+register("ensemble", "stack gg checkpoints of one architecture into one ensemble checkpoint (their mean maps), "
+         "or --average their weights into one network",
          _ensemble_args, _ensemble)
 
 

@@ -534,3 +534,10 @@ def test_ensemble_of_checkpoints_predicts_their_mean(capsys, tmp_path, images, k
          "already an ensemble")
     _bad(capsys, ["ensemble", paths[0], "--out", tmp_path / "x.png"], "unknown checkpoint type")
     _bad(capsys, ["ensemble", tmp_path / "none.msgpack", "--out", tmp_path / "x.msgpack"], "not found")
+    rc, out, err = _run(capsys, ["ensemble", *paths, "--average", "--out", tmp_path / "avg.msgpack"])
+    assert rc == 0 and json.loads(out)["kind"] == "average", err
+    avg = load_checkpoint(tmp_path / "avg.msgpack")
+    first = [load_checkpoint(p).params for p in paths]
+    assert ensemble.members(avg.arch, avg.params) == 0 and avg.meta["made_by"] == "gg ensemble --average"
+    for a, b, c in zip(*(jax.tree.leaves(p) for p in (avg.params, *first))):
+        np.testing.assert_allclose(a, (np.asarray(b, np.float64) + np.asarray(c)) / 2, rtol=1e-6, atol=1e-7)

@@ -54,6 +54,12 @@ PRESETS = {"full": dict(),
            "data2x": dict(models=("ggcnn_plus_shipped", "ggcnn_plus_2x"), references_m=(0.75, 1.0),
                           variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
                           weights_dir="runs/cand_s20", paired_with="ggcnn_plus_shipped", out="results/data2x"),
+           # session 21: weight averages (`gg.nets.ensemble.average`) of the shipped GG-CNN+'s run's epoch
+           # checkpoints 2-4 and 3-4 (runs/train_s16_ref75_plus; `gg ensemble --average`, copied to runs/cand_s21)
+           # against the shipped GG-CNN+ (its epoch 2), on validation objects
+           "swa": dict(models=("ggcnn_plus_shipped", "ggcnn_plus_avg234", "ggcnn_plus_avg34"), references_m=(1.0,),
+                       variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
+                       weights_dir="runs/cand_s21", paired_with="ggcnn_plus_shipped", out="results/swa"),
            "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
                       variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
                       out="runs/scale_ci")}

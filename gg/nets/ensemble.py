@@ -11,6 +11,12 @@ passes. Members run one after another (`lax.map`): the peak memory of one member
 
 Whether params are stacked is read from their shapes (static under jit): `members(arch, params)`.
 Training, Net2Net and export take one network (`unstack` gives the members back).
+
+`average` is the other way to combine checkpoints: the leaf-wise mean of the params of several
+checkpoints of one training run (stochastic weight averaging, Izmailov et al. 2018), one network
+of the members' size and cost. It is meaningful only for checkpoints of one trajectory (one init,
+later epochs), where the weights lie in one basin; networks trained from different inits do not
+average into a working network (their units are permuted), so combine those with `stack`.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from gg.nets.arch import Arch, apply, check_params
 from gg.nets.tta import dihedral_mean
 from gg.types import GGError, GraspMaps, Params
 
-__all__ = ["MAX_MEMBERS", "check_network", "forward", "members", "stack", "unstack"]
+__all__ = ["MAX_MEMBERS", "average", "check_network", "forward", "members", "stack", "unstack"]
 
 MAX_MEMBERS = 64
 HEAD_KERNEL_RANK = 4  # (hk, hk, C, 4): the rank of one network's head kernel, whatever its arch
@@ -56,6 +62,22 @@ def stack(params_list) -> Params:
             raise GGError(f"ensemble member {i} does not have member 0's structure and shapes: "
                           "every member must be a network of the same architecture")
     return jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, jnp.float32) for x in a]), *params_list)
+
+
+def average(params_list) -> Params:
+    """The leaf-wise mean of the param pytrees of M checkpoints of one architecture: one network.
+
+    Args:
+      params_list: a non-empty list or tuple of param pytrees of one shape (same arch), e.g. the
+        epoch checkpoints of one training run.
+
+    Returns:
+      One network's params (each leaf the members' float32 mean).
+
+    Raises:
+      GGError: as `stack` (an empty list, too many, stacked or mismatched members).
+    """
+    return jax.tree.map(lambda a: jnp.mean(a, axis=0), stack(params_list))
 
 
 def _shape(a) -> tuple | None:

@@ -96,3 +96,17 @@ def test_bad_ensembles_are_refused(members):
     wrong["layers"][1]["kernel"] = wrong["layers"][1]["kernel"][:, :1]
     with pytest.raises(GGError, match="ensemble member: .*layer 1 kernel"):
         predict_grasp(ARCH, wrong, _depth())
+
+
+def test_average_is_one_network_of_the_members_mean_weights(members):
+    params_list = members
+    avg = ensemble.average(params_list)
+    assert ensemble.members(ARCH, avg) == 0 and ensemble.check_network(ARCH, avg) == 0  # one network
+    for leaf, *leaves in zip(jax.tree.leaves(avg), *(jax.tree.leaves(p) for p in params_list)):
+        assert leaf.shape == leaves[0].shape
+        np.testing.assert_allclose(leaf, sum(np.asarray(x, np.float64) for x in leaves) / len(leaves), rtol=1e-6,
+                                   atol=1e-7)
+    one = ensemble.average(params_list[:1])
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(params_list[0])))
+    with pytest.raises(GGError, match="same architecture"):
+        ensemble.average([params_list[0], init(jax.random.key(9), get_arch("ggcnn_plus"))])
