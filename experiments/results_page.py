@@ -129,6 +129,9 @@ SOURCES = {
               "python experiments/scale_select.py --preset full --ship"),
     "ensemble": ("ensemble/scale_select.json", "experiments/scale_select.py",
                  "python experiments/scale_select.py --preset ensemble"),
+    "data2x": ("data2x/scale_select.json", "experiments/scale_select.py",
+               "python experiments/scale_select.py --preset data2x"),
+    "swa": ("swa/scale_select.json", "experiments/scale_select.py", "python experiments/scale_select.py --preset swa"),
     "search": ("search/search.json", "experiments/search_runs.py",
                "python experiments/search_runs.py --preset gpu --stage evaluate"),
 }
@@ -685,18 +688,33 @@ def scale_section(d: dict | None, shipped) -> list[str]:
     return lines + [""]
 
 
-def ensemble_section(d: dict | None, shipped) -> list[str]:
-    """Issue 18: ensembles of GG-CNN+ runs (`gg.nets.ensemble`) against one run, on validation objects."""
-    rel, script, command = SOURCES["ensemble"]
-    lines = ["## 4b. Ensembles of GG-CNN+ runs, on validation objects", ""]
+# Issue 18's candidates against the shipped GG-CNN+ on validation objects (scale_select presets with
+# `paired_with`): source key -> (section title, what the candidates are)
+CANDIDATES = {
+    "ensemble": ("4b. Ensembles of GG-CNN+ runs, on validation objects",
+                 "an ensemble's maps are its members' mean (`gg.nets.ensemble`)"),
+    "data2x": ("4c. GG-CNN+ trained on twice the scenes, on validation objects",
+               "`ggcnn_plus_2x`: the shipped campaign with `data/simgrasp_seed1` added, in the shipped run's steps "
+               "(`train_weights --preset plus_2x --set scratch_epochs=2`)"),
+    "swa": ("4d. Weight averages of the shipped GG-CNN+'s epochs, on validation objects",
+            "`avgNNN`: the mean weights of those epoch checkpoints of the shipped run (`gg.nets.ensemble.average`); "
+            "the shipped network is its epoch 2"),
+}
+
+
+def candidates_section(d: dict | None, shipped, source: str = "ensemble") -> list[str]:
+    """Issue 18: candidate GG-CNN+ networks (`CANDIDATES[source]`) against one, on validation objects."""
+    rel, script, command = SOURCES[source]
+    title, what = CANDIDATES[source]
+    lines = [f"## {title}", ""]
     if d is None:
         return lines + [not_run(command), ""]
     cfg, cells, best = d.get("config", {}), d.get("cells", {}), d.get("best", {})
     cams = [c for c, _ in cfg.get("cameras", [])]
     base = cfg.get("paired_with")
     lines += [provenance(d, script, rel),
-              f"- {d.get('n_scenes', NOT_RECORDED)} validation scenes per camera; each model at the members' reference "
-              "distance, with and without TTA; an ensemble's maps are its members' mean (`gg.nets.ensemble`); "
+              f"- {d.get('n_scenes', NOT_RECORDED)} validation scenes per camera; each model at its reference "
+              f"distance, with and without TTA; {what}; "
               f"Δ: paired per scene against `{base}` at the same variant (`gg.stats.paired_diff_ci`)",
               weights_line({m: b["params"] for m, b in best.items() if "params" in b}, shipped), ""]
     body = []
@@ -834,7 +852,8 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += padding_section(results, shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
-    lines += ensemble_section(data["ensemble"], shipped)
+    for source in CANDIDATES:
+        lines += candidates_section(data[source], shipped, source)
     lines += search_section(data["search"], results)
     lines += agreement_section(results)
     lines += peers_section()
