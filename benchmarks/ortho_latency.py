@@ -35,6 +35,7 @@ import numpy as np
 from gg.nets.arch import apply, get_arch, init
 from gg.nets.postprocess import grasps_from_maps, smooth_maps
 from gg.geometry import depth_to_points
+from gg.io import write_bytes_atomic
 from gg.ortho import pipeline as P
 from gg.ortho.grasp import grasp_rotation, jaw_clearance, pixel_to_object
 from gg.ortho.plane import CAMERA_AIM, fit_plane
@@ -243,11 +244,7 @@ def main() -> None:
         for run in r["runs"]:
             print(f"  batch {run['batch']:>3}  {run['what']:<38} {run['median_ms']:9.2f} ms"
                   f"   {run['per_scene_ms']:8.2f} ms/scene")
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    tmp = a.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=2)
-    os.replace(tmp, a.out)
+    write_bytes_atomic(a.out, json.dumps(out, indent=2).encode())  # a temporary file of its own, then os.replace
     print(f"wrote {a.out}")
 
 

@@ -124,10 +124,9 @@ def run_batch_table(args) -> int:
 
 def _write_json(path: str, results: dict) -> None:
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2))
-    os.replace(tmp, out)
+    from gg.io import write_bytes_atomic
+
+    write_bytes_atomic(out, json.dumps(results, indent=2).encode())  # a temporary file of its own, then os.replace
     print(f"wrote {out}")
 
 

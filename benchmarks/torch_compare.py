@@ -197,10 +197,9 @@ def _write(path: str | None, results: dict) -> None:
     if not path:
         return
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2))
-    os.replace(tmp, out)
+    from gg.io import write_bytes_atomic
+
+    write_bytes_atomic(out, json.dumps(results, indent=2).encode())  # a temporary file of its own, then os.replace
 
 
 def _devices(prefer_cpu: bool):

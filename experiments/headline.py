@@ -28,6 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from gg.io import unique_tmp
 from gg.progress import emit, make_bar
 from gg.stats import paired_diff_ci
 from gg.types import GGError
@@ -302,7 +303,7 @@ def plot_calibration(calib: dict, path: Path) -> None:
     ax.legend(fontsize=7)
     ax.set_title("Quality calibration, test objects (bins with ≥ 10 grasps)", fontsize=9)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.png")
+    tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
     tmp.replace(path)

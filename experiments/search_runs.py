@@ -42,7 +42,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.io import write_bytes_atomic
+from gg.io import unique_tmp, write_bytes_atomic
 from gg.types import GGError
 from configs.search_runs import PRESETS, VARIANTS, Config, Variant
 
@@ -119,7 +119,7 @@ class Dataset:
         sub = rec._replace(**{f: getattr(rec, f)[rows] for f in rec._fields if f != "scenes"})
         depth = render_records(sub, self.engine)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.npy")
+        tmp = unique_tmp(path)
         np.save(tmp, depth)
         tmp.replace(path)
         return depth
@@ -480,7 +480,7 @@ def plot_depth(searches: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.png")
+    tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     tmp.replace(path)

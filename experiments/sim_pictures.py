@@ -20,6 +20,7 @@ import json  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gg.io import write_bytes_atomic  # noqa: E402
 from gg.sim import Camera, objects, pictures, render_depth, scenes, trials  # noqa: E402
 from gg.sim.agreement import Config as AgreementConfig, parse_config, top_down_grasps  # noqa: E402
 from configs.sim_pictures import Config  # noqa: E402
@@ -54,10 +55,7 @@ def main(cfg: Config) -> dict:
                                      width=cfg.frame_width)
         gif = pictures.save_gif(anim.frames, os.path.join(cfg.out, f"trial_{stem}.gif"), fps=10)
         index["trials"].append(dict(object=obj.name, stage=trials.STAGE_NAMES[tf.stage], png=png, gif=gif))
-    tmp = os.path.join(cfg.out, "index.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(index, f, indent=1)
-    os.replace(tmp, os.path.join(cfg.out, "index.json"))
+    write_bytes_atomic(os.path.join(cfg.out, "index.json"), json.dumps(index, indent=1).encode())
     return index
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.io import write_bytes_atomic
+from gg.io import unique_tmp, write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.sim.objects import is_validation_object
 from gg.types import GGError
@@ -65,7 +65,7 @@ def engine_set(folder: str, cache: Path):
         depth = np.asarray(np.load(npy, mmap_mode="r"))
     else:
         depth = render_records(records, ecfg, progress=True)
-        tmp = cache.with_name(f".{cache.name}.{time.monotonic_ns()}.npy")
+        tmp = unique_tmp(npy)
         np.save(tmp, depth)
         tmp.replace(npy)
         write_bytes_atomic(sha, digest.encode())
@@ -252,7 +252,7 @@ def plot_history(results: dict, path: Path) -> None:
         ax.set_xlabel("epoch")
         ax.set_ylim(0, 1)
         ax.legend(fontsize=7)
-    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.png")
+    tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
     tmp.replace(path)

@@ -23,6 +23,8 @@ MAX_IMAGE_PIXELS = 16 * 2 ** 20  # pixels of one image (16 Mpixel)
 MAX_BATCH_PIXELS = 2 ** 27  # pixels of one call's whole batch
 MIN_PLAUSIBLE_DEPTH_M = 0.05  # a median valid depth below this is not metres of a real scene
 MAX_PLAUSIBLE_DEPTH_M = 20.0  # a median valid depth above this is almost surely millimetres
+MIN_FOV_DEG, MAX_FOV_DEG = 1.0, 170.0  # a pinhole camera's field of view, each axis
+MAX_PIXEL_ASPECT = 2.0  # fx / fy (or fy / fx): depth cameras' pixels are square to a few percent
 
 
 def _scalar(value: Any) -> Any:
@@ -203,3 +205,23 @@ def raise_for_report(finite, counts, *, batched: bool, check_depth: bool = True)
         if msg:
             raise GGError(msg)
 
+
+def check_pinhole(fx: float, fy: float, shape: tuple[int, ...], source: str = "intrinsics") -> None:
+    """Raise GGError unless focal lengths fx, fy (pixels, finite and > 0 already) are those of a real
+    camera for an image of `shape` (..., H, W): each axis' field of view 2·atan(side / 2f) in
+    [MIN_FOV_DEG, MAX_FOV_DEG] and fx / fy within MAX_PIXEL_ASPECT. A focal length of 1e-30 px or
+    one for another unit (millimetres, metres) would otherwise give finite but absurd poses."""
+    h, w = int(shape[-2]), int(shape[-1])
+    for name, f, side in (("fx", fx, w), ("fy", fy, h)):
+        fov = math.degrees(2 * math.atan(side / (2 * f)))
+        if not MIN_FOV_DEG <= fov <= MAX_FOV_DEG:
+            lo = side / (2 * math.tan(math.radians(MAX_FOV_DEG / 2)))
+            hi = side / (2 * math.tan(math.radians(MIN_FOV_DEG / 2)))
+            raise GGError(f"{source}: focal length {name} = {f:g} pixels gives a {fov:.3g}° field of view over the "
+                          f"image's {side} pixels; a camera's lies in [{MIN_FOV_DEG:g}°, {MAX_FOV_DEG:g}°] "
+                          f"({name} in [{lo:.3g}, {hi:.4g}] pixels): give the focal length in pixels, for this "
+                          "image's resolution")
+    if max(fx / fy, fy / fx) > MAX_PIXEL_ASPECT:
+        raise GGError(f"{source}: fx = {fx:g} and fy = {fy:g} pixels differ by more than {MAX_PIXEL_ASPECT:g}x "
+                      "(depth cameras' pixels are square to a few percent); check that fx and fy are not swapped "
+                      "with cx, cy or taken from another camera")

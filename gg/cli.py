@@ -18,6 +18,7 @@ import json
 import math
 import os
 import sys
+import traceback
 import warnings
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -70,7 +71,8 @@ def version() -> str:
 # ----------------------------------------------------------------------------- depth input
 
 DEPTH_SUFFIXES = (".npy", ".png", ".tif", ".tiff", ".exr")
-MAX_PLAUSIBLE_DEPTH_M = 20.0
+MAX_PLAUSIBLE_DEPTH_M = 20.0  # as gg.checks (not imported here: it loads jax); tests/test_fuzz.py compares them
+MIN_PLAUSIBLE_DEPTH_M = 0.05
 
 
 def _read_exr(path: Path) -> np.ndarray:
@@ -106,6 +108,50 @@ def _read_raw(path: Path, suffix: str) -> np.ndarray:
         raise _error(f"cannot read depth image {path}: {type(e).__name__}: {detail}") from None
 
 
+def _stored_shape(path: Path, suffix: str) -> tuple[int, ...] | None:
+    """The (H, W, ...) shape a depth file declares in its header, read without decoding the pixels;
+    None when the header cannot be read (the full read then names the problem)."""
+    try:
+        if suffix == ".npy":
+            with open(path, "rb") as f:
+                major, _ = np.lib.format.read_magic(f)
+                read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+                return tuple(int(n) for n in read(f)[0])
+        if suffix == ".png":
+            with open(path, "rb") as f:
+                head = f.read(24)
+            if head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+                return None
+            return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+        if suffix in (".tif", ".tiff"):
+            import tifffile
+            with tifffile.TiffFile(path) as tf:
+                return tuple(int(n) for n in tf.series[0].shape)
+        if suffix == ".exr":
+            import OpenEXR
+            with OpenEXR.File(str(path), header_only=True) as f:
+                (x0, y0), (x1, y1) = f.header()["dataWindow"]
+            return int(y1 - y0 + 1), int(x1 - x0 + 1)
+    except Exception:  # pylint: disable=broad-except  # a damaged header: the full read reports it
+        return None
+    return None
+
+
+def check_frame_size(path: Path, shape: tuple[int, ...] | None) -> None:
+    """Raise GGError when a depth file declares a frame beyond the caps of `gg.checks` (MAX_SIDE_PX a
+    side, MAX_IMAGE_PIXELS in all), before its pixels are decoded: a small compressed file can
+    declare a frame of gigabytes."""
+    from gg.checks import MAX_IMAGE_PIXELS, MAX_SIDE_PX
+
+    if shape is None or len(shape) < 2:
+        return
+    h, w = shape[-3:-1] if len(shape) >= 3 and shape[-1] <= 4 else shape[-2:]  # (.., H, W, channels) or (.., H, W)
+    if max(h, w) > MAX_SIDE_PX or h * w > MAX_IMAGE_PIXELS:
+        raise _error(f"{path}: a {w}x{h} (width x height) depth frame exceeds gg's cap of {MAX_SIDE_PX} pixels a "
+                     f"side and {MAX_IMAGE_PIXELS // 2 ** 20} Mpixel (refused before decoding it); crop or "
+                     "downsample it first (depth cameras give about 1 Mpixel)")
+
+
 def default_scale(dtype: np.dtype) -> float:
     """Metres per stored unit when none is given: integers are millimetres (depth cameras'
     uint16 PNG/TIFF), floats are metres."""
@@ -124,9 +170,10 @@ def read_depth(path: str | Path, *, scale: float | None = None) -> np.ndarray:
       (H, W) float32 depth in metres; holes (0 or non-finite) become NaN.
 
     Raises:
-      GGError: missing/unreadable file, unknown suffix, an 8-bit image (a picture, not depth),
-        not one channel, no valid pixel, or a median depth above 20 m (almost surely
-        millimetres read as metres).
+      GGError: missing/unreadable file, unknown suffix, a frame beyond the size caps
+        (`check_frame_size`, before decoding), an 8-bit image (a picture, not depth), not one
+        channel, no valid pixel, or a median depth above 20 m (almost surely millimetres read as
+        metres) or below 0.05 m (metres read as millimetres).
     """
     return read_depth_scaled(path, scale=scale)[0]
 
@@ -139,7 +186,9 @@ def read_depth_scaled(path: str | Path, *, scale: float | None = None) -> tuple[
     suffix = path.suffix.lower()
     if suffix not in DEPTH_SUFFIXES:
         raise _error(f"{path}: unsupported depth format {suffix!r}; use one of {', '.join(DEPTH_SUFFIXES)}")
+    check_frame_size(path, _stored_shape(path, suffix))
     raw = np.asarray(_read_raw(path, suffix))
+    check_frame_size(path, raw.shape)  # formats whose header was not read, or lied
     if raw.dtype in (np.uint8, np.int8, np.bool_):
         raise _error(f"{path}: an 8-bit image ({raw.dtype}, shape {raw.shape}) is a picture, not depth; pass the "
                      "camera's raw depth: 16-bit integers in millimetres (PNG/TIFF) or float metres (TIFF/EXR/NPY)")
@@ -161,6 +210,10 @@ def read_depth_scaled(path: str | Path, *, scale: float | None = None) -> tuple[
     if median > MAX_PLAUSIBLE_DEPTH_M:
         fix = ("looks like millimetres, pass --units mm (or --scale)" if scale == 1.0 else
                "is implausible, pass --scale with the metres per stored unit")
+        raise _error(f"{path}: median depth {median:.4g} m {fix}")
+    if median < MIN_PLAUSIBLE_DEPTH_M:
+        fix = ("looks like metres read as millimetres, pass --units m (or --scale)" if scale == 1e-3 else
+               "is closer than any depth camera measures, pass --scale with the metres per stored unit")
         raise _error(f"{path}: median depth {median:.4g} m {fix}")
     return depth, float(scale)
 
@@ -309,7 +362,8 @@ def read_intrinsics(path: str | Path) -> CameraInfo:
 def check_intrinsics(cam: CameraInfo, shape: tuple[int, int]) -> None:
     """Raise GGError unless `cam` fits a depth frame of `shape` = (H, W) pixels.
 
-    fx, fy must be finite and > 0, cx, cy finite and inside the frame, and width/height (when
+    fx, fy must be finite, > 0 and a real camera's (`gg.checks.check_pinhole`: field of view in
+    [1°, 170°], fx / fy within 2x), cx, cy finite and inside the frame, and width/height (when
     the source gives them) equal to the frame's. A principal point more than a quarter of
     the frame away from its centre only warns (on stderr): real cameras keep it near the
     centre, so it hints at intrinsics for another resolution.
@@ -325,6 +379,9 @@ def check_intrinsics(cam: CameraInfo, shape: tuple[int, int]) -> None:
         v = getattr(cam, name)
         if not math.isfinite(v):
             raise _error(f"{src}: principal point {name} = {v} must be finite; fix the intrinsics")
+    from gg.checks import check_pinhole
+
+    check_pinhole(cam.fx, cam.fy, shape, src)
     if (cam.width is not None and cam.width != w) or (cam.height is not None and cam.height != h):
         raise _error(f"{src}: intrinsics are for a {cam.width}x{cam.height} (width x height) frame but the depth "
                      f"image is {w}x{h}; use the intrinsics of the depth stream at this resolution")
@@ -781,8 +838,9 @@ def _train(args: argparse.Namespace) -> int:
     from gg.progress import emit
 
     allow = [n.strip() for n in args.allow_changed.split(",") if n.strip()]
-    ck = train(config, callback=lambda m: emit(json.dumps(m)), progress=not args.no_progress, allow_changed=allow)
-    print(json.dumps({"out": args.out, "epoch": ck.meta["epoch"], "best_val_iou": ck.meta.get("best_val_iou")}))
+    line = lambda d: json.dumps(json_safe(d), allow_nan=False)  # noqa: E731  # a NaN metric is null, valid JSON
+    ck = train(config, callback=lambda m: emit(line(m)), progress=not args.no_progress, allow_changed=allow)
+    print(line({"out": args.out, "epoch": ck.meta["epoch"], "best_val_iou": ck.meta.get("best_val_iou")}))
     return 0
 
 
@@ -1150,6 +1208,15 @@ def _one_line(e: BaseException) -> str:
     return msg if _is_gg_error(e) else f"{type(e).__name__}: {msg}"
 
 
+def _bug_line(e: BaseException, command: str) -> str:
+    """The one line printed for an exception that is not a GGError or an OSError: a bug to report."""
+    msg = " ".join(str(e).split())[:300]
+    where = f"gg {command}" if command else "gg"
+    return (f"internal error in {where} ({type(e).__name__}{': ' + msg if msg else ''}); this is a bug in gg "
+            f"{version()}, not bad input: please report it to gg's maintainers with the command line and this "
+            "message (GG_TRACEBACK=1 prints the traceback)")
+
+
 def _stdout_to_devnull() -> None:
     # After a broken pipe, Python's exit-time flush of stdout would fail again and print
     # "Exception ignored ... BrokenPipeError": point the descriptor at /dev/null instead.
@@ -1182,16 +1249,25 @@ def _main(argv: list[str]) -> int:
         return code
     except BrokenPipeError:
         raise
-    except (OSError, ValueError) as e:  # GGError is a ValueError
-        _print_error(_one_line(e))
-        return 2
+    except Exception as e:  # pylint: disable=broad-except
+        if _is_gg_error(e) or isinstance(e, OSError):  # bad input, or a file the system refused
+            _print_error(_one_line(e))
+            return 2
+        _print_error(_bug_line(e, _command_of(argv)))  # anything else is a bug of gg, not bad input
+        if os.environ.get("GG_TRACEBACK"):
+            traceback.print_exc()
+        return 1
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `gg` script; returns the exit code (0 ok, 2 bad input, 130 interrupted).
+    """Entry point of the `gg` script; returns the exit code (0 ok, 1 a bug of gg, 2 bad input, 130
+    interrupted).
 
-    Bad input, a missing output folder or a reader that closed the pipe early (`gg predict ... |
-    head -c1`) end with one line `gg: error: ...` on stderr and code 2, never a traceback.
+    Bad input (a `GGError`), an OS error (a missing output folder, a full disk) or a reader that
+    closed the pipe early (`gg predict ... | head -c1`) end with one line `gg: error: ...` on stderr
+    and code 2, never a traceback. Any other exception is a bug, not bad input: one line
+    `gg: error: internal error in gg COMMAND (...)` asking for a report, and code 1
+    (`GG_TRACEBACK=1` also prints the traceback).
     """
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     try:

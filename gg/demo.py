@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from gg.io import unique_tmp
 from gg.types import GGError
 
 PIPELINES = ("top-down", "ortho", "straight-in")
@@ -323,7 +324,7 @@ def write_grid(path: Path, panels: list[dict], camera, title: str) -> Path:
         ax.set_title(panel["label"], fontsize=8, color="green" if panel["success"] else "red")
     fig.suptitle(title, fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{time.monotonic_ns()}.tmp.png")
+    tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=90)
     plt.close(fig)
     tmp.replace(path)

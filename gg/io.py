@@ -3,8 +3,18 @@
 from __future__ import annotations
 
 import os
+import secrets
 import tempfile
+import time
 from pathlib import Path
+
+
+def unique_tmp(path: str | Path) -> Path:
+    """A temporary name next to `path` that no other writer uses: hidden, with this process's id, the
+    time in ns and a random token, and `path`'s suffix (so that writers choosing a format by suffix,
+    e.g. matplotlib's savefig, still do). Write it, then `os.replace` it onto `path`."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid()}.{time.time_ns()}.{secrets.token_hex(4)}.tmp{path.suffix}")
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:

@@ -335,8 +335,8 @@ _bad_key = st.one_of(
 )
 _bad_intrinsics = st.one_of(
     _junk,
-    st.builds(Intrinsics, st.one_of(st.floats(max_value=0.0), st.sampled_from([NAN, INF])), st.just(80.0),
-              st.just(32.0), st.just(32.0)),
+    st.builds(Intrinsics, st.one_of(st.floats(max_value=0.0), st.sampled_from([NAN, INF]), st.floats(1e-30, 2.0),
+                                    st.floats(3.7e3, 1e30)), st.just(80.0), st.just(32.0), st.just(32.0)),
     st.builds(Intrinsics, st.just(80.0), st.just(80.0), st.sampled_from([NAN, INF, -INF]), st.just(32.0)),
     st.builds(Intrinsics, st.just(80.0), st.just(80.0), st.just(32.0), st.sampled_from(["x", "", None, [1.0]])),
 )
@@ -655,6 +655,153 @@ def test_fuzz_load_objects(tmp_path_factory, bad):
         _refused(objects.load_objects, [path, path], match="none of the 2")  # all broken: nothing to return
 
 
+# --------------------------------------------------------------------------- command line
+
+CLI_SIZE, CLI_F = 96, 100.0  # a 96 px frame, focal length 100 px (51° field of view), centred principal point
+CLI_C = (CLI_SIZE - 1) / 2
+
+
+@pytest.fixture(scope="session")
+def cli_files(tmp_path_factory) -> dict:
+    """Small depth frames (metres, millimetres as float, millimetres as uint16), good intrinsics and
+    extrinsics files, and an output path, shared by the command-line cases."""
+    import imageio.v3 as iio
+
+    d = tmp_path_factory.mktemp("cli")
+    depth = np.full((CLI_SIZE, CLI_SIZE), 0.6, np.float32)
+    depth[30:66, 40:56] = 0.55
+    np.save(d / "m.npy", depth)
+    np.save(d / "mm_float.npy", depth * 1000)
+    iio.imwrite(d / "mm.png", (depth * 1000).astype(np.uint16))
+    (d / "cam.json").write_text(json.dumps({"fx": CLI_F, "fy": CLI_F, "ppx": CLI_C, "ppy": CLI_C}))
+    (d / "ext.json").write_text(json.dumps(np.eye(4).tolist()))
+    return {"dir": d, "m": d / "m.npy", "mm_float": d / "mm_float.npy", "mm": d / "mm.png", "cam": d / "cam.json",
+            "ext": d / "ext.json", "out": d / "o.png"}
+
+
+def _cli_refused(argv, match: str | None = None) -> str:
+    """Run `gg ARGV` in-process; pass only for exit code 2 with one `gg: error:` line on stderr that is
+    not an internal error, and nothing on stdout (no JSON of a silent result)."""
+    import contextlib
+    import io
+
+    from gg import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main([str(a) for a in argv])
+    lines = err.getvalue().strip().splitlines()
+    assert rc == 2, f"gg {' '.join(map(str, argv))} exited {rc}: {err.getvalue()[-500:]} {out.getvalue()[:200]}"
+    assert out.getvalue() == "", f"bad input gave output: {out.getvalue()[:300]}"
+    assert len(lines) == 1 and lines[0].startswith("gg: error:"), err.getvalue()
+    assert "internal error" not in lines[0] and "Traceback" not in err.getvalue(), lines[0]
+    if match is not None:
+        assert match.lower() in lines[0].lower(), lines[0]
+    return lines[0]
+
+
+_tiny_or_huge = st.one_of(st.floats(1e-30, 1e-2), st.floats(1e6, 1e30))
+_bad_focal = st.one_of(st.sampled_from([NAN, INF, -INF, 0.0]), st.floats(max_value=-1e-9, min_value=-1e9),
+                       _tiny_or_huge)
+_bad_centre = st.one_of(st.sampled_from([NAN, INF, -INF]), st.floats(-1e9, -0.51), st.floats(CLI_SIZE - 0.49, 1e9))
+_bad_cli_flag = st.one_of(
+    st.tuples(st.sampled_from(["--fx", "--fy"]), _bad_focal),
+    st.tuples(st.sampled_from(["--cx", "--cy"]), _bad_centre),
+    st.tuples(st.just("aspect"), st.one_of(st.floats(2.01, 1e3), st.floats(1e-3, 0.499))),
+    st.tuples(st.just("--threshold"), st.sampled_from([NAN, INF, -INF])),
+    st.tuples(st.just("--scale"), st.one_of(st.sampled_from([NAN, INF, -INF, 0.0]), st.floats(-1e9, -1e-9),
+                                            st.floats(40.0, 1e6), st.floats(1e-9, 5e-5))),
+    st.tuples(st.just("--k"), st.one_of(st.integers(max_value=0), st.integers(min_value=pp.MAX_K + 1))),
+    st.tuples(st.just("--crop"), st.one_of(st.integers(-10 ** 6, 0), st.integers(CLI_SIZE + 1, 10 ** 6))),
+    st.tuples(st.just("--scale-reference"), st.one_of(st.sampled_from([NAN, INF, -INF]), st.floats(-1e6, -1e-9),
+                                                      st.floats(1e-9, 0.0499), st.floats(10.01, 1e9))),
+    st.tuples(st.just("--camera-distance"), st.one_of(st.sampled_from([NAN, INF, -INF, 0.0]),
+                                                      st.floats(-1e6, -1e-9))),
+    st.tuples(st.just("--out"), st.one_of(st.just(""), st.text("abcdefghijklmnopqrstuvwxyz", max_size=4).filter(
+        lambda t: f".{t}" not in (".png", ".jpg", ".jpeg", ".pdf", ".svg")).map(lambda t: f".{t}" if t else ""))),
+    st.tuples(st.just("units"), st.sampled_from(["m_on_mm_png", "mm_on_metres", "m_on_mm_float"])),
+)
+
+
+@fuzz(70)
+@given(_bad_cli_flag)
+def test_fuzz_cli_predict_flags(cli_files, bad):
+    """`gg predict` with one bad flag among good ones: exit 2, one line, no JSON."""
+    flag, value = bad
+    f = cli_files
+    cam = {"--fx": CLI_F, "--fy": CLI_F, "--cx": CLI_C, "--cy": CLI_C}
+    depth, extra, out = f["m"], [], f["out"]
+    if flag in cam:
+        cam[flag] = value
+    elif flag == "aspect":
+        cam["--fy"] = CLI_F * value
+    elif flag == "--out":
+        out = f["dir"] / f"o{value}"
+    elif flag == "units":
+        depth, extra = {"m_on_mm_png": (f["mm"], ["--units", "m"]), "mm_on_metres": (f["m"], ["--units", "mm"]),
+                        "m_on_mm_float": (f["mm_float"], [])}[value]
+    else:
+        extra = [f"{flag}={value}"]  # "=": argparse would read a value such as -inf or -1e-9 as a flag
+    argv = ["predict", depth, *[f"{k}={v}" for k, v in cam.items()], *extra, f"--out={out}"]
+    _cli_refused(argv)
+    if flag not in cam and flag != "aspect":  # the same refusal without intrinsics
+        _cli_refused(["predict", depth, *extra, f"--out={out}"])
+
+
+@st.composite
+def _bad_cli_file(draw):
+    """(what, suffix, bytes) of a depth, intrinsics or extrinsics file `gg predict` must refuse."""
+    what = draw(st.sampled_from(["depth", "intrinsics", "extrinsics"]))
+    if what == "depth":
+        suffix = draw(st.sampled_from([".npy", ".png", ".tif", ".tiff", ".exr", ".jpg", ".txt", ""]))
+        return what, suffix, draw(st.binary(max_size=64))
+    if what == "intrinsics":
+        kind = draw(st.sampled_from(["junk", "json"]))
+        if kind == "junk":
+            return what, draw(st.sampled_from([".json", ".yaml"])), draw(st.binary(max_size=40))
+        fields = {"fx": CLI_F, "fy": CLI_F, "ppx": CLI_C, "ppy": CLI_C}
+        key = draw(st.sampled_from(sorted(fields) + ["width", "height"]))
+        numbers = [-1, 10 ** 7] if key in ("ppx", "ppy") else [-1, 0, 10 ** 7, 1e-30]  # 0 is a principal point
+        fields[key] = draw(st.one_of(st.none(), st.text(max_size=3), st.sampled_from(numbers),
+                                     st.lists(st.integers(), max_size=2)))
+        if key in ("width", "height") and fields[key] in (CLI_SIZE, None):
+            fields[key] = -1
+        return what, ".json", json.dumps(fields).encode()
+    e = np.eye(4)
+    kind = draw(st.sampled_from(["scale", "mirror", "nan", "far", "row", "shape", "junk"]))
+    if kind == "scale":
+        e[:3, :3] *= draw(st.floats(1.01, 100.0))
+    elif kind == "mirror":  # one axis flipped: det -1
+        i = draw(st.integers(0, 2))
+        e[i, i] = -1.0
+    elif kind == "nan":
+        e[draw(st.integers(0, 3)), draw(st.integers(0, 3))] = np.nan
+    elif kind == "far":
+        e[:3, 3] = draw(st.floats(101.0, 1e9))
+    elif kind == "row":
+        e[3, draw(st.integers(0, 2))] = draw(st.floats(0.01, 10.0))
+    elif kind == "shape":
+        e = np.eye(draw(st.sampled_from([2, 3, 5])))
+    else:
+        return what, ".json", draw(st.binary(max_size=30))
+    return what, ".json", json.dumps(e.tolist()).encode()  # NaN as JSON's common extension
+
+
+@fuzz(50)
+@given(_bad_cli_file())
+def test_fuzz_cli_predict_files(cli_files, bad):
+    what, suffix, raw = bad
+    f = cli_files
+    path = f["dir"] / f"fuzz_{what}{suffix}"
+    path.write_bytes(raw)
+    if what == "depth":
+        _cli_refused(["predict", path, "--out", f["out"]])
+    elif what == "intrinsics":
+        _cli_refused(["predict", f["m"], "--intrinsics", path, "--out", f["out"]])
+    else:
+        _cli_refused(["predict", f["m"], "--intrinsics", f["cam"], "--extrinsics", path, "--out", f["out"]])
+
+
 # --------------------------------------------------------------------------- hand-written corpus
 
 def test_corpus_checkpoint(tmp_path):
@@ -760,9 +907,133 @@ def test_corpus_ortho():
     _refused(_call_ortho, {**_ortho_args(), "depth_m": _depth() * 1000}, False, match="millimetres")
     _refused(_call_ortho, {**_ortho_args(), "depth_m": [[0.6], [0.6, 0.6]]}, False, match="rectangular")
     _refused(_call_ortho, {**_ortho_args(), "extrinsics": [[1.0], [0.0, 1.0]]}, False, match="extrinsics")
+    for cam, match in ((Intrinsics(1e-30, 80.0, 32.0, 32.0), "field of view"),
+                       (Intrinsics(8e4, 8e4, 32.0, 32.0), "field of view"),
+                       (Intrinsics(80.0, 400.0, 32.0, 32.0), "differ by more than")):
+        _refused(_call_ortho, {**_ortho_args(), "intrinsics": cam}, False, match=match)
+        _refused(_call_ortho, {**_ortho_args(2), "intrinsics": cam}, True, match=match)
     _refused(_call_ortho, _ortho_args(), False, k="3", match="k")
     _refused(_call_ortho, _ortho_args(), False, settings=OrthoSettings(sigma_quality=NAN), match="sigma_quality")
     _refused(_call_ortho, _ortho_args(), False, settings=OrthoSettings(roi=[0, 1, 0, 1, 0, 1]), match="roi")
+
+
+def test_corpus_cli(cli_files, monkeypatch):
+    """The audit's command-line cases: intrinsics (mirroring, zero, NaN, absurd), units, --out without a
+    suffix, a small TIFF declaring a 10000x10000 frame (refused before decoding), --threshold nan,
+    `gg search --batch-size 0`; each one line and exit code 2."""
+    import tifffile
+
+    from gg import cli
+
+    f = cli_files
+    cam = ["--fy", CLI_F, "--cx", CLI_C, "--cy", CLI_C]
+    for fx, match in (("-400", "fx = -400.0 must be a finite number > 0"), ("0", "fx = 0.0"), ("nan", "fx = nan"),
+                      ("1e-30", "field of view"), ("4e6", "field of view")):
+        _cli_refused(["predict", f["m"], f"--fx={fx}", *cam, "--out", f["out"]], match=match)
+    _cli_refused(["predict", f["m"], "--fx", CLI_F, "--fy", 3 * CLI_F, "--cx", CLI_C, "--cy", CLI_C, "--out", f["out"]],
+                 match="differ by more than")
+    _cli_refused(["predict", f["m"], "--units", "mm", "--out", f["out"]], match="looks like metres read as millimetres")
+    _cli_refused(["predict", f["m"], "--scale", "1e-4", "--out", f["out"]], match="closer than any depth camera")
+    assert (cli.MIN_PLAUSIBLE_DEPTH_M, cli.MAX_PLAUSIBLE_DEPTH_M) == (checks.MIN_PLAUSIBLE_DEPTH_M,
+                                                                       checks.MAX_PLAUSIBLE_DEPTH_M)
+    _cli_refused(["predict", f["mm"], "--units", "m", "--out", f["out"]], match="looks like millimetres")
+    _cli_refused(["predict", f["m"], "--out", f["dir"] / "noext"], match="unknown picture type ''")
+    _cli_refused(["predict", f["m"], "--threshold", "nan", "--out", f["out"]], match="--threshold must be a finite")
+    big = f["dir"] / "bomb.tiff"
+    tifffile.imwrite(big, np.zeros((10000, 10000), np.float32), compression="zlib")
+    assert big.stat().st_size < 600_000  # under 600 KB on disk, 400 MB decoded
+
+    def no_decoding(*a):
+        raise AssertionError("the pixels were decoded before the size check")
+
+    with monkeypatch.context() as m:
+        m.setattr(cli, "_read_raw", no_decoding)
+        _cli_refused(["predict", big, "--out", f["out"]], match="10000x10000 (width x height) depth frame exceeds")
+        np.lib.format.open_memmap(f["dir"] / "wide.npy", mode="w+", dtype=np.float32, shape=(8, 5000))
+        _cli_refused(["predict", f["dir"] / "wide.npy", "--out", f["out"]], match="5000x8")
+    data = _write_good_dataset(f["dir"] / "d.h5")
+    _cli_refused(["search", "--start", "shallow", "--data", data, "--out", f["dir"] / "s", "--batch-size", 0],
+                 match="batch_size")
+    assert not (f["dir"] / "s").exists()
+
+
+def test_cli_reports_a_bug_apart_from_bad_input(cli_files, monkeypatch):
+    """Only GGError and OS errors are bad input (code 2); any other exception is a bug of gg: one line
+    asking for a report, code 1, no traceback unless GG_TRACEBACK is set."""
+    import contextlib
+    import io
+
+    from gg import cli
+
+    def run(exc):
+        def boom(args):
+            raise exc
+        monkeypatch.setitem(cli.COMMANDS, "predict", cli.COMMANDS["predict"]._replace(run=boom))
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            rc = cli.main(["predict", str(cli_files["m"]), "--out", str(cli_files["out"])])
+        return rc, err.getvalue()
+
+    for exc in (KeyError("arch"), ValueError("operands could not be broadcast"), ZeroDivisionError("division by zero"),
+                IndexError("index 3 is out of bounds"), TypeError("'NoneType' object is not subscriptable")):
+        rc, err = run(exc)
+        lines = err.strip().splitlines()
+        assert rc == 1 and len(lines) == 1, err
+        assert lines[0].startswith("gg: error: internal error in gg predict (" + type(exc).__name__), lines[0]
+        assert "this is a bug in gg" in lines[0] and "report it" in lines[0] and "Traceback" not in err
+    rc, err = run(GGError("depth image not found: x.npy"))
+    assert (rc, err.strip()) == (2, "gg: error: depth image not found: x.npy")
+    rc, err = run(PermissionError(13, "Permission denied", "o.png"))
+    assert rc == 2 and "PermissionError" in err and "internal error" not in err
+    monkeypatch.setenv("GG_TRACEBACK", "1")
+    rc, err = run(KeyError("arch"))
+    assert rc == 1 and "Traceback" in err and "internal error" in err
+
+
+def test_cli_train_lines_are_strict_json(cli_files, monkeypatch):
+    """`gg train`'s per-epoch lines and summary stay valid JSON when a metric is NaN (null, not NaN)."""
+    import contextlib
+    import io
+
+    from gg import cli
+    from gg.nets.checkpoint import Checkpoint
+
+    def fake_train(config, *, callback=None, progress=False, allow_changed=()):
+        callback({"epoch": 1, "train/loss": 0.5, "val/iou": NAN, "val/loss": INF})
+        return Checkpoint(None, None, None, None, {"epoch": 1, "best_val_iou": NAN})
+
+    monkeypatch.setattr(T, "train", fake_train)
+    data = _write_good_dataset(cli_files["dir"] / "t.h5")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert cli.main(["train", "--data", str(data), "--arch", "shallow", "--epochs", "1", "--no-progress",
+                         "--out", str(cli_files["dir"] / "run")]) == 0
+
+    def no_constant(name):
+        raise AssertionError(f"invalid JSON constant {name}")
+
+    lines = [json.loads(line, parse_constant=no_constant) for line in out.getvalue().splitlines()]
+    assert lines[0]["val/iou"] is None and lines[0]["val/loss"] is None and lines[-1]["best_val_iou"] is None
+
+
+def test_corpus_run_trials():
+    """run_trials: an object index out of range, a NaN scene position, a 5 m opening, a NaN grasp."""
+    from gg.sim import Scenes, trials
+    from gg.types import Grasp6D
+
+    box = objects.make_box()
+    sc = Scenes([box], np.zeros(2, np.int64), np.array([[0, 0, 0.03]] * 2), np.array([[1.0, 0, 0, 0]] * 2),
+                np.zeros(2, np.int64), {})
+    rot = np.diag([1.0, -1.0, -1.0]).astype(np.float32)
+    g = Grasp6D(np.array([[0, 0, 0.06]] * 2, np.float32), np.stack([rot, rot]), np.array([0.05, 0.05], np.float32))
+    key = jax.random.key(0)
+    run = functools.partial(trials.run_trials, backend="c")
+    _refused(run, dataclasses.replace(sc, object_index=np.array([0, 1])), g, key, match="object_index")
+    _refused(run, dataclasses.replace(sc, position=np.array([[0, 0, 0.03], [NAN, 0, 0.03]])), g, key,
+             match="scenes.position must be finite")
+    _refused(run, sc, g._replace(width=np.array([0.05, 5.0], np.float32)), key, match="maximum opening")
+    _refused(run, sc, g._replace(position=np.array([[0, 0, 0.06], [NAN, 0, 0.06]], np.float32)), key, match="NaN")
+    _refused(run, sc, g, key, backend="gpu", match="backend")
 
 
 def test_checks_accept_valid_inputs():

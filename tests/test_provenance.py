@@ -45,6 +45,7 @@ def test_simulator_digest_covers_every_physics_module(tmp_path, monkeypatch):
     from gg import provenance
 
     files = provenance.simulator_files()
+    package = simulator_digest()  # of the package's own files, before the copies replace them
     assert {p.name for p in files} == {"gripper.py", "mjcf.py", "trials.py", "colliders.py", "protocol.py",
                                        "c_runner.py", "mjx_runner.py", "warp_runner.py"}
     copies = []
@@ -53,7 +54,7 @@ def test_simulator_digest_covers_every_physics_module(tmp_path, monkeypatch):
         copies[-1].write_text(p.read_text())
     monkeypatch.setattr(provenance, "simulator_files", lambda: copies)
     base = provenance.simulator_digest()
-    assert len(base) == 64 and base == simulator_digest()  # the copies digest like the package
+    assert len(base) == 64 and base == package  # the copies digest like the package: content, not paths
     for c in copies:
         original = c.read_text()
         c.write_text(original + "\n_PROBE = 1\n")

@@ -24,7 +24,7 @@ from jax import lax
 import numpy as np
 
 from gg.checks import (MAX_SIDE_PX, as_array, as_float, as_int, check_float_dtype, check_image_size, check_key,
-                       check_values)
+                       check_pinhole, check_values)
 from gg.nets.arch import Arch, apply, check_arch, init
 from gg.nets.ensemble import check_network, forward as network_forward
 from gg.nets.postprocess import MAX_K, MAX_SIGMA_PX, grasps_from_maps, smooth_maps
@@ -380,7 +380,9 @@ def _grasp_6dof_batch_jit(arch, params, depth_m, intrinsics, extrinsics, key, *,
     return _over_scenes(lambda d, e, kk: one(d, intrinsics, e, kk), depth_m, extrinsics, key)
 
 
-def _as_intrinsics(intrinsics: Any):
+def _as_intrinsics(intrinsics: Any, shape: tuple[int, ...] | None = None):
+    """fx, fy, cx, cy as floats, checked (finite, fx, fy > 0 and, given the depth's `shape`, a real
+    camera's focal lengths: `gg.checks.check_pinhole`)."""
     try:
         vals = tuple(float(getattr(intrinsics, f)) for f in ("fx", "fy", "cx", "cy"))
     except (AttributeError, TypeError, ValueError):
@@ -388,6 +390,8 @@ def _as_intrinsics(intrinsics: Any):
                       f"got {type(intrinsics).__name__}") from None
     if not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
         raise GGError(f"intrinsics need finite fx, fy > 0 (pixels), got fx={vals[0]}, fy={vals[1]}")
+    if shape is not None:
+        check_pinhole(vals[0], vals[1], shape)
     return type(intrinsics)(*vals) if hasattr(intrinsics, "_fields") else _Pinhole(*vals)
 
 
@@ -541,7 +545,7 @@ def predict_grasp_6dof(arch: Arch, params: Params, depth_m, intrinsics: Any, ext
     """
     d, k, padding = _check_common(arch, params, depth_m, view, k, padding, settings, batched=False)
     e = _check_extrinsics(extrinsics, None)
-    cam, key = _as_intrinsics(intrinsics), check_key(key)
+    cam, key = _as_intrinsics(intrinsics, d.shape), check_key(key)
     d = jnp.asarray(d, jnp.float32)
     check_values(params, d, batched=False, check_depth=bool(check_depth))
     res = _grasp_6dof_jit(arch, params, d, cam, jnp.asarray(e), key, view=view, k=k, padding=padding,
@@ -572,7 +576,7 @@ def predict_grasp_6dof_batch(arch: Arch, params: Params, depth_m, intrinsics: An
     """
     d, k, padding = _check_common(arch, params, depth_m, view, k, padding, settings, batched=True)
     e = _check_extrinsics(extrinsics, d.shape[0])
-    cam, keys = _as_intrinsics(intrinsics), jax.random.split(check_key(key), d.shape[0])
+    cam, keys = _as_intrinsics(intrinsics, d.shape), jax.random.split(check_key(key), d.shape[0])
     d = jnp.asarray(d, jnp.float32)
     check_values(params, d, batched=True, check_depth=bool(check_depth))
     return _grasp_6dof_batch_jit(arch, params, d, cam, jnp.asarray(e), keys, view=view, k=k, padding=padding,
@@ -597,7 +601,7 @@ def predict_grasp_6dof_views_batch(arch: Arch, params: Params, depth_m, intrinsi
     """
     d, k, padding = _check_common(arch, params, depth_m, "top", k, padding, settings, batched=True)
     e = _check_extrinsics(extrinsics, d.shape[0])
-    cam, keys = _as_intrinsics(intrinsics), jax.random.split(check_key(key), d.shape[0])
+    cam, keys = _as_intrinsics(intrinsics, d.shape), jax.random.split(check_key(key), d.shape[0])
     d = jnp.asarray(d, jnp.float32)
     check_values(params, d, batched=True, check_depth=bool(check_depth))
     return _grasp_6dof_views_batch_jit(arch, params, d, cam, jnp.asarray(e), keys, k=k, padding=padding,

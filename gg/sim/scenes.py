@@ -17,7 +17,8 @@ HDF5 layout (`save_scenes` / `load_scenes`):
         seed (S,) i64, object_name (S,) str, mesh_hash (S,) str
     /depth/<camera> (S, H, W) f32, metres (if present)
     attrs: settings (JSON), format "gg.scenes/1"
-Writes go to `<path>.tmp` and are moved into place with os.replace.
+Writes go to a temporary file of their own beside `<path>` (`.NAME.PID.NS.tmp`) and are moved into
+place with os.replace.
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
 """Training: the loss by hand, RMSProp steps that learn, no recompilation, IoU wiring, kill/resume."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,3 +187,65 @@ def test_kill_and_resume_gives_same_params(tmp_path, dataset_file):
     # Extending a finished run continues it; changing what defines the run is refused.
     with pytest.raises(GGError, match="different settings.*seed"):
         T.train(T.TrainConfig(out_dir=str(tmp_path / "b"), **{**cfg, "seed": 12}))
+
+
+@pytest.mark.slow
+def test_kill_9_of_gg_train_resumes_to_the_same_bits(tmp_path):
+    # `gg train` in a subprocess, killed by a real SIGKILL at a random point of a random epoch (after
+    # that epoch's JSON line: mid-epoch, mid-evaluation or mid-checkpoint-write), then resumed with the
+    # same settings: the final params, optimizer state and history are bit for bit those of an
+    # uninterrupted run. (The reference and the resume run in this process: one compile for both.)
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    epochs = 6
+    depth, rects, valid = box_images(np.random.default_rng(5), 30, 32)
+    data = write_dataset(tmp_path / "d.h5", depth, rects, valid, meta={"source": "kill test"})
+    cfg = dict(data=str(data), arch="shallow", epochs=epochs, seed=3, batch_size=2)
+    rng = np.random.default_rng()
+    kill_after = int(rng.integers(1, epochs - 2))  # the epoch whose line is awaited: 1 .. epochs - 3 (a margin:
+    # epochs speed up once the reference run below stops competing for the cores)
+    argv = ["train", "--data", str(data), "--arch", "shallow", "--epochs", str(epochs), "--batch-size", "2",
+            "--seed", "3", "--no-progress", "--out", str(tmp_path / "killed")]
+    proc = subprocess.Popen([sys.executable, "-m", "gg.cli", *argv], env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    killed_early = []
+
+    def kill_at_random_point():  # a thread: the reference run below must not delay the kill
+        stamps = []
+        for line in proc.stdout:
+            stamps.append(time.monotonic())
+            if json.loads(line).get("epoch") == kill_after and "train/loss" in line:
+                break
+        gap = stamps[-1] - stamps[-2] if len(stamps) > 1 else 0.2  # about one epoch
+        time.sleep(float(rng.uniform(0, gap)))
+        killed_early.append(proc.poll() is None)
+        proc.send_signal(signal.SIGKILL)
+
+    killer = threading.Thread(target=kill_at_random_point)
+    killer.start()
+    try:
+        full = T.train(T.TrainConfig(out_dir=str(tmp_path / "full"), **cfg))  # meanwhile, in this process
+        killer.join(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert killed_early == [True], "the run ended before the kill"
+    assert proc.returncode == -signal.SIGKILL
+    assert kill_after <= load_checkpoint(tmp_path / "killed" / T.LAST).meta["epoch"] < epochs
+    T.train(T.TrainConfig(out_dir=str(tmp_path / "killed"), **cfg))
+    resumed = load_checkpoint(tmp_path / "killed" / T.LAST, optimizer=T.make_optimizer())
+    assert resumed.meta["history"] == full.meta["history"] and resumed.meta["epoch"] == epochs
+    for name, a, b in (("params", full.params, resumed.params), ("opt_state", full.opt_state, resumed.opt_state)):
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=name)
+    names = lambda d: sorted(p.name for p in (tmp_path / d).iterdir() if not p.name.startswith("."))  # noqa: E731
+    assert names("killed") == names("full")
+    # a kill inside a checkpoint write leaves that writer's hidden temporary behind, never a partial checkpoint
+    left = [p.name for p in (tmp_path / "killed").iterdir() if p.name.startswith(".")]
+    assert all(n.startswith((f".{T.LAST}.", f".{T.BEST}.")) and n.endswith(".tmp") for n in left), left

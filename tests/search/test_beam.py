@@ -1,4 +1,13 @@
-"""Beam search with fake trainers: tree structure, trace-back, resume, determinism, batched scoring."""
+"""Beam search with fake trainers: tree structure, trace-back, resume (kill -9 included), determinism,
+batched scoring."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -22,13 +31,15 @@ def _params(arch, seed=0):
 class FakeTrainer:
     """'Training' adds key-seeded noise; the 'IoU' is a pseudo-random function of the params."""
 
-    def __init__(self, fail_after=None):
+    def __init__(self, fail_after=None, delay=0.0):
         self.calls = []
         self.fail_after = fail_after
+        self.delay = delay  # seconds per call: a subprocess search lasts long enough to be killed mid-node
 
     def train_fn(self, arch, params, opt_state, epochs, key):
         if self.fail_after is not None and len(self.calls) >= self.fail_after:
             raise KeyboardInterrupt("killed")
+        time.sleep(self.delay)
         self.calls.append(epochs)
         rng = np.random.default_rng(np.asarray(jax.random.key_data(key)))
         params = jax.tree.map(lambda x: x + 0.01 * epochs * rng.normal(size=x.shape).astype(np.float32), params)
@@ -112,6 +123,44 @@ def test_killed_search_resumes_without_recomputing(tmp_path, lookahead):
     with pytest.raises(GGError, match="other settings"):
         beam_search(TINY, _params(TINY), FakeTrainer().trainer(), tmp_path / "cut",
                     config=SearchConfig(**{**cfg.__dict__, "k": 3}))
+
+
+def test_kill_9_mid_search_resumes_to_the_same_bits(tmp_path):
+    # A search in a subprocess, killed by a real SIGKILL at a random point after its first node was
+    # stored (mid-node, mid-checkpoint or mid-index write), then resumed: the same tree, path and
+    # params bit for bit as an uninterrupted run, and no stored node trained again.
+    cfg = SearchConfig(k=2, depth=3, epochs=1, retrain=2, lookahead=True, seed=1)
+    full_fake = FakeTrainer()
+    full = beam_search(TINY, _params(TINY), full_fake.trainer(), tmp_path / "full", config=cfg)
+    n_calls, delay = len(full_fake.calls), 0.05
+    out = tmp_path / "killed"
+    script = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+              "from test_beam import FakeTrainer, SearchConfig, TINY, _params, beam_search\n"
+              f"beam_search(TINY, _params(TINY), FakeTrainer(delay={delay}).trainer(), {str(out)!r}, "
+              f"config=SearchConfig(**{cfg.__dict__!r}))\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                            stderr=subprocess.PIPE)
+    try:
+        t0 = time.monotonic()
+        while not (out / "index.json").is_file() and proc.poll() is None and time.monotonic() - t0 < 120:
+            time.sleep(0.01)
+        time.sleep(float(np.random.default_rng().uniform(0, 0.6 * n_calls * delay)))
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]  # not finished, not crashed
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    stored = [n for n in json.loads((out / "index.json").read_text())["nodes"] if n["score"] is not None]
+    resumed_fake = FakeTrainer()
+    resumed = beam_search(TINY, _params(TINY), resumed_fake.trainer(), out, config=cfg)
+    assert len(resumed_fake.calls) == n_calls - (len(stored) - 1)  # only the unstored nodes (not s) trained
+    assert _tree(resumed) == _tree(full) and resumed.path == full.path and resumed.levels == full.levels
+    for i in full.nodes:
+        if full.nodes[i].file:
+            a, b = load_node(full, i).params, load_node(resumed, i).params
+            assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))), i
 
 
 def test_lookahead_follows_the_best_leaf_and_ends_on_the_best_child(tmp_path):

@@ -168,7 +168,7 @@ def test_mjx_agrees_with_c(mjx_results, six_c):
     np.testing.assert_allclose(mjx_results.com_lift[tracked], six_c.com_lift[tracked], atol=5e-4)
     np.testing.assert_allclose(mjx_results.com_lift, six_c.com_lift, atol=3e-3)
     np.testing.assert_allclose(mjx_results.finger_gap[tracked], six_c.finger_gap[tracked], atol=4.5e-6)
-    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=9e-5)
+    np.testing.assert_allclose(mjx_results.finger_gap, six_c.finger_gap, atol=8.7e-5)  # 3x the 2.9e-5 m of trial 2
     # the MJX summary is computed on the device, C's on the host: the same fields either way
     np.testing.assert_array_equal(mjx_results.com_start, six_c.com_start)
     # (the drop after the carry is chaotic: com_final is not compared)
@@ -186,12 +186,13 @@ def warp_results():
 def test_warp_agrees_with_c(warp_results, six_c):
     np.testing.assert_array_equal(warp_results.success, six_c.success)
     np.testing.assert_array_equal(warp_results.stage, six_c.stage)
-    # measured on CPU: the held box of trial 0, the untouched one of trial 1 and the pushed one of
-    # trial 2 end the lift within 1e-7 m of C (MJX-JAX: 0.14 / 0.18 / 2.0 mm); trials 3-5, closing on
-    # the box off-centre, within 0.83 / 0.08 / 0.37 mm (MJX-JAX: 0.10 / 0.13 / 0.42 mm)
-    np.testing.assert_allclose(warp_results.com_lift[:3], six_c.com_lift[:3], atol=1e-5)
+    # measured on CPU (AMD EPYC, warp 1.18.0; docs/test_tolerances.md): the held box of trial 0, the
+    # untouched one of trial 1 and the pushed one of trial 2 end the lift within 1.04e-7 m of C (MJX-JAX:
+    # 0.14 / 0.18 / 2.0 mm); trials 3-5, closing on the box off-centre, within 0.83 / 0.08 / 0.37 mm
+    # (MJX-JAX: 0.10 / 0.13 / 0.42 mm); finger_gap within 3.67e-6 m (trial 3). Tolerances <= 3x those.
+    np.testing.assert_allclose(warp_results.com_lift[:3], six_c.com_lift[:3], atol=3.2e-7)
     np.testing.assert_allclose(warp_results.com_lift, six_c.com_lift, atol=1.5e-3)
-    np.testing.assert_allclose(warp_results.finger_gap, six_c.finger_gap, atol=1e-4)  # 4e-6 m measured
+    np.testing.assert_allclose(warp_results.finger_gap, six_c.finger_gap, atol=1.1e-5)
     np.testing.assert_array_equal(warp_results.com_start, six_c.com_start)
 
 
