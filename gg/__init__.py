@@ -26,8 +26,9 @@ _LAZY: dict[str, tuple[str, str | None]] = {
     "find_grasps": ("gg.nets.postprocess", "find_grasps"),
     "predict_grasp": ("gg.nets.postprocess", "predict_grasp"),
     "predict_maps": ("gg.nets.postprocess", "predict_maps"),
+    # the modules themselves, each gg.<name> (there is no gg.checkpoint: it is gg.nets.checkpoint)
     **{name: (f"gg.{name}", None) for name in (
-        "checkpoint", "cli", "data", "demo", "geometry", "nets", "ortho", "parallel", "pipelines", "provenance",
+        "cli", "data", "demo", "geometry", "nets", "ortho", "parallel", "pipelines", "provenance",
         "search", "sim", "stats", "types")},
 }
 

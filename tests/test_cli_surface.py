@@ -75,6 +75,23 @@ print("OK")
     assert r.stdout.strip() == "OK", r.stderr
 
 
+def test_every_lazy_name_resolves():
+    # every name `import gg` offers (its lazy table, __all__, dir(gg)) must import; a module entry is
+    # the module gg.<name> itself
+    names = set(gg._LAZY) | set(gg.__all__) | set(dir(gg))
+    broken = []
+    for name in sorted(names):
+        try:
+            value = getattr(gg, name)
+        except (ImportError, AttributeError) as e:
+            broken.append(f"gg.{name}: {type(e).__name__}: {e}")
+            continue
+        module, attr = gg._LAZY.get(name, (None, ""))
+        if attr is None and (module != f"gg.{name}" or value is not importlib.import_module(module)):
+            broken.append(f"gg.{name} is {module}, not the module gg.{name}")
+    assert set(gg.__all__) <= set(gg._LAZY) and not broken, broken
+
+
 def test_checkpoint_imported_before_nets():
     # importing gg.nets.checkpoint before the rest of gg.nets must work too.
     r = _python("from gg.nets.checkpoint import load_checkpoint\nimport gg.search.beam, gg.nets.pretrained as p\n"

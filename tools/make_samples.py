@@ -77,16 +77,10 @@ _HEADER = ("# .PCD v.7 - Point Cloud Data file format\nFIELDS x y z rgb index\nS
 
 
 def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
-    """Square dilation of a boolean image by r pixels (NumPy only)."""
-    h, w = mask.shape
-    p = np.pad(mask, r)
-    rows = np.zeros((h + 2 * r, w), bool)
-    for dc in range(2 * r + 1):
-        rows |= p[:, dc:dc + w]
-    out = np.zeros((h, w), bool)
-    for dr in range(2 * r + 1):
-        out |= rows[dr:dr + h]
-    return out
+    """Square dilation of a boolean image by r pixels."""
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(mask, np.ones((2 * r + 1, 2 * r + 1), bool))
 
 
 def make_cornell(out: Path, records_folder: Path) -> None:

@@ -8,7 +8,8 @@ The file is `flax.serialization.msgpack_serialize` of the state dict
      "config": <json> | None, "meta": <json>, "members": M (an ensemble's; absent for one network)}
 
 so it can be read without gg (msgpack + numpy). Net2Net changes shapes, so params are
-always stored together with the architecture that gives them meaning (STYLE.md). The same
+always stored together with the architecture that gives them meaning: `load_checkpoint`
+checks the params against the stored `Arch` and refuses params that do not fit it. The same
 format, without the optimizer state, holds shipped default weights. An ensemble
 (`gg.nets.ensemble`) is stored as its stacked params with its member count.
 """

@@ -204,8 +204,9 @@ def train_epoch(arch: Arch, params: Params, opt_state: Any, data: Data, key: PRN
 
     The batches are a host loop over one jitted step (gather, optional augmentation, label
     maps, update) rather than a `lax.scan`: on XLA:CPU the convolutions inside a scanned
-    loop body ran ~10× slower than the same step called from Python (GG-CNN, 300 px,
-    batch 4, jax 0.10.2), and dispatch stays asynchronous, so nothing waits on the host.
+    loop body are much slower than the same step called from Python (docs/simulator.md,
+    "Speed of the networks and pipelines"), and dispatch stays asynchronous, so nothing waits
+    on the host.
 
     Args:
       arch, params, opt_state: as `train_step`.

@@ -1,39 +1,30 @@
 """Replacements for MJX's (JAX backend) narrow phase on mesh pairs, so that its contacts are MuJoCo C's.
 
-Found by dumping both engines' contact lists from the same state (experiments/sim_divergence.py's
-method; trials of experiments/sim_agreement.py's GG-CNN+ set, mujoco-mjx 3.17.0 vs MuJoCo 4.0.1):
+MJX's own mesh colliders do not compute MuJoCo C's contacts (found by dumping both engines'
+contact lists from the same state, experiments/sim_divergence.py's method; the cases and their
+measurements are in docs/simulator.md, "Replacing MJX's mesh colliders"). Each replacement
+follows C's rule, or is exact where C's answer is the exact one:
 
-- sphere–mesh (the finger pads). MJX's `_sphere_convex` takes the hull face of largest
-  separation, projects the sphere centre onto its plane and, when the projection falls outside
-  the polygon, moves it to the edge whose side plane is nearest; the sign is then guessed from
-  the centroid. Near a hull vertex both steps can fail: a pad that C found 0.38 mm deep came
-  back 25.8 mm deep with a normal 60° off, all through one carry, and spun the held object
-  (one-step velocity error 2.7 rad/s). `sphere_convex_contact` is exact: an outside centre is
-  nearest to a face interior or an edge, an inside one to the face plane it is least deep under.
-- plane–mesh (object on the ground). MJX keeps the hull vertices within 1 mm of the deepest;
-  C (`mjc_PlaneConvex`) keeps the deepest vertex and the other vertices of the hull polygon at
-  it that faces the plane most squarely (a polygon of more than 4 pruned to 4 by a walk for the
-  largest quadrilateral), at any depth. A tilted object therefore had 1-2 ground contacts in MJX
-  where C had 3-4 (50 of 200 random placements differed; `plane_convex_contacts`: none).
-- hull faces. MJX's `put_model` builds each hull's faces itself, merging triangles that trimesh
-  calls coplanar (up to ~0.8° apart) and taking a face's normal from three of its vertices: on
-  the decimated random_urdfs hulls faces ended up to 13 mm off their planes (random_urdfs/420),
-  and every face-based contact off by as much. `put_model` here gives MJX MuJoCo C's own
-  polygons and normals instead (`c_hull`; planar to 0.1 mm on these objects), which is also
-  what C's plane contacts are chosen by.
-- box–mesh (finger boxes, palm). MJX's `_sat_gaussmap` compares the best edge axis against the
-  clipped face manifold's shallowest point rather than the face axis's depth, and falls back to
-  an edge axis whenever the clipping finds no point: a finger 1.8 mm into a hull came back 4.1
-  mm along a normal 16° off (34 of 300 random placements off in normal); and a single-point
-  manifold fills all 4 slots with copies of one point, four springs where C has one. C itself
-  runs EPA and then MultiCCD (`mjc_multicontact`), which looks for a box face and a hull polygon
-  at the supporting features that face each other within ~5.1° and then clips the polygon by
-  the face, along the *polygon's* normal. A finger pressing a slightly tilted facet is that case,
-  and it carries much of a grasp's force: in a held GG-CNN+ grasp (trial 56, random_urdfs/490;
-  a scratch probe) C had 3 finger-box points at 0.6-1.1 mm, 8-15 N each, where an exact axis (an
-  edge cross 2.4° from the facet) gave one point, so the object could pivot in MJX. `box_convex_contacts`
-  takes the exact least-overlap axis over box faces, hull faces and edge pairs, its supporting
-  features, and then C's MultiCCD steps (face-face, then edge-in-face, else one point).
+- sphere–mesh (the finger pads): `sphere_convex_contact`, the exact sphere–hull distance. A
+  centre outside the hull is nearest to a face interior or an edge, one inside to the face
+  plane it is least deep under. (MJX projects the centre onto the plane of the face of largest
+  separation, moves it to an edge when it falls outside the polygon and guesses the sign from
+  the centroid, which fails near hull vertices.)
+- plane–mesh (object on the ground): `plane_convex_contacts`, C's `mjc_PlaneConvex`: the
+  deepest hull vertex and the other vertices of the hull polygon at it that faces the plane most
+  squarely (a polygon of more than 4 pruned to 4 by a walk for the largest quadrilateral), at
+  any depth. (MJX keeps the hull vertices within 1 mm of the deepest.)
+- hull faces: `put_model` here gives MJX MuJoCo C's own hull polygons and normals (`c_hull`),
+  which are also what C's plane contacts are chosen by, instead of the faces MJX builds itself
+  by merging triangles that trimesh calls coplanar (normals from three of their vertices).
+- box–mesh (finger boxes, palm): `box_convex_contacts`, the exact least-overlap axis over box
+  faces, hull faces and edge pairs, its supporting features, and then C's MultiCCD steps
+  (`mjc_multicontact`): a box face and a hull polygon at the supporting features that face each
+  other within ~5.1° give the polygon clipped by the face, along the *polygon's* normal
+  (face-face), else edge-in-face, else one point. That face-face case is a finger pressing a
+  slightly tilted facet, which carries much of a grasp's force. (MJX's `_sat_gaussmap` compares
+  the best edge axis against the clipped manifold's shallowest point, falls back to an edge axis
+  when the clipping finds no point, and fills all 4 slots of a one-point manifold with copies.)
 
 Installing them patches MJX's collision table (`mujoco.mjx._src.collision_driver._COLLISION_FUNC`,
 a private module: tests/sim/test_colliders.py checks each collider against MuJoCo C, so that an

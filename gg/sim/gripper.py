@@ -25,25 +25,18 @@ here is a parallel-jaw gripper of the Franka-hand / Robotiq-2F class:
 - masses 0.4 kg palm, 0.05 kg per finger, gravity-compensated; the base follows a mocap body
   through a weld constraint (an ideal 6-DoF arm whose tracking yields on contact);
 - finger joint armature 1 kg (the reflected inertia of a finger drive) and stiff pad contacts
-  (solref 8 ms, solimp 0.95/0.99): with light 0.05 kg fingers, a 2000 N/m servo and the
-  elliptic cone + impratio 10 that MJX needs against creep, MuJoCo C went unstable at
-  dt = 4 ms on a plain box grasp (the box was driven 2 cm into the ground and flung); with
-  armature 0.3 it failed one of 8 settings, with 1.0 none (dt 4/5 ms, kp 1000/2000 N/m), and
-  the stiffer pads cut the pad penetration at 40 N from 3 mm to 0.9 mm per side.
+  (solref 8 ms, solimp 0.95/0.99), which keep MuJoCo C stable with light fingers and a stiff
+  servo and limit how far a 40 N grip presses the pads in (docs/simulator.md, "The gripper").
 
 Sphere pads. Each finger's inner face carries a grid of small spheres (default 2 rows from the
 fingertip × 2 across, radius 5 mm, standing 2 mm proud of the face) that are what touches the
 object; the finger box behind them still collides with the object as a backstop for sharp
-features between the spheres, and with the ground. Why: with flat box pads, MuJoCo C
-(multiccd) gives a pad lying on a hull face a 4-point face manifold while MJX's box–convex SAT
-returns a single point in that normal case, so in MJX the held object pivots about the line
-through the two points, and the two engines disagreed on 21 % of grasp verdicts. A
-sphere–convex pair is one closest point in both engines, so both see the same grid of
-contacts: 92 % agreement on the same trials at the earlier 4 ms step (gg.sim.mjcf's docstring
-has the measurements).
-2 mm rather than 0.5 mm because a 40 N grip presses the spheres ~1 mm into the object, and a
-pad face that touches too brings the single-point box contact back (88 % at 0.5 mm). The
-grasp width a trial opens to is unchanged; the effective gap between the pads is 4 mm less
+features between the spheres, and with the ground. Why: a sphere–convex pair is one closest
+point in MuJoCo C and in MJX alike, whereas a flat box pad lying on a hull face gets a 4-point
+face manifold from C's MultiCCD and a single point from MJX's box–convex SAT, so the two engines
+saw different grips. 2 mm proud so that the pad face itself stays off the object under a 40 N
+grip, which presses the spheres in. The measurements are in docs/simulator.md ("The gripper").
+The grasp width a trial opens to is unchanged; the effective gap between the pads is 4 mm less
 than the joint opening.
 
 `THESIS_GRIPPER` keeps the thesis dimensions, friction and force for comparison.

@@ -26,54 +26,21 @@ no force anyway). Both change results only if more partners or contacts than tha
 touch, which the MJX-vs-C agreement run checks.
 
 Solver defaults: elliptic friction cone, impratio 1, Newton, implicitfast, dt = 2 ms,
-4 iterations, 8 line-search iterations. MJX_NOTES.md recommends impratio 10 against creep of
-held objects, but measured here with the 0.1 kg random_urdfs objects it is unstable in *both*
-engines: dropping 6 test objects 4 times each (3 s, MuJoCo C), 0/24 came to rest with
-impratio 10 (dt 4 ms or 2 ms, or 20 iterations), 8/24 with impratio 3, 18/24 with 2 and 24/24
-with 1; a 5 cm box grasp at impratio 10 blew up in MJX (NaN) while impratio 1 agreed with C
-to 0.1 mm. Pyramidal cones (4/24 at impratio 10, 23/24 at 1) and Euler (23/24) were no better.
-With impratio 1 a held object creeps a few mm over the ~2 s it is held (MJX_NOTES: 14-17 mm
-in 5 s). condim 3, no margins (MJX rejects margins on mesh pairs). A dummy
-material makes `mjx.ray` usable on the model.
+4 iterations, 8 line-search iterations, condim 3, no margins (MJX rejects margins on mesh
+pairs). A dummy material makes `mjx.ray` usable on the model. Why impratio 1: higher ratios made
+the light (0.1 kg) random_urdfs objects unstable in both engines, at the price of a few mm of
+creep of a held object; why dt = 2 ms (twice the steps of 4 ms): at 4 ms MJX and MuJoCo C gave
+the same verdict too rarely. The drop tests and agreement figures behind both are in
+docs/simulator.md ("Solver options", "The time step").
 
-Why dt = 2 ms (it doubles the steps of a trial): MJX and MuJoCo C must give the same verdicts
-(experiments/sim_agreement.py: 200 top-down trials on 10 test objects of 2-4 pieces; reports in
-results/, variants in results/sim_agreement_variants/). With dt = 4 ms and a 0.3 s close they
-agreed on 92.0 % of a stress set of random grasps and on 89.5 % of GG-CNN+'s own grasps, where
-MJX was pessimistic (success C 86.5 % vs MJX 82.0 %). The trials were chaotic: MuJoCo C against
-itself with the grasp positions nudged by 10 um agreed on 96-98 %. With dt = 2 ms and a 0.8 s
-close (gg.sim.trials.Protocol) the 10 um noise floor rises to 98.5-99.8 % and the engines agree
-on 94.5 % of the stress set and on 97.5 % / 98.0 % of the earlier GG-CNN+ weights' grasps on two
-scene sets, with no bias (C 89.5 % vs MJX 90.0 %, C 88.0 % vs MJX 87.0 %), but only on 90.0 % of
-the grasps of the weights retrained under this protocol (88.0 % at 4 ms), where MJX drops objects
-that C holds (C 69.5 % vs MJX 66.5 %). What was tried at 4 ms and made no difference
-beyond the +-2 % noise of 200 trials: float64, 20 solver iterations, no contact culls, no
-finger-box backstop, 4 mm proud pads, MuJoCo C 3.17 (the version of mujoco-mjx).
+Pads and colliders. The finger pads are sphere grids (gg.sim.gripper) and the trials' MJX
+models collide mesh pairs with gg.sim.colliders' replacements (checked against MuJoCo C in
+tests/sim/test_colliders.py), both so that MJX computes MuJoCo C's contacts: with flat box
+pads and MJX's own mesh colliders the engines disagreed on many verdicts. The measurements, and
+the agreement of the engines now, are in docs/simulator.md ("The gripper", "MJX against
+MuJoCo C: agreement", "Replacing MJX's mesh colliders").
 
-Pads. With flat box pads the verdicts agreed on only 79 %, and MJX lost grasps that C held
-(success 52 % vs 62 %): at the same state MuJoCo C (multiccd) gives each pad-hull pair a 4-point
-face manifold, whereas MJX's `_sat_gaussmap` prefers an edge-edge axis whenever its depth is
-within 1e-6 of the face manifold's shallowest point -- the normal case for a flat pad lying on
-a hull face -- and returns one contact point (also with jax_enable_x64), so in MJX the object
-pivots about the line through the two points and slips. Capsule pads (MJX `capsule_convex`, 2
-points) did not help (79.5 %). Sphere-grid pads do: a sphere-convex pair is one closest point in
-both engines (at 4 ms: 2x2 spheres 0.5 mm proud of the finger face 88 %, 2 mm proud 92 %).
-MJX's other mesh contacts were not C's either: stepped once from the same state
-(experiments/sim_divergence.py) its sphere–mesh, plane–mesh and box–mesh colliders, and the hull
-faces `put_model` builds, differed from C's (gg.sim.colliders' docstring has the cases). The
-trials' MJX models therefore use gg.sim.colliders' replacements, checked against MuJoCo C in
-tests/sim/test_colliders.py. The one that mattered most was the finger boxes: a finger
-pressing a slightly tilted facet gets 2-4 points from C's MultiCCD (face-face within ~5.1°)
-and carries much of the grip force there, where an exact separating axis gave MJX one point
-and let the object pivot; with C's MultiCCD steps in `box_convex_contacts` the engines agree on
-97.5 % of GG-CNN+'s grasps and on every robust trial of both sets. What is left of the
-difference is the trials' own chaos and the solver: at 4 iterations the Newton solver has not
-converged on some contact states, and the two engines stop at different points (a sliding
-ground contact came out at 2.37 N normal force in C and 0.98 N in MJX; with
-20 iterations both give 0.98 N). The agreement figures are in README.md and
-results/sim_agreement_variants/README.md.
-
-Many objects in one compiled MJX program (the design problem of MJX_NOTES.md). MJX-JAX keys
+Many objects in one compiled MJX program (one compile serving a library of objects). MJX-JAX keys
 its collision functions on geom types and mesh ids, and reads each mesh's convex hull from
 `Model._impl.mesh_convex[mesh_id]`, a `ConvexMesh` of jax arrays (vert (V, 3), face
 (F, Fv, 3), face_normal (F, 3), edge (E, 2), edge_face_normal (E, 2, 3)) whose *shapes* are
