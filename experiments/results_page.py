@@ -134,6 +134,9 @@ SOURCES = {
     "swa": ("swa/scale_select.json", "experiments/scale_select.py", "python experiments/scale_select.py --preset swa"),
     "search": ("search/search.json", "experiments/search_runs.py",
                "python experiments/search_runs.py --preset gpu --stage evaluate"),
+    "search_cpu_thesis": ("search_cpu_thesis/search.json", "experiments/search_runs.py",
+                          "python experiments/search_runs.py --preset cpu_thesis --stage evaluate --set partial=true "
+                          "--set 'evaluate=[\"ggcnn_iou\"]'"),
 }
 AGREEMENT = (  # (file under `results`, what it compares, the command that makes it)
     ("sim_agreement_cpu.json", "MJX (JAX) vs C, stress-set grasps", "python experiments/sim_agreement.py"),
@@ -734,9 +737,13 @@ def candidates_section(d: dict | None, shipped, source: str = "ensemble") -> lis
     return lines + [""]
 
 
-def search_section(d: dict | None, results: Path) -> list[str]:
-    rel, script, command = SOURCES["search"]
-    lines = ["## 5a. Architecture search (beam search with Net2Net, thesis §5.2)", ""]
+SEARCH_TITLES = {"search": "5a. Architecture search (beam search with Net2Net, thesis §5.2)",
+                 "search_cpu_thesis": "5a (ii). Architecture search at the thesis's k, depth, e and r, on a CPU"}
+
+
+def search_section(d: dict | None, results: Path, source: str = "search") -> list[str]:
+    rel, script, command = SOURCES[source]
+    lines = [f"## {SEARCH_TITLES[source]}", ""]
     if d is None:
         return lines + [not_run(command), ""]
     cfg = d.get("config", {})
@@ -786,10 +793,11 @@ def search_section(d: dict | None, results: Path) -> list[str]:
                        "has not run" + ("" if finals else "; no final networks"))
     if missing:
         lines += ["**Missing:**", ""] + [f"- {m}" for m in missing]
+    folder = Path(rel).parent
     pics = [p for p in ("score_vs_depth.png", *(f"tree_{n}.png" for n in searches))
-            if (results / "search" / p).is_file()]
+            if (results / folder / p).is_file()]
     if pics:
-        lines += ["", "Plots stored with the run: " + ", ".join(f"`results/search/{p}`" for p in pics)]
+        lines += ["", "Plots stored with the run: " + ", ".join(f"`results/{folder}/{p}`" for p in pics)]
     return lines + [""]
 
 
@@ -854,7 +862,8 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += scale_section(data["scale"], shipped)
     for source in CANDIDATES:
         lines += candidates_section(data[source], shipped, source)
-    lines += search_section(data["search"], results)
+    for source in SEARCH_TITLES:
+        lines += search_section(data[source], results, source)
     lines += agreement_section(results)
     lines += peers_section()
     return "\n".join(lines).rstrip() + "\n"
