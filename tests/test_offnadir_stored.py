@@ -2,7 +2,8 @@
 rerun with today's code, give the stored grasps and verdicts again (issue 19's regression check).
 
 For each case (a results file and one of its rows) the test takes a handful of the row's scenes
-(successes and failures), from the run's own work folder (`<out>_work/scenes.h5`, `pred/`), and
+(successes and failures), from the run's own work folder (`<out>_work/scenes.h5`, `pred/`) where it
+ran, else from the committed copies (`results/offnadir_scenes`, `results/offnadir_stored`), and
 
 1. renders them and predicts the row's grasps again with the script's own row function
    (`row_grasps`, the row's stored `Config`): the same found/view/reason, grasps within GRASP_TOL;
@@ -26,6 +27,7 @@ import functools
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -34,6 +36,10 @@ from helpers import REPO, load_script
 offnadir = load_script("experiments/offnadir.py")
 
 RESULTS = REPO / "results"
+COMPACT_SCENES = RESULTS / "offnadir_scenes"  # the runs' 1,000 test scenes, committed (tools/store_scenes.py)
+# the CASES rows' stored predictions and first trial chunk, copied from the work folders (git-ignored) so that
+# the test runs on a fresh clone: results/offnadir_stored/<stem>/{pred/<row>.json, trials/<row>_s00000.json}
+STORED = RESULTS / "offnadir_stored"
 # (results file stem, row): a planar (straight-in), the orthographic and the top-down pipeline, each with
 # another network, and a row made with the validated inference settings (image resampled, TTA)
 CASES = [("offnadir_1000_pad125", "ggcnn_straight_in_e60"), ("offnadir_1000_pad125", "ggcnn_plus_ortho_e60"),
@@ -54,8 +60,12 @@ def _stored(stem: str):
     from gg.sim import load_scenes
 
     path, work = RESULTS / f"{stem}.json", RESULTS / f"{stem}_work"
-    if not path.is_file() or not (work / "scenes.h5").is_file():
-        pytest.skip(f"{path.relative_to(REPO)} or its work folder {work.relative_to(REPO)}/scenes.h5 is absent")
+    if not path.is_file():
+        pytest.skip(f"{path.relative_to(REPO)} is absent")
+    if not (work / "scenes.h5").is_file() and not (COMPACT_SCENES / "scenes.npz").is_file():
+        pytest.skip(f"neither {work.relative_to(REPO)}/scenes.h5 nor {COMPACT_SCENES.relative_to(REPO)} is there")
+    if not (work / "scenes.h5").is_file() and not (STORED / stem).is_dir():
+        pytest.skip(f"neither {work.relative_to(REPO)} nor {(STORED / stem).relative_to(REPO)} is there")
     summary = json.loads(path.read_text())
     meta = summary["meta"]
     if meta["sim_digest"] != simulator_digest():
@@ -63,7 +73,31 @@ def _stored(stem: str):
                     f"{simulator_digest()[:12]}): its verdicts are not today's to compare; rerun the script")
     cfg = offnadir.check_config(offnadir.Config(**{k: tuple(v) if isinstance(v, list) else v
                                                    for k, v in meta["config"].items()}))
-    return summary, cfg, load_scenes(str(work / "scenes.h5"))
+    if (work / "scenes.h5").is_file():  # the run's own work folder (git-ignored: only where it ran)
+        return summary, cfg, load_scenes(str(work / "scenes.h5"))
+    return summary, cfg, _compact_scenes(cfg)
+
+
+def _work(stem: str) -> Path:
+    """The folder holding a run's pred/ and trials/: its work folder where it ran, else the committed copy."""
+    work = RESULTS / f"{stem}_work"
+    return work if (work / "scenes.h5").is_file() else STORED / stem
+
+
+def _compact_scenes(cfg):
+    """The runs' test scenes from their committed compact copy (`tools/store_scenes.py`): poses from
+    scenes.npz, objects reloaded by name and checked against the stored mesh hashes and settings."""
+    from gg.sim import load_objects, scene_settings
+    from gg.sim.datagen import read_scenes
+
+    stored = json.loads((COMPACT_SCENES / "objects.json").read_text())["objects"]
+    objects = load_objects("test", max_objects=cfg.objects)
+    assert [(o.name, o.mesh_hash) for o in objects] == [(o["name"], o["mesh_hash"]) for o in stored], \
+        "the object set's meshes differ from those of the stored scenes"
+    settings = scene_settings(cfg.scenes_per_object, jax.random.fold_in(jax.random.key(cfg.seed), 0))
+    scenes = read_scenes(COMPACT_SCENES, objects, settings)
+    assert scenes is not None, f"{COMPACT_SCENES}/scenes.npz was made with other drop settings than the runs'"
+    return scenes
 
 
 @functools.cache
@@ -110,7 +144,7 @@ def test_stored_offnadir_verdicts_hold(stem, row):
     model = _model(model_name)
     if model.digest != stored_w:
         pytest.skip(f"{stem}'s {model_name} weights ({stored_w[:12]}) are not today's ({model.digest[:12]})")
-    work = RESULTS / f"{stem}_work"
+    work = _work(stem)
     pred = json.loads((work / "pred" / f"{row}.json").read_text())
     assert pred["settings"]["scenes"] == offnadir.scenes_digest(sc), f"{work}/scenes.h5 is not the row's scene set"
     inference = None
