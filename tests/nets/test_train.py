@@ -207,8 +207,8 @@ def test_kill_9_of_gg_train_resumes_to_the_same_bits(tmp_path):
     data = write_dataset(tmp_path / "d.h5", depth, rects, valid, meta={"source": "kill test"})
     cfg = dict(data=str(data), arch="shallow", epochs=epochs, seed=3, batch_size=2)
     rng = np.random.default_rng()
-    kill_after = int(rng.integers(1, epochs - 2))  # the epoch whose line is awaited: 1 .. epochs - 3 (a margin:
-    # epochs speed up once the reference run below stops competing for the cores)
+    kill_after = int(rng.integers(1, epochs - 2))  # the epoch whose line is awaited: 1 .. epochs - 3 (a margin
+    # of epochs for the random delay below)
     argv = ["train", "--data", str(data), "--arch", "shallow", "--epochs", str(epochs), "--batch-size", "2",
             "--seed", "3", "--no-progress", "--out", str(tmp_path / "killed")]
     proc = subprocess.Popen([sys.executable, "-m", "gg.cli", *argv], env={**os.environ, "JAX_PLATFORMS": "cpu"},
@@ -228,14 +228,14 @@ def test_kill_9_of_gg_train_resumes_to_the_same_bits(tmp_path):
 
     killer = threading.Thread(target=kill_at_random_point)
     killer.start()
-    try:
-        full = T.train(T.TrainConfig(out_dir=str(tmp_path / "full"), **cfg))  # meanwhile, in this process
+    try:  # nothing else runs in this process meanwhile: a busy interpreter would delay the kill past the run's end
         killer.join(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
         proc.wait()
     assert killed_early == [True], "the run ended before the kill"
+    full = T.train(T.TrainConfig(out_dir=str(tmp_path / "full"), **cfg))  # the uninterrupted reference
     assert proc.returncode == -signal.SIGKILL
     assert kill_after <= load_checkpoint(tmp_path / "killed" / T.LAST).meta["epoch"] < epochs
     T.train(T.TrainConfig(out_dir=str(tmp_path / "killed"), **cfg))
