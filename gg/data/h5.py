@@ -25,7 +25,6 @@ import importlib.metadata
 import json
 import os
 import shutil
-import time
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -34,6 +33,7 @@ import numpy as np
 import tifffile
 
 from gg.data.jacquard import write_jacquard_grasps
+from gg.io import unique_tmp
 from gg.types import GGError
 
 FORMAT = "gg-grasp-dataset"
@@ -118,7 +118,7 @@ def _write_h5(path: Path, chunks, n: int, shape: tuple[int, int], max_rects: int
     """Streams validated chunks into `path` through a temporary file and os.replace."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _unique_tmp(path)
+    tmp = unique_tmp(path)
     h, w = shape
     str_dt = h5py.string_dtype("utf-8")
     try:
@@ -317,7 +317,7 @@ class DatasetWriter:
             return self.n_written
         start = self.n_written
         target = self.parts / f"part_{start:09d}_{n:06d}.npz"
-        tmp = self.parts / f".{target.name}.{os.getpid()}.{time.time_ns()}.tmp.npz"  # unique to this writer
+        tmp = unique_tmp(target)  # unique to this writer; ends in .npz, so np.savez adds no suffix
         np.savez(tmp, depth=chunk[0], rects=chunk[1], rect_valid=chunk[2], ids=chunk[3],
                  object_names=chunk[4], seeds=chunk[5])
         os.replace(tmp, target)
@@ -350,13 +350,8 @@ def _read_settings(settings_file: Path) -> dict:
     return stored
 
 
-def _unique_tmp(path: Path) -> Path:
-    """A temporary name next to `path`, unique per process and call (two writers never share one)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.{time.time_ns()}.tmp")
-
-
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = _unique_tmp(path)
+    tmp = unique_tmp(path)
     try:
         tmp.write_text(text)
         os.replace(tmp, path)

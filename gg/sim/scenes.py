@@ -17,7 +17,7 @@ HDF5 layout (`save_scenes` / `load_scenes`):
         seed (S,) i64, object_name (S,) str, mesh_hash (S,) str
     /depth/<camera> (S, H, W) f32, metres (if present)
     attrs: settings (JSON), format "gg.scenes/1"
-Writes go to a temporary file of their own beside `<path>` (`.NAME.PID.NS.tmp`) and are moved into
+Writes go to a temporary file of their own beside `<path>` (`gg.io.unique_tmp`) and are moved into
 place with os.replace.
 """
 
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from collections.abc import Sequence
 
 import h5py
@@ -33,6 +32,7 @@ import jax
 import mujoco
 import numpy as np
 
+from gg.io import unique_tmp
 from gg.sim import mjcf
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
 from gg.sim.types import Scenes, SimObject
@@ -237,8 +237,7 @@ def save_scenes(path: str, scenes: Scenes) -> None:
     folder, then moved into place with os.replace: a reader sees the old file or the new one,
     and two writers never write into one temporary file (the last replace wins).
     """
-    folder, name = os.path.split(os.path.abspath(path))
-    tmp = os.path.join(folder, f".{name}.{os.getpid()}.{time.time_ns()}.tmp")
+    tmp = str(unique_tmp(os.path.abspath(path)))
     try:
         _write_scenes(tmp, scenes)
         os.replace(tmp, path)
