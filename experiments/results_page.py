@@ -137,6 +137,8 @@ SOURCES = {
     "search_cpu_thesis": ("search_cpu_thesis/search.json", "experiments/search_runs.py",
                           "python experiments/search_runs.py --preset cpu_thesis --stage evaluate --set partial=true "
                           "--set 'evaluate=[\"ggcnn_iou\"]'"),
+    "search_gpu": ("search_gpu/search.json", "experiments/search_runs.py",
+                   "python experiments/search_runs.py --preset gpu --stage report"),
 }
 AGREEMENT = (  # (file under `results`, what it compares, the command that makes it)
     ("sim_agreement_cpu.json", "MJX (JAX) vs C, stress-set grasps", "python experiments/sim_agreement.py"),
@@ -738,7 +740,8 @@ def candidates_section(d: dict | None, shipped, source: str = "ensemble") -> lis
 
 
 SEARCH_TITLES = {"search": "5a. Architecture search (beam search with Net2Net, thesis §5.2)",
-                 "search_cpu_thesis": "5a (ii). Architecture search at the thesis's k, depth, e and r, on a CPU"}
+                 "search_cpu_thesis": "5a (ii). Architecture search at the thesis's k, depth, e and r, on a CPU",
+                 "search_gpu": "5a (iii). Architecture search at the thesis's full setting, on a GPU (as it stands)"}
 
 
 def search_section(d: dict | None, results: Path, source: str = "search") -> list[str]:
@@ -751,7 +754,7 @@ def search_section(d: dict | None, results: Path, source: str = "search") -> lis
     lines += [provenance(d, script, rel),
               f"- preset `{preset}`, stage `{d.get('stage', NOT_RECORDED)}`: k {cfg.get('k', '?')}, depth "
               f"{cfg.get('depth', '?')}, e {cfg.get('epochs', '?')}, r {cfg.get('retrain', '?')}, "
-              f"{cfg.get('train_images', '?')} training images, {cfg.get('val_scenes', '?')} validation scenes / "
+              f"{'all' if cfg.get('train_images') == 0 else cfg.get('train_images', '?')} training images, {cfg.get('val_scenes', '?')} validation scenes / "
               f"{cfg.get('val_images', '?')} images", ""]
     searches = d.get("searches", {})
     body = []
@@ -765,6 +768,11 @@ def search_section(d: dict | None, results: Path, source: str = "search") -> lis
                      f"{s['wall_s'] / 60:.0f} min" if s.get("wall_s") else "—"])
     lines += table(["variant", "heuristic", "nodes", "finished", "best node", "val score", "params", "architecture",
                     "val scores per depth", "wall"], body)
+    for name, s in searches.items():
+        if s.get("wall_s") and s.get("nodes"):
+            lines += ["", f"- {name}: searched in {s.get('sessions', '?')} sessions, last on "
+                          f"{s.get('machine') or NOT_RECORDED}; {s['wall_s'] / s['nodes']:.1f} s a node on average "
+                          "(the sessions' time after loading the dataset, over every scored node)"]
     finals, test_cells = d.get("finals", {}), d.get("cells", {})
     lines += [""]
     if test_cells:
@@ -777,7 +785,8 @@ def search_section(d: dict | None, results: Path, source: str = "search") -> lis
     lines += [f"Thesis: GG-CNN-started search {pct(ts['ggcnn']['success'])} in simulation at depth "
               f"{ts['ggcnn']['depth']} (§5.2.1); narrow-started {pct(ts['narrow']['success'])} at depth "
               f"{ts['narrow']['depth']}, {ts['narrow']['params']:,} parameters (§5.2.2). Validation scores above are "
-              "not those numbers' kind (few images or scenes, 1-epoch children): no gap is given.", ""]
+              f"not those numbers' kind (held-out-object images or scenes, {cfg.get('epochs', '?')}-epoch children): no gap "
+              "is given.", ""]
     missing = []
     if preset != "gpu":
         st = ts["setting"]
@@ -787,7 +796,8 @@ def search_section(d: dict | None, results: Path, source: str = "search") -> lis
                        f"`{command}`")
     unfinished = [n for n, s in searches.items() if not s.get("finished")]
     if unfinished:
-        missing.append("unfinished searches (stopped before their depth limit): " + ", ".join(unfinished))
+        missing.append("unfinished searches (no chosen path yet: the same search command resumes them): "
+                       + ", ".join(unfinished))
     if not test_cells:
         missing.append("no test-set numbers: the evaluate stage (final training of the chosen nodes, test scenes) "
                        "has not run" + ("" if finals else "; no final networks"))
