@@ -181,6 +181,29 @@ def identity(cfg: Config, ds: Dataset, variant: Variant) -> dict:
             "variant": dataclasses.asdict(variant), "code": code_version(CODE)}
 
 
+def resume_identity(folder: Path, ident: dict, allow_code_change: bool) -> dict:
+    """`ident` as `check_identity` must see it in `folder`: with the stored "code_history" carried
+    over and, when `allow_code_change` and the stored identity differs from `ident` in "code" alone,
+    the stored code version appended to it (identity.json rewritten before the check; a difference
+    in anything else is left for `check_identity` to refuse)."""
+    path = folder / "identity.json"
+    if not path.is_file():
+        return ident
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return ident  # check_identity names the corrupt file
+    history = list(stored.get("code_history", []))
+    now = json.loads(json.dumps({**ident, **({"code_history": history} if history else {})}, sort_keys=True,
+                                default=str))
+    others = {k for k in set(stored) | set(now) if stored.get(k) != now.get(k)}
+    if allow_code_change and others == {"code"}:
+        now = {**now, "code_history": history + [stored["code"]]}
+        write_bytes_atomic(path, (json.dumps(now, indent=1, sort_keys=True) + "\n").encode())
+        log(f"{folder}: resuming under code version {now['code']} (stored {stored['code']}; allow_code_change)")
+    return now
+
+
 def start_model(cfg: Config, ds: Dataset, variant: Variant, trainer, folder: Path):
     """The search's start: the shipped GG-CNN, or narrow / shallow trained from scratch (cached)."""
     from gg.nets import get_arch, init
@@ -217,7 +240,7 @@ def search(cfg: Config, command: str):
     variant = VARIANTS[cfg.variant]
     folder = Path(cfg.out) / cfg.variant
     ds = Dataset(cfg)
-    check_identity(folder, identity(cfg, ds, variant))
+    check_identity(folder, resume_identity(folder, identity(cfg, ds, variant), cfg.allow_code_change))
     eval_fn = ds.iou_eval_fn() if variant.heuristic == "iou" else None
     trainer = make_verdict_trainer(ds.verdict_data(ds.train_rows), batch_size=cfg.batch_size, lr=cfg.lr,
                                    crop=cfg.crop, max_shift=cfg.max_shift, eval_fn=eval_fn)
@@ -239,7 +262,8 @@ def search(cfg: Config, command: str):
         log(f"{cfg.variant}: node {node.id} depth {node.depth} score {node.score:.4f} params {node.n_params:,} "
             f"({session['seconds']:.0f} s)")
 
-    res = beam_search(arch, params, trainer, folder, config=scfg, score_batch_fn=score_batch_fn, callback=progress)
+    res = beam_search(arch, params, trainer, folder, config=scfg, score_batch_fn=score_batch_fn, callback=progress,
+                      allow_changed=("code",) if cfg.allow_code_change else ())
     session["seconds"] = time.perf_counter() - t0
     session["finished"] = True
     write_bytes_atomic(wall_path, json.dumps({"sessions": sessions + [session]}, indent=1).encode())

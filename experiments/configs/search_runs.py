@@ -32,6 +32,10 @@ class Config:
     test_objects, test_scenes_per_object, test_distances: the test table (objects evenly spaced
         over the headline's 100). latency_reps: interleaved timings.
     partial: the evaluate stage also scores unfinished searches (their best node so far, marked).
+    allow_code_change: resume a search whose stored code version (`CODE`'s digest) differs from
+        today's, every other input being the same: an explicit override for a change that leaves the
+        nodes' computation as it was (e.g. a refactor whose tests show the same outputs). The old
+        versions are kept in identity.json's "code_history" and in the index's "changed_on_resume".
     """
 
     data: str = "data/simgrasp"
@@ -62,6 +66,7 @@ class Config:
     test_distances: tuple[float, ...] = (1.5,)
     latency_reps: int = 30
     partial: bool = False
+    allow_code_change: bool = False
     seed: int = 0
 
 

@@ -33,6 +33,25 @@ def test_identity_is_recorded_then_refused_naming_what_differs(tmp_path):
     assert json.loads((tmp_path / "identity.json").read_text()) == ident  # refusals never overwrite
 
 
+def test_a_code_change_resumes_only_when_allowed_and_is_recorded(tmp_path):
+    from helpers import load_script
+
+    resume_identity = load_script("experiments/search_runs.py").resume_identity
+    ident = {"dataset": {"records": "aa"}, "heuristic": {"name": "iou"}, "settings": {"k": 2}, "code": "c0"}
+    check_identity(tmp_path, ident)
+    new = {**ident, "code": "c1"}
+    with pytest.raises(GGError, match="another code"):
+        check_identity(tmp_path, resume_identity(tmp_path, new, False))
+    with pytest.raises(GGError, match="another code, dataset"):  # the override covers the code alone
+        check_identity(tmp_path, resume_identity(tmp_path, {**new, "dataset": {"records": "bb"}}, True))
+    assert json.loads((tmp_path / "identity.json").read_text()) == ident
+    stored = check_identity(tmp_path, resume_identity(tmp_path, new, True))
+    assert stored == {**new, "code_history": ["c0"]}
+    assert check_identity(tmp_path, resume_identity(tmp_path, new, False)) == stored  # later resumes: no flag
+    with pytest.raises(GGError, match="another code"):  # back to the old code: refused again
+        check_identity(tmp_path, resume_identity(tmp_path, ident, False))
+
+
 def test_code_version_ignores_docstrings_and_names_missing_modules():
     assert code_version(["gg.search.beam"]) == code_version(["gg.search.beam"])
     assert code_version(["gg.search.beam"]) != code_version(["gg.search.net2net"])

@@ -269,6 +269,14 @@ PARTS: dict[str, Part] = {p.name: p for p in (
            tail=40),
         pack("search_gpu.tar.xz", "-C runs search_gpu"),
     )),
+    Part("search_code_change", "part `search` resumed once after a change of the search's code that leaves its"
+         " nodes' computation as it was (`--set allow_code_change=true`: the old code version is recorded in the"
+         " search's identity.json and index); later calls use part `search`", (
+        py(540, "experiments/search_runs.py --preset gpu --variant ggcnn_iou --set out=runs/search_gpu"
+           " --set allow_code_change=true", timeout_env="GG_SEARCH_S", log="{OUT}/search_gpu.log",
+           outputs=("search_gpu.log",), drop="step/s|it/s", tail=40),
+        pack("search_gpu.tar.xz", "-C runs search_gpu"),
+    )),
     Part("table", "the headline table with the GPU run's weights, MuJoCo C on the host's cores; tars the run folder", (
         py(540, "experiments/headline.py --preset full --weights-dir runs/train_weights_gpu/shipped"
            f" --rss-weights {W} --out runs/headline_gpu", timeout_env="GG_TABLE_S", log="{OUT}/headline_gpu.log",
