@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
 import statistics
 import sys
@@ -48,6 +47,7 @@ import gg  # noqa: E402
 from gg.nets import apply, load_pretrained  # noqa: E402
 from gg.nets import postprocess as pp  # noqa: E402
 from gg.nets.postprocess import predict_grasp  # noqa: E402
+from gg.rundir import write_json  # noqa: E402
 from gg.provenance import cpu_model, machine_info  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -118,16 +118,8 @@ def run_batch_table(args) -> int:
         print(f"  {name:<20} " + "  ".join(f"b{b} {r['ms_per_image']:.2f} ({r['vs_batch1']:.2f})"
                                              for b, r in rows.items()))
     if args.out:
-        _write_json(args.out, results)
+        print(f"wrote {write_json(args.out, results, indent=2, newline=False)}")
     return 0
-
-
-def _write_json(path: str, results: dict) -> None:
-    out = Path(path)
-    from gg.io import write_bytes_atomic
-
-    write_bytes_atomic(out, json.dumps(results, indent=2).encode())  # a temporary file of its own, then os.replace
-    print(f"wrote {out}")
 
 
 # --------------------------------------------------------------------------- main
@@ -255,7 +247,7 @@ def main(argv=None) -> int:
         print(f"{b:>6} {g:>12.1f} {rs:>12} {ratio:>7}")
 
     if args.out:
-        _write_json(args.out, results)
+        print(f"wrote {write_json(args.out, results, indent=2, newline=False)}")
     return 0
 
 

@@ -49,7 +49,6 @@ import hashlib
 import io
 import json
 import shlex
-import subprocess
 import sys
 import time
 import zlib
@@ -71,7 +70,9 @@ from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
 from gg.pipelines import (NO_GRASP, SceneGrasps, ortho_analytic_grasps, ortho_grasps, planar_grasps,  # noqa: E402
                           scene_grasps, sim_success)
 from gg.sim.baselines import analytic_choice, sample_image_candidates  # noqa: E402
+from gg.sim.datagen import read_scenes  # noqa: E402
 from gg.provenance import machine, simulator_digest  # noqa: E402
+from gg.rundir import fingerprint, git_commit, settings_diff, write_json  # noqa: E402
 from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp6D, Scenes, camera_poses,  # noqa: E402
                     check_backend, load_objects, load_scenes, make_scenes, render_depth, run_trials, scene_settings)
 from gg.sim.objects import is_validation_object, random_urdfs_paths  # noqa: E402
@@ -98,67 +99,58 @@ class Model(NamedTuple):
 # Small helpers
 
 
-def _sha(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
-
-
 def _log(msg: str) -> None:
     print(f"[offnadir {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def _write_json(path: Path, obj: dict) -> None:
-    write_bytes_atomic(path, json.dumps(obj, indent=1).encode())
-
-
-def _settings_diff(stored, wanted, prefix: str = "") -> list[str]:
-    if not isinstance(stored, dict) or not isinstance(wanted, dict):
-        return [prefix or "settings"] if stored != wanted else []
-    out = []
-    for k in sorted(set(stored) | set(wanted)):
-        out += _settings_diff(stored.get(k), wanted.get(k), f"{prefix}{k}.") if k in stored and k in wanted \
-            else [f"{prefix}{k}"]
-    return [d.rstrip(".") for d in out]
+def jsonable_settings(settings: dict) -> dict:
+    """`settings` as it reads back from a work file: through JSON, non-JSON values as `str`."""
+    return json.loads(json.dumps(settings, default=str))
 
 
 def load_work_file(path: Path, settings: dict) -> dict | None:
-    """The work file at `path` if it was made with `settings`; None if there is none.
+    """The work file at `path` (`save_work_file`) if it was made with `settings`; None if there is none.
 
     Raises:
-      GGError: the file exists but was made with other settings (or another format, or is
-        unreadable): resuming from it would mix two configurations.
+      GGError: the file exists but was made with other settings (naming them, `gg.rundir.settings_diff`),
+        or is of another WORK_FORMAT, or unreadable: resuming from it would mix two configurations.
     """
     if not path.exists():
         return None
-    wanted = json.loads(json.dumps(settings, default=str))
     try:
         d = json.loads(path.read_text())
         stored = d["settings"]
-        ok = d["format"] == WORK_FORMAT and d["fingerprint"] == _sha(stored)
+        ok = d["format"] == WORK_FORMAT and d["fingerprint"] == fingerprint(stored)
     except (OSError, ValueError, KeyError, TypeError):
         stored, ok = None, False
     if not ok:
         raise GGError(f"{path} is not a readable offnadir work file of format {WORK_FORMAT}; "
                       f"delete {path.parent.parent} to start over, or pass another --out")
-    if stored != wanted:
-        raise GGError(f"{path} was made with other settings (differ: {', '.join(_settings_diff(stored, wanted))}); "
+    if differ := settings_diff(stored, jsonable_settings(settings)):
+        raise GGError(f"{path} was made with other settings (differ: {', '.join(differ)}); "
                       f"rerun with the settings it was made with, delete {path.parent.parent} to start over, "
                       f"or pass another --out")
     return d
 
 
 def save_work_file(path: Path, settings: dict, payload: dict) -> None:
-    settings = json.loads(json.dumps(settings, default=str))
-    _write_json(path, dict(format=WORK_FORMAT, fingerprint=_sha(settings), settings=settings, **payload))
+    """Write {"format": WORK_FORMAT, "fingerprint": sha256 of the settings, "settings", **payload} to
+    `path` atomically, as JSON indented by 1 with no final newline."""
+    settings = jsonable_settings(settings)
+    write_json(path, dict(format=WORK_FORMAT, fingerprint=fingerprint(settings), settings=settings, **payload),
+               newline=False)
 
 
-def _save_prediction(path: Path, settings: dict, sg: SceneGrasps, times: dict) -> None:
-    """One row's grasps, so that an interrupted run does not predict them again."""
+def save_prediction(path: Path, settings: dict, sg: SceneGrasps, times: dict) -> None:
+    """One row's grasps (S scenes; grasp fields as float32) and timings (s) as a work file."""
     save_work_file(path, settings, dict(
         times=times, found=sg.found.tolist(), reason=[str(r) for r in sg.reason], view=sg.view.tolist(),
         grasp=[np.asarray(x, np.float32).tolist() for x in sg.grasp]))
 
 
-def _load_prediction(path: Path, settings: dict) -> tuple[SceneGrasps, dict] | None:
+def load_prediction(path: Path, settings: dict) -> tuple[SceneGrasps, dict] | None:
+    """(grasps, timings) of the work file `save_prediction` wrote at `path` with `settings`; None if
+    there is none. Raises GGError as `load_work_file`."""
     if (d := load_work_file(path, settings)) is None:
         return None
     grasp = Grasp6D(*(np.asarray(x, np.float32) for x in d["grasp"]))
@@ -241,6 +233,7 @@ def ortho_settings(cfg: Config) -> OrthoSettings:
 
 
 def params_digest(params) -> str:
+    """sha256 of the params' leaves as float32 bytes, in leaf order."""
     h = hashlib.sha256()
     for leaf in jax.tree.leaves(params):
         h.update(np.ascontiguousarray(np.asarray(leaf, np.float32)).tobytes())
@@ -254,7 +247,7 @@ def load_model(name: str, path: str) -> Model:
     if name == "analytic":
         return Model(None, None, "none: the antipodal sampler's candidates picked by the analytic score "
                      "(gg.sim.baselines; orthographic rows: gg.pipelines.ortho_analytic_grasps)",
-                     _sha({"model": "analytic", "version": ANALYTIC_VERSION}))
+                     fingerprint({"model": "analytic", "version": ANALYTIC_VERSION}))
     if path:
         p = Path(path)
         arch, params = load_weights(p)
@@ -273,21 +266,36 @@ def load_model(name: str, path: str) -> Model:
 # Scenes
 
 
+def scene_objects(cfg: Config) -> list:
+    """The first cfg.objects objects of cfg.split: the test split, or for "val" the validation
+    objects (train-split folders ending in 5: never trained on, never the test split)."""
+    if cfg.split == "test":
+        return load_objects("test", max_objects=cfg.objects)
+    paths = [q for q in random_urdfs_paths("train") if is_validation_object(Path(q).parent.name)]
+    return load_objects(paths[:cfg.objects])
+
+
+def drop_key(cfg: Config) -> jax.Array:
+    """The key of the scenes' drops (`make_scenes`)."""
+    return jax.random.fold_in(jax.random.key(cfg.seed), 0)
+
+
+def drop_settings(cfg: Config) -> dict:
+    """The drop settings (`gg.sim.scene_settings`) a scene set of `cfg` is made and checked with."""
+    return scene_settings(cfg.scenes_per_object, drop_key(cfg))
+
+
 def scene_set(cfg: Config, work: Path) -> Scenes:
-    """The test scenes: loaded from `<work>/scenes.h5` when it holds exactly these, else made
-    (make_scenes resumes a file that holds the first of these objects under today's settings).
+    """The scenes of `scene_objects(cfg)`, cfg.scenes_per_object drops each: loaded from
+    `<work>/scenes.h5` when it holds exactly these, else made (make_scenes resumes a file that holds
+    the first of these objects under `drop_settings(cfg)`).
 
     Raises:
       GGError: `<work>/scenes.h5` holds other scenes (other objects, drops or physics).
     """
-    if cfg.split == "test":
-        objs = load_objects("test", max_objects=cfg.objects)
-    else:  # the validation objects: train-split folders ending in 5 (never trained on, never the test split)
-        paths = [q for q in random_urdfs_paths("train") if is_validation_object(Path(q).parent.name)]
-        objs = load_objects(paths[:cfg.objects])
+    objs = scene_objects(cfg)
     path = work / "scenes.h5"
-    key = jax.random.fold_in(jax.random.key(cfg.seed), 0)
-    settings = scene_settings(cfg.scenes_per_object, key)
+    settings = drop_settings(cfg)
     if path.exists():
         sc = load_scenes(str(path))
         counts = np.bincount(sc.object_index, minlength=len(sc.objects))
@@ -301,10 +309,34 @@ def scene_set(cfg: Config, work: Path) -> Scenes:
         if stored == wanted and np.all(counts == cfg.scenes_per_object):
             return sc
     work.mkdir(parents=True, exist_ok=True)
-    return make_scenes(objs, cfg.scenes_per_object, key, out=str(path))
+    return make_scenes(objs, cfg.scenes_per_object, drop_key(cfg), out=str(path))
+
+
+def compact_scenes(cfg: Config, folder: Path) -> Scenes:
+    """The scene set of `cfg` from its compact copy in `folder` (tools/store_scenes.py: `scenes.npz`
+    read by `gg.sim.datagen.read_scenes`, and `objects.json`, each object's name and mesh hash), the
+    objects reloaded as `scene_objects(cfg)`.
+
+    Raises:
+      GGError: the copy is absent, its objects (names, mesh hashes, order) are not those of
+        `scene_objects(cfg)`, or its drops were made with other settings than `drop_settings(cfg)`.
+    """
+    folder = Path(folder)
+    if not (folder / "objects.json").is_file():
+        raise GGError(f"{folder}/objects.json is absent: not a compact scenes copy (tools/store_scenes.py)")
+    stored = [(o["name"], o["mesh_hash"]) for o in json.loads((folder / "objects.json").read_text())["objects"]]
+    objs = scene_objects(cfg)
+    if [(o.name, o.mesh_hash) for o in objs] != stored:
+        raise GGError(f"{folder} holds scenes of other objects (names or meshes) than --objects {cfg.objects} "
+                      f"--split {cfg.split}")
+    if (sc := read_scenes(folder, objs, drop_settings(cfg))) is None:
+        raise GGError(f"{folder}/scenes.npz is absent or made with other drop settings than --scenes-per-object "
+                      f"{cfg.scenes_per_object} --seed {cfg.seed}")
+    return sc
 
 
 def scenes_digest(sc: Scenes) -> str:
+    """sha256 of the objects' mesh hashes, then object_index, position and quaternion as float64 bytes."""
     h = hashlib.sha256()
     for o in sc.objects:
         h.update(o.mesh_hash.encode())
@@ -418,7 +450,7 @@ def trial_settings(cfg: Config, pred: dict, sg: SceneGrasps, start: int, stop: i
     h = hashlib.sha256()
     for a in (sg.found[sel], *(np.asarray(x, np.float32)[sel] for x in sg.grasp)):
         h.update(np.ascontiguousarray(a).tobytes())
-    return dict(what="trials", prediction=_sha(pred), grasps=h.hexdigest(), scenes=[start, stop],
+    return dict(what="trials", prediction=fingerprint(pred), grasps=h.hexdigest(), scenes=[start, stop],
                 trial_chunk=cfg.trial_chunk, seed=cfg.seed, backend=cfg.backend, mjx_max_batch=cfg.mjx_max_batch,
                 protocol=DEFAULT_PROTOCOL.to_dict(), gripper=dataclasses.asdict(DEFAULT_GRIPPER),
                 world=DEFAULT_WORLD.to_dict(), sim=simulator_digest())
@@ -432,19 +464,6 @@ def trial_key(cfg: Config, row: str, start: int) -> jax.Array:
 
 # ---------------------------------------------------------------------------------------------
 # Report
-
-
-def git_commit() -> str:
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
-                                ".", ":(exclude)results"],  # code, not the outputs being rewritten
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown (no git checkout)"
-    return head + (" (with uncommitted changes)" if dirty else "")
 
 
 def _fmt_pct(x: float) -> str:
@@ -603,7 +622,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
 
     predicted = {}
     for s in specs:
-        if (got := _load_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s])) is not None:
+        if (got := load_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s])) is not None:
             predicted[s] = got
     _log(f"{len(sc)} scenes; {len(specs)} rows, {len(predicted)} with stored grasps")
     rows, computed = {}, []
@@ -633,7 +652,7 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
                 key = jax.random.fold_in(jax.random.fold_in(base, 1), int(round(e * 1000)))
                 sg = row_grasps(models[m], p, images, camera, poses, key, cfg, planar_inf[m, p])
                 predicted[s] = (sg, dict(render_s=t_render, predict_s=time.perf_counter() - t0))
-                _save_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s], *predicted[s])
+                save_prediction(work / "pred" / f"{row_key(*s)}.json", preds[s], *predicted[s])
                 _log(f"{row_key(*s)}: {int(sg.found.sum())}/{len(sc)} scenes with a grasp "
                      f"({time.perf_counter() - t0:.1f} s)")
             sg, times = predicted[s]
@@ -652,7 +671,8 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     meta = dict(
         command=command or "python experiments/offnadir.py " + " ".join(_cli_args(cfg)),
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        rows_computed=[min(r["date"] for r in ordered), max(r["date"] for r in ordered)], commit=git_commit(),
+        rows_computed=[min(r["date"] for r in ordered), max(r["date"] for r in ordered)],
+        commit=git_commit(exclude=("results",)),  # the code's state, not that of the outputs being rewritten
         machine=machine(), backend=cfg.backend, sim_digest=simulator_digest(), n_scenes=len(sc),
         objects=len(sc.objects), split=cfg.split,
         scenes_per_object=cfg.scenes_per_object, distance_m=cfg.distance_m, fov_y_deg=cfg.fov_y_deg,
@@ -664,7 +684,8 @@ def main(cfg: Config, *, command: str | None = None) -> dict:
     summary = dict(meta=meta, rows=[{k: v for k, v in r.items() if k != "scenes"} for r in ordered],
                    computed=computed)
     write_bytes_atomic(out.with_suffix(".md"), markdown(ordered, meta).encode())
-    _write_json(out.with_suffix(".json"), dict(summary, per_scene={r["key"]: r["scenes"] for r in ordered}))
+    write_json(out.with_suffix(".json"), dict(summary, per_scene={r["key"]: r["scenes"] for r in ordered}),
+               newline=False)
     plot(ordered, out.with_suffix(".png"), f"{len(sc)} scenes, {meta['date'][:10]}, trials {cfg.backend}")
     return summary
 

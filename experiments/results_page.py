@@ -751,10 +751,11 @@ def search_section(d: dict | None, results: Path, source: str = "search") -> lis
         return lines + [not_run(command), ""]
     cfg = d.get("config", {})
     preset = d.get("preset", cfg.get("preset", NOT_RECORDED))
+    n_train = "all" if cfg.get("train_images") == 0 else cfg.get("train_images", "?")
     lines += [provenance(d, script, rel),
               f"- preset `{preset}`, stage `{d.get('stage', NOT_RECORDED)}`: k {cfg.get('k', '?')}, depth "
               f"{cfg.get('depth', '?')}, e {cfg.get('epochs', '?')}, r {cfg.get('retrain', '?')}, "
-              f"{'all' if cfg.get('train_images') == 0 else cfg.get('train_images', '?')} training images, {cfg.get('val_scenes', '?')} validation scenes / "
+              f"{n_train} training images, {cfg.get('val_scenes', '?')} validation scenes / "
               f"{cfg.get('val_images', '?')} images", ""]
     searches = d.get("searches", {})
     body = []
@@ -784,9 +785,9 @@ def search_section(d: dict | None, results: Path, source: str = "search") -> lis
     ts = THESIS["search"]
     lines += [f"Thesis: GG-CNN-started search {pct(ts['ggcnn']['success'])} in simulation at depth "
               f"{ts['ggcnn']['depth']} (§5.2.1); narrow-started {pct(ts['narrow']['success'])} at depth "
-              f"{ts['narrow']['depth']}, {ts['narrow']['params']:,} parameters (§5.2.2). Validation scores above are "
-              f"not those numbers' kind (held-out-object images or scenes, {cfg.get('epochs', '?')}-epoch children): no gap "
-              "is given.", ""]
+              f"{ts['narrow']['depth']}, {ts['narrow']['params']:,} parameters (§5.2.2). Validation scores above "
+              "are not those numbers' kind (held-out-object images or scenes, "
+              f"{cfg.get('epochs', '?')}-epoch children): no gap is given.", ""]
     missing = []
     if preset != "gpu":
         st = ts["setting"]

@@ -6,10 +6,14 @@
         cell = run.store("cells/close_ggcnn_00000.json", ident, compute())
     run.write_json("headline.json", {**run.provenance(), "cells": ...})
 
+    settings_diff({"k": 5, "net": {"tta": 0}}, {"k": 5, "net": {"tta": 1}})  # ["net.tta"]
+
 - Every file is written by `gg.io.write_bytes_atomic` (a unique temporary file, then
   `os.replace`), so a kill -9 leaves the old file or the new one, never half of one.
 - A cached file holds the sha256 of its `ident` (every input that changes the result: weights,
   scenes, simulator, settings); a file made with another ident is recomputed, never reused.
+- A run that must refuse, not recompute, a file made with other settings names them with
+  `settings_diff`.
 - `provenance()` names the command, the git commit (and whether the tree had changes), the
   machine and the date, for the results pages.
 """
@@ -26,12 +30,36 @@ from typing import Any
 from gg.io import write_bytes_atomic
 from gg.types import GGError
 
-__all__ = ["RunDir", "fingerprint", "git_commit", "tree_digest"]
+__all__ = ["RunDir", "fingerprint", "git_commit", "settings_diff", "tree_digest", "write_json"]
 
 
 def fingerprint(ident: Any) -> str:
     """sha256 of `ident` as canonical JSON (sorted keys)."""
     return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def settings_diff(old: Any, new: Any, *, prefix: str = "") -> list[str]:
+    """Dotted names (after `prefix`) of the entries that differ between two nested settings dicts.
+
+    A key present in one dict only is named at its own depth; a key in both whose values are both
+    dicts is compared entry by entry, any other pair of values as a whole. Keys are visited in
+    sorted order, depth first. Two unequal values that are not both dicts: [prefix or "settings"].
+    """
+    if not isinstance(old, dict) or not isinstance(new, dict):
+        return [prefix or "settings"] if old != new else []
+    out = []
+    for k in sorted(set(old) | set(new)):
+        name = f"{prefix}.{k}" if prefix else str(k)
+        out += settings_diff(old[k], new[k], prefix=name) if k in old and k in new else [name]
+    return out
+
+
+def write_json(path: str | Path, obj: Any, *, indent: int | None = 1, newline: bool = True) -> Path:
+    """Write `obj` as JSON (`json.dumps(obj, indent=indent)`, then "\\n" if `newline`) to `path`,
+    atomically (`gg.io.write_bytes_atomic`); returns the path."""
+    path = Path(path)
+    write_bytes_atomic(path, (json.dumps(obj, indent=indent) + ("\n" if newline else "")).encode())
+    return path
 
 
 def tree_digest(tree: Any) -> str:
@@ -48,13 +76,16 @@ def tree_digest(tree: Any) -> str:
     return h.hexdigest()[:16]
 
 
-def git_commit(root: str | Path | None = None) -> str:
-    """The checkout's commit, with "+changes" when the work tree differs from it; "unknown" outside git."""
+def git_commit(root: str | Path | None = None, *, exclude: tuple[str, ...] = ()) -> str:
+    """The checkout's commit (12 hex digits), with "+changes" when a tracked file differs from it,
+    the paths under `exclude` (relative to `root`, e.g. the outputs a run rewrites) not counted;
+    "unknown" outside git."""
     root = Path(root or Path(__file__).resolve().parents[1])
+    spec = ["--", ".", *(f":(exclude){p}" for p in exclude)] if exclude else []
     try:
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"], capture_output=True,
                               text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", *spec],
                                capture_output=True, text=True, timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -82,7 +113,7 @@ class RunDir:
         return self.write_bytes(name, text.encode())
 
     def write_json(self, name: str, obj: Any, *, indent: int | None = 1) -> Path:
-        return self.write_text(name, json.dumps(obj, indent=indent) + "\n")
+        return write_json(self.file(name), obj, indent=indent)
 
     def cached(self, name: str, ident: Any) -> dict | None:
         """The stored value of `name` if it was made with `ident`, else None (absent, corrupt or stale)."""

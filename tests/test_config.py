@@ -8,7 +8,7 @@ import json
 import pytest
 
 from gg.config import apply_overrides, parse_config, parse_value
-from gg.rundir import RunDir, fingerprint
+from gg.rundir import RunDir, fingerprint, settings_diff, write_json
 from gg.types import GGError
 
 
@@ -97,6 +97,19 @@ def test_rundir_cache_and_atomic_files(tmp_path):
     assert prov["command"] == "python x.py" and prov["commit"] and "CPU" in prov["machine"]
     with pytest.raises(GGError, match="ident"):
         run.store("c.json", "not a dict", 1)
+
+
+def test_settings_diff_names_the_differing_nested_keys():
+    old = {"backend": "c", "knobs": {"k": 5, "threshold": 0.2}, "gone": 1, "camera": {"fov": 40}}
+    new = {"backend": "mjx", "knobs": {"k": 3, "threshold": 0.2, "tta": True}, "camera": [40]}
+    assert settings_diff(old, new) == ["backend", "camera", "gone", "knobs.k", "knobs.tta"]
+    assert settings_diff(old, old) == [] and settings_diff(1, 2) == ["settings"]
+    assert settings_diff({"a": 1}, {"a": 2}, prefix="cfg") == ["cfg.a"]
+
+
+def test_write_json_ends_as_asked(tmp_path):
+    assert write_json(tmp_path / "a" / "x.json", {"b": [1]}).read_bytes() == b'{\n "b": [\n  1\n ]\n}\n'
+    assert write_json(tmp_path / "y.json", {"b": 1}, indent=None, newline=False).read_bytes() == b'{"b": 1}'
 
 
 def test_alias_of_a_tuple_takes_several_values_and_a_bool_alias_may_be_bare():

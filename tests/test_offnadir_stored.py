@@ -31,6 +31,7 @@ import jax
 import numpy as np
 import pytest
 
+from gg.rundir import settings_diff
 from helpers import REPO, load_script
 
 offnadir = load_script("experiments/offnadir.py")
@@ -75,29 +76,13 @@ def _stored(stem: str):
                                                    for k, v in meta["config"].items()}))
     if (work / "scenes.h5").is_file():  # the run's own work folder (git-ignored: only where it ran)
         return summary, cfg, load_scenes(str(work / "scenes.h5"))
-    return summary, cfg, _compact_scenes(cfg)
+    return summary, cfg, offnadir.compact_scenes(cfg, COMPACT_SCENES)
 
 
 def _work(stem: str) -> Path:
     """The folder holding a run's pred/ and trials/: its work folder where it ran, else the committed copy."""
     work = RESULTS / f"{stem}_work"
     return work if (work / "scenes.h5").is_file() else STORED / stem
-
-
-def _compact_scenes(cfg):
-    """The runs' test scenes from their committed compact copy (`tools/store_scenes.py`): poses from
-    scenes.npz, objects reloaded by name and checked against the stored mesh hashes and settings."""
-    from gg.sim import load_objects, scene_settings
-    from gg.sim.datagen import read_scenes
-
-    stored = json.loads((COMPACT_SCENES / "objects.json").read_text())["objects"]
-    objects = load_objects("test", max_objects=cfg.objects)
-    assert [(o.name, o.mesh_hash) for o in objects] == [(o["name"], o["mesh_hash"]) for o in stored], \
-        "the object set's meshes differ from those of the stored scenes"
-    settings = scene_settings(cfg.scenes_per_object, jax.random.fold_in(jax.random.key(cfg.seed), 0))
-    scenes = read_scenes(COMPACT_SCENES, objects, settings)
-    assert scenes is not None, f"{COMPACT_SCENES}/scenes.npz was made with other drop settings than the runs'"
-    return scenes
 
 
 @functools.cache
@@ -132,8 +117,6 @@ def _take(grasp, idx):
 @pytest.mark.slow
 @pytest.mark.parametrize(("stem", "row"), CASES)
 def test_stored_offnadir_verdicts_hold(stem, row):
-    import jax
-
     from gg.sim import Grasp6D, camera_poses, render_depth
 
     summary, cfg, sc = _stored(stem)
@@ -150,15 +133,14 @@ def test_stored_offnadir_verdicts_hold(stem, row):
     inference = None
     if cfg.inference_from and pipeline != "ortho":
         inference = offnadir.validated_settings(REPO / cfg.inference_from, {model_name: model.params})[model_name]
-    wanted = json.loads(json.dumps(offnadir.prediction_settings(cfg, pred["settings"]["scenes"], model, pipeline,
-                                                                elevation, inference), default=str))
-    if wanted != pred["settings"]:
-        pytest.skip(f"{row}'s prediction settings changed since {stem} was made "
-                    f"({', '.join(offnadir._settings_diff(pred['settings'], wanted))})")
+    wanted = offnadir.jsonable_settings(offnadir.prediction_settings(cfg, pred["settings"]["scenes"], model,
+                                                                     pipeline, elevation, inference))
+    if differ := settings_diff(pred["settings"], wanted):
+        pytest.skip(f"{row}'s prediction settings changed since {stem} was made ({', '.join(differ)})")
     trials = json.loads((work / "trials" / f"{row}_s00000.json").read_text())["settings"]
-    today = json.loads(json.dumps(offnadir.trial_settings(cfg, pred["settings"], offnadir._load_prediction(
-        work / "pred" / f"{row}.json", pred["settings"])[0], 0, cfg.trial_chunk), default=str))
-    differ = offnadir._settings_diff(trials, today)
+    stored_sg = offnadir.load_prediction(work / "pred" / f"{row}.json", pred["settings"])[0]
+    today = offnadir.jsonable_settings(offnadir.trial_settings(cfg, pred["settings"], stored_sg, 0, cfg.trial_chunk))
+    differ = settings_diff(trials, today)
     if changed := sorted({d.split(".")[0] for d in differ} & {"backend", "protocol", "gripper", "world", "sim"}):
         pytest.skip(f"{row}'s trials were run with other {', '.join(changed)} than today's")
     assert not differ, f"{work}/trials: the first chunk was not run on the stored grasps ({differ})"

@@ -5,10 +5,9 @@
 `gg.sim.save_scenes` files hold every object's convex pieces (2 MB for 100 objects), and the
 experiments' work folders that hold them are git-ignored. This writes `DST/scenes.npz`
 (`gg.sim.datagen.write_scenes`: object index, position, quaternion, seed, settings) and
-`DST/objects.json` (each object's name and mesh hash, in the scenes' order), a few tens of kB. A
-reader reloads the objects by name (`gg.sim.load_objects`), checks their mesh hashes against
-`objects.json`, and reads the poses with `gg.sim.datagen.read_scenes` (see
-`tests/test_offnadir_stored.py`).
+`DST/objects.json` (each object's name and mesh hash, in the scenes' order), a few tens of kB.
+`experiments/offnadir.py`'s `compact_scenes` reads such a copy back: the objects reloaded by name,
+checked against `objects.json`, the poses read by `gg.sim.datagen.read_scenes`.
 """
 
 from __future__ import annotations
