@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.io import unique_tmp
+from gg.io import commit_tmp, unique_tmp
 from gg.progress import emit, make_bar
 from gg.stats import paired_diff_ci
 from gg.types import GGError
@@ -306,7 +306,7 @@ def plot_calibration(calib: dict, path: Path) -> None:
     tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    tmp.replace(path)
+    commit_tmp(tmp, path)
 
 
 def pct(x) -> str:

@@ -42,7 +42,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.io import unique_tmp, write_bytes_atomic
+from gg.io import commit_tmp, unique_tmp, write_bytes_atomic
 from gg.types import GGError
 from configs.search_runs import PRESETS, VARIANTS, Config, Variant
 
@@ -121,7 +121,7 @@ class Dataset:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = unique_tmp(path)
         np.save(tmp, depth)
-        tmp.replace(path)
+        commit_tmp(tmp, path)
         return depth
 
     def verdict_data(self, rows: np.ndarray):
@@ -507,7 +507,7 @@ def plot_depth(searches: dict, path: Path) -> None:
     tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
+    commit_tmp(tmp, path)
 
 
 def pct(x: float) -> str:

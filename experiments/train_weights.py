@@ -29,7 +29,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from gg.io import unique_tmp, write_bytes_atomic
+from gg.io import commit_tmp, unique_tmp, write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.sim.objects import is_validation_object
 from gg.types import GGError
@@ -67,7 +67,7 @@ def engine_set(folder: str, cache: Path):
         depth = render_records(records, ecfg, progress=True)
         tmp = unique_tmp(npy)
         np.save(tmp, depth)
-        tmp.replace(npy)
+        commit_tmp(tmp, npy)
         write_bytes_atomic(sha, digest.encode())
     log(f"{folder}: {len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} "
         "successes)")
@@ -255,7 +255,7 @@ def plot_history(results: dict, path: Path) -> None:
     tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    tmp.replace(path)
+    commit_tmp(tmp, path)
 
 
 def dead(res: dict, val_scenes: int) -> bool:

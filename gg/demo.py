@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from gg.io import unique_tmp
+from gg.io import commit_tmp, unique_tmp
 from gg.types import GGError
 
 PIPELINES = ("top-down", "ortho", "straight-in")
@@ -327,7 +327,7 @@ def write_grid(path: Path, panels: list[dict], camera, title: str) -> Path:
     tmp = unique_tmp(path)
     fig.savefig(tmp, dpi=90)
     plt.close(fig)
-    tmp.replace(path)
+    commit_tmp(tmp, path)
     return path
 
 

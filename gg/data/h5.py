@@ -33,7 +33,7 @@ import numpy as np
 import tifffile
 
 from gg.data.jacquard import write_jacquard_grasps
-from gg.io import unique_tmp
+from gg.io import commit_tmp, unique_tmp
 from gg.types import GGError
 
 FORMAT = "gg-grasp-dataset"
@@ -148,7 +148,7 @@ def _write_h5(path: Path, chunks, n: int, shape: tuple[int, int], max_rects: int
                 start = stop
             if start != n:
                 raise GGError(f"expected {n} images, the chunks hold {start}")
-        os.replace(tmp, path)
+        commit_tmp(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -320,7 +320,7 @@ class DatasetWriter:
         tmp = unique_tmp(target)  # unique to this writer; ends in .npz, so np.savez adds no suffix
         np.savez(tmp, depth=chunk[0], rects=chunk[1], rect_valid=chunk[2], ids=chunk[3],
                  object_names=chunk[4], seeds=chunk[5])
-        os.replace(tmp, target)
+        commit_tmp(tmp, target)
         self._chunks.append((start, n, target))
         return self.n_written
 
@@ -354,7 +354,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     tmp = unique_tmp(path)
     try:
         tmp.write_text(text)
-        os.replace(tmp, path)
+        commit_tmp(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
 

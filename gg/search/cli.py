@@ -30,7 +30,7 @@ import math
 import sys
 from pathlib import Path
 
-from gg.io import write_bytes_atomic
+from gg.io import strict_json, write_bytes_atomic
 from gg.types import GGError
 
 
@@ -172,7 +172,7 @@ def run_search_cli(args: argparse.Namespace) -> int:
 
     def progress(node):
         nonlocal best_score
-        emit(json.dumps({"node": node.id, "depth": node.depth, "score": node.score, "params": node.n_params,
+        emit(strict_json({"node": node.id, "depth": node.depth, "score": node.score, "params": node.n_params,
                          "arch": str(node.arch)}))
         best_score = max(best_score, node.score)
         bar.set_postfix(depth=node.depth, best=f"{best_score:.4g}", refresh=False)
@@ -193,7 +193,7 @@ def run_search_cli(args: argparse.Namespace) -> int:
                                            + search_table(res)).encode())
     plot_search(res, out / "search.png")
     best = res.best
-    print(json.dumps({"out": str(out), "path": list(res.path), "best": best.id, "score": best.score,
+    print(strict_json({"out": str(out), "path": list(res.path), "best": best.id, "score": best.score,
                       "arch": str(best.arch), "params": best.n_params, "nodes": len(res.nodes)}))
     return 0
 

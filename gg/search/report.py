@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import os
-import time
 from pathlib import Path
 
+from gg.io import commit_tmp, unique_tmp
 from gg.search.beam import SearchResult
 
 
@@ -111,8 +110,8 @@ def _save(fig, path) -> Path:
 
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{time.monotonic_ns()}.png")  # unique per writer
+    tmp = unique_tmp(path)
     fig.savefig(tmp)
     plt.close(fig)
-    tmp.replace(path)
+    commit_tmp(tmp, path)
     return path

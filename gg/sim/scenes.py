@@ -32,7 +32,7 @@ import jax
 import mujoco
 import numpy as np
 
-from gg.io import unique_tmp
+from gg.io import commit_tmp, unique_tmp
 from gg.sim import mjcf
 from gg.sim.mjcf import DEFAULT_WORLD, WorldSpec
 from gg.sim.types import Scenes, SimObject
@@ -240,7 +240,7 @@ def save_scenes(path: str, scenes: Scenes) -> None:
     tmp = str(unique_tmp(os.path.abspath(path)))
     try:
         _write_scenes(tmp, scenes)
-        os.replace(tmp, path)
+        commit_tmp(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
