@@ -48,6 +48,7 @@ import functools
 import hashlib
 import io
 import json
+import math
 import shlex
 import sys
 import time
@@ -193,6 +194,8 @@ def check_config(cfg: Config) -> Config:
     small = [f"{n}={getattr(cfg, n)}" for n in ("k", "net_batch", "ortho_batch", "trial_chunk") if getattr(cfg, n) < 1]
     if small:
         raise GGError(f"{', '.join(small)}: these must be >= 1")
+    if not (math.isfinite(cfg.min_height_mm) and 0.0 <= cfg.min_height_mm <= 1000.0):
+        raise GGError(f"min_height_mm must be in [0, 1000] mm (0: off), got {cfg.min_height_mm}")
     backend = cfg.backend
     if backend == "auto":
         backend = "mjx" if jax.default_backend() == "gpu" else "c"
@@ -367,7 +370,7 @@ def row_grasps(model: Model, pipeline: str, depth: np.ndarray, camera: Camera, p
         kw = dict(threshold=inference.threshold, tta=inference.tta,
                   scale=scale_for_distance(cfg.distance_m, ref) if ref else None)
     res = planar_grasps(model.arch, model.params, depth, poses, camera, k=cfg.k, mode=pipeline, batch=cfg.net_batch,
-                        check_table=cfg.clearance_check, **kw)
+                        check_table=cfg.clearance_check, min_height_m=cfg.min_height_mm / 1000 or None, **kw)
     return scene_grasps(res)
 
 
@@ -437,6 +440,8 @@ def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str
         knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
     else:
         knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)
+        if cfg.min_height_mm:  # absent when off, so that rows made before this knob still load
+            knobs.update(min_height_mm=cfg.min_height_mm)
         if inference is not None:  # absent otherwise, so that rows made before this knob still load
             knobs.update(inference=inference._asdict())
     return dict(what="prediction", scenes=sc_digest, camera=dataclasses.asdict(camera), model=model.digest,

@@ -119,6 +119,9 @@ SOURCES = {
     "offnadir_1000_top": ("offnadir_1000_top.json", "experiments/offnadir.py",
                           "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines ortho --view top "
                           "--models ggcnn ggcnn_plus rss --out results/offnadir_1000_top"),
+    "offnadir_1000_onobject": ("offnadir_1000_onobject.json", "experiments/offnadir.py",
+                               "python experiments/offnadir.py --elevations 30 45 60 --pipelines straight_in --models "
+                               "ggcnn_plus --backend c --min-height-mm 5 --k 20 --out results/offnadir_1000_onobject"),
     "offnadir_1000_validated": ("offnadir_1000_validated.json", "experiments/offnadir.py",
                                 "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines "
                                 "straight_in --out results/offnadir_1000_validated "
@@ -499,10 +502,13 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
         pad = meta.get("config", {}).get("padding", NOT_RECORDED)
         validated = bool(meta.get("inference"))
         view = meta.get("config", {}).get("view", "entropy")
+        low = float(meta.get("config", {}).get("min_height_mm") or 0.0)
+        peaks = f"; peaks ≥ {low:g} mm above the table, k {meta['config'].get('k')}" if low else ""
         digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
         lines += [provenance(d, script, rel), weights_line(digests, shipped)]
         for r in sorted(d.get("rows", []), key=lambda r: (r["pipeline"], r["model"], -float(r["elevation"]))):
-            key = (r["pipeline"], r["model"], float(r["elevation"]), validated and r["pipeline"] != "ortho")
+            key = (r["pipeline"], r["model"], float(r["elevation"]), validated and r["pipeline"] != "ortho",
+                   peaks if r["pipeline"] != "ortho" else "")
             if r["pipeline"] != "ortho":
                 if key in seen:
                     continue  # padding-independent rows (straight-in, top-down): once, from the first file
@@ -513,18 +519,74 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
             body.append([MODELS.get(r["model"], r["model"]) + (" (**earlier weights**)" if stale else ""),
                          PIPELINES.get(r["pipeline"], r["pipeline"]),
                          f"{e:g}°", pad if r["pipeline"] == "ortho" else "—", view if r["pipeline"] == "ortho" else "—",
-                         "validated" if key[3] else "defaults", rate_cell(r["success"], r["n"]),
+                         ("validated" if key[3] else "defaults") + key[4], rate_cell(r["success"], r["n"]),
                          ci(r.get("ci95")), pct(t), gap(r["rate"], t)])
     lines += ["- the orthographic views' padding (px of 300; the thesis's 80, or 125 chosen on validation "
               "objects: `results/offnadir_padding_val/`); every scene counts (no grasp = failure)",
               "- inference: `defaults` = predict_grasp's (no resampling, no TTA); `validated` = each network's "
               "settings chosen on validation objects (`results/scale/scale_select.json`: the image resampled by "
-              "1.5 m / its reference distance, TTA), the way the headline runs them",
+              "1.5 m / its reference distance, TTA), the way the headline runs them; `peaks ≥ 5 mm above the "
+              "table, k 20` = the planar rows' first of 20 peaks whose grasp point is on an object "
+              "(`--min-height-mm 5 --k 20`, chosen on validation objects for GG-CNN+: §2e)",
               "- view: the orthographic pipeline's view rule (`entropy`, the thesis's; `top`, always the top view, "
               "which ties the oracle on validation objects: `results/view_select/val/`)", ""]
     lines += table(["model", "pipeline", "elev.", "padding", "view", "inference", "success", "95 % CI", "thesis",
                     "gap"], body)
     return lines + [""]
+
+
+STRAIGHT_IN_VAL = {  # file under results/straightin_val: (what the row changes, its offnadir flags)
+    "base": ("defaults: the first of 5 peaks, executed as it is", ""),
+    "clear5": ("the first of 5 peaks whose gripper clears the table", "--clearance-check"),
+    "clear20": ("the first of 20 peaks whose gripper clears the table", "--clearance-check --k 20"),
+    "mh5": ("the first of 5 peaks ≥ 5 mm above the table", "--min-height-mm 5"),
+    "mh5k20": ("the first of 20 peaks ≥ 5 mm above the table", "--min-height-mm 5 --k 20"),
+}
+
+
+def straight_in_val_section(results: Path, shipped) -> list[str]:
+    """Which peaks a planar network's straight-in row executes, chosen on validation objects."""
+    lines = ["## 2e. Straight-in peaks on validation objects: why GG-CNN+ gets 0 % off nadir", ""]
+    base = "python experiments/offnadir.py --split val --elevations 30 60 --pipelines straight_in --models " \
+           "ggcnn_plus ggcnn --backend c"
+    files = {n: load(results / "straightin_val" / f"{n}.json") for n in STRAIGHT_IN_VAL}
+    if files["base"] is None:
+        return lines + [not_run(f"{base} --out results/straightin_val/base"), ""]
+    meta = files["base"].get("meta", {})
+    digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
+    lines += [f"- command: `{base} FLAGS --out results/straightin_val/NAME` (NAME, FLAGS below)",
+              provenance(files["base"], "experiments/offnadir.py", "straightin_val/base.json"),
+              weights_line(digests, shipped),
+              f"- {meta.get('n_scenes', NOT_RECORDED)} scenes of validation objects a cell (the padding study's "
+              "scenes; never the test split), the oblique 300×300 image at the thesis camera (1.5 m, 40°), "
+              "predict_grasp's defaults; every scene counts", ""]
+    body = []
+    for name, (what, flags) in STRAIGHT_IN_VAL.items():
+        d = files[name]
+        if d is None:
+            body.append([f"`{name}`: {what}", f"`{flags}`" if flags else "—", "not run", "", "", ""])
+            continue
+        rows = {(r["model"], float(r["elevation"])): r for r in d.get("rows", [])}
+        cells = []
+        for m in ("ggcnn_plus", "ggcnn"):
+            for e in (60.0, 30.0):
+                r = rows.get((m, e))
+                if r is None:
+                    cells.append("—")
+                    continue
+                top = max(r.get("stages", {}).items(), key=lambda kv: kv[1], default=("?", 0))
+                cells.append(f"{rate_cell(r['success'], r['n'])} (top failure: {top[0]} {top[1]})")
+        body.append([f"`{name}`: {what}", f"`{flags}`" if flags else "—", *cells])
+    lines += table(["peaks executed", "flags", "GG-CNN+ 60°", "GG-CNN+ 30°", "GG-CNN 60°", "GG-CNN 30°"], body)
+    lines += ["", "Reading: GG-CNN+ (trained on near-nadir views) puts its best peaks on the bare table of an oblique "
+              "image: executed as they are, every one closes on nothing (`empty_close`); none of its first 5 peaks "
+              "is on an object (`mh5`: every scene `no_grasp`). Taking the first of 20 peaks that is on an object "
+              "(`mh5k20`) recovers part of it at 60°; at 30° no peak of the 20 is. The table-clearance test "
+              "(`clear*`), built for top-down grasps, refuses many oblique grasps that succeed (GG-CNN 60°). "
+              "GG-CNN does not need the filter. So the off-nadir table (§2b) adds GG-CNN+ with `mh5k20` on the "
+              "test objects, as a row of its own; the thesis's straight-in rows stay as they were run. The "
+              "orthographic pipeline (§2b) is the way to use GG-CNN+ off nadir.", ""]
+    return lines
 
 
 def ablation_section(results: Path, shipped) -> list[str]:
@@ -866,9 +928,11 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += headline_section(data["headline"], data["calibration"], plots.get("headline.png"), shipped)
     lines += offnadir_section(data["offnadir"], data["clearance"], plots.get("offnadir.png"), shipped)
     lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_top",
-                                                           "offnadir_1000_validated", "offnadir_1000")], shipped)
+                                                           "offnadir_1000_validated", "offnadir_1000_onobject",
+                                                           "offnadir_1000")], shipped)
     lines += ablation_section(results, shipped)
     lines += padding_section(results, shipped)
+    lines += straight_in_val_section(results, shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     for source in CANDIDATES:

@@ -4,7 +4,7 @@
   = world -z) or straight-in (approach = the optical axis) into world-frame 6-DoF grasps. The
   pipeline's grasp of an image is its best peak whose pose is finite and (unless the caller turns
   the check off) whose gripper clears the table; an image where none does has no grasp, and its
-  reason says why (`REASON_NO_PEAK`, `REASON_NONFINITE`, `REASON_TABLE`). `scene_grasps` gives
+  reason says why (`REASON_NO_PEAK`, `REASON_NONFINITE`, `REASON_TABLE`, `REASON_LOW`). `scene_grasps` gives
   that choice as one `SceneGrasps` per image.
 - `ortho_grasps`: the orthographic 6-DoF pipeline (`gg.ortho.predict_grasp_6dof_batch`) on
   depth images, one `SceneGrasps` per image; a scene whose status is not OK (or whose pose is not
@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gg.checks import as_float
 from gg.sim.camera import Camera, intrinsics
 from gg.sim.executors import execute_pixels, grasp_from_pose, usable
 from gg.sim.gripper import DEFAULT_GRIPPER, GripperSpec
@@ -44,12 +45,14 @@ from gg.types import GGError, Grasp6D, PixelGrasps
 
 __all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp", "jaws_of",
            "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "ortho_analytic_grasps",
-           "sim_success", "NO_GRASP", "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE"]
+           "sim_success", "NO_GRASP", "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE",
+           "REASON_LOW"]
 
 NO_GRASP = "no_grasp"
 REASON_NO_PEAK = "no peak above the quality threshold"
 REASON_TABLE = "every peak's gripper hits the table"
 REASON_NONFINITE = "non-finite grasp"
+REASON_LOW = "every peak lies below min_height_m (on the bare table)"
 REASON_NO_CANDIDATE = "no antipodal candidate on the top view that clears the table"
 
 
@@ -123,7 +126,8 @@ def _scale_groups(arch, shape, scale) -> list[tuple[np.ndarray, float | None]]:
 
 def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, mode: str = "top_down",
                   batch: int = 64, check_table: bool = True, gripper: GripperSpec = DEFAULT_GRIPPER,
-                  scale: float | np.ndarray | None = None, **predict_kw) -> PlanarResult:
+                  scale: float | np.ndarray | None = None, min_height_m: float | None = None,
+                  **predict_kw) -> PlanarResult:
     """Top-k planar grasps of a network on S images, as world-frame grasps.
 
     Args:
@@ -142,6 +146,9 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
         (`gg.nets.scale.predict_grasp_scaled`; e.g. `scale_for_distance(distance, reference)`):
         one float for every image, or (S,) factors, one an image (images whose resampled sizes
         agree run together); pixel grasps are returned in the input images' pixels either way.
+      min_height_m: None, or a usable slot's grasp point must also lie at least this high above the
+        table plane (world z = 0), metres: a peak on the bare table is not a grasp of an object (an
+        oblique view shows the table to a planar network that saw it only from above).
       predict_kw: passed to `gg.nets.predict_grasp` (threshold, min_distance, sigmas...).
 
     Returns:
@@ -173,9 +180,14 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
     valid = np.asarray(pixels.valid, bool)
     found = usable(grasp, valid, check_table=check_table, gripper=gripper)
     finite = usable(grasp, valid, check_table=False)
+    high = np.ones_like(finite)
+    if min_height_m is not None:
+        high = finite & (pos[..., 2] >= as_float("min_height_m", min_height_m))
+        found &= high
     choice = first_usable(found)
     reason = np.array(["" if c >= 0 else REASON_NO_PEAK if not v.any() else REASON_NONFINITE if not f.any()
-                       else REASON_TABLE for c, v, f in zip(choice, valid, finite)], dtype=object).astype(str)
+                       else REASON_LOW if not h.any() else REASON_TABLE
+                       for c, v, f, h in zip(choice, valid, finite, high)], dtype=object).astype(str)
     return PlanarResult(pixels=pixels, grasp=grasp, found=found, choice=choice, reason=reason)
 
 

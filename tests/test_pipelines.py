@@ -129,6 +129,24 @@ def test_planar_grasps_choice_reasons_and_width_clip(cube_scenes):
         pipelines.planar_grasps(HAND, hand(18.0), depth[:0], poses[:0], CAMERA)
 
 
+def test_planar_grasps_min_height_drops_peaks_on_the_bare_table(cube_scenes):
+    sc, depth, poses = cube_scenes
+    res = pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2)
+    z = res.grasp.position[..., 2]
+    assert np.all(z[res.found] > 0.01)  # the peaks are on the cube, above the table
+    low = pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2, min_height_m=0.01)
+    np.testing.assert_array_equal(low.found, res.found)
+    np.testing.assert_array_equal(low.choice, res.choice)
+    high = pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2, min_height_m=float(z.max()) + 1e-3)
+    assert not high.found.any() and list(high.reason) == [pipelines.REASON_LOW] * 2
+    # a slot below the height is skipped for the next one above it
+    mid = float(np.min(z[0])) + 1e-4
+    if z[0, 0] < mid <= z[0, 1]:
+        assert pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2, min_height_m=mid).choice[0] == 1
+    with pytest.raises(GGError, match="min_height_m"):
+        pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, min_height_m=float("nan"))
+
+
 def test_planar_grasps_per_image_scales_match_one_scale_at_a_time(cube_scenes):
     sc, depth, poses = cube_scenes
     both = pipelines.planar_grasps(HAND, hand(18.0), depth, poses, CAMERA, k=2, scale=np.array([1.0, 0.5]))

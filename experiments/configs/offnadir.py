@@ -51,6 +51,8 @@ class Config:
     candidates: int = 64  # the analytic baseline's antipodal candidates per scene (gg.sim.baselines)
     threshold: float = 0.2  # peak quality threshold (both pipelines)
     clearance_check: bool = False  # planar pipelines: skip peaks whose gripper hits the table
+    min_height_mm: float = 0.0  # planar pipelines: > 0 skips peaks whose grasp point is lower above the table
+    # (gg.pipelines.planar_grasps min_height_m: a peak on the bare table); 0 keeps every peak
     view: str = "entropy"  # orthographic view selection
     padding: int = 125  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
     # results/offnadir_padding_val; the thesis evaluation used 80, too large an object for the shipped weights)
