@@ -48,6 +48,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gg.nets import GGCNN, apply, init, load_keras  # noqa: E402
+from gg.image import gaussian_kernel1d  # noqa: E402
 from gg.nets import postprocess as pp  # noqa: E402
 from gg.provenance import machine_info  # noqa: E402
 
@@ -106,7 +107,7 @@ def make_torch_strong(params, device: str, *, compile_mode: str | None):
     head_w = torch.from_numpy(np.asarray(params["head"]["kernel"]).transpose(3, 2, 0, 1).copy()).to(dev)
     head_w = head_w.contiguous(memory_format=torch.channels_last)
     head_b = torch.from_numpy(np.array(params["head"]["bias"])).to(dev)
-    g2, g1 = (torch.from_numpy(pp.gaussian_kernel1d(s).astype(np.float32)).to(dev) for s in SIGMAS[1:])
+    g2, g1 = (torch.from_numpy(gaussian_kernel1d(s).astype(np.float32)).to(dev) for s in SIGMAS[1:])
 
     def net(x):
         for layer, kern, bias in layers:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 from concurrent.futures import ThreadPoolExecutor
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +26,8 @@ from jax import lax
 
 from gg.checks import (as_array, as_float, as_int, check_float_dtype, check_image_size, is_traced, raise_for_report,
                        value_report)
-from gg.image import FILL_SMOOTH_ITERATIONS, fill_holes, invalid_mask
+from gg.image import (FILL_SMOOTH_ITERATIONS, PAD_MODE, Mode, atan2, fill_holes, gaussian_filter, invalid_mask,
+                      max_filter)
 from gg.nets.arch import Arch, apply, init
 from gg.nets.ensemble import check_network, forward as network_forward
 from gg.types import GGError, GraspMaps, PixelGrasps, Params
@@ -34,9 +35,6 @@ from gg.types import GGError, GraspMaps, PixelGrasps, Params
 WIDTH_SCALE_PX = 150.0  # the width head regresses width_px / 150 (docs/original_code.md §2.1)
 MAX_SIGMA_PX = 50.0  # Gaussian σ cap: the kernel's radius is 4σ and its trace grows with it
 MAX_K = 1000  # peaks per image: each costs one pass over the image
-Mode = Literal["nearest", "reflect", "mirror", "constant", "wrap"]
-_PAD_MODE = {"nearest": "edge", "reflect": "symmetric", "mirror": "reflect", "constant": "constant",
-             "wrap": "wrap"}  # scipy.ndimage mode -> numpy/jnp.pad mode
 
 
 class Preprocessed(NamedTuple):
@@ -110,64 +108,6 @@ def _preprocess_batch(depth_m: jax.Array) -> Preprocessed:
 
 # --------------------------------------------------------------------------- smoothing
 
-def gaussian_kernel1d(sigma: float, truncate: float = 4.0) -> np.ndarray:
-    """scipy.ndimage's 1-D Gaussian: radius int(truncate·σ + 0.5), normalised to sum 1."""
-    radius = int(truncate * float(sigma) + 0.5)
-    x = np.arange(-radius, radius + 1, dtype=np.float64)
-    phi = np.exp(-0.5 / (float(sigma) ** 2) * x ** 2)
-    return phi / phi.sum()
-
-
-def gaussian_filter(img: jax.Array, sigma: float, *, mode: Mode = "nearest", truncate: float = 4.0) -> jax.Array:
-    """`scipy.ndimage.gaussian_filter(img, sigma, mode=mode, truncate=truncate)` for (H, W) images.
-
-    Separable, with scipy's kernel and border modes. The default mode 'nearest' is that of
-    `skimage.filters.gaussian`, which the original post-processing calls. σ = 0 returns img.
-
-    Args:
-      img: (H, W) float32.
-      sigma: standard deviation in pixels (Python float; static).
-    """
-    if sigma == 0:
-        return img
-    if sigma < 0:
-        raise GGError(f"Gaussian sigma must be >= 0, got {sigma}")
-    if mode not in _PAD_MODE:
-        raise GGError(f"unknown border mode {mode!r}; use one of {', '.join(_PAD_MODE)}")
-    weights = gaussian_kernel1d(sigma, truncate).astype(np.float32)
-    r = (len(weights) - 1) // 2
-    for axis in (0, 1):
-        n = img.shape[axis]
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (r, r)
-        p = jnp.pad(img, pad, mode=_PAD_MODE[mode])
-        img = sum(float(wi) * lax.slice_in_dim(p, i, i + n, axis=axis) for i, wi in enumerate(weights))
-    return img
-
-
-def atan2(y: jax.Array, x: jax.Array) -> jax.Array:
-    """`jnp.arctan2(y, x)` elementwise, float32, as a polynomial that vectorises.
-
-    XLA's CPU atan2 is a scalar libm call per element; this is Cephes' atanf (one reduction at
-    tan(π/8), a degree-9 odd polynomial) over min(|x|, |y|) / max(|x|, |y|), then the octant.
-    Within 3e-7 rad of the exact value, about XLA's own accuracy; signed zeros, infinities and
-    NaN as IEEE atan2.
-    """
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    hi, lo = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
-    t = jnp.where(hi == lo, 1.0, lo / jnp.where(hi == 0, 1.0, hi))  # in [0, 1]; inf/inf -> 1
-    t = jnp.where(hi == 0, 0.0, t)
-    big = t > 0.41421356237309503  # tan(π/8)
-    u = jnp.where(big, (t - 1.0) / (t + 1.0), t)
-    z = u * u
-    r = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1) * z * u + u
-    r = jnp.where(big, np.float32(np.pi / 4) + r, r)
-    r = jnp.where(ay > ax, np.float32(np.pi / 2) - r, r)
-    r = jnp.where(jnp.signbit(x), np.float32(np.pi) - r, r)
-    r = jnp.where(jnp.isnan(x) | jnp.isnan(y), jnp.nan, r)
-    return jnp.where(jnp.signbit(y), -r, r)
-
-
 def smooth_maps(maps: GraspMaps, *, sigma_quality: float = 2.0, sigma_angle: float = 2.0,
                 sigma_width: float = 1.0, mode: Mode = "nearest") -> SmoothedMaps:
     """Raw network maps of one image -> smoothed quality, angle and width in pixels.
@@ -188,36 +128,6 @@ def smooth_maps(maps: GraspMaps, *, sigma_quality: float = 2.0, sigma_angle: flo
 
 
 # --------------------------------------------------------------------------- peaks
-
-def max_filter(img: jax.Array, radius: int) -> jax.Array:
-    """Max over each pixel's (2r+1)² window clipped to the image, for (H, W) float images.
-
-    Equal to scipy's `maximum_filter` with mode 'nearest' (replicated edge pixels are already
-    inside the clipped window) and to a (2r+1)² `lax.reduce_window` max with -inf padding. Separable,
-    with window maxima by doubling: ~log2(2r+1) max ops per axis instead of (2r+1)².
-
-    Args:
-      img: (H, W) float.
-      radius: r, pixels (static).
-    """
-    size = 2 * radius + 1
-    for axis in (0, 1):
-        n = img.shape[axis]
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (radius, radius)
-        p = jnp.pad(img, pad, constant_values=-jnp.inf)
-        m, width = p, 1
-        while 2 * width <= size:
-            m = jnp.maximum(m, jnp.concatenate([lax.slice_in_dim(m, width, None, axis=axis),
-                                                jnp.full_like(lax.slice_in_dim(m, 0, width, axis=axis),
-                                                              -jnp.inf)], axis=axis))
-            width *= 2
-        # m[i] = max p[i : i + width] with size/2 < width <= size: two overlapping pieces.
-        out = jnp.maximum(lax.slice_in_dim(m, 0, n, axis=axis),
-                          lax.slice_in_dim(m, size - width, size - width + n, axis=axis))
-        img = out
-    return img
-
 
 def peak_local_max(img: jax.Array, *, k: int = 1, min_distance: int = 20, threshold: float = 0.2,
                    border: int | None = None) -> Peaks:
@@ -406,8 +316,8 @@ def _check_inputs(arch: Arch, params: Params, depth_m) -> tuple[jax.Array, bool]
 
 def _check_sigmas(sigma_quality, sigma_angle, sigma_width, mode) -> tuple[float, float, float]:
     """Finite σ in [0, MAX_SIGMA_PX] pixels and a known border mode."""
-    if not isinstance(mode, str) or mode not in _PAD_MODE:
-        raise GGError(f"unknown border mode {mode!r}; use one of {', '.join(_PAD_MODE)}")
+    if not isinstance(mode, str) or mode not in PAD_MODE:
+        raise GGError(f"unknown border mode {mode!r}; use one of {', '.join(PAD_MODE)}")
     return tuple(as_float(f"{name} (Gaussian sigma, pixels)", v, lo=0.0, hi=MAX_SIGMA_PX)
                  for name, v in (("sigma_quality", sigma_quality), ("sigma_angle", sigma_angle),
                                  ("sigma_width", sigma_width)))

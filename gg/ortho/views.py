@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from gg.geometry import dot_rows
-from gg.nets.postprocess import gaussian_filter, max_filter
+from gg.image import gaussian_filter, max_filter
 
 VIEW_NAMES = ("front", "side", "top")
 FRONT, SIDE, TOP = 0, 1, 2

@@ -11,6 +11,7 @@ from skimage.feature import peak_local_max as sk_peak_local_max
 from skimage.filters import gaussian as sk_gaussian
 
 import gg.nets as nets
+from gg import image
 from gg.nets import postprocess as pp
 from gg.nets.subpixel import conv_transpose_subpixel
 from gg.types import GGError, GraspMaps
@@ -67,46 +68,7 @@ def test_row_blocks_equal_the_whole_image_form(k, s, hk, shape, cells, monkeypat
     np.testing.assert_allclose(blocks, whole, atol=1e-4 * float(jnp.abs(whole).max()))
 
 
-def test_atan2_matches_numpy_with_ieee_special_values():
-    rng = np.random.default_rng(0)
-    y = rng.normal(size=20000).astype(np.float32) * np.float32(10.0) ** rng.integers(-6, 6, 20000)
-    x = rng.normal(size=20000).astype(np.float32) * np.float32(10.0) ** rng.integers(-6, 6, 20000)
-    special = [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0), (1.0, 0.0), (-1.0, -0.0), (np.inf, np.inf),
-               (-np.inf, 1.0), (np.inf, -np.inf), (2.0, -np.inf), (np.nan, 1.0), (1.0, np.nan), (3.0, 3.0),
-               (-2.0, 2.0)]
-    y = np.concatenate([y, np.float32([a for a, _ in special])])
-    x = np.concatenate([x, np.float32([b for _, b in special])])
-    got = np.asarray(jax.jit(pp.atan2)(y, x))
-    want = np.arctan2(y.astype(np.float64), x.astype(np.float64))
-    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
-    np.testing.assert_allclose(got[~np.isnan(want)], want[~np.isnan(want)], rtol=0, atol=3e-7)
-    np.testing.assert_array_equal(np.signbit(got[-len(special):]), np.signbit(want[-len(special):]))
-
-
 # --------------------------------------------------------------------------- smoothing and peaks
-
-
-@pytest.mark.parametrize("mode", ["nearest", "reflect"])
-@pytest.mark.parametrize("sigma", [1.0, 2.0, 5.0])
-def test_gaussian_matches_scipy(mode, sigma):
-    img = np.random.default_rng(0).normal(size=(40, 53)).astype(np.float32)
-    got = np.asarray(jax.jit(lambda x: pp.gaussian_filter(x, sigma, mode=mode))(jnp.asarray(img)))
-    np.testing.assert_allclose(got, ndi.gaussian_filter(img.astype(np.float64), sigma, mode=mode), atol=1e-5)
-
-
-def test_gaussian_default_mode_is_skimage_filters_gaussian():
-    # The original post-processing calls skimage.filters.gaussian(…, preserve_range=True).
-    img = np.random.default_rng(1).normal(size=(30, 30)).astype(np.float32)
-    np.testing.assert_allclose(jax.jit(lambda x: pp.gaussian_filter(x, 2.0))(jnp.asarray(img)),
-                               sk_gaussian(img, 2.0, preserve_range=True), atol=1e-5)
-    np.testing.assert_array_equal(pp.gaussian_filter(jnp.asarray(img), 0.0), img)
-
-
-@pytest.mark.parametrize("radius", [1, 3, 20])
-def test_max_filter_matches_scipy(radius):
-    img = np.random.default_rng(radius).normal(size=(47, 61)).astype(np.float32)
-    np.testing.assert_array_equal(jax.jit(lambda x: pp.max_filter(x, radius))(jnp.asarray(img)),
-                                  ndi.maximum_filter(img, size=2 * radius + 1, mode="nearest"))
 
 
 def _peaks_np(pk):
@@ -203,29 +165,19 @@ def test_preprocess_matches_reference_npz(shared_weights):
         np.testing.assert_allclose(out.net_input, want, atol=1e-6)
 
 
-def test_fill_holes():
+def test_preprocess_fills_holes():
     rng = np.random.default_rng(0)
-    d = (0.6 + 0.1 * ndi.gaussian_filter(rng.random((64, 80)), 4)).astype(np.float32)
-    holes = np.zeros_like(d, bool)
-    holes[10:30, 20:50] = True
-    holes[rng.random(d.shape) < 0.05] = True
-    bad = d.copy()
-    bad[holes] = np.nan
+    bad = (0.6 + 0.1 * ndi.gaussian_filter(rng.random((64, 80)), 4)).astype(np.float32)
+    bad[10:30, 20:50] = np.nan
     bad[0, 0], bad[5, 5], bad[6, 6] = 0.0, np.inf, -1.0
-    holes[0, 0] = holes[5, 5] = holes[6, 6] = True
-    np.testing.assert_array_equal(pp.invalid_mask(jnp.asarray(bad)), holes)
-    fill = jax.jit(pp.fill_holes)
-    filled = np.asarray(fill(jnp.asarray(bad), jnp.asarray(holes)))
-    np.testing.assert_array_equal(filled[~holes], d[~holes])  # valid pixels untouched
-    assert np.isfinite(filled).all()
-    assert d[~holes].min() <= filled[holes].min() and filled[holes].max() <= d[~holes].max()
-    # The surface is smooth, so the fill is close to the truth (Laplace fill of a smooth field).
-    assert np.abs(filled - d)[holes].max() < 0.02
-    # A constant image is filled exactly.
-    c = np.where(holes, np.nan, 0.7).astype(np.float32)
-    np.testing.assert_allclose(fill(jnp.asarray(c), jnp.asarray(holes)), 0.7, rtol=1e-6)
     pre = jax.jit(pp.preprocess_depth)(jnp.asarray(bad))
     assert bool(pre.ok) and np.isfinite(np.asarray(pre.net_input)).all()
+
+
+def test_image_ops_keep_their_postprocess_names():
+    # gg.image holds them; gg.nets.postprocess.<name> is the same function.
+    for name in ("atan2", "fill_holes", "gaussian_filter", "invalid_mask", "max_filter"):
+        assert getattr(pp, name) is getattr(image, name)
 
 
 def test_preprocess_all_invalid_status():
