@@ -25,6 +25,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from gg.io import json_safe  # gg.cli.json_safe: the commands' strict JSON
+
 
 class Command(NamedTuple):
     help: str
@@ -703,18 +705,6 @@ def write_overlay(path: str | Path, depth_m: np.ndarray, quality: np.ndarray, co
     return path
 
 
-def json_safe(x):
-    """`x` with every non-finite float (NaN, ±inf) replaced by None, so that `json.dumps(...,
-    allow_nan=False)` writes valid JSON (null) instead of NaN/Infinity."""
-    if isinstance(x, dict):
-        return {k: json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [json_safe(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def standard_poses(depth: np.ndarray, grasps, cam: CameraInfo, extrinsics: np.ndarray | None) -> dict:
     """Metric 6-DoF poses of every grasp slot, in the standard form of `docs/predict_json.md`.
 
@@ -820,9 +810,14 @@ def _train_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--augment", action="store_true", help="random rotation/zoom per example (gg.data.augment)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--init-from", default="", metavar="PATH_OR_NAME",
+                   help="fine-tune: start from these weights instead of a fresh init: a gg .msgpack checkpoint, a "
+                        "Keras GG-CNN .hdf5, or a model name (rss: the published RSS 2018 GG-CNN from "
+                        "shared/weights; ggcnn, ggcnn_plus: the shipped weights). Their architecture must be "
+                        "--arch's (default ggcnn; it is never taken from the weights)")
     p.add_argument("--allow-changed", default="", metavar="NAME,...",
                    help="resume although these settings differ from the stored run's (data_digest: the dataset's "
-                        "content)")
+                        "content; init_from, init_digest: the start weights' name or path and content)")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -833,7 +828,7 @@ def _train(args: argparse.Namespace) -> int:
     if not Path(args.data).is_file():
         raise _error(f"dataset not found: {args.data}")
     config = TrainConfig(data=args.data, out_dir=args.out, arch=args.arch, epochs=args.epochs, seed=args.seed,
-                         batch_size=args.batch_size, augment=args.augment)
+                         batch_size=args.batch_size, augment=args.augment, init_from=args.init_from)
     config.resolved_arch()  # unknown names fail before any work
     from gg.progress import emit
 

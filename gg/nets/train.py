@@ -8,8 +8,9 @@ root), batch size 4.
 Two levels of API:
 - `fit` / `evaluate`: in-process, no files (the beam search trains many children with them).
 - `train(config)`: a full run from an HDF5 dataset with one checkpoint per epoch in
-  `config.out_dir`; rerunning it after an interruption resumes from the last checkpoint
-  and ends with the same params as an uninterrupted run.
+  `config.out_dir`, from a fresh init or from given weights (`TrainConfig.init_from`:
+  fine-tuning); rerunning it after an interruption resumes from the last checkpoint and ends
+  with the same params as an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from gg.data.h5 import read_dataset
 from gg.data.labels import make_training_batch
 from gg.data.metrics import grasp_match_batch
 from gg.data.rect import grasps_to_corners
-from gg.nets.arch import Arch, check_params, get_arch, init
+from gg.nets.arch import ARCHS, Arch, check_params, get_arch, init
 from gg.nets.arch import apply
 from gg.nets.postprocess import predict_grasp
 from gg.rundir import tree_digest
@@ -370,6 +371,17 @@ class TrainConfig:
     out_dir: where `last.msgpack` (resume point, with optimizer state) and `best.msgpack`
         (best validation IoU, params only) are written.
     arch: an architecture name (`gg.nets.ARCHS`) or an `Arch` value.
+    init_from: "" (the default) starts from `gg.nets.init` with a key drawn from `seed`.
+        Otherwise the run starts from these weights (fine-tuning; `load_start_weights`): a model
+        name in `INIT_MODELS` ("rss", the published RSS 2018 GG-CNN found as
+        `gg.nets.weights.load_model` finds it; "ggcnn", "ggcnn_plus", the shipped weights) or a
+        weights file (a gg `.msgpack` checkpoint, or a Keras GG-CNN `.hdf5`/`.h5`). Rule: the
+        start weights' architecture must equal `arch` (layers, head kernel and padding; names
+        aside). `arch` is never taken from the weights, also when it is left at its default
+        "ggcnn": weights of another architecture are refused with a message naming both, so the
+        architecture a run trains is always the one its config names. Everything else (the
+        validation split, the shuffles, the optimizer starting from a zero state) is as in a
+        fresh run with the same seed.
     """
 
     data: str
@@ -382,19 +394,99 @@ class TrainConfig:
     augment: bool = False
     val_fraction: float = 0.2
     n_grasps: int = 1
+    init_from: str = ""
 
     def resolved_arch(self) -> Arch:
         return self.arch if isinstance(self.arch, Arch) else get_arch(self.arch)
 
     def to_dict(self) -> dict:
-        """JSON-normal dict (tuples as lists), as it reads back from a checkpoint."""
+        """JSON-normal dict (tuples as lists), as it reads back from a checkpoint.
+
+        "init_from" is left out when it is "": a fresh-init run stores the config that runs made
+        before the field existed store, so their run folders resume and their checkpoints match.
+        """
         d = dataclasses.asdict(self)
         d["arch"] = self.arch.to_dict() if isinstance(self.arch, Arch) else self.arch
+        if d["init_from"] == "":
+            del d["init_from"]
         return json.loads(json.dumps(d))
 
 
+INIT_MODELS = ("rss", "ggcnn", "ggcnn_plus")  # the names `init_from` reads with gg.nets.weights.load_model
+
+
+def _structure(arch: Arch) -> Arch:
+    """`arch` without its name: what decides which params fit it and what they compute."""
+    return dataclasses.replace(arch, name="")
+
+
+def _describe(arch: Arch) -> str:
+    return f"{arch.name or 'unnamed'} ({arch}, head kernel {arch.head_kernel} {arch.head_padding})"
+
+
+def load_start_weights(init_from: str, arch: Arch, *, default_arch: bool = False) -> tuple[Params, str]:
+    """The params a run fine-tunes from (`TrainConfig.init_from`), checked against its architecture.
+
+    Args:
+      init_from: a name in `INIT_MODELS`, read with `gg.nets.weights.load_model` ("rss" needs the
+        published Keras file: `gg.nets.weights.rss_weights_path()`, i.e. `$GG_SHARED/weights` or
+        `shared/weights` beside the checkout); anything else is a weights file for
+        `gg.nets.weights.load_weights` (a gg `.msgpack` checkpoint, of which only the params are
+        used, or a Keras GG-CNN `.hdf5`/`.h5`). A name wins over a file of that name in the working
+        folder (give the file as ./ggcnn).
+      arch: the run's architecture; the weights' must equal it (names aside), never replace it.
+      default_arch: `arch` is TrainConfig's default, not the user's choice (said in the refusal).
+
+    Returns:
+      (params, digest): a float32 param pytree fitting `arch` (the shapes `gg.nets.init` gives),
+      and `gg.rundir.tree_digest(params)`, the start weights' identity stored with the run.
+
+    Raises:
+      GGError, each naming init_from: neither a model name nor an existing file, an unreadable or
+        non-gg file, an ensemble (training starts from one network), weights of another
+        architecture (both named), params that do not fit `arch`, or NaN / inf params.
+    """
+    from gg.checks import raise_for_report  # pylint: disable=import-outside-toplevel
+    from gg.nets.ensemble import members  # pylint: disable=import-outside-toplevel
+    from gg.nets.weights import load_model, load_weights, rss_weights_path  # pylint: disable=import-outside-toplevel
+
+    what = f"init_from {init_from!r}"
+    if not isinstance(init_from, str) or not init_from:
+        raise GGError(f"init_from must be a non-empty string (a weights file or one of {', '.join(INIT_MODELS)}), "
+                      f"got {init_from!r}")
+    if init_from not in INIT_MODELS and not Path(init_from).is_file():
+        raise GGError(f"{what}: weights file not found, and not a model name ({', '.join(INIT_MODELS)})")
+    if init_from == "rss" and not rss_weights_path().is_file():
+        raise GGError(f"{what}: the published RSS weights are not at {rss_weights_path()}; put the shared/ folder "
+                      "(its weights/) beside the checkout, set GG_SHARED to it, or give the .hdf5 file's path")
+    try:
+        got, params = load_model(init_from) if init_from in INIT_MODELS else load_weights(init_from)
+    except GGError as e:
+        raise GGError(f"{what}: {e}") from None
+    m = members(got, params)
+    if m:
+        raise GGError(f"{what} holds an ensemble of {m} networks; training starts from one network "
+                      "(gg.nets.ensemble.unstack it and save one member)")
+    if _structure(got) != _structure(arch):
+        default = (" (TrainConfig's default; the architecture is never taken from init_from)"
+                   if default_arch else "")
+        fix = f"set arch to {got.name} (gg train --arch {got.name})" if got.name in ARCHS else \
+            "set arch to the weights' Arch value"
+        raise GGError(f"{what} holds weights of architecture {_describe(got)}, but the run's arch is "
+                      f"{_describe(arch)}{default}; {fix}, or start from weights of {arch.name or 'that arch'}")
+    try:
+        check_params(arch, params)
+        raise_for_report(all(bool(np.isfinite(np.asarray(l)).all()) for l in jax.tree.leaves(params)), (),
+                         batched=True, check_depth=False)
+    except GGError as e:
+        raise GGError(f"{what}: {e}") from None
+    params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), params)
+    return params, tree_digest(params)
+
+
 # Settings that may change between an interrupted run and its resumption. The dataset's path may
-# too: its content is what is compared ("data_digest", stored with the run's config).
+# too: its content is what is compared ("data_digest", stored with the run's config). The start
+# weights' name or path ("init_from") and their content ("init_digest") are both compared.
 _RESUMABLE = {"epochs", "out_dir", "data"}
 
 
@@ -415,10 +507,14 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
           progress: bool = False, allow_changed: Sequence[str] = ()) -> Checkpoint:
     """Run (or resume) a full training run with a checkpoint after every epoch.
 
-    If `config.out_dir` holds `last.msgpack` from a run with the same settings and a dataset of
-    the same content (`gg.rundir.tree_digest` of depth, rects and rect_valid), training
-    continues from it (params, optimizer state, RNG key, history) and reaches the same final
-    params as an uninterrupted run. Checkpoints are written atomically (tmp + os.replace).
+    A new run starts from `gg.nets.init` or, with `config.init_from`, from those weights
+    (`load_start_weights`: their architecture must be `config.arch`). If `config.out_dir` holds
+    `last.msgpack` from a run with the same settings, a dataset of the same content
+    (`gg.rundir.tree_digest` of depth, rects and rect_valid) and the same start weights (name or
+    path and content), training continues from it (params, optimizer state, RNG key, history),
+    not from the start weights, and reaches the same final params as an uninterrupted run. The
+    start weights must stay readable while a run is resumed (their digest is compared), as the
+    dataset must. Checkpoints are written atomically (tmp + os.replace).
 
     Args:
       config: the run's settings.
@@ -430,20 +526,29 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
         a resume may change: an explicit override of the refusal.
 
     Returns:
-      The final Checkpoint (arch, params, opt_state, config, meta with "epoch", "history").
+      The final Checkpoint (arch, params, opt_state, config, meta with "epoch", "history"). Its
+      config (stored in every checkpoint of the run) is `config.to_dict()` plus "data_digest",
+      and with init_from also "init_digest" (`tree_digest` of the start params).
 
     Raises:
-      GGError: bad settings (`check_settings`), an unreadable dataset, a resume folder holding
-        another run (other settings or other data content, each named), or a diverged loss.
+      GGError: bad settings (`check_settings`), unusable start weights (`load_start_weights`), an
+        unreadable dataset, a resume folder holding another run (other settings, other data
+        content or other start weights, each named), or a diverged loss.
     """
     if not isinstance(config, TrainConfig):
         raise GGError(f"config must be a gg.nets.train.TrainConfig, got {type(config).__name__}")
     check_settings(batch_size=config.batch_size, lr=config.lr, epochs=config.epochs, n_grasps=config.n_grasps,
                    val_fraction=config.val_fraction)
     arch = config.resolved_arch()
+    start_params = None
+    if config.init_from != "":
+        default_arch = config.arch == TrainConfig.arch
+        start_params, start_digest = load_start_weights(config.init_from, arch, default_arch=default_arch)
     out = Path(config.out_dir)
     data = read_dataset(config.data)
     cfg = {**config.to_dict(), "data_digest": tree_digest((data.depth, data.rects, data.rect_valid))}
+    if start_params is not None:
+        cfg["init_digest"] = start_digest
     opt = make_optimizer(config.lr)
     last = out / LAST
     k_init, k_split, run_key = jax.random.split(jax.random.key(config.seed), 3)
@@ -453,15 +558,17 @@ def train(config: TrainConfig, *, callback: Callable[[dict], None] | None = None
         diff = sorted(k for k in (cfg.keys() | old.keys()) - _RESUMABLE - set(allow_changed)
                       if old.get(k) != cfg.get(k))
         if diff:
+            init_note = "; init_digest is the content of the start weights (init_from)" \
+                if {"init_from", "init_digest"} & set(diff) else ""
             raise GGError(f"{out} holds a run with different settings ({', '.join(diff)}; data_digest is the "
-                          f"dataset's content); use a new output folder, the same settings, or allow the change "
-                          f"by name (--allow-changed {','.join(diff)})")
+                          f"dataset's content{init_note}); use a new output folder, the same settings, or allow "
+                          f"the change by name (--allow-changed {','.join(diff)})")
         if ck.arch.layers != arch.layers or ck.arch.head_kernel != arch.head_kernel:
             raise GGError(f"{last} holds architecture {ck.arch}, not {arch}")
         params, opt_state, meta = ck.params, ck.opt_state, ck.meta
         run_key = jax.random.wrap_key_data(jnp.asarray(meta["rng_key"], jnp.uint32))
     else:
-        params = init(k_init, arch)
+        params = init(k_init, arch) if start_params is None else start_params
         opt_state = opt.init(params)
         meta = {"epoch": 0, "history": [], "best_val_iou": None,
                 "rng_key": np.asarray(jax.random.key_data(run_key)).tolist()}
