@@ -431,12 +431,16 @@ def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str
     if model.arch is None:  # the analytic baseline: no peaks, no threshold
         knobs = dict(candidates=cfg.candidates)
         if pipeline == "ortho":
-            knobs.update(padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed,
-                         settings=dataclasses.asdict(ortho_settings(cfg)))
+            settings = dataclasses.asdict(ortho_settings(cfg))
+            if not settings["tta"]:  # absent when off, so that rows made before this field still load
+                del settings["tta"]
+            knobs.update(padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
     elif pipeline == "ortho":
         settings = dataclasses.asdict(ortho_settings(cfg))
         if settings["collision"] == "jaws":  # absent for the rule of the rows made before this field
             del settings["collision"]  # existed, so that they still load
+        if not settings["tta"]:  # likewise
+            del settings["tta"]
         knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
     else:
         knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)

@@ -72,6 +72,8 @@ class OrthoSettings:
     sigma_quality, sigma_angle, sigma_width, min_distance, threshold: network post-processing
         (`gg.nets.postprocess`; the defaults are PyTorch GG-CNN's, the thesis used σ_q = 5, no
         angle smoothing).
+    tta: average the network's maps over the eight flips and quarter turns of each view
+        (`gg.nets.tta`) before smoothing: eight network passes a view.
     """
 
     size: int = 300
@@ -94,6 +96,7 @@ class OrthoSettings:
     sigma_width: float = 1.0
     min_distance: int = 20
     threshold: float = 0.2
+    tta: bool = False
 
 
 class OrthoScene(NamedTuple):
@@ -222,7 +225,7 @@ def view_grasps(arch: Arch, params: Params, image: jax.Array, *, k: int, setting
     """
     s = settings
     x = jnp.clip(image - jnp.mean(image), -1.0, 1.0)
-    raw = network_forward(arch, params, x[None, :, :, None])
+    raw = network_forward(arch, params, x[None, :, :, None], tta=s.tta)
     maps = smooth_maps(jax.tree.map(lambda a: a[0], raw), sigma_quality=s.sigma_quality,
                        sigma_angle=s.sigma_angle, sigma_width=s.sigma_width)
     return grasps_from_maps(maps, k=k, min_distance=s.min_distance, threshold=s.threshold)
