@@ -148,13 +148,16 @@ def test_bad_data_is_gg_error(data):
         T.fit(TINY, params, (data.depth[0], data.rects, data.rect_valid), epochs=1, key=jax.random.key(0))
 
 
-@pytest.fixture(scope="module")
-def dataset_file(tmp_path_factory):
-    # 13 images, val_fraction 0.2 -> 10 train + 3 val: the shapes the tests above compiled for.
+def tiny_dataset(path):
+    """13 images, val_fraction 0.2 -> 10 train + 3 val: the shapes the tests above compiled for."""
     d = _scene(np.random.default_rng(1), 13)
-    path = tmp_path_factory.mktemp("ds") / "tiny.h5"
     return write_dataset(path, np.asarray(d.depth), np.asarray(d.rects), np.asarray(d.rect_valid),
                          meta={"source": "synthetic test boxes"})
+
+
+@pytest.fixture(scope="module")
+def dataset_file(tmp_path_factory):
+    return tiny_dataset(tmp_path_factory.mktemp("ds") / "tiny.h5")
 
 
 def test_kill_and_resume_gives_same_params(tmp_path, dataset_file):

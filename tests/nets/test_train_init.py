@@ -12,14 +12,13 @@ import numpy as np
 import pytest
 
 from gg import cli
-from gg.data.h5 import write_dataset
 from gg.nets import train as T
 from gg.nets.arch import NARROW, init
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.nets.ensemble import stack
 from gg.rundir import tree_digest
 from gg.types import GGError
-from test_train import TINY, _np_params, _scene  # the shallow net on 64 px images of test_train
+from test_train import TINY, _np_params, tiny_dataset  # the shallow net on 64 px images of test_train
 
 REPO = Path(__file__).resolve().parents[2]
 # The last commit whose gg/nets/train.py had no init_from: the reference for fresh-init runs.
@@ -31,11 +30,7 @@ OLD_CONFIG_KEYS = {"data", "out_dir", "arch", "epochs", "seed", "batch_size", "l
 
 @pytest.fixture(scope="module")
 def dataset_file(tmp_path_factory):
-    # As test_train's: 13 images, val_fraction 0.2 -> 10 train + 3 val.
-    d = _scene(np.random.default_rng(1), 13)
-    path = tmp_path_factory.mktemp("ds") / "tiny.h5"
-    return write_dataset(path, np.asarray(d.depth), np.asarray(d.rects), np.asarray(d.rect_valid),
-                         meta={"source": "synthetic test boxes"})
+    return tiny_dataset(tmp_path_factory.mktemp("ds") / "tiny.h5")
 
 
 @pytest.fixture(scope="module")
