@@ -589,6 +589,36 @@ def straight_in_val_section(results: Path, shipped) -> list[str]:
     return lines
 
 
+def ortho_tta_section(results: Path, shipped) -> list[str]:
+    """Test-time augmentation of the orthographic views (`OrthoSettings.tta`), on validation objects."""
+    lines = ["## 2f. Test-time augmentation in the orthographic pipeline, on validation objects", ""]
+    base = "python experiments/offnadir.py --split val --elevations 60 30 --pipelines ortho --models ggcnn_plus " \
+           "--backend c --view top"
+    off, on = (load(results / "ortho_tta_val" / f"{n}.json") for n in ("top_notta", "top_tta"))
+    if off is None or on is None:
+        return lines + [not_run(f"{base} --out results/ortho_tta_val/top_notta; {base} --ortho "
+                                "'{\"tta\": true}' --out results/ortho_tta_val/top_tta"), ""]
+    meta = off.get("meta", {})
+    digests = {m: w.get("digest", "?") for m, w in meta.get("weights", {}).items()}
+    lines += [provenance(off, "experiments/offnadir.py", "ortho_tta_val/top_notta.json"),
+              provenance(on, "experiments/offnadir.py", "ortho_tta_val/top_tta.json"), weights_line(digests, shipped),
+              f"- {meta.get('n_scenes', NOT_RECORDED)} scenes of validation objects a cell, the same scenes and "
+              "trial keys in both files; view rule `top`; `tta` = each view's maps averaged over its eight flips "
+              "and quarter turns; Δ = with − without, paired per scene. TTA stays off (it does not help here).", ""]
+    rows_on = {r["key"]: r for r in on.get("rows", [])}
+    body = []
+    for r in sorted(off.get("rows", []), key=lambda r: -float(r["elevation"])):
+        t = rows_on.get(r["key"])
+        if t is None:
+            continue
+        a = [x["success"] for x in on.get("per_scene", {}).get(r["key"], [])]
+        b = [x["success"] for x in off.get("per_scene", {}).get(r["key"], [])]
+        body.append([MODELS.get(r["model"], r["model"]), f"{float(r['elevation']):g}°", rate_cell(r["success"], r["n"]),
+                     rate_cell(t["success"], t["n"]), delta_cell(a, b) if a and len(a) == len(b) else "—"])
+    lines += table(["model", "elev.", "without TTA", "with TTA", "Δ (95 % CI)"], body)
+    return lines + [""]
+
+
 def ablation_section(results: Path, shipped) -> list[str]:
     """Issue 20 item 3: each deviation from the thesis put back on its own, on validation objects."""
     lines = ["## 2c. Ablations: our deviations from the thesis's orthographic pipeline, one at a time", ""]
@@ -933,6 +963,7 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += ablation_section(results, shipped)
     lines += padding_section(results, shipped)
     lines += straight_in_val_section(results, shipped)
+    lines += ortho_tta_section(results, shipped)
     lines += view_select_section(data["view_select"], shipped)
     lines += scale_section(data["scale"], shipped)
     for source in CANDIDATES:
