@@ -15,7 +15,7 @@ from typing import Any
 def unique_tmp(path: str | Path) -> Path:
     """A temporary name next to `path` that no other writer uses: hidden, with this process's id, the
     time in ns and a random token, and `path`'s suffix (so that writers choosing a format by suffix,
-    e.g. matplotlib's savefig, still do). Write it, then `os.replace` it onto `path`."""
+    e.g. matplotlib's savefig, still do). Write it, then `commit_tmp` it onto `path`."""
     path = Path(path)
     return path.with_name(f".{path.name}.{os.getpid()}.{time.time_ns()}.{secrets.token_hex(4)}.tmp{path.suffix}")
 
@@ -53,7 +53,8 @@ def sweep_stale_tmp(path: str | Path) -> list[Path]:
 
     Rule: a sibling named `.{name}.{pid}.{ns}.{token}.tmp{suffix}` whose process id is not running on
     this machine is stale. A live process's temporary (possibly a concurrent writer's, or a new process
-    that reuses the pid) is kept, as is every other file.
+    that reuses the pid) is kept, as is every other file. (Two hosts writing one file on a shared file
+    system would see each other's writers as dead: the deleted writer's `os.replace` then fails loudly.)
     """
     path = Path(path)
     gone = []
