@@ -34,4 +34,8 @@ du -sh .whl .gpu .stable data 2>/dev/null
 # The device tool refuses a call whose tracked files plus carried folders exceed 64 MiB.
 total=$(( $(git ls-files -z | xargs -0 stat -c %s 2>/dev/null | awk '{s += $1} END {print s + 0}') + $(du -sb .whl .gpu .stable 2>/dev/null | awk '{s += $1} END {print s + 0}') ))
 echo "travels: $(( total / 1048576 )) MiB of the device call's 64 MiB (tracked files + .whl .gpu .stable)"
-(( total < 64 * 1048576 )) || echo "stage: over 64 MiB: move large tracked results out of the working tree for the call" >&2
+if (( total >= 64 * 1048576 )); then
+  echo "stage: over 64 MiB: move large tracked results out of the working tree for the call (and back after it);" \
+       "the largest (results/search_gpu is needed by part search):" >&2
+  git ls-files -z results | xargs -0 du -b 2>/dev/null | sort -rn | grep -v "results/search_gpu/" | head -12 >&2
+fi
