@@ -482,7 +482,8 @@ def latency_ms(models: dict, scenes, cfg: Config) -> dict:
 
 
 def plot_depth(searches: dict, path: Path) -> None:
-    """Score of the chosen path against depth, one panel per heuristic."""
+    """Score of the chosen path against depth (an unfinished search, without a path: the best score at
+    each depth so far), every scored node in grey, one panel per heuristic."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -494,10 +495,18 @@ def plot_depth(searches: dict, path: Path) -> None:
         for v, r in searches.items():
             if r.config.heuristic != h:
                 continue
-            pts = [(r.nodes[i].depth, r.nodes[i].score) for i in r.path if r.nodes[i].score is not None]
-            ax.plot(*zip(*pts), "o-", label=v)
             allp = [(n.depth, n.score) for n in r.nodes.values() if n.score is not None and n.kind != "retrain"]
-            ax.scatter(*zip(*allp), s=8, c="0.6", zorder=1)
+            pts = [(r.nodes[i].depth, r.nodes[i].score) for i in r.path if r.nodes[i].score is not None]
+            label = v
+            if not pts:  # unfinished: no chosen path yet
+                best = {}
+                for d, sc in allp:
+                    best[d] = max(sc, best.get(d, sc))
+                pts, label = sorted(best.items()), f"{v}: best at each depth (unfinished)"
+            if pts:
+                ax.plot(*zip(*pts), "o-", label=label)
+            if allp:
+                ax.scatter(*zip(*allp), s=8, c="0.6", zorder=1)
         ax.set_xlabel("depth (operators from the start model)")
         ax.set_ylabel({"iou": "validation IoU (held-out objects)",
                        "sim": "validation sim success (held-out objects)"}.get(h, h))
