@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 
 import gg.nets as nets
 from gg import checks
+from gg.image import PAD_MODE
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.data.h5 import read_dataset, write_dataset
 from gg.geometry import Intrinsics
@@ -102,7 +103,7 @@ def _int_outside(lo: int | None, hi: int | None):
 
 
 _bad_sigma = st.one_of(_bad_float, st.floats(max_value=-1e-6), st.floats(min_value=pp.MAX_SIGMA_PX + 1e-3))
-_bad_mode = st.one_of(st.text(max_size=8).filter(lambda s: s not in pp._PAD_MODE), st.integers(), st.none())
+_bad_mode = st.one_of(st.text(max_size=8).filter(lambda s: s not in PAD_MODE), st.integers(), st.none())
 
 _bad_setting = st.one_of(
     st.tuples(st.just("k"), _int_outside(1, pp.MAX_K)),
