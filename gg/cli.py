@@ -25,7 +25,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from gg.io import json_safe  # gg.cli.json_safe: the commands' strict JSON
+from gg.io import json_safe, strict_json  # noqa: F401  # gg.cli.json_safe: the commands' strict JSON
 
 
 class Command(NamedTuple):
@@ -795,7 +795,7 @@ def _predict(args: argparse.Namespace) -> int:
     corners = np.asarray(grasps_to_corners(pred.grasps))[np.asarray(pred.grasps.valid)]
     write_overlay(out, depth, pred.quality, corners)
     result["overlay"] = str(out)
-    print(json.dumps(json_safe(result), indent=2, allow_nan=False))
+    print(strict_json(result, indent=2))
     return 0
 
 
@@ -833,9 +833,9 @@ def _train(args: argparse.Namespace) -> int:
     from gg.progress import emit
 
     allow = [n.strip() for n in args.allow_changed.split(",") if n.strip()]
-    line = lambda d: json.dumps(json_safe(d), allow_nan=False)  # noqa: E731  # a NaN metric is null, valid JSON
-    ck = train(config, callback=lambda m: emit(line(m)), progress=not args.no_progress, allow_changed=allow)
-    print(line({"out": args.out, "epoch": ck.meta["epoch"], "best_val_iou": ck.meta.get("best_val_iou")}))
+    # a NaN metric is null: valid JSON
+    ck = train(config, callback=lambda m: emit(strict_json(m)), progress=not args.no_progress, allow_changed=allow)
+    print(strict_json({"out": args.out, "epoch": ck.meta["epoch"], "best_val_iou": ck.meta.get("best_val_iou")}))
     return 0
 
 
@@ -959,7 +959,7 @@ def _predict6d(args: argparse.Namespace) -> int:
               "object_to_frame": _vector(r.object_to_world), "seed": args.seed, "grasps": grasps}
     write_views_overlay(out, depth, pred, k, extrinsics)
     result["overlay"] = str(out)
-    print(json.dumps(json_safe(result), indent=2, allow_nan=False))
+    print(strict_json(result, indent=2))
     return 0
 
 
@@ -1108,7 +1108,7 @@ def _export(args: argparse.Namespace) -> int:
         if not err <= PARITY_TOL:
             raise _error(f"the exported model differs from JAX by {err:.3g} > {PARITY_TOL:g} (written to {out}); "
                          "report it with the jax2onnx and onnxruntime versions")
-    print(json.dumps(json_safe(result)))
+    print(strict_json(result))
     return 0
 
 
