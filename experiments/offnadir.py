@@ -67,7 +67,7 @@ from gg.progress import make_bar  # noqa: E402
 from gg.nets.pretrained import InferenceSettings, validated_settings  # noqa: E402
 from gg.nets.scale import scale_for_distance  # noqa: E402
 from gg.nets.weights import load_weights, rss_weights_path  # noqa: E402
-from gg.ortho import VIEW_NAMES, OrthoSettings  # noqa: E402
+from gg.ortho import VIEW_NAMES, OrthoSettings, settings_record  # noqa: E402
 from gg.pipelines import (NO_GRASP, SceneGrasps, ortho_analytic_grasps, ortho_grasps, planar_grasps,  # noqa: E402
                           scene_grasps, sim_success)
 from gg.sim.baselines import analytic_choice, sample_image_candidates  # noqa: E402
@@ -431,16 +431,12 @@ def prediction_settings(cfg: Config, sc_digest: str, model: Model, pipeline: str
     if model.arch is None:  # the analytic baseline: no peaks, no threshold
         knobs = dict(candidates=cfg.candidates)
         if pipeline == "ortho":
-            settings = dataclasses.asdict(ortho_settings(cfg))
-            if not settings["tta"]:  # absent when off, so that rows made before this field still load
-                del settings["tta"]
-            knobs.update(padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
+            knobs.update(padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed,
+                         settings=settings_record(ortho_settings(cfg)))
     elif pipeline == "ortho":
-        settings = dataclasses.asdict(ortho_settings(cfg))
+        settings = settings_record(ortho_settings(cfg))
         if settings["collision"] == "jaws":  # absent for the rule of the rows made before this field
             del settings["collision"]  # existed, so that they still load
-        if not settings["tta"]:  # likewise
-            del settings["tta"]
         knobs.update(view=cfg.view, padding=cfg.padding, ortho_batch=cfg.ortho_batch, seed=cfg.seed, settings=settings)
     else:
         knobs.update(clearance_check=cfg.clearance_check, net_batch=cfg.net_batch)

@@ -253,10 +253,9 @@ def _ortho_settings(cfg: Config):
 
 
 def _ortho_settings_dict(cfg: Config) -> dict:
-    d = dataclasses.asdict(_ortho_settings(cfg))
-    if not d["tta"]:  # absent when off, so that cells made before this field still load
-        del d["tta"]
-    return json.loads(json.dumps(d, default=str))
+    from gg.ortho import settings_record
+
+    return json.loads(json.dumps(settings_record(_ortho_settings(cfg)), default=str))
 
 
 def compute_cell(arch, params, scenes, depth, poses, camera, key, cfg: Config) -> dict:

@@ -10,10 +10,10 @@ from gg.ortho.grasp import Jaws
 from gg.ortho.pipeline import (COLLISIONS, EMPTY_OBJECT, NO_DEPTH, NO_GRASP, NO_PLANE, OK, OUTSIDE_ROI, STATUS_NAMES,
                                OrthoResult, OrthoScene, OrthoSettings, check_status, grasp_6dof, grasp_6dof_views,
                                ortho_scene, predict_grasp_6dof, predict_grasp_6dof_batch,
-                               predict_grasp_6dof_views_batch, select_view_by_quality)
+                               predict_grasp_6dof_views_batch, select_view_by_quality, settings_record)
 from gg.ortho.views import VIEW_NAMES
 
 __all__ = ["COLLISIONS", "EMPTY_OBJECT", "NO_DEPTH", "NO_GRASP", "NO_PLANE", "OK", "OUTSIDE_ROI", "STATUS_NAMES",
            "VIEW_NAMES", "Jaws", "OrthoResult", "OrthoScene", "OrthoSettings", "check_status", "grasp_6dof",
            "grasp_6dof_views", "ortho_scene", "predict_grasp_6dof", "predict_grasp_6dof_batch",
-           "predict_grasp_6dof_views_batch", "select_view_by_quality"]
+           "predict_grasp_6dof_views_batch", "select_view_by_quality", "settings_record"]

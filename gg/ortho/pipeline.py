@@ -99,6 +99,20 @@ class OrthoSettings:
     tta: bool = False
 
 
+# Fields added to OrthoSettings after runs had stored their settings, each with its "off" value.
+LATER_FIELDS = {"tta": False}
+
+
+def settings_record(settings: OrthoSettings) -> dict:
+    """`dataclasses.asdict(settings)` as a run stores it in its identity: a `LATER_FIELDS` field at
+    its off value is left out, so that a run made before the field existed still matches."""
+    d = dataclasses.asdict(settings)
+    for name, off in LATER_FIELDS.items():
+        if d[name] == off:
+            del d[name]
+    return d
+
+
 class OrthoScene(NamedTuple):
     """The geometry of one scene up to the three synthetic views (no network).
 

@@ -264,3 +264,13 @@ def test_an_ensemble_runs_as_the_mean_network():
     assert int(got.status) == OK
     np.testing.assert_allclose(got.grasp.position, want.grasp.position, atol=1e-6)
     np.testing.assert_allclose(got.grasps.quality, want.grasps.quality, atol=1e-6)
+
+
+def test_settings_record_leaves_out_later_fields_while_off():
+    import dataclasses
+
+    from gg.ortho import OrthoSettings, settings_record
+
+    full = dataclasses.asdict(OrthoSettings())
+    assert settings_record(OrthoSettings()) == {k: v for k, v in full.items() if k != "tta"}
+    assert settings_record(OrthoSettings(tta=True)) == {**full, "tta": True}
