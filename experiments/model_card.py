@@ -121,6 +121,10 @@ def main(argv=None) -> int:
         "engine set over the same objects (`data/simgrasp_seed1`: `data_engine.py --preset full_seed1`, other "
         "resting poses, cameras and candidates) join the training set; validation stays on `data`'s validation "
         "objects. Marked `+ <folder>` in the table.",
+        "- on-policy labels (`--set mine_from=NET`, e.g. `--preset plus_mined`): that network's own top-k grasps on "
+        "the training images, run with its stored inference settings and simulated (`gg.mining`), join those "
+        "images' candidates, so that its failed peaks get low quality targets; with `ggcnn_plus_tuned` the network "
+        "is fine-tuned from `tune_from`. Marked `+ NET's mined top-k` in the table.",
         "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
         "success of the top-1 grasp on the validation scenes (their own random cameras; default inference, or "
         "resampled as in training for a one-scale campaign). A campaign's candidate is its best epoch by that "
@@ -141,12 +145,14 @@ def main(argv=None) -> int:
         how = (f"{c.get('loss', 'dense')}, {c.get('schedule', 'constant')}, {c['lr']}, {c['batch_size']}, "
                f"{c['crop']} px ±{c['max_shift']}, seed {c.get('seed', 0)}"
                + ("" if c.get("init_scheme", "glorot") == "glorot" else f", {c['init_scheme']} init")
-               + "".join(f", + {x}" for x in c.get("extra_data", ())))
+               + "".join(f", + {x}" for x in c.get("extra_data", ()))
+               + (f", + {c['mine_from']}'s mined top-{c.get('mine_k', 5)}" if c.get("mine_from") else ""))
         for run, r in summ["models"].items():
             b = r["best"]
             lo, hi = b["val/sim_wilson95"]
             start = {"ggcnn": INIT_LABELS[c.get("ggcnn_init", "scratch")],
-                     "ggcnn_plus_net2net": "this campaign's best ggcnn, Net2Net"}.get(run, "random init")
+                     "ggcnn_plus_net2net": "this campaign's best ggcnn, Net2Net",
+                     "ggcnn_plus_tuned": f"{c.get('tune_from')} (fine-tuned)"}.get(run, "random init")
             ref = c.get("train_reference_m") or 0
             scale = f"distance / {ref:g} m" if ref else "as rendered"
             lines.append(f"| {campaign} | {how} | {scale} | {run} | {start} | {len(r['history'])} | "

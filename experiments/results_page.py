@@ -135,6 +135,8 @@ SOURCES = {
     "data2x": ("data2x/scale_select.json", "experiments/scale_select.py",
                "python experiments/scale_select.py --preset data2x"),
     "swa": ("swa/scale_select.json", "experiments/scale_select.py", "python experiments/scale_select.py --preset swa"),
+    "mined": ("mined/scale_select.json", "experiments/scale_select.py",
+              "python experiments/scale_select.py --preset mined"),
     "search": ("search/search.json", "experiments/search_runs.py",
                "python experiments/search_runs.py --preset gpu --stage evaluate"),
     "search_cpu_thesis": ("search_cpu_thesis/search.json", "experiments/search_runs.py",
@@ -796,6 +798,9 @@ CANDIDATES = {
     "swa": ("4d. Weight averages of the shipped GG-CNN+'s epochs, on validation objects",
             "`avgNNN`: the mean weights of those epoch checkpoints of the shipped run (`gg.nets.ensemble.average`); "
             "the shipped network is its epoch 2"),
+    "mined": ("4e. GG-CNN+ fine-tuned on its own simulated grasps, on validation objects",
+              "`ggcnn_plus_mined`: the shipped GG-CNN+ fine-tuned on the training images with its own top-5 grasps "
+              "there, simulated, added to their candidates (`gg.mining`; `train_weights --preset plus_mined`)"),
 }
 
 

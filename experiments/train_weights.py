@@ -9,8 +9,11 @@
 Stages, each resumable (rerun the same command after an interruption, kill -9 included):
 1. Records of `--data` (a `gg.sim.datagen` folder), depth re-rendered. Objects whose folder number
    ends in 5 are the validation objects (held out from training: validation is by object).
+1b. With `mine_from` set: that network's own top-k grasps on the training images, simulated
+   (`gg.mining`), joined to the engine's candidates of those images as labels (out/mined).
 2. GG-CNN from scratch; GG-CNN+ grown from the best GG-CNN by the thesis's Net2Net operators
-   (`gg.search.net2net.grow_ggcnn_plus`); GG-CNN+ from scratch. After every epoch: the validation
+   (`gg.search.net2net.grow_ggcnn_plus`); GG-CNN+ from scratch; GG-CNN+ fine-tuned from the
+   weights `tune_from` (run "ggcnn_plus_tuned"). After every epoch: the validation
    IoU (top-1 grasp against the successful candidates) and the simulated top-down success of
    the top-1 grasp on the validation scenes (`gg.pipelines`). The epoch with the best simulated
    success is kept (`best.msgpack`).
@@ -36,7 +39,9 @@ from gg.types import GGError
 from configs.train_weights import PRESETS, Config
 
 
-ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scratch": "ggcnn_plus"}
+ARCH_OF = {"ggcnn": "ggcnn", "ggcnn_plus_net2net": "ggcnn_plus", "ggcnn_plus_scratch": "ggcnn_plus",
+           "ggcnn_plus_tuned": "ggcnn_plus"}
+PLUS_RUNS = ("ggcnn_plus_net2net", "ggcnn_plus_scratch", "ggcnn_plus_tuned")
 
 
 def log(msg: str) -> None:
@@ -84,6 +89,37 @@ def split_rows(records, val_scenes: int):
     train_rows = np.flatnonzero(~val)
     val_rows = np.flatnonzero(val)[:val_scenes]
     return train_rows, val_rows
+
+
+def network(spec: str):
+    """(arch, params, `InferenceSettings`) of a shipped network's name ("ggcnn_plus") or a gg checkpoint path."""
+    from gg.nets.pretrained import PRETRAINED, checkpoint_settings, inference_settings, load_pretrained
+
+    if spec in PRETRAINED:
+        return (*load_pretrained(spec), inference_settings(spec))
+    ck = load_checkpoint(spec)
+    return ck.arch, ck.params, checkpoint_settings(str(spec))
+
+
+def mine(cfg: Config, records, depth, rows, camera, man: dict, digest: str, folder: Path):
+    """(`gg.mining.Mined` aligned to the records, its identity): the top-k grasps of the network
+    `cfg.mine_from` on the record rows `rows`, run as it is meant to run (its stored inference
+    settings) and simulated; resumable in `folder`."""
+    from gg.mining import MiningConfig, load_mined, run_mining
+    from gg.rundir import tree_digest
+    from gg.sim.datagen import manifest_digest
+
+    arch, params, how = network(cfg.mine_from)
+    mcfg = MiningConfig(k=cfg.mine_k, scale_reference_m=how.scale_reference_m or 0.0, threshold=how.threshold,
+                        tta=how.tta, seed=cfg.seed)
+    log(f"mining {cfg.mine_from}'s top-{cfg.mine_k} grasps on {len(rows)} training images into {folder} ({mcfg})")
+    res = run_mining(arch, params, records, depth, rows, camera, folder, cfg=mcfg, data_digest=manifest_digest(man),
+                     records_digest=digest, log=log)
+    log(f"mining: {res['done']}/{res['chunks']} chunks; this run {res['trials']} trials in {res['seconds']:.0f} s")
+    mined = load_mined(folder, len(records.scene), records_digest=digest)
+    log(f"mined: {int(mined.valid.sum())} trials, {int(mined.success.sum())} successes, top-1 success "
+        f"{float(mined.success[rows, 0].mean()):.4f}")
+    return mined, {"from": cfg.mine_from, "params": tree_digest(params), "config": dataclasses.asdict(mcfg)}
 
 
 def make_evaluate(records, depth, val_rows, camera, key, scale=None):
@@ -145,6 +181,13 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     from gg.nets.arch import INIT_SCHEMES
     if cfg.init_scheme not in INIT_SCHEMES:
         raise GGError(f"init_scheme must be one of {', '.join(INIT_SCHEMES)}, got {cfg.init_scheme!r}")
+    unknown = sorted(set(cfg.models) - set(ARCH_OF))
+    if unknown:
+        raise GGError(f"models: unknown runs {unknown}; use {', '.join(ARCH_OF)}")
+    if "ggcnn_plus_tuned" in cfg.models and not cfg.tune_from:
+        raise GGError("ggcnn_plus_tuned fine-tunes the weights tune_from: set tune_from=ggcnn_plus or a path")
+    if cfg.mine_from and (int(cfg.mine_k) != cfg.mine_k or cfg.mine_k < 1):
+        raise GGError(f"mine_k must be an integer >= 1, got {cfg.mine_k!r}")
     rss_path = rss_weights_path(cfg.rss_weights)
     if cfg.ggcnn_init == "rss" and "ggcnn" in cfg.models and not rss_path.is_file():
         raise GGError(f"ggcnn_init=rss needs the published weights at {rss_path}: put ../shared/weights beside "
@@ -166,8 +209,18 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
                           "(only the seed may differ): its images would not match")
         parts.append((depth2, r2, split_rows(r2, 0)[0]))  # its training objects only: validation stays held out
         extra.append([manifest_digest(man2), digest2])
+    fields = [{k: getattr(r, k)[rows] for k in ("row", "col", "angle", "width_px", "valid", "success")}
+              for _, r, rows in parts]
+    mined_ident = None
+    if cfg.mine_from:
+        from gg.mining import Mined, merge_candidates, no_candidates
+
+        mined, mined_ident = mine(cfg, records, depth, train_rows, camera, man, digest, out / "mined")
+        fields = [merge_candidates(f, Mined(*(a[rows] for a in mined)) if i == 0 else
+                                   no_candidates(len(rows), mined.valid.shape[1]))
+                  for i, (f, (_, _, rows)) in enumerate(zip(fields, parts))]
     cat = lambda f: np.concatenate([f(d, r, rows) for d, r, rows in parts])
-    data = make_verdict_data(cat(lambda d, r, rows: d[rows]), *(cat(lambda d, r, rows, k=k: getattr(r, k)[rows])
+    data = make_verdict_data(cat(lambda d, r, rows: d[rows]), *(np.concatenate([f[k] for f in fields])
                              for k in ("row", "col", "angle", "width_px", "valid", "success")))
     train_distance = cat(lambda d, r, rows: r.view[rows, 0].astype(np.float64))
     n_train = int(data.x.shape[0])
@@ -194,6 +247,8 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         base["extra_data"] = extra
     if cfg.train_reference_m > 0:  # absent when off, so that earlier runs still resume
         base["train_reference_m"] = cfg.train_reference_m
+    if mined_ident:  # absent without mining, so that earlier runs still resume
+        base["mined"] = mined_ident
     results = {}
     for model in cfg.models:
         folder = out / model
@@ -204,6 +259,10 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
             arch, init_params = grow_ggcnn_plus(parent.arch, parent.params, jax.random.fold_in(root, 99))
             settings = {**base, "init": {"from": "ggcnn best", "epoch": parent.meta["epoch"],
                                          "ops": [list(o) for o in PLUS_OPS]}}
+            epochs = cfg.plus_epochs
+        elif model == "ggcnn_plus_tuned":
+            arch, init_params, _ = network(cfg.tune_from)
+            settings = {**base, "init": {"from": cfg.tune_from, "params": tree_digest(init_params)}}
             epochs = cfg.plus_epochs
         elif model == "ggcnn" and cfg.ggcnn_init == "rss":
             arch, init_params = load_model("rss", rss_path=rss_path)
@@ -270,7 +329,7 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
     Raises GGError instead of shipping a dead run (`dead`)."""
     from gg.nets.verdict_train import BEST
 
-    plus_runs = [m for m in ("ggcnn_plus_net2net", "ggcnn_plus_scratch") if m in results]
+    plus_runs = [m for m in PLUS_RUNS if m in results]
     n_val = summary["val_scenes"]
     plus = [m for m in plus_runs if not dead(results[m], n_val)] or (plus_runs if cfg.ship_dead else [])
     dead_ggcnn = "ggcnn" in results and dead(results["ggcnn"], n_val) and not cfg.ship_dead
@@ -286,13 +345,16 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
         if run_name is None or name not in cfg.ship_models:
             continue
         ck = load_checkpoint(Path(cfg.out) / run_name / BEST)
-        init = {"ggcnn": cfg.ggcnn_init, "ggcnn_plus_net2net": f"net2net from ggcnn ({cfg.ggcnn_init})"}
+        init = {"ggcnn": cfg.ggcnn_init, "ggcnn_plus_net2net": f"net2net from ggcnn ({cfg.ggcnn_init})",
+                "ggcnn_plus_tuned": f"fine-tuned from {cfg.tune_from}"}
         meta = {"model": name, "run": run_name, "campaign": cfg.out, "loss": cfg.loss, "schedule": cfg.schedule,
                 "init": init.get(run_name, "scratch"),
                 "made_by": "experiments/train_weights.py",
                 "best_epoch": results[run_name]["best_epoch"], "history": results[run_name]["history"],
                 "select": "val/sim_success", "train_images": summary["train_images"],
                 "train_reference_m": cfg.train_reference_m}
+        if cfg.mine_from:
+            meta["mined"] = {"from": cfg.mine_from, "k": cfg.mine_k}
         if cfg.init_scheme != "glorot":
             meta["init_scheme"] = cfg.init_scheme
         save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)

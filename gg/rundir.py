@@ -30,7 +30,8 @@ from typing import Any
 from gg.io import write_bytes_atomic
 from gg.types import GGError
 
-__all__ = ["RunDir", "fingerprint", "git_commit", "settings_diff", "tree_digest", "write_json"]
+__all__ = ["RunDir", "claim_manifest", "fingerprint", "git_commit", "read_npz_chunk", "settings_diff", "tree_digest",
+           "write_json"]
 
 
 def fingerprint(ident: Any) -> str:
@@ -51,6 +52,52 @@ def settings_diff(old: Any, new: Any, *, prefix: str = "") -> list[str]:
     for k in sorted(set(old) | set(new)):
         name = f"{prefix}.{k}" if prefix else str(k)
         out += settings_diff(old[k], new[k], prefix=name) if k in old and k in new else [name]
+    return out
+
+
+def claim_manifest(folder: str | Path, man: dict, *, what: str) -> None:
+    """Write `man` as `folder`/manifest.json (sorted keys), or check it against the one there.
+
+    The manifest of a resumable job holds every input that changes its chunks; a folder made from
+    other inputs is refused, never resumed. Raises GGError naming the differing entries
+    (`settings_diff`), or the file if it is unreadable; `what` says what the folder holds
+    ("a dataset", "mined candidates"), for the message.
+    """
+    folder = Path(folder)
+    path = folder / "manifest.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise GGError(f"{path} is unreadable ({e}); remove the folder or write elsewhere") from None
+        if old != man:
+            raise GGError(f"{folder} holds {what} made with other settings, inputs or simulator "
+                          f"({', '.join(settings_diff(old, man))}); use a new folder, or the same inputs and code "
+                          "to resume")
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    write_bytes_atomic(path, (json.dumps(man, indent=1, sort_keys=True) + "\n").encode())
+
+
+def read_npz_chunk(path: str | Path, fields: tuple[str, ...], digest: str, *, rerun: str) -> dict:
+    """The arrays `fields` of a job's chunk file (.npz with a "digest" entry: its manifest's digest).
+
+    Raises GGError naming the file if it is corrupt, incomplete or made under another manifest;
+    `rerun` names the job that regenerates it ("the engine").
+    """
+    import zipfile  # pylint: disable=import-outside-toplevel
+
+    import numpy as np  # pylint: disable=import-outside-toplevel
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: z[k] for k in (*fields, "digest")}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise GGError(f"chunk {path} is corrupt or incomplete ({type(e).__name__}: {e}); delete it and rerun "
+                      f"{rerun} to regenerate it") from None
+    if str(out.pop("digest")) != digest:
+        raise GGError(f"chunk {path} was made with another manifest (settings or simulator); delete it and "
+                      f"rerun {rerun}")
     return out
 
 

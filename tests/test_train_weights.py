@@ -57,3 +57,29 @@ def test_an_unknown_init_scheme_is_refused_before_any_work(tmp_path):
     with pytest.raises(GGError, match="init_scheme must be one of glorot, he"):
         tw.run(cfg, "cpu", None)
     assert not (tmp_path / "run").exists()
+
+
+def test_bad_tuning_and_mining_settings_are_refused_before_any_work(tmp_path):
+    base = dataclasses.replace(tw.Config(), out=str(tmp_path / "run"))
+    for kw, msg in [(dict(models=("ggcnn_plus_tuned",)), "ggcnn_plus_tuned fine-tunes the weights tune_from"),
+                    (dict(models=("ggcnn", "ggcnn_plus_bigger")), r"unknown runs \['ggcnn_plus_bigger'\]"),
+                    (dict(mine_from="ggcnn_plus", mine_k=0), "mine_k must be an integer >= 1")]:
+        with pytest.raises(GGError, match=msg):
+            tw.run(dataclasses.replace(base, **kw), "cpu", None)
+    assert not (tmp_path / "run").exists()
+
+
+def test_network_reads_a_shipped_name_or_a_checkpoint_with_its_settings(tmp_path):
+    # A copy of the shipped GG-CNN+ read by path gives the same network and the inference settings stored in
+    # its meta, as its name does.
+    from gg.nets.checkpoint import load_checkpoint, save_checkpoint
+    from gg.nets.pretrained import inference_settings, load_pretrained, pretrained_path
+
+    arch, params, how = tw.network("ggcnn_plus")
+    assert how == inference_settings("ggcnn_plus") and arch == load_pretrained("ggcnn_plus")[0]
+    assert how.scale_reference_m is not None  # the shipped one runs resampled: a real setting is carried over
+    ck = load_checkpoint(pretrained_path("ggcnn_plus"))
+    path = tmp_path / "copy.msgpack"
+    save_checkpoint(path, arch=ck.arch, params=ck.params, config=ck.config, meta=ck.meta)
+    arch2, params2, how2 = tw.network(str(path))
+    assert arch2 == arch and how2 == how

@@ -21,13 +21,18 @@ class Config:
     extra_data: more engine folders over the same objects and engine settings but another seed
         (`data_engine.py --preset full_seed1`); their training objects' images are added to the
         training set, their validation objects' left out.
-    epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it, of GG-CNN+ from scratch.
+    epochs, plus_epochs, scratch_epochs: epochs of GG-CNN, of GG-CNN+ grown from it or fine-tuned, of
+        GG-CNN+ from scratch.
     batch_size, lr, crop, max_shift, loss, schedule: `gg.nets.verdict_train.run` settings
         (`gg.nets.verdict_train.training_maps` defines the losses "dense", "success_mean" and
         "masked"; which campaign made each shipped network is in gg/weights/MODEL_CARD.md).
     val_scenes: validation scenes simulated after every epoch (the first passes of the
         validation objects, each with its own random camera).
-    models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch").
+    models: which runs, in order ("ggcnn", "ggcnn_plus_net2net", "ggcnn_plus_scratch", "ggcnn_plus_tuned").
+    tune_from: the weights "ggcnn_plus_tuned" starts from: a shipped network's name or a gg checkpoint path.
+    mine_from, mine_k: "" = off; else a network (name or path, as tune_from) whose own top-mine_k grasps on
+        the training images, run with its stored inference settings, are simulated (`gg.mining`, in
+        out/mined, resumable) and join those images' candidates as labels.
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
         RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
@@ -63,6 +68,9 @@ class Config:
     train_reference_m: float = 0.0
     init_scheme: str = "glorot"
     ship_dead: bool = False
+    tune_from: str = ""
+    mine_from: str = ""
+    mine_k: int = 5
 
 
 PRESETS = {
@@ -90,6 +98,11 @@ PRESETS = {
                       models=("ggcnn", "ggcnn_plus_net2net"), ship_models=("ggcnn",)),
     "s15_ggcnn_plus": dict(out="runs/train_s15_plus_lr3", loss="dense", lr=3e-4, scratch_epochs=4,
                            models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",)),
+    # on-policy labels: the shipped GG-CNN+'s own top-5 grasps on the training images, simulated, join their
+    # candidates; the shipped GG-CNN+ is fine-tuned on them at a third of its campaign's learning rate
+    "plus_mined": dict(out="runs/train_s24_plus_mined", loss="dense", lr=1e-4, plus_epochs=2,
+                       models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
+                       tune_from="ggcnn_plus", mine_from="ggcnn_plus"),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net"), ship_dead=True),

@@ -115,10 +115,12 @@ def inference_settings(name: str = "ggcnn_plus") -> InferenceSettings:
       GGError: as `load_pretrained`.
     """
     load_pretrained(name)  # the file exists
-    return _settings(str(pretrained_path(name)))
+    return checkpoint_settings(str(pretrained_path(name)))
 
 
-@functools.lru_cache(maxsize=len(PRETRAINED))
-def _settings(path: str) -> InferenceSettings:
+@functools.lru_cache(maxsize=8)
+def checkpoint_settings(path: str) -> InferenceSettings:
+    """The `InferenceSettings` stored in the gg checkpoint at `path` (meta key "inference");
+    `predict_grasp`'s defaults if none are stored."""
     got = (load_checkpoint(path).meta or {}).get("inference") or {}
     return InferenceSettings(**{k: got[k] for k in InferenceSettings._fields if k in got})

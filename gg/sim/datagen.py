@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gg.io import write_bytes_atomic
+from gg.rundir import claim_manifest, read_npz_chunk
 from gg.sim.camera import Camera, intrinsics, look_at
 from gg.sim.types import Scenes
 from gg.types import GGError, Grasp6D
@@ -185,41 +186,13 @@ def manifest_digest(man: dict) -> str:
     return hashlib.sha256(json.dumps(man, sort_keys=True).encode()).hexdigest()
 
 
-def check_manifest(folder: Path, man: dict) -> None:
-    """Write `man` into a new folder, or refuse a folder whose manifest differs (naming the keys)."""
-    path = folder / "manifest.json"
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, ValueError) as e:
-            raise GGError(f"{path} is unreadable ({e}); remove the folder or write elsewhere") from None
-        if old != man:
-            keys = sorted(k for k in set(old) | set(man) if old.get(k) != man.get(k))
-            if "config" in keys:
-                keys += [f"config.{k}" for k in sorted(set(old.get("config", {})) | set(man["config"]))
-                         if old.get("config", {}).get(k) != man["config"].get(k)]
-            raise GGError(f"{folder} was made with other settings or another simulator ({', '.join(keys)}); "
-                          "use a new folder, or the same settings and code to resume")
-        return
-    write_bytes_atomic(path, (json.dumps(man, indent=1, sort_keys=True) + "\n").encode())
-
-
 def chunk_path(folder: Path, p: int, b: int) -> Path:
     return Path(folder) / "chunks" / f"pass{p}_block{b:03d}.npz"
 
 
 def read_chunk(path: Path, digest: str) -> dict:
     """A chunk's arrays; GGError naming the file if it is corrupt or from another manifest."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            out = {k: z[k] for k in (*_CHUNK_FIELDS, "digest")}
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        raise GGError(f"dataset chunk {path} is corrupt or incomplete ({type(e).__name__}: {e}); "
-                      "delete it and rerun the engine to regenerate it") from None
-    if str(out.pop("digest")) != digest:
-        raise GGError(f"dataset chunk {path} was made with another manifest (settings or simulator); "
-                      "delete it and rerun the engine")
-    return out
+    return read_npz_chunk(path, _CHUNK_FIELDS, digest, rerun="the engine")
 
 
 # ----------------------------------------------------------------------------- one chunk
@@ -289,7 +262,7 @@ def prepare(cfg: EngineConfig, folder: str | Path, *, log: Callable[[str], None]
     t0 = time.perf_counter()
     objects = load_objects(cfg.split, indices=spaced_indices(cfg.objects, total))
     man = manifest(cfg, objects)
-    check_manifest(folder, man)
+    claim_manifest(folder, man, what="a dataset")
     scenes = stored_scenes(folder, objects, cfg.scenes_per_object, jax.random.fold_in(jax.random.key(cfg.seed), 0),
                            log=log)
     log(f"{len(objects)} objects, {len(scenes)} scenes ready in {time.perf_counter() - t0:.0f} s")

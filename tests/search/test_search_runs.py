@@ -84,14 +84,19 @@ def _nodes(folder):
 @pytest.mark.slow
 def test_search_killed_with_sigkill_resumes_and_refuses_other_settings(ci_data, tmp_path):
     folder = tmp_path / "ci_tiny"
-    # 1. start, and SIGKILL as soon as the start node and one child are stored
+    # 1. start, and SIGKILL at a random point after the start node and one child are stored (mid-node:
+    # compiling or training the next child, or writing it)
     proc = subprocess.Popen(_cmd(tmp_path), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 1200  # generous: a contended 2-core machine compiles each arch slowly
         while len([n for n in _nodes(folder) if n["score"] is not None]) < 2 and proc.poll() is None:
             assert time.monotonic() < deadline, "the search stored no child in time"
-            time.sleep(0.2)
-        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            time.sleep(0.05)
+        wait = float(np.random.default_rng().uniform(0.0, 1.5))  # a node takes several seconds here
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < wait and proc.poll() is None:
+            time.sleep(0.01)
+        assert proc.poll() is None, f"finished or crashed within {wait:.2f} s: " + proc.stderr.read().decode()[-2000:]
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         if proc.poll() is None:
