@@ -124,7 +124,8 @@ def main(argv=None) -> int:
         "- on-policy labels (`--set mine_from=NET`, e.g. `--preset plus_mined`): that network's own top-k grasps on "
         "the training images, run with its stored inference settings and simulated (`gg.mining`), join those "
         "images' candidates, so that its failed peaks get low quality targets; with `ggcnn_plus_tuned` the network "
-        "is fine-tuned from `tune_from`. Marked `+ NET's mined top-k` in the table.",
+        "is fine-tuned from `tune_from`; `--set mine_weight=w` counts each mined verdict as w candidates. Marked "
+        "`+ NET's mined top-k [×w]` in the table.",
         "- after every epoch: validation IoU (top-1 against the successful candidates) and simulated top-down "
         "success of the top-1 grasp on the validation scenes (their own random cameras; default inference, or "
         "resampled as in training for a one-scale campaign). A campaign's candidate is its best epoch by that "
@@ -146,7 +147,8 @@ def main(argv=None) -> int:
                f"{c['crop']} px ±{c['max_shift']}, seed {c.get('seed', 0)}"
                + ("" if c.get("init_scheme", "glorot") == "glorot" else f", {c['init_scheme']} init")
                + "".join(f", + {x}" for x in c.get("extra_data", ()))
-               + (f", + {c['mine_from']}'s mined top-{c.get('mine_k', 5)}" if c.get("mine_from") else ""))
+               + (f", + {c['mine_from']}'s mined top-{c.get('mine_k', 5)}"
+                  + (f" ×{c['mine_weight']}" if c.get("mine_weight", 1) != 1 else "") if c.get("mine_from") else ""))
         for run, r in summ["models"].items():
             b = r["best"]
             lo, hi = b["val/sim_wilson95"]

@@ -186,8 +186,10 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         raise GGError(f"models: unknown runs {unknown}; use {', '.join(ARCH_OF)}")
     if "ggcnn_plus_tuned" in cfg.models and not cfg.tune_from:
         raise GGError("ggcnn_plus_tuned fine-tunes the weights tune_from: set tune_from=ggcnn_plus or a path")
-    if cfg.mine_from and (int(cfg.mine_k) != cfg.mine_k or cfg.mine_k < 1):
-        raise GGError(f"mine_k must be an integer >= 1, got {cfg.mine_k!r}")
+    for name in ("mine_k", "mine_weight"):
+        v = getattr(cfg, name)
+        if cfg.mine_from and (int(v) != v or v < 1):
+            raise GGError(f"{name} must be an integer >= 1, got {v!r}")
     rss_path = rss_weights_path(cfg.rss_weights)
     if cfg.ggcnn_init == "rss" and "ggcnn" in cfg.models and not rss_path.is_file():
         raise GGError(f"ggcnn_init=rss needs the published weights at {rss_path}: put ../shared/weights beside "
@@ -215,9 +217,12 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     if cfg.mine_from:
         from gg.mining import Mined, merge_candidates, no_candidates
 
-        mined, mined_ident = mine(cfg, records, depth, train_rows, camera, man, digest, out / "mined")
+        mined, mined_ident = mine(cfg, records, depth, train_rows, camera, man, digest,
+                                  Path(cfg.mine_dir) if cfg.mine_dir else out / "mined")
+        if cfg.mine_weight != 1:  # absent at 1, so that earlier runs still resume
+            mined_ident["weight"] = cfg.mine_weight
         fields = [merge_candidates(f, Mined(*(a[rows] for a in mined)) if i == 0 else
-                                   no_candidates(len(rows), mined.valid.shape[1]))
+                                   no_candidates(len(rows), mined.valid.shape[1]), weight=cfg.mine_weight)
                   for i, (f, (_, _, rows)) in enumerate(zip(fields, parts))]
     cat = lambda f: np.concatenate([f(d, r, rows) for d, r, rows in parts])
     data = make_verdict_data(cat(lambda d, r, rows: d[rows]), *(np.concatenate([f[k] for f in fields])
@@ -354,7 +359,7 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
                 "select": "val/sim_success", "train_images": summary["train_images"],
                 "train_reference_m": cfg.train_reference_m}
         if cfg.mine_from:
-            meta["mined"] = {"from": cfg.mine_from, "k": cfg.mine_k}
+            meta["mined"] = {"from": cfg.mine_from, "k": cfg.mine_k, "weight": cfg.mine_weight}
         if cfg.init_scheme != "glorot":
             meta["init_scheme"] = cfg.init_scheme
         save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)

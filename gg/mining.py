@@ -251,15 +251,21 @@ def load_mined(folder: str | Path, n_records: int, *, records_digest: str, requi
     return out
 
 
-def merge_candidates(fields: dict, mined: Mined) -> dict:
-    """The engine's (S, N) candidate fields with the mined (S, k) ones appended: (S, N + k) each.
+def merge_candidates(fields: dict, mined: Mined, *, weight: int = 1) -> dict:
+    """The engine's (S, N) candidate fields with the mined (S, k) ones appended, each `weight` times:
+    (S, N + weight·k) each.
 
     fields: {"row", "col", "angle", "width_px", "valid", "success"} (S, N) arrays.
+    weight: how many candidates a mined verdict counts as in the label maps (a pixel's quality target is
+      the success rate of the candidates covering it, `gg.data.labels.verdict_label_maps`).
     """
     if mined.valid.shape[0] != fields["valid"].shape[0]:
         raise GGError(f"mined candidates cover {mined.valid.shape[0]} rows, the records {fields['valid'].shape[0]}")
+    if int(weight) != weight or weight < 1:
+        raise GGError(f"merge_candidates: weight must be an integer >= 1, got {weight!r}")
     out = {}
     for k in ("row", "col", "angle", "width_px", "valid", "success"):
         a = np.asarray(fields[k])
-        out[k] = np.concatenate([a, np.asarray(getattr(mined, k)).astype(a.dtype)], axis=1)
+        m = np.tile(np.asarray(getattr(mined, k)).astype(a.dtype), (1, int(weight)))
+        out[k] = np.concatenate([a, m], axis=1)
     return out

@@ -362,6 +362,37 @@ def test_merge_appends_the_mined_slots_after_the_engines(engine, full):
     assert not empty["success"][:, n:].any()
 
 
+def test_merge_weight_repeats_each_mined_verdict_in_the_label_maps(engine, full):
+    # weight w: the mined slots appear w times, so a pixel's quality target (the success rate of its covering
+    # candidates) counts each mined verdict w times.
+    from gg.data.labels import verdict_label_maps
+    from gg.nets.verdict_train import candidate_corners
+
+    r = engine.records
+    fields = {name: getattr(r, name) for name in ENGINE_FIELDS}
+    n, k = r.row.shape[1], CFG.k
+    out = merge_candidates(fields, full.mined, weight=3)
+    for name in ENGINE_FIELDS:
+        assert out[name].shape == (len(r.scene), n + 3 * k), name
+        for rep in range(3):
+            np.testing.assert_array_equal(out[name][:, n + rep * k:n + (rep + 1) * k],
+                                          getattr(full.mined, name).astype(fields[name].dtype), err_msg=name)
+    for bad in (0, 1.5, -2):
+        with pytest.raises(GGError, match="weight must be an integer >= 1"):
+            merge_candidates(fields, full.mined, weight=bad)
+    # one mined failure on a pixel that one engine success covers: target 1/2 at weight 1, 1/4 at weight 3
+    one = {"row": np.array([[20.0]], np.float32), "col": np.array([[20.0]], np.float32),
+           "angle": np.zeros((1, 1), np.float32), "width_px": np.array([[12.0]], np.float32),
+           "valid": np.ones((1, 1), bool), "success": np.ones((1, 1), bool)}
+    fail = Mined(*(a.copy() for a in (one["row"], one["col"], one["angle"], one["width_px"])),
+                 np.ones((1, 1), bool), np.zeros((1, 1), bool), np.zeros((1, 1), np.int8))
+    for w, want in ((1, 0.5), (3, 0.25)):
+        m = merge_candidates(one, fail, weight=w)
+        rects = candidate_corners(m["row"][0], m["col"][0], m["angle"][0], m["width_px"][0])
+        q = np.asarray(verdict_label_maps(rects, m["valid"][0], m["success"][0], shape=(40, 40)).quality)
+        assert q[20, 20] == pytest.approx(want), w
+
+
 def test_no_candidates_is_all_empty():
     for n, k in ((4, 3), (0, 2)):
         m = no_candidates(n, k)

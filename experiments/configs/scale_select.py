@@ -61,11 +61,13 @@ PRESETS = {"full": dict(),
                        variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
                        weights_dir="runs/cand_s21", paired_with="ggcnn_plus_shipped", out="results/swa"),
            # session 24: the shipped GG-CNN+ fine-tuned on its own simulated top-5 grasps on the training images
-           # (train_weights --preset plus_mined; its best.msgpack copied to runs/cand_s24/ggcnn_plus_mined.msgpack)
-           # against the shipped GG-CNN+ (copied there as ggcnn_plus_shipped), on validation objects
-           "mined": dict(models=("ggcnn_plus_shipped", "ggcnn_plus_mined"), references_m=(0.75, 1.0),
-                         variants=(("default", 0.2, False), ("tta", 0.2, True)), baseline=False, ranked=(),
-                         weights_dir="runs/cand_s24", paired_with="ggcnn_plus_shipped", out="results/mined"),
+           # (train_weights --preset plus_mined and plus_mined_w8; their best.msgpack copied to runs/cand_s24 as
+           # ggcnn_plus_mined and ggcnn_plus_mined_w8) against the shipped GG-CNN+ (copied there as
+           # ggcnn_plus_shipped), on validation objects
+           "mined": dict(models=("ggcnn_plus_shipped", "ggcnn_plus_mined", "ggcnn_plus_mined_w8"),
+                         references_m=(0.75, 1.0), variants=(("default", 0.2, False), ("tta", 0.2, True)),
+                         baseline=False, ranked=(), weights_dir="runs/cand_s24", paired_with="ggcnn_plus_shipped",
+                         out="results/mined"),
            "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
                       variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
                       out="runs/scale_ci")}

@@ -33,6 +33,8 @@ class Config:
     mine_from, mine_k: "" = off; else a network (name or path, as tune_from) whose own top-mine_k grasps on
         the training images, run with its stored inference settings, are simulated (`gg.mining`, in
         out/mined, resumable) and join those images' candidates as labels.
+    mine_dir: where the mined candidates are kept ("" = out/mined; a committed folder lets another campaign or
+        machine reuse them). mine_weight: each mined verdict counts as this many candidates in the labels.
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
         RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
@@ -71,6 +73,8 @@ class Config:
     tune_from: str = ""
     mine_from: str = ""
     mine_k: int = 5
+    mine_dir: str = ""
+    mine_weight: int = 1
 
 
 PRESETS = {
@@ -102,7 +106,12 @@ PRESETS = {
     # candidates; the shipped GG-CNN+ is fine-tuned on them at a third of its campaign's learning rate
     "plus_mined": dict(out="runs/train_s24_plus_mined", loss="dense", lr=1e-4, plus_epochs=2,
                        models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
-                       tune_from="ggcnn_plus", mine_from="ggcnn_plus"),
+                       tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus"),
+    # the same, each mined verdict counting as 8 candidates (an image has 64 engine candidates)
+    "plus_mined_w8": dict(out="runs/train_s24_plus_mined_w8", loss="dense", lr=1e-4, plus_epochs=2,
+                          models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
+                          tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus",
+                          mine_weight=8),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net"), ship_dead=True),
