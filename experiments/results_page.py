@@ -137,6 +137,8 @@ SOURCES = {
     "swa": ("swa/scale_select.json", "experiments/scale_select.py", "python experiments/scale_select.py --preset swa"),
     "mined": ("mined/scale_select.json", "experiments/scale_select.py",
               "python experiments/scale_select.py --preset mined"),
+    "mined_seed1": ("mined_seed1/scale_select.json", "experiments/scale_select.py",
+                    "python experiments/scale_select.py --preset mined_seed1"),
     "search": ("search/search.json", "experiments/search_runs.py",
                "python experiments/search_runs.py --preset gpu --stage evaluate"),
     "search_cpu_thesis": ("search_cpu_thesis/search.json", "experiments/search_runs.py",
@@ -801,7 +803,12 @@ CANDIDATES = {
     "mined": ("4e. GG-CNN+ fine-tuned on its own simulated grasps, on validation objects",
               "`ggcnn_plus_mined`: the shipped GG-CNN+ fine-tuned on the training images with its own top-5 grasps "
               "there, simulated, added to their candidates (`gg.mining`; `train_weights --preset plus_mined`)"),
+    "mined_seed1": ("4e (ii). The same, on a second validation set (`data/simgrasp_seed1`'s validation scenes)",
+                    "the other resting poses and cameras of the same validation objects; neither network trained on "
+                    "them"),
 }
+# candidate sections whose paired differences are also pooled, scene pairs of every set and camera together
+POOLED = {"mined_seed1": ("mined", "mined_seed1")}
 
 
 def candidates_section(d: dict | None, shipped, source: str = "ensemble") -> list[str]:
@@ -834,6 +841,39 @@ def candidates_section(d: dict | None, shipped, source: str = "ensemble") -> lis
             body.append(row)
     lines += table(["model", "variant"] + [f"validation, {c} camera" for c in cams], body)
     return lines + [""]
+
+
+def chosen_per_scene(d: dict, model: str) -> list:
+    """A scale_select run's per-scene verdicts of `model` at its chosen setting, every camera in turn."""
+    b, cfg = d.get("best", {}).get(model, {}), d.get("config", {})
+    first = next((v for v, _, _ in cfg.get("variants", [])), None)
+    variant = b.get("variant", first)
+    key = f"{model}/{float(b.get('reference_m', 0.0))}" + ("" if variant == first else f"/{variant}")
+    out = []
+    for c, _ in cfg.get("cameras", []):
+        out += d.get("cells", {}).get(f"{c}/{key}", {}).get("per_scene/success", [])
+    return out
+
+
+def pooled_section(runs: list[dict | None]) -> list[str]:
+    """Each candidate against the base model of these scale_select runs, every scene pair of every run and
+    camera pooled, each model at its chosen setting of each run."""
+    if any(d is None for d in runs):
+        return []
+    base = runs[0].get("config", {}).get("paired_with")
+    models = [m for m in runs[0].get("config", {}).get("models", []) if m != base
+              and all(m in d.get("config", {}).get("models", []) for d in runs)]
+    body = []
+    for m in models:
+        a = sum((chosen_per_scene(d, m) for d in runs), [])
+        b = sum((chosen_per_scene(d, base) for d in runs), [])
+        if a and len(a) == len(b):
+            body.append([m, f"{len(a)}", delta_cell(a, b)])
+    if not body:
+        return []
+    return [f"Pooled: every scene pair of both validation sets and both cameras, each network at its chosen setting "
+            f"in each set, against `{base}` (`gg.stats.paired_diff_ci`; scenes of one object are not independent, "
+            "so the interval is optimistic):", ""] + table(["model", "scene pairs", "Δ (points, 95 %)"], body) + [""]
 
 
 SEARCH_TITLES = {"search": "5a. Architecture search (beam search with Net2Net, thesis §5.2)",
@@ -973,6 +1013,8 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
     lines += scale_section(data["scale"], shipped)
     for source in CANDIDATES:
         lines += candidates_section(data[source], shipped, source)
+        if source in POOLED:
+            lines += pooled_section([data[x] for x in POOLED[source]])
     for source in SEARCH_TITLES:
         lines += search_section(data[source], results, source)
     lines += agreement_section(results)

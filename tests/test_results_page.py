@@ -167,3 +167,28 @@ def test_offnadir_1000_rows_once_and_each_padding_shown():
     marked = [line for line in text.splitlines() if "earlier weights" in line and line.startswith("| GG-CNN+")]
     assert len(marked) == 1 and "| 80 |" in marked[0]
     assert "not run yet" in "\n".join(page_mod.offnadir_1000_section([("offnadir_1000", None)], None))
+
+
+def test_pooled_candidates_take_each_models_chosen_setting_in_each_run():
+    # Two scale_select runs; in the second the candidate's chosen variant is another one. The pooled Δ must
+    # read each run's chosen cells (4 scene pairs per camera and run: 16 pairs in all).
+    def run(best_variant, cand_cells):
+        cfg = {"cameras": [["thesis", 1.5], ["close", 0.5]], "models": ["base", "cand"], "paired_with": "base",
+               "variants": [["default", 0.2, False], ["tta", 0.2, True]]}
+        cells = {}
+        for cam in ("thesis", "close"):
+            cells[f"{cam}/base/1.0"] = {"per_scene/success": [1, 0, 1, 0]}
+            cells[f"{cam}/base/1.0/tta"] = {"per_scene/success": [1, 1, 0, 0]}
+            for k, v in cand_cells.items():
+                cells[f"{cam}/cand/1.0{k}"] = {"per_scene/success": v}
+        best = {"base": {"reference_m": 1.0, "variant": "default"},
+                "cand": {"reference_m": 1.0, "variant": best_variant}}
+        return {"config": cfg, "cells": cells, "best": best}
+
+    a = run("default", {"": [1, 1, 1, 0], "/tta": [0, 0, 0, 0]})  # +1 of 4 per camera at its chosen default
+    b = run("tta", {"": [0, 0, 0, 0], "/tta": [1, 1, 1, 1]})      # +2 of 4 per camera at its chosen tta
+    assert page_mod.chosen_per_scene(b, "cand") == [1] * 8
+    lines = page_mod.pooled_section([a, b])
+    row = next(line for line in lines if line.startswith("| cand"))
+    assert "| 16 |" in row and row.split("|")[3].strip().startswith("+37.5")  # (2 + 4) / 16 pairs
+    assert page_mod.pooled_section([a, None]) == []

@@ -68,6 +68,12 @@ PRESETS = {"full": dict(),
                          references_m=(0.75, 1.0), variants=(("default", 0.2, False), ("tta", 0.2, True)),
                          baseline=False, ranked=(), weights_dir="runs/cand_s24", paired_with="ggcnn_plus_shipped",
                          out="results/mined"),
+           # the same two at their chosen setting on a second validation set: the other resting poses and cameras
+           # of the same validation objects (data/simgrasp_seed1; neither network trained on them)
+           "mined_seed1": dict(data="data/simgrasp_seed1", models=("ggcnn_plus_shipped", "ggcnn_plus_mined"),
+                               references_m=(1.0,), variants=(("default", 0.2, False), ("tta", 0.2, True)),
+                               baseline=False, ranked=(), weights_dir="runs/cand_s24",
+                               paired_with="ggcnn_plus_shipped", out="results/mined_seed1"),
            "ci": dict(data="runs/simgrasp_ci", scenes=2, references_m=(0.0, 1.0), models=("ggcnn",),
                       variants=(("default", 0.2, False), ("tta", 0.2, True)), ranked=("ggcnn",),
                       out="runs/scale_ci")}
