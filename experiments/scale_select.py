@@ -145,6 +145,17 @@ def run(cfg: Config) -> dict:
         step(f"{cam_name} {m} {ref:g} {name_v}")
         return cell
 
+    def top1_cell(name, ident, cam_name, distance, grasps_fn):
+        """The cached cell `name`, or the simulated top-1 of grasps_fn(depth, poses, camera) -> (grasp, found)."""
+        cell = run_dir.cached(name, ident)
+        if cell is None:
+            camera = Camera(distance_m=distance)
+            grasp, found = grasps_fn(*rendered(cam_name, distance), camera)
+            res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
+                              jax.random.fold_in(key, 1))
+            cell = run_dir.store(name, ident, stored(res))
+        return cell
+
     default = cfg.variants[0]
     for cam_name, distance in cfg.cameras:
         for m in nets:
@@ -169,15 +180,9 @@ def run(cfg: Config) -> dict:
         for cam_name, distance in cfg.cameras:
             ident = {**base, "camera": [cam_name, distance], "model": "analytic", "candidates": cfg.candidates}
             name = f"cells/{cam_name}_analytic.json"
-            cell = run_dir.cached(name, ident)
-            if cell is None:
-                camera = Camera(distance_m=distance)
-                depth, poses = rendered(cam_name, distance)
-                cand = sample_image_candidates(depth, poses, camera, jax.random.fold_in(key, 2), n=cfg.candidates)
-                grasp, found, _ = analytic_choice(depth, poses, camera, cand)
-                res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
-                                  jax.random.fold_in(key, 1))
-                cell = run_dir.store(name, ident, stored(res))
+            cell = top1_cell(name, ident, cam_name, distance, lambda depth, poses, camera: analytic_choice(
+                depth, poses, camera, sample_image_candidates(depth, poses, camera, jax.random.fold_in(key, 2),
+                                                              n=cfg.candidates))[:2])
             cells[f"{cam_name}/analytic"] = cell
             log(f"{cam_name} analytic: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
             step(f"{cam_name} analytic")
@@ -186,17 +191,10 @@ def run(cfg: Config) -> dict:
                 ident = {**base, "camera": [cam_name, distance], "model": f"{m}_ranked", "candidates": cfg.candidates,
                          "params": tree_digest(nets[m][1]), "reference_m": b["reference_m"], "tta": b["tta"]}
                 name = f"cells/{cam_name}_{m}_ranked.json"
-                cell = run_dir.cached(name, ident)
-                if cell is None:
-                    camera = Camera(distance_m=distance)
-                    depth, poses = rendered(cam_name, distance)
-                    scale = None if b["reference_m"] == 0 else scale_for_distance(distance, b["reference_m"])
-                    grasp, found, _ = scored_candidates(*nets[m], depth, poses, camera, jax.random.fold_in(key, 2),
-                                                        n=cfg.candidates, scale=scale, tta=b["tta"],
-                                                        batch=16 if b["tta"] else 64)
-                    res = sim_success(scenes, Grasp6D(*(np.asarray(x)[:, 0] for x in grasp)), found[:, 0],
-                                      jax.random.fold_in(key, 1))
-                    cell = run_dir.store(name, ident, stored(res))
+                scale = None if b["reference_m"] == 0 else scale_for_distance(distance, b["reference_m"])
+                cell = top1_cell(name, ident, cam_name, distance, lambda depth, poses, camera: scored_candidates(
+                    *nets[m], depth, poses, camera, jax.random.fold_in(key, 2), n=cfg.candidates, scale=scale,
+                    tta=b["tta"], batch=16 if b["tta"] else 64)[:2])
                 cells[f"{cam_name}/{m}_ranked"] = cell
                 log(f"{cam_name} {m} ranking the candidates: {cell['sim/successes']}/{n} = {cell['sim/success']:.3f}")
                 step(f"{cam_name} {m} ranked")
