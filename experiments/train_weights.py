@@ -105,13 +105,13 @@ def mine(cfg: Config, records, depth, rows, camera, man: dict, digest: str, fold
     """(`gg.mining.Mined` aligned to the records, its identity): the top-k grasps of the network
     `cfg.mine_from` on the record rows `rows`, run as it is meant to run (its stored inference
     settings) and simulated; resumable in `folder`."""
-    from gg.mining import MiningConfig, load_mined, run_mining
+    from gg.mining import MiningConfig, config_record, load_mined, run_mining
     from gg.rundir import tree_digest
     from gg.sim.datagen import manifest_digest
 
     arch, params, how = network(cfg.mine_from)
     mcfg = MiningConfig(k=cfg.mine_k, scale_reference_m=how.scale_reference_m or 0.0, threshold=how.threshold,
-                        tta=how.tta, seed=cfg.seed)
+                        tta=how.tta, seed=cfg.seed, min_height_m=cfg.mine_min_height_m)
     log(f"mining {cfg.mine_from}'s top-{cfg.mine_k} grasps on {len(rows)} training images into {folder} ({mcfg})")
     res = run_mining(arch, params, records, depth, rows, camera, folder, cfg=mcfg, data_digest=manifest_digest(man),
                      records_digest=digest, log=log)
@@ -119,7 +119,7 @@ def mine(cfg: Config, records, depth, rows, camera, man: dict, digest: str, fold
     mined = load_mined(folder, len(records.scene), records_digest=digest)
     log(f"mined: {int(mined.valid.sum())} trials, {int(mined.success.sum())} successes, top-1 success "
         f"{float(mined.success[rows, 0].mean()):.4f}")
-    return mined, {"from": cfg.mine_from, "params": tree_digest(params), "config": dataclasses.asdict(mcfg)}
+    return mined, {"from": cfg.mine_from, "params": tree_digest(params), "config": config_record(mcfg)}
 
 
 def make_evaluate(records, depth, val_rows, camera, key, scale=None):

@@ -51,6 +51,8 @@ class MiningConfig:
       (`gg.nets.scale`), as the shipped networks run.
     threshold, tta: `gg.nets.predict_grasp`'s quality threshold and test-time augmentation.
     chunk: record rows per chunk. seed: trial keys. backend: `gg.sim.trials.run_trials` backend.
+    min_height_m: 0 = off; else a peak is usable only if its grasp point lies this high above the table
+      (`planar_grasps(min_height_m=...)`): peaks on the bare table add nothing, their label is 0 already.
     """
 
     k: int = 5
@@ -60,6 +62,7 @@ class MiningConfig:
     chunk: int = 200
     seed: int = 0
     backend: str = "c"
+    min_height_m: float = 0.0
 
     def __post_init__(self):
         for name in ("k", "chunk"):
@@ -67,6 +70,8 @@ class MiningConfig:
                 raise GGError(f"MiningConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if not (np.isfinite(self.scale_reference_m) and self.scale_reference_m >= 0):
             raise GGError(f"MiningConfig.scale_reference_m must be 0 (off) or > 0 m, got {self.scale_reference_m}")
+        if not (np.isfinite(self.min_height_m) and self.min_height_m >= 0):
+            raise GGError(f"MiningConfig.min_height_m must be 0 (off) or > 0 m, got {self.min_height_m}")
         if not (np.isfinite(self.threshold) and 0 <= self.threshold < 1):
             raise GGError(f"MiningConfig.threshold must be in [0, 1), got {self.threshold}")
 
@@ -93,13 +98,22 @@ def no_candidates(n: int, k: int) -> Mined:
                  np.full((n, k), -1, np.int8))
 
 
+def config_record(cfg: MiningConfig) -> dict:
+    """`cfg` as stored in a manifest or a run's identity: its fields, min_height_m left out while off (so
+    that folders made before it existed still resume)."""
+    config = dataclasses.asdict(cfg)
+    if not cfg.min_height_m:
+        del config["min_height_m"]
+    return config
+
+
 def mining_manifest(cfg: MiningConfig, *, data_digest: str, records_digest: str, params_digest: str,
                     rows: np.ndarray) -> dict:
     """The manifest of a mining run (compared with `==` on resume)."""
     from gg.provenance import simulator_digest  # pylint: disable=import-outside-toplevel
 
     rows = np.asarray(rows, np.int64)
-    return {"format": FORMAT, "config": dataclasses.asdict(cfg), "data": data_digest, "records": records_digest,
+    return {"format": FORMAT, "config": config_record(cfg), "data": data_digest, "records": records_digest,
             "params": params_digest, "simulator": simulator_digest(), "rows": len(rows),
             "rows_sha256": hashlib.sha256(rows.tobytes()).hexdigest()}
 
@@ -138,7 +152,7 @@ def mine_chunk(arch, params, depth_m: np.ndarray, poses: np.ndarray, scenes, cam
     scale = (np.array([scale_for_distance(d, cfg.scale_reference_m) for d in np.asarray(distance_m, np.float64)])
              if cfg.scale_reference_m else None)
     res = planar_grasps(arch, params, depth_m, poses, camera, k=cfg.k, scale=scale, batch=16 if cfg.tta else 64,
-                        threshold=cfg.threshold, tta=cfg.tta)
+                        threshold=cfg.threshold, tta=cfg.tta, min_height_m=cfg.min_height_m or None)
     valid = np.asarray(res.found, bool)
     success = np.zeros(valid.shape, bool)
     stage = np.full(valid.shape, -1, np.int8)

@@ -40,6 +40,7 @@ LAYERS = {
     "gg.sim": {"gg.data", "gg.nets"},  # gg.sim.dataset writes gg.data files; gg.sim.agreement (lazily) nets
     "gg.pipelines": {"gg.nets", "gg.ortho", "gg.sim"},
     "gg.search": {"gg.data", "gg.nets", "gg.pipelines", "gg.sim"},  # gg.search.sim_heuristic: gg.pipelines
+    "gg.mining": {"gg.nets", "gg.pipelines", "gg.sim"},  # a network's own grasps, simulated
 }
 APPLICATIONS = {"gg", "gg.cli", "gg.demo", "gg.export", "gg.predict6d"}
 

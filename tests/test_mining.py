@@ -144,7 +144,7 @@ def test_manifest_and_chunks_record_their_inputs(engine, net, full):
 
     man = json.loads((full.folder / "manifest.json").read_text())
     assert man["format"] == mining.FORMAT
-    assert man["config"] == dataclasses.asdict(CFG)
+    assert man["config"] == {k: v for k, v in dataclasses.asdict(CFG).items() if k != "min_height_m"}  # off
     assert man["data"] == engine.data_digest and man["records"] == engine.records_digest
     assert man["params"] == tree_digest(net.params) and man["simulator"] == simulator_digest()
     assert man["rows"] == len(ROWS)
@@ -446,3 +446,33 @@ def test_mine_chunk_runs_the_network_at_each_images_own_scale(engine, net, monke
     np.testing.assert_array_equal(out["valid"], want.found)
     np.testing.assert_array_equal(out["row"], np.asarray(want.pixels.row, np.float32))
     np.testing.assert_array_equal(out["col"], np.asarray(want.pixels.col, np.float32))
+
+
+def test_min_height_mines_only_peaks_above_the_table_and_stays_out_of_the_manifest_while_off(engine, net,
+                                                                                               monkeypatch):
+    import gg.sim.trials
+    from gg.mining import config_record
+    from gg.pipelines import planar_grasps
+
+    assert "min_height_m" not in config_record(CFG)  # folders made before the field existed still resume
+    assert config_record(dataclasses.replace(CFG, min_height_m=0.005))["min_height_m"] == 0.005
+    asked = []
+
+    def fake(scenes, grasps, key, backend):
+        asked.append(np.asarray(grasps.position))
+        return SimpleNamespace(success=np.ones(len(grasps.width), bool), stage=np.zeros(len(grasps.width), np.int8))
+
+    monkeypatch.setattr(gg.sim.trials, "run_trials", fake)
+    r = engine.records
+    idx = ROWS[:CFG.chunk]
+    high = 0.01
+    cfg = dataclasses.replace(CFG, min_height_m=high)
+    out = mine_chunk(net.arch, net.params, engine.depth[idx], r.pose[idx], r.scenes.take(r.scene[idx]),
+                     engine.camera, r.view[idx, 0], jax.random.key(0), cfg)
+    want = planar_grasps(net.arch, net.params, engine.depth[idx], r.pose[idx], engine.camera, k=cfg.k, batch=64,
+                         threshold=cfg.threshold, tta=cfg.tta, min_height_m=high)
+    np.testing.assert_array_equal(out["valid"], want.found)
+    if asked:
+        assert (np.concatenate(asked)[:, 2] >= high).all()  # no simulated grasp point below the height
+    with pytest.raises(GGError, match="min_height_m"):
+        MiningConfig(min_height_m=-0.01)

@@ -35,6 +35,7 @@ class Config:
         out/mined, resumable) and join those images' candidates as labels.
     mine_dir: where the mined candidates are kept ("" = out/mined; a committed folder lets another campaign or
         machine reuse them). mine_weight: each mined verdict counts as this many candidates in the labels.
+        mine_min_height_m: 0 = off; else only peaks at least this high above the table are mined (on the object).
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
         RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
@@ -75,6 +76,7 @@ class Config:
     mine_k: int = 5
     mine_dir: str = ""
     mine_weight: int = 1
+    mine_min_height_m: float = 0.0
 
 
 PRESETS = {
@@ -112,6 +114,12 @@ PRESETS = {
                           models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
                           tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus",
                           mine_weight=8),
+    # the same with on-object peaks only (>= 5 mm above the table) among the top 20: the first mining's slots 2-5
+    # were nearly all on the bare table, where the labels are 0 already (not run yet)
+    "plus_mined_onobject": dict(out="runs/train_s24_plus_mined_onobject", loss="dense", lr=1e-4, plus_epochs=2,
+                                models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
+                                tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_k=20,
+                                mine_dir="data/mined_ggcnn_plus_onobject", mine_min_height_m=0.005),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net"), ship_dead=True),

@@ -361,9 +361,11 @@ def _pool() -> ThreadPoolExecutor:
 
 def _split_batch(call, params: Params, x: jax.Array, batched: bool):
     """call(x) -> (out, ok, (finite, counts)), on a CPU batch as CPU_PARALLEL_CALLS concurrent calls
-    on equal parts (the last padded with copies of its last image), joined; the same per-image
-    results, since each image is computed on its own either way. One call elsewhere, for fewer
-    than CPU_SPLIT_MIN_BATCH images, or when traced."""
+    on equal parts (the last padded with copies of its last image), joined. predict_grasp's results
+    are the same bit for bit (each image is computed on its own, `_per_chunk`); predict_maps runs the
+    network on each part as a batch, so its maps agree to float32 rounding (XLA may sum a convolution
+    in another order for another batch size). One call elsewhere, for fewer than CPU_SPLIT_MIN_BATCH
+    images, or when traced."""
     n = x.shape[0] if batched else 1
     parts = min(CPU_PARALLEL_CALLS, n) if n >= CPU_SPLIT_MIN_BATCH else 1
     if parts < 2 or is_traced(params, x) or {d.platform for d in x.devices()} != {"cpu"}:

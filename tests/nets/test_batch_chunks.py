@@ -61,8 +61,11 @@ def test_concurrent_parts_join_to_one_calls_result(model, monkeypatch):
     for a, b in zip(split, one):
         assert np.asarray(a).shape == np.asarray(b).shape
         np.testing.assert_array_equal(a, b)
+    # maps: the network runs on each part as a batch of its own, and XLA's convolutions may sum in another
+    # order for another batch size (on a Zen 3 EPYC: up to 1.22e-7 of the map's largest magnitude, one float32
+    # ulp of it), so they agree to float32 rounding, within 3x that; the grasps above are bit for bit
     for a, b in zip(maps, pp.predict_maps(arch, params, d)):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=0, atol=3.6e-7 * float(np.abs(np.asarray(b)).max()))
     monkeypatch.setattr(pp, "CPU_PARALLEL_CALLS", 2)
     d[4] *= 1000.0
     with pytest.raises(GGError, match="depth image 4 of the batch"):
