@@ -426,13 +426,20 @@ def test_mine_chunk_with_no_usable_peak_runs_no_trial(engine, net, monkeypatch):
     assert out["valid"].shape == (CFG.chunk, CFG.k) and out["stage"].dtype == np.int8
 
 
+def _all_succeed(asked: list):
+    """A stand-in for gg.sim.trials.run_trials: every grasp succeeds; the positions asked are appended to `asked`."""
+    def fake(scenes, grasps, key, backend):
+        asked.append(np.asarray(grasps.position))
+        return SimpleNamespace(success=np.ones(len(grasps.width), bool), stage=np.zeros(len(grasps.width), np.int8))
+    return fake
+
+
 def test_mine_chunk_runs_the_network_at_each_images_own_scale(engine, net, monkeypatch):
     # scale_reference_m = r: image i is resampled by its own camera distance / r (not one scale for all).
     import gg.sim.trials
     from gg.pipelines import planar_grasps
 
-    monkeypatch.setattr(gg.sim.trials, "run_trials", lambda scenes, grasps, key, backend: SimpleNamespace(
-        success=np.ones(len(grasps.width), bool), stage=np.zeros(len(grasps.width), np.int8)))
+    monkeypatch.setattr(gg.sim.trials, "run_trials", _all_succeed([]))
     r = engine.records
     idx = ROWS[:CFG.chunk]
     ref = 0.8
@@ -457,22 +464,21 @@ def test_min_height_mines_only_peaks_above_the_table_and_stays_out_of_the_manife
     assert "min_height_m" not in config_record(CFG)  # folders made before the field existed still resume
     assert config_record(dataclasses.replace(CFG, min_height_m=0.005))["min_height_m"] == 0.005
     asked = []
-
-    def fake(scenes, grasps, key, backend):
-        asked.append(np.asarray(grasps.position))
-        return SimpleNamespace(success=np.ones(len(grasps.width), bool), stage=np.zeros(len(grasps.width), np.int8))
-
-    monkeypatch.setattr(gg.sim.trials, "run_trials", fake)
+    monkeypatch.setattr(gg.sim.trials, "run_trials", _all_succeed(asked))
     r = engine.records
     idx = ROWS[:CFG.chunk]
-    high = 0.01
+    unfiltered = planar_grasps(net.arch, net.params, engine.depth[idx], r.pose[idx], engine.camera, k=CFG.k,
+                               batch=64, threshold=CFG.threshold, tta=CFG.tta)
+    z = np.asarray(unfiltered.grasp.position)[..., 2][unfiltered.found]
+    assert len(z) >= 2 and z.min() < z.max()  # the fixture's peaks lie at different heights
+    high = float(z.min() + z.max()) / 2  # keeps some peaks, drops others
     cfg = dataclasses.replace(CFG, min_height_m=high)
     out = mine_chunk(net.arch, net.params, engine.depth[idx], r.pose[idx], r.scenes.take(r.scene[idx]),
                      engine.camera, r.view[idx, 0], jax.random.key(0), cfg)
     want = planar_grasps(net.arch, net.params, engine.depth[idx], r.pose[idx], engine.camera, k=cfg.k, batch=64,
                          threshold=cfg.threshold, tta=cfg.tta, min_height_m=high)
     np.testing.assert_array_equal(out["valid"], want.found)
-    if asked:
-        assert (np.concatenate(asked)[:, 2] >= high).all()  # no simulated grasp point below the height
+    assert 0 < out["valid"].sum() < unfiltered.found.sum()
+    assert (np.concatenate(asked)[:, 2] >= high).all()  # no simulated grasp point below the height
     with pytest.raises(GGError, match="min_height_m"):
         MiningConfig(min_height_m=-0.01)
