@@ -35,7 +35,7 @@ import jax
 import numpy as np
 
 from gg.io import write_bytes_atomic
-from gg.rundir import claim_manifest, read_npz_chunk
+from gg.rundir import claim_manifest, fingerprint, read_npz_chunk
 from gg.types import GGError, Grasp6D
 
 FORMAT = "gg.mining/1"
@@ -118,10 +118,6 @@ def mining_manifest(cfg: MiningConfig, *, data_digest: str, records_digest: str,
             "rows_sha256": hashlib.sha256(rows.tobytes()).hexdigest()}
 
 
-def _digest(man: dict) -> str:
-    return hashlib.sha256(json.dumps(man, sort_keys=True).encode()).hexdigest()
-
-
 def chunk_path(folder: Path, c: int) -> Path:
     return Path(folder) / "chunks" / f"rows{c:05d}.npz"
 
@@ -192,7 +188,7 @@ def run_mining(arch, params, records, depth_m: np.ndarray, rows: np.ndarray, cam
     man = mining_manifest(cfg, data_digest=data_digest, records_digest=records_digest,
                           params_digest=tree_digest(params), rows=rows)
     claim_manifest(folder, man, what="mined candidates")
-    digest = _digest(man)
+    digest = fingerprint(man)
     # nearest cameras first: a chunk's images then share few resampled sizes, and each size compiles once
     rows = rows[np.argsort(records.view[rows, 0], kind="stable")] if cfg.scale_reference_m else rows
     plan = list(range(-(-len(rows) // cfg.chunk)))
@@ -248,7 +244,7 @@ def load_mined(folder: str | Path, n_records: int, *, records_digest: str, requi
     if man.get("simulator") != simulator_digest():
         raise GGError(f"{folder} was simulated by another simulator ({man.get('simulator')!r}); its verdicts "
                       "do not hold for this code: mine again")
-    digest = _digest(man)
+    digest = fingerprint(man)
     out = no_candidates(n_records, int(man["config"]["k"]))
     n_chunks = -(-int(man["rows"]) // int(man["config"]["chunk"]))
     for c in range(n_chunks):
