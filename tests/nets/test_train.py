@@ -205,13 +205,14 @@ def test_kill_9_of_gg_train_resumes_to_the_same_bits(tmp_path):
     import threading
     import time
 
-    epochs = 6
+    epochs = 7
     depth, rects, valid = box_images(np.random.default_rng(5), 30, 32)
     data = write_dataset(tmp_path / "d.h5", depth, rects, valid, meta={"source": "kill test"})
     cfg = dict(data=str(data), arch="shallow", epochs=epochs, seed=3, batch_size=2)
     rng = np.random.default_rng()
-    kill_after = int(rng.integers(1, epochs - 2))  # the epoch whose line is awaited: 1 .. epochs - 3 (a margin
-    # of epochs for the random delay below)
+    kill_after = int(rng.integers(2, epochs - 2))  # the epoch whose line is awaited: 2 .. epochs - 3 (a margin
+    # of epochs for the random delay below; from 2 so that the delay is one ordinary epoch, not the first one's
+    # compile)
     argv = ["train", "--data", str(data), "--arch", "shallow", "--epochs", str(epochs), "--batch-size", "2",
             "--seed", "3", "--no-progress", "--out", str(tmp_path / "killed")]
     proc = subprocess.Popen([sys.executable, "-m", "gg.cli", *argv], env={**os.environ, "JAX_PLATFORMS": "cpu"},
@@ -219,12 +220,14 @@ def test_kill_9_of_gg_train_resumes_to_the_same_bits(tmp_path):
     killed_early = []
 
     def kill_at_random_point():  # a thread: the reference run below must not delay the kill
-        stamps = []
+        stamps = {}  # epoch -> when its line arrived
         for line in proc.stdout:
-            stamps.append(time.monotonic())
-            if json.loads(line).get("epoch") == kill_after and "train/loss" in line:
+            record = json.loads(line)
+            if "train/loss" in record:
+                stamps[record["epoch"]] = time.monotonic()
+            if record.get("epoch") == kill_after and "train/loss" in record:
                 break
-        gap = stamps[-1] - stamps[-2] if len(stamps) > 1 else 0.2  # about one epoch
+        gap = stamps[kill_after] - stamps[kill_after - 1]  # one epoch after the first (the compile is in that one)
         time.sleep(float(rng.uniform(0, gap)))
         killed_early.append(proc.poll() is None)
         proc.send_signal(signal.SIGKILL)
