@@ -15,12 +15,13 @@ import sys
 import time
 
 from gg.sim.datagen import EngineConfig, run_engine
-from gg.types import GGError
+from gg.types import exits_on_error
 from configs.data_engine import PRESETS
 
 FOLDERS = {"full": "data/simgrasp", "full_seed1": "data/simgrasp_seed1", "ci": "runs/simgrasp_ci"}
 
 
+@exits_on_error("data_engine")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
@@ -28,15 +29,11 @@ def main(argv=None) -> int:
         p.add_argument("--out", help="dataset folder (default: data/simgrasp for full)")
         p.add_argument("--max-chunks", type=int, help="stop after this many new chunks")
 
-    try:
-        cfg, a = parse_config(EngineConfig, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"backend": "backend"}, extra=flags)
-        t0 = time.perf_counter()
-        res = run_engine(cfg, a.out or FOLDERS[a.preset], max_chunks=a.max_chunks,
-                         log=lambda m: print(f"[{time.strftime('%H:%M:%S')}] {m}", flush=True))
-    except GGError as e:
-        print(f"data_engine: error: {e}", file=sys.stderr)
-        return 2
+    cfg, a = parse_config(EngineConfig, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                          aliases={"backend": "backend"}, extra=flags)
+    t0 = time.perf_counter()
+    res = run_engine(cfg, a.out or FOLDERS[a.preset], max_chunks=a.max_chunks,
+                     log=lambda m: print(f"[{time.strftime('%H:%M:%S')}] {m}", flush=True))
     print(f"[{time.strftime('%H:%M:%S')}] {res} config={dataclasses.asdict(cfg)} "
           f"wall={time.perf_counter() - t0:.0f}s", flush=True)
     return 0

@@ -31,7 +31,7 @@ import numpy as np
 from gg.io import commit_tmp, unique_tmp
 from gg.progress import emit, make_bar
 from gg.stats import paired_diff_ci
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.headline import PRESETS, Config
 
 
@@ -46,17 +46,14 @@ def log(msg: str) -> None:
     emit(f"[{time.strftime('%H:%M:%S')}] {msg}")  # stdout, without tearing the progress bar
 
 
+@exits_on_error("headline")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
-    try:
-        cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights",
-                                       "backend": "backend", "out": "out"})
-        run(cfg, "python experiments/headline.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-    except GGError as e:
-        print(f"headline: error: {e}", file=sys.stderr)
-        return 2
+    cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                          aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights",
+                                   "backend": "backend", "out": "out"})
+    run(cfg, "python experiments/headline.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     return 0
 
 

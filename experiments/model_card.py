@@ -21,7 +21,7 @@ from pathlib import Path
 
 from gg.io import write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.model_card import PRESETS, Config
 
 
@@ -32,33 +32,27 @@ def pct(x) -> str:
     return "–" if x is None else f"{100 * x:.1f} %"
 
 
+@exits_on_error("model_card")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
-    try:
-        a, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                            aliases={"data": "data", "train": "train", "headline": "headline",
-                                     "weights-dir": "weights_dir", "results": "results"})
-    except GGError as e:
-        print(f"model_card: error: {e}", file=sys.stderr)
-        return 2
+    a, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                        aliases={"data": "data", "train": "train", "headline": "headline",
+                                 "weights-dir": "weights_dir", "results": "results"})
     from gg.sim.datagen import load_records
 
     res_dir = Path(a.results)
     res_dir.mkdir(parents=True, exist_ok=True)
     for folder in map(Path, a.train):
         if not (folder / "summary.json").is_file():
-            print(f"model_card: error: {folder}/summary.json is missing (run experiments/train_weights.py first)",
-                  file=sys.stderr)
-            return 2
+            raise GGError(f"{folder}/summary.json is missing (run experiments/train_weights.py first)")
         shutil.copyfile(folder / "summary.json", res_dir / f"train_summary_{folder.name}.json")
         if (folder / "fig5_1.png").is_file():
             shutil.copyfile(folder / "fig5_1.png", res_dir / f"fig5_1_{folder.name}.png")
     summaries = {q.stem.removeprefix("train_summary_"): json.loads(q.read_text())
                  for q in sorted(res_dir.glob("train_summary_*.json"), reverse=True)}
     if not summaries:
-        print(f"model_card: error: no training summary in {res_dir} (pass --train RUN_FOLDER)", file=sys.stderr)
-        return 2
+        raise GGError(f"no training summary in {res_dir} (pass --train RUN_FOLDER)")
     shipped_meta = {}
     for name in ("ggcnn", "ggcnn_plus"):
         path = Path(a.weights_dir) / f"{name}.msgpack"

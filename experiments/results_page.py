@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 
 from gg.stats import paired_diff_ci
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.offnadir import ABLATIONS
 from configs.results_page import PRESETS, Config
 
@@ -160,16 +160,13 @@ AGREEMENT = (  # (file under `results`, what it compares, the command that makes
 )
 
 
+@exits_on_error("results_page")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
-    try:
-        cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"results": "results", "out": "out"})
-        write_page(cfg)
-    except GGError as e:
-        print(f"results_page: error: {e}", file=sys.stderr)
-        return 2
+    cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                          aliases={"results": "results", "out": "out"})
+    write_page(cfg)
     return 0
 
 

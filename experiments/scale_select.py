@@ -34,7 +34,7 @@ import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.progress import emit, make_bar
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.scale_select import PRESETS, Config
 
 
@@ -42,6 +42,7 @@ def log(msg: str) -> None:
     emit(f"[{time.strftime('%H:%M:%S')}] {msg}")  # stdout, without tearing the progress bar
 
 
+@exits_on_error("scale_select")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
@@ -49,16 +50,12 @@ def main(argv=None) -> int:
         p.add_argument("--ship", action="store_true",
                        help="store each chosen setting in the meta of the weights it was chosen for (not RSS)")
 
-    try:
-        cfg, a = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights", "data": "data",
-                                       "out": "out"}, extra=flags)
-        result = run(cfg)
-        if a.ship:
-            ship(cfg, result)
-    except GGError as e:
-        print(f"scale_select: error: {e}", file=sys.stderr)
-        return 2
+    cfg, a = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                          aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights", "data": "data",
+                                   "out": "out"}, extra=flags)
+    result = run(cfg)
+    if a.ship:
+        ship(cfg, result)
     return 0
 
 

@@ -43,7 +43,7 @@ import jax
 import numpy as np
 
 from gg.io import commit_tmp, unique_tmp, write_bytes_atomic
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.search_runs import PRESETS, VARIANTS, Config, Variant
 
 HEADLINE_SCENES = "results/headline"
@@ -592,6 +592,7 @@ def markdown(out: dict) -> str:
     return "\n".join(lines)
 
 
+@exits_on_error("search_runs")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
@@ -601,17 +602,13 @@ def main(argv=None) -> int:
                             "searches as they stand (no training, no test)")
 
     args = list(argv if argv is not None else sys.argv[1:])
-    try:
-        cfg, a = parse_config(Config, PRESETS, args, description=__doc__.split("\n\n")[0],
-                              aliases={"variant": "variant", "out": "out", "data": "data"}, extra=flags)
-        command = "python experiments/search_runs.py " + " ".join(args)
-        if a.stage == "search":
-            search(cfg, command)
-        else:
-            evaluate(cfg, command, a.preset, test=a.stage == "evaluate")
-    except GGError as e:
-        print(f"search_runs: error: {e}", file=sys.stderr)
-        return 2
+    cfg, a = parse_config(Config, PRESETS, args, description=__doc__.split("\n\n")[0],
+                          aliases={"variant": "variant", "out": "out", "data": "data"}, extra=flags)
+    command = "python experiments/search_runs.py " + " ".join(args)
+    if a.stage == "search":
+        search(cfg, command)
+    else:
+        evaluate(cfg, command, a.preset, test=a.stage == "evaluate")
     return 0
 
 

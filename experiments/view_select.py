@@ -43,7 +43,7 @@ import jax
 import numpy as np
 
 from gg.progress import emit, make_bar
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.view_select import PRESETS, Config
 
 VIEWS = ("front", "side", "top")
@@ -61,16 +61,13 @@ def log(msg: str) -> None:
     emit(f"[view_select {time.strftime('%H:%M:%S')}] {msg}")  # stdout, without tearing the progress bar
 
 
+@exits_on_error("view_select")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
-    try:
-        cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights", "out": "out"})
-        run(cfg, "python experiments/view_select.py " + " ".join(argv if argv is not None else sys.argv[1:]))
-    except GGError as e:
-        print(f"view_select: error: {e}", file=sys.stderr)
-        return 2
+    cfg, _ = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                          aliases={"weights-dir": "weights_dir", "rss-weights": "rss_weights", "out": "out"})
+    run(cfg, "python experiments/view_select.py " + " ".join(argv if argv is not None else sys.argv[1:]))
     return 0
 
 

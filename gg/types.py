@@ -14,6 +14,26 @@ class GGError(ValueError):
     """Bad input to a public gg function: the message names the problem."""
 
 
+def exits_on_error(prog: str):
+    """Decorator for a command's `main(argv=None) -> int | None`: a `GGError` becomes the one line
+    `<prog>: error: <message>` on stderr and exit status 2 (argparse's status for bad usage), never
+    a traceback; a main that returns None exits 0."""
+    import functools  # pylint: disable=import-outside-toplevel
+    import sys  # pylint: disable=import-outside-toplevel
+
+    def wrap(main):
+        @functools.wraps(main)
+        def run(*args, **kwargs) -> int:
+            try:
+                code = main(*args, **kwargs)
+            except GGError as e:
+                print(f"{prog}: error: {e}", file=sys.stderr)
+                return 2
+            return 0 if code is None else int(code)
+        return run
+    return wrap
+
+
 class GraspMaps(NamedTuple):
     """Per-pixel outputs of a grasp network, each (B, H, W) float32.
 

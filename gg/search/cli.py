@@ -31,7 +31,7 @@ import sys
 from pathlib import Path
 
 from gg.io import strict_json, write_bytes_atomic
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 
 
 def add_search_args(p: argparse.ArgumentParser) -> None:
@@ -198,16 +198,12 @@ def run_search_cli(args: argparse.Namespace) -> int:
     return 0
 
 
+@exits_on_error("gg search")
 def search_main(argv: list[str] | None = None) -> int:
     """Stand-alone entry: `python -m gg.search.cli ARGS` (the `gg search` command calls the same)."""
     p = argparse.ArgumentParser(prog="gg search", description=__doc__.splitlines()[0])
     add_search_args(p)
-    args = p.parse_args(argv)
-    try:
-        return run_search_cli(args)
-    except GGError as e:
-        print(f"gg search: error: {e}", file=sys.stderr)
-        return 2
+    return run_search_cli(p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ import numpy as np
 
 from gg.io import write_bytes_atomic
 from gg.sim import golden as golden_mod
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 
 
 def _read_manifest(folder: Path) -> dict:
@@ -143,17 +143,14 @@ def restamp(folder: str | Path, *, golden_path: str | Path = golden_mod.GOLDEN_P
     return out
 
 
+@exits_on_error("restamp")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m gg.sim.restamp", description=__doc__.splitlines()[0])
     p.add_argument("folder", help="a gg.sim.datagen folder (manifest.json, chunks/)")
     p.add_argument("--golden", default=str(golden_mod.GOLDEN_PATH), help="golden-trials file (default: %(default)s)")
     p.add_argument("--check", action="store_true", help="verify the proof and count chunks; write nothing")
     a = p.parse_args(argv)
-    try:
-        restamp(a.folder, golden_path=a.golden, check_only=a.check)
-    except GGError as e:
-        print(f"restamp: {e}", file=sys.stderr)
-        return 2
+    restamp(a.folder, golden_path=a.golden, check_only=a.check)
     return 0
 
 
