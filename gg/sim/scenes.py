@@ -23,6 +23,7 @@ place with os.replace.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Sequence
@@ -133,44 +134,41 @@ def _generate_object(obj, i, n, key, world, settings, nthread):
     )
 
 
-def scene_settings(
-    n_per_object: int,
-    key: jax.Array,
-    *,
-    world: WorldSpec = DEFAULT_WORLD,
-    max_time: float = 5.0,
-    lin_tol: float = 0.005,
-    ang_tol: float = 0.05,
-    max_radius: float = 0.5,
-    max_attempts: int = 20,
-) -> dict:
+@dataclasses.dataclass(frozen=True)
+class DropSpec:
+    """When a drop counts as a resting scene (see the module docstring).
+
+    max_time: s of simulated time before a drop counts as unstable.
+    lin_tol, ang_tol: rest thresholds on the object's speed (m/s) and angular speed (rad/s), held
+      over the last quarter of a 0.4 s chunk.
+    max_radius: m, a scene must rest within this distance of the origin.
+    max_attempts: drops per scene before giving up (GGError).
+    """
+
+    max_time: float = 5.0
+    lin_tol: float = 0.005
+    ang_tol: float = 0.05
+    max_radius: float = 0.5
+    max_attempts: int = 20
+
+
+def scene_settings(n_per_object: int, key: jax.Array, *, world: WorldSpec = DEFAULT_WORLD,
+                   drop: DropSpec = DropSpec()) -> dict:
     """What identifies a scene set besides its objects: the `Scenes.settings` that make_scenes
     stores with these arguments (see make_scenes), in the JSON form they take in the file, so a
     stored set can be compared with `==`."""
     settings = dict(
         drop_height="largest extent (raised so no vertex starts below z=0)",
-        max_time=max_time, lin_tol=lin_tol, ang_tol=ang_tol, max_radius=max_radius,
-        max_attempts=max_attempts, chunk_time=0.4, n_per_object=n_per_object,
+        max_time=drop.max_time, lin_tol=drop.lin_tol, ang_tol=drop.ang_tol, max_radius=drop.max_radius,
+        max_attempts=drop.max_attempts, chunk_time=0.4, n_per_object=n_per_object,
         world=world.to_dict(), key_data=np.asarray(jax.random.key_data(key)).tolist(),
     )
     return json.loads(json.dumps(settings))
 
 
-def make_scenes(
-    objects: Sequence[SimObject],
-    n_per_object: int,
-    key: jax.Array,
-    *,
-    backend: str = "c",
-    world: WorldSpec = DEFAULT_WORLD,
-    max_time: float = 5.0,
-    lin_tol: float = 0.005,
-    ang_tol: float = 0.05,
-    max_radius: float = 0.5,
-    max_attempts: int = 20,
-    out: str | None = None,
-    nthread: int | None = None,
-) -> Scenes:
+def make_scenes(objects: Sequence[SimObject], n_per_object: int, key: jax.Array, *, backend: str = "c",
+                world: WorldSpec = DEFAULT_WORLD, drop: DropSpec = DropSpec(), out: str | None = None,
+                nthread: int | None = None) -> Scenes:
     """Drops every object `n_per_object` times and keeps the resting poses.
 
     Args:
@@ -179,11 +177,7 @@ def make_scenes(
         key: PRNG key (per-scene seeds derive from it; see the module docstring).
         backend: "c" (MuJoCo C rollout; the only one implemented for scene generation).
         world: physics (must match the trials' physics so scenes stay at rest there).
-        max_time: s of simulated time before a drop counts as unstable.
-        lin_tol, ang_tol: rest thresholds on the object's speed (m/s) and angular speed
-            (rad/s), held over the last quarter of a 0.4 s chunk.
-        max_radius: m, a scene must rest within this distance of the origin.
-        max_attempts: drops per scene before giving up (GGError).
+        drop: when a drop rests (`DropSpec`).
         out: optional HDF5 path; each finished object is appended (atomic rewrite), and on
             restart objects already in the file (same mesh hash, same settings) are skipped.
         nthread: threads (default os.cpu_count()).
@@ -198,8 +192,7 @@ def make_scenes(
     if not objects:
         raise GGError("make_scenes needs at least one object")
     nthread = nthread or os.cpu_count() or 1
-    settings = scene_settings(n_per_object, key, world=world, max_time=max_time, lin_tol=lin_tol, ang_tol=ang_tol,
-                              max_radius=max_radius, max_attempts=max_attempts)
+    settings = scene_settings(n_per_object, key, world=world, drop=drop)
     done: dict[str, tuple] = {}
     if out is not None and os.path.exists(out):
         prev = load_scenes(out)
