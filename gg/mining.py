@@ -145,8 +145,7 @@ def mine_chunk(arch, params, depth_m: np.ndarray, poses: np.ndarray, scenes, cam
     from gg.sim.executors import execute_pixels  # pylint: disable=import-outside-toplevel
     from gg.sim.trials import run_trials  # pylint: disable=import-outside-toplevel
 
-    scale = (np.array([scale_for_distance(d, cfg.scale_reference_m) for d in np.asarray(distance_m, np.float64)])
-             if cfg.scale_reference_m else None)
+    scale = scale_for_distance(distance_m, cfg.scale_reference_m) if cfg.scale_reference_m else None
     res = planar_grasps(arch, params, depth_m, poses, camera, k=cfg.k, scale=scale, batch=16 if cfg.tta else 64,
                         threshold=cfg.threshold, tta=cfg.tta, min_height_m=cfg.min_height_m or None)
     valid = np.asarray(res.found, bool)

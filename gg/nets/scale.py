@@ -48,12 +48,21 @@ def stride_multiple(arch: Arch) -> int:
     return m
 
 
-def scale_for_distance(distance_m: float, reference_m: float) -> float:
-    """The resampling factor that shows objects seen from `distance_m` as from `reference_m`."""
-    d, r = float(distance_m), float(reference_m)
-    if not (math.isfinite(d) and math.isfinite(r) and d > 0 and r > 0):
-        raise GGError(f"distance_m and reference_m must be finite and > 0, got {distance_m} and {reference_m}")
-    return d / r
+def scale_for_distance(distance_m, reference_m: float):
+    """The resampling factor that shows objects seen from `distance_m` as from `reference_m`.
+
+    distance_m: a distance, metres, or an (S,) array of them (one an image); reference_m: one
+    distance, metres. Returns distance / reference: a float, or an (S,) float64 array.
+    """
+    try:
+        d, r = np.asarray(distance_m, np.float64), float(reference_m)
+    except (TypeError, ValueError) as e:
+        raise GGError(f"distance_m must be a number or an array of numbers and reference_m a number, got "
+                      f"{distance_m!r} and {reference_m!r}") from e
+    if d.ndim > 1 or not (np.all(np.isfinite(d)) and math.isfinite(r) and np.all(d > 0) and r > 0):
+        raise GGError(f"distance_m (a number or an (S,) array) and reference_m must be finite and > 0, got "
+                      f"{distance_m} and {reference_m}")
+    return float(d) / r if d.ndim == 0 else d / r
 
 
 def resample_size(h: int, w: int, scale: float, multiple: int) -> tuple[int, int]:

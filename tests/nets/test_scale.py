@@ -27,6 +27,7 @@ def test_sizes_round_up_to_the_stride_product():
     assert resample_size(480, 640, 1.5, 12) == (720, 960)
     assert resample_size(30, 30, 0.1, 12) == (12, 12)  # at least one step
     assert scale_for_distance(0.5, 1.0) == 0.5
+    np.testing.assert_array_equal(scale_for_distance(np.array([0.5, 1.5]), 0.75), [0.5 / 0.75, 1.5 / 0.75])
 
 
 def test_nearest_resampling_keeps_holes_and_values():
@@ -61,5 +62,7 @@ def test_scaled_prediction_maps_back_to_the_input_pixels():
 def test_bad_scale_is_refused(scale):
     with pytest.raises(GGError, match="scale"):
         predict_grasp_scaled(ARCH, init(jax.random.key(0), ARCH), _scene(48, 48), scale=scale)
-    with pytest.raises(GGError, match="distance"):
-        scale_for_distance(0.0, 1.0)
+    for distance, reference in ((0.0, 1.0), (np.array([0.5, -1.0]), 1.0), (0.5, np.nan), ("far", 1.0),
+                                (np.ones((2, 2)), 1.0), (0.5, np.ones(2))):
+        with pytest.raises(GGError, match="distance"):
+            scale_for_distance(distance, reference)
