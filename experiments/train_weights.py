@@ -35,7 +35,7 @@ import numpy as np
 from gg.io import commit_tmp, unique_tmp, write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
 from gg.sim.objects import is_validation_object
-from gg.types import GGError
+from gg.types import GGError, exits_on_error
 from configs.train_weights import PRESETS, Config
 
 
@@ -122,6 +122,16 @@ def mine(cfg: Config, records, depth, rows, camera, man: dict, digest: str, fold
     return mined, {"from": cfg.mine_from, "params": tree_digest(params), "config": config_record(mcfg)}
 
 
+def repeat_hard(fields: dict, part: tuple, mined, repeat: int) -> tuple[dict, tuple, int]:
+    """(fields, (depth, records, rows), n_hard) with each hard row repeated `repeat` more times: a
+    training row is hard when its mined top-1 grasp (`mined` aligned to the records, slot 0) was
+    not a success. fields: the candidate arrays aligned to the part's rows."""
+    depth, records, rows = part
+    hard = np.flatnonzero(~np.asarray(mined.success)[rows, 0])
+    sel = np.concatenate([np.arange(len(rows)), np.repeat(hard, repeat)])
+    return {k: np.asarray(v)[sel] for k, v in fields.items()}, (depth, records, rows[sel]), int(len(hard))
+
+
 def make_evaluate(records, depth, val_rows, camera, key, scale=None):
     """evaluate_fn(arch, params, epoch) -> {"val/iou", "val/sim_success", ...} on the validation rows.
 
@@ -149,6 +159,7 @@ def make_evaluate(records, depth, val_rows, camera, key, scale=None):
     return evaluate
 
 
+@exits_on_error("train_weights")
 def main(argv=None) -> int:
     from gg.config import parse_config
 
@@ -156,13 +167,9 @@ def main(argv=None) -> int:
         p.add_argument("--ship", action="store_true", help="copy the best epochs to --weights-dir")
         p.add_argument("--weights-dir", default="gg/weights", help="where --ship writes (default gg/weights)")
 
-    try:
-        cfg, a = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
-                              aliases={"data": "data", "out": "out"}, extra=flags)
-        run(cfg, a.preset, ship_to=Path(a.weights_dir) if a.ship else None)
-    except GGError as e:
-        print(f"train_weights: error: {e}", file=sys.stderr)
-        return 2
+    cfg, a = parse_config(Config, PRESETS, argv, description=__doc__.split("\n\n")[0],
+                          aliases={"data": "data", "out": "out"}, extra=flags)
+    run(cfg, a.preset, ship_to=Path(a.weights_dir) if a.ship else None)
     return 0
 
 
@@ -190,6 +197,9 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         v = getattr(cfg, name)
         if cfg.mine_from and (int(v) != v or v < 1):
             raise GGError(f"{name} must be an integer >= 1, got {v!r}")
+    if int(cfg.hard_repeat) != cfg.hard_repeat or cfg.hard_repeat < 0 or (cfg.hard_repeat and not cfg.mine_from):
+        raise GGError(f"hard_repeat must be an integer >= 0, and > 0 only with mine_from set (the hard images are "
+                      f"those whose mined top-1 failed), got {cfg.hard_repeat!r} with mine_from={cfg.mine_from!r}")
     rss_path = rss_weights_path(cfg.rss_weights)
     if cfg.ggcnn_init == "rss" and "ggcnn" in cfg.models and not rss_path.is_file():
         raise GGError(f"ggcnn_init=rss needs the published weights at {rss_path}: put ../shared/weights beside "
@@ -224,6 +234,11 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
         fields = [merge_candidates(f, Mined(*(a[rows] for a in mined)) if i == 0 else
                                    no_candidates(len(rows), mined.valid.shape[1]), weight=cfg.mine_weight)
                   for i, (f, (_, _, rows)) in enumerate(zip(fields, parts))]
+        if cfg.hard_repeat:
+            fields[0], parts[0], mined_ident["hard"] = repeat_hard(fields[0], parts[0], mined, cfg.hard_repeat)
+            log(f"hard images: {mined_ident['hard']} of {len(train_rows)} (mined top-1 not a success), each "
+                f"{1 + cfg.hard_repeat} times")
+            mined_ident["hard_repeat"] = cfg.hard_repeat
     cat = lambda f: np.concatenate([f(d, r, rows) for d, r, rows in parts])
     data = make_verdict_data(cat(lambda d, r, rows: d[rows]), *(np.concatenate([f[k] for f in fields])
                              for k in ("row", "col", "angle", "width_px", "valid", "success")))

@@ -63,10 +63,27 @@ def test_bad_tuning_and_mining_settings_are_refused_before_any_work(tmp_path):
     base = dataclasses.replace(tw.Config(), out=str(tmp_path / "run"))
     for kw, msg in [(dict(models=("ggcnn_plus_tuned",)), "ggcnn_plus_tuned fine-tunes the weights tune_from"),
                     (dict(models=("ggcnn", "ggcnn_plus_bigger")), r"unknown runs \['ggcnn_plus_bigger'\]"),
-                    (dict(mine_from="ggcnn_plus", mine_k=0), "mine_k must be an integer >= 1")]:
+                    (dict(mine_from="ggcnn_plus", mine_k=0), "mine_k must be an integer >= 1"),
+                    (dict(hard_repeat=2), "hard_repeat must be .* only with mine_from set"),
+                    (dict(mine_from="ggcnn_plus", hard_repeat=-1), "hard_repeat must be an integer >= 0")]:
         with pytest.raises(GGError, match=msg):
             tw.run(dataclasses.replace(base, **kw), "cpu", None)
     assert not (tmp_path / "run").exists()
+
+
+def test_hard_rows_are_repeated_with_their_own_candidates():
+    import numpy as np
+
+    from gg.mining import no_candidates
+
+    rows = np.array([4, 1, 3])  # record rows of the training part; record 1's mined top-1 failed, 3 found none
+    mined = no_candidates(6, 2)._replace(success=np.array([[0, 0], [0, 1], [0, 0], [0, 0], [1, 0], [0, 0]], bool))
+    fields = {"row": np.array([[40.0], [10.0], [30.0]]), "valid": np.ones((3, 1), bool)}
+    out, (depth, records, got_rows), n_hard = tw.repeat_hard(fields, ("depth", "records", rows), mined, 2)
+    assert n_hard == 2 and (depth, records) == ("depth", "records")
+    np.testing.assert_array_equal(got_rows, [4, 1, 3, 1, 1, 3, 3])  # the slot-1 success of record 1 is not its top-1
+    np.testing.assert_array_equal(out["row"][:, 0], [40, 10, 30, 10, 10, 30, 30])
+    assert out["valid"].shape == (7, 1)
 
 
 def test_network_reads_a_shipped_name_or_a_checkpoint_with_its_settings(tmp_path):

@@ -36,6 +36,8 @@ class Config:
     mine_dir: where the mined candidates are kept ("" = out/mined; a committed folder lets another campaign or
         machine reuse them). mine_weight: each mined verdict counts as this many candidates in the labels.
         mine_min_height_m: 0 = off; else only peaks at least this high above the table are mined (on the object).
+    hard_repeat: 0 = off; else the training images whose mined top-1 grasp was not a success (it failed, or
+        the network found no usable grasp) appear 1 + hard_repeat times in the training set (needs mine_from).
     ship_models: the networks `--ship` copies ("ggcnn", "ggcnn_plus").
     ggcnn_init: where GG-CNN starts: "scratch" (`gg.nets.init`) or "rss" (fine-tune the published
         RSS 2018 weights at rss_weights; "" = ../shared/weights/ggcnn_rss_epoch29.hdf5, BSD licence).
@@ -77,6 +79,7 @@ class Config:
     mine_dir: str = ""
     mine_weight: int = 1
     mine_min_height_m: float = 0.0
+    hard_repeat: int = 0
 
 
 PRESETS = {
@@ -120,6 +123,12 @@ PRESETS = {
                                 models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
                                 tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_k=20,
                                 mine_dir="data/mined_ggcnn_plus_onobject", mine_min_height_m=0.005),
+    # plus_mined, each training image whose mined top-1 was not a success (~15 %: the network's failures and
+    # the images where it sees no grasp, e.g. objects a few mm thin) shown 4 times an epoch
+    "plus_mined_hard": dict(out="runs/train_s25_plus_mined_hard", loss="dense", lr=1e-4, plus_epochs=2,
+                            models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
+                            tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus",
+                            hard_repeat=3),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net"), ship_dead=True),
