@@ -374,7 +374,8 @@ def ship(cfg: Config, results: dict, to: Path, summary: dict) -> None:
                 "select": "val/sim_success", "train_images": summary["train_images"],
                 "train_reference_m": cfg.train_reference_m}
         if cfg.mine_from:
-            meta["mined"] = {"from": cfg.mine_from, "k": cfg.mine_k, "weight": cfg.mine_weight}
+            meta["mined"] = {"from": cfg.mine_from, "k": cfg.mine_k, "weight": cfg.mine_weight,
+                             **({"hard_repeat": cfg.hard_repeat} if cfg.hard_repeat else {})}
         if cfg.init_scheme != "glorot":
             meta["init_scheme"] = cfg.init_scheme
         save_checkpoint(to / f"{name}.msgpack", arch=ck.arch, params=ck.params, config=ck.config, meta=meta)
