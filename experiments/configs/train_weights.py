@@ -82,6 +82,10 @@ class Config:
     hard_repeat: int = 0
 
 
+# the fine-tunes of a shipped GG-CNN+ on mined labels: 2 epochs at a third of its campaign's learning rate
+TUNE = dict(loss="dense", lr=1e-4, plus_epochs=2, models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",),
+            train_reference_m=0.75)
+
 PRESETS = {
     "cpu": dict(),
     # the shipped GG-CNN+'s campaign with 20 epochs (the best by validation success is kept); its 120 px
@@ -108,27 +112,28 @@ PRESETS = {
     "s15_ggcnn_plus": dict(out="runs/train_s15_plus_lr3", loss="dense", lr=3e-4, scratch_epochs=4,
                            models=("ggcnn_plus_scratch",), ship_models=("ggcnn_plus",)),
     # on-policy labels: the shipped GG-CNN+'s own top-5 grasps on the training images, simulated, join their
-    # candidates; the shipped GG-CNN+ is fine-tuned on them at a third of its campaign's learning rate
-    "plus_mined": dict(out="runs/train_s24_plus_mined", loss="dense", lr=1e-4, plus_epochs=2,
-                       models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
-                       tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus"),
+    # candidates; the shipped GG-CNN+ is fine-tuned on them (TUNE)
+    "plus_mined": dict(TUNE, out="runs/train_s24_plus_mined", tune_from="ggcnn_plus", mine_from="ggcnn_plus",
+                       mine_dir="data/mined_ggcnn_plus"),
     # the same, each mined verdict counting as 8 candidates (an image has 64 engine candidates)
-    "plus_mined_w8": dict(out="runs/train_s24_plus_mined_w8", loss="dense", lr=1e-4, plus_epochs=2,
-                          models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
-                          tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus",
-                          mine_weight=8),
+    "plus_mined_w8": dict(TUNE, out="runs/train_s24_plus_mined_w8", tune_from="ggcnn_plus", mine_from="ggcnn_plus",
+                          mine_dir="data/mined_ggcnn_plus", mine_weight=8),
     # the same with on-object peaks only (>= 5 mm above the table) among the top 20: the first mining's slots 2-5
-    # were nearly all on the bare table, where the labels are 0 already (not run yet)
-    "plus_mined_onobject": dict(out="runs/train_s24_plus_mined_onobject", loss="dense", lr=1e-4, plus_epochs=2,
-                                models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
-                                tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_k=20,
-                                mine_dir="data/mined_ggcnn_plus_onobject", mine_min_height_m=0.005),
+    # were nearly all on the bare table, where the labels are 0 already
+    "plus_mined_onobject": dict(TUNE, out="runs/train_s24_plus_mined_onobject", tune_from="ggcnn_plus",
+                                mine_from="ggcnn_plus", mine_k=20, mine_dir="data/mined_ggcnn_plus_onobject",
+                                mine_min_height_m=0.005),
     # plus_mined, each training image whose mined top-1 was not a success (~15 %: the network's failures and
     # the images where it sees no grasp, e.g. objects a few mm thin) shown 4 times an epoch
-    "plus_mined_hard": dict(out="runs/train_s25_plus_mined_hard", loss="dense", lr=1e-4, plus_epochs=2,
-                            models=("ggcnn_plus_tuned",), ship_models=("ggcnn_plus",), train_reference_m=0.75,
-                            tune_from="ggcnn_plus", mine_from="ggcnn_plus", mine_dir="data/mined_ggcnn_plus",
-                            hard_repeat=3),
+    "plus_mined_hard": dict(TUNE, out="runs/train_s25_plus_mined_hard", tune_from="ggcnn_plus", mine_from="ggcnn_plus",
+                            mine_dir="data/mined_ggcnn_plus", hard_repeat=3),
+    # a second round from plus_mined_hard's network (its settings chosen by scale_select --preset mined stored in
+    # runs/cand_s25/ggcnn_plus_mined_hard.msgpack): its own top-1 on the training images mined, its hard images
+    # repeated, fine-tuned from it
+    "plus_mined_hard_r2": dict(TUNE, out="runs/train_s25_plus_mined_hard_r2",
+                               tune_from="runs/cand_s25/ggcnn_plus_mined_hard.msgpack",
+                               mine_from="runs/cand_s25/ggcnn_plus_mined_hard.msgpack", mine_k=1,
+                               mine_dir="data/mined_ggcnn_plus_hard", hard_repeat=3),
     "ci": dict(data="runs/simgrasp_ci", out="runs/train_weights_ci", epochs=1, plus_epochs=1, scratch_epochs=1,
                batch_size=1,
                crop=72, max_shift=6, val_scenes=4, models=("ggcnn", "ggcnn_plus_net2net"), ship_dead=True),
