@@ -64,10 +64,10 @@ PRESETS = {"full": dict(),
            # (train_weights --preset plus_mined and plus_mined_w8; their best.msgpack copied to runs/cand_s24 as
            # ggcnn_plus_mined and ggcnn_plus_mined_w8) against the shipped GG-CNN+ (copied there as
            # ggcnn_plus_shipped), on validation objects; session 25: plus_mined_onobject (on-object peaks only)
-           # and plus_mined_hard (hard images repeated), copied there as ggcnn_plus_mined_onobject and
-           # ggcnn_plus_mined_hard
+           # and plus_mined_hard (hard images repeated) and its second round plus_mined_hard_r2, copied there as
+           # ggcnn_plus_mined_onobject, ggcnn_plus_mined_hard and ggcnn_plus_mined_hard_r2
            "mined": dict(models=("ggcnn_plus_shipped", "ggcnn_plus_mined", "ggcnn_plus_mined_w8",
-                                 "ggcnn_plus_mined_onobject", "ggcnn_plus_mined_hard"),
+                                 "ggcnn_plus_mined_onobject", "ggcnn_plus_mined_hard", "ggcnn_plus_mined_hard_r2"),
                          references_m=(0.75, 1.0), variants=(("default", 0.2, False), ("tta", 0.2, True)),
                          baseline=False, ranked=(), weights_dir="runs/cand_s24", paired_with="ggcnn_plus_shipped",
                          out="results/mined"),
@@ -75,7 +75,7 @@ PRESETS = {"full": dict(),
            # of the same validation objects (data/simgrasp_seed1; neither network trained on them)
            "mined_seed1": dict(data="data/simgrasp_seed1",
                                models=("ggcnn_plus_shipped", "ggcnn_plus_mined", "ggcnn_plus_mined_onobject",
-                                       "ggcnn_plus_mined_hard"),
+                                       "ggcnn_plus_mined_hard", "ggcnn_plus_mined_hard_r2"),
                                references_m=(1.0,), variants=(("default", 0.2, False), ("tta", 0.2, True)),
                                baseline=False, ranked=(), weights_dir="runs/cand_s24",
                                paired_with="ggcnn_plus_shipped", out="results/mined_seed1"),
