@@ -79,7 +79,7 @@ from gg.sim import (DEFAULT_GRIPPER, DEFAULT_WORLD, STAGE_NAMES, Camera, Grasp6D
 from gg.sim.objects import is_validation_object, random_urdfs_paths  # noqa: E402
 from gg.sim.trials import DEFAULT_PROTOCOL  # noqa: E402
 from gg.stats import wilson_interval  # noqa: E402
-from gg.types import GGError  # noqa: E402
+from gg.types import GGError, exits_on_error  # noqa: E402
 from configs.offnadir import MODELS, PIPELINES, PRESETS, Config  # noqa: E402
 
 MODEL_LABELS = {"ggcnn": "GG-CNN", "ggcnn_plus": "GG-CNN+", "rss": "RSS 2018 weights",
@@ -719,10 +719,13 @@ def parse_args(argv: list[str] | None = None) -> Config:
     return parse_config(Config, PRESETS, argv, description=__doc__.splitlines()[0], aliases=aliases)[0]
 
 
-if __name__ == "__main__":
-    try:
-        summary = main(parse_args(), command=shlex.join(["python"] + sys.argv))
-    except GGError as e:
-        print(f"offnadir: error: {e}", file=sys.stderr)
-        sys.exit(2)
+@exits_on_error("offnadir")
+def cli(argv: list[str] | None = None) -> int:
+    """The command line: runs `main` on `parse_args(argv)` and prints the report."""
+    summary = main(parse_args(argv), command=shlex.join(["python"] + sys.argv))
     print(Path(summary["meta"]["config"]["out"]).with_suffix(".md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import sys
 from typing import Any, NamedTuple
 
 import jax
@@ -18,8 +20,6 @@ def exits_on_error(prog: str):
     """Decorator for a command's `main(argv=None) -> int | None`: a `GGError` becomes the one line
     `<prog>: error: <message>` on stderr and exit status 2 (argparse's status for bad usage), never
     a traceback; a main that returns None exits 0."""
-    import functools  # pylint: disable=import-outside-toplevel
-    import sys  # pylint: disable=import-outside-toplevel
 
     def wrap(main):
         @functools.wraps(main)

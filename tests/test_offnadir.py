@@ -91,6 +91,12 @@ def test_bad_config():
         offnadir.check_config(offnadir.Config(trial_chunk=0))
 
 
+def test_the_command_line_names_a_bad_setting_and_exits_2(capsys):
+    assert offnadir.cli(["--set", "k=0"]) == 2  # refused by check_config before any work
+    err = capsys.readouterr().err
+    assert err.startswith("offnadir: error: k=0") and "Traceback" not in err
+
+
 def test_ortho_overrides_and_ablation_presets():
     cfg = offnadir.Config(ortho='{"collision": "endpoints", "roi": [-2, 2, -2, 2, -0.01, 2]}', threshold=0.3)
     s = offnadir.ortho_settings(cfg)

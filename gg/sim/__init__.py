@@ -18,9 +18,8 @@ from gg.types import Grasp6D
 __all__ = [
     "BACKENDS", "Camera", "DEFAULT_GRIPPER", "DEFAULT_WORLD", "DepthNoise", "DropSpec", "Grasp6D", "GripperSpec",
     "Protocol", "STAGE_BOUNCED_OUT", "STAGE_COLLISION_APPROACH", "STAGE_EMPTY_CLOSE", "STAGE_LOST_TRANSIT",
-    "STAGE_NAMES",
-    "STAGE_OK", "STAGE_SLIPPED_LIFT", "STAGE_UNSTABLE", "Scenes", "SimObject", "THESIS_GRIPPER", "TrialResults",
-    "WorldSpec", "add_depth_noise", "camera_pose", "camera_poses", "check_backend", "generate_dataset",
+    "STAGE_NAMES", "STAGE_OK", "STAGE_SLIPPED_LIFT", "STAGE_UNSTABLE", "Scenes", "SimObject", "THESIS_GRIPPER",
+    "TrialResults", "WorldSpec", "add_depth_noise", "camera_pose", "camera_poses", "check_backend", "generate_dataset",
     "grasp_from_pose", "grasps_from_pixels", "hits_table", "intrinsics", "load_objects", "load_scenes", "make_scenes",
     "render_depth", "run_trials", "save_scenes", "scene_settings", "scene_targets", "stage_counts", "table_clearance",
 ]
