@@ -23,7 +23,6 @@ Stages, each resumable (rerun the same command after an interruption, kill -9 in
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import sys
 import time
@@ -34,7 +33,7 @@ import numpy as np
 
 from gg.io import commit_tmp, unique_tmp, write_bytes_atomic
 from gg.nets.checkpoint import load_checkpoint, save_checkpoint
-from gg.sim.objects import is_validation_object
+from gg.sim.datagen import engine_set, split_rows
 from gg.types import GGError, exits_on_error
 from configs.train_weights import PRESETS, Config
 
@@ -46,49 +45,6 @@ PLUS_RUNS = ("ggcnn_plus_net2net", "ggcnn_plus_scratch", "ggcnn_plus_tuned")
 
 def log(msg: str) -> None:
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-
-def records_digest(records) -> str:
-    h = hashlib.sha256()
-    for a in (records.scene, records.view, records.row, records.col, records.angle, records.width_px,
-              records.valid, records.success):
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
-
-
-def engine_set(folder: str, cache: Path):
-    """(records, manifest, EngineConfig, (S, H, W) depth, records digest) of a data-engine folder; the
-    depth is re-rendered once and cached at `cache`.npy, keyed by the records' digest."""
-    from gg.sim.datagen import EngineConfig, load_records, render_records
-
-    records = load_records(folder)
-    man = json.loads((Path(folder) / "manifest.json").read_text())
-    ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
-    digest = records_digest(records)
-    npy, sha = cache.with_suffix(".npy"), cache.with_suffix(".sha")
-    if npy.is_file() and sha.is_file() and sha.read_text() == digest:
-        depth = np.asarray(np.load(npy, mmap_mode="r"))
-    else:
-        depth = render_records(records, ecfg, progress=True)
-        tmp = unique_tmp(npy)
-        np.save(tmp, depth)
-        commit_tmp(tmp, npy)
-        write_bytes_atomic(sha, digest.encode())
-    log(f"{folder}: {len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} "
-        "successes)")
-    return records, man, ecfg, depth, digest
-
-
-def split_rows(records, val_scenes: int):
-    """(train rows, validation rows): by object; validation rows are pass-major, capped at val_scenes."""
-    names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
-    val = np.array([is_validation_object(n) for n in names])
-    if val.all() or not val.any():  # tiny sets (ci): hold out the last object
-        last = records.scenes.object_index[records.scene] == records.scenes.object_index[records.scene].max()
-        val = last
-    train_rows = np.flatnonzero(~val)
-    val_rows = np.flatnonzero(val)[:val_scenes]
-    return train_rows, val_rows
 
 
 def network(spec: str):
@@ -207,13 +163,13 @@ def run(cfg: Config, preset: str, ship_to: Path | None) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    records, man, ecfg, depth, digest = engine_set(cfg.data, out / "depth")
+    records, man, ecfg, depth, digest = engine_set(cfg.data, out / "depth", log=log)
     camera = ecfg.camera()
     train_rows, val_rows = split_rows(records, cfg.val_scenes)
     parts = [(depth, records, train_rows)]
     extra = []
     for i, folder in enumerate(cfg.extra_data):
-        r2, man2, ecfg2, depth2, digest2 = engine_set(folder, out / f"depth_extra{i}")
+        r2, man2, ecfg2, depth2, digest2 = engine_set(folder, out / f"depth_extra{i}", log=log)
         if r2.scenes.objects and [o.name for o in r2.scenes.objects] != [o.name for o in records.scenes.objects]:
             raise GGError(f"extra_data {folder} covers other objects than {cfg.data}; make it with the same split")
         if dataclasses.replace(ecfg2, seed=ecfg.seed) != ecfg:

@@ -14,7 +14,10 @@
   geometry up to its top view, then the antipodal sampler's candidates on that height map, picked
   by the analytic score (`gg.sim.baselines`), with the pipeline's table check.
 - `scored_candidates`: the data engine's antipodal candidates (`gg.sim.baselines`), ranked by a
-  planar network's smoothed quality at their centres: the sampler proposes, the network picks.
+  planar network's smoothed quality at their centres (`candidate_quality`), optionally plus a
+  weight times their analytic score (`ranking_scores`): the sampler proposes, the network picks.
+- `with_fallback`: one pipeline's grasp per image, and another's where the first has none (e.g.
+  the network's, and the analytic baseline's where the network finds no grasp).
 - `sim_success`: runs the found grasps as trials and returns namespaced metrics. **A scene
   without a grasp counts as a failure** (stage `no_grasp`): it is never dropped, never simulated.
 
@@ -44,9 +47,9 @@ from gg.sim.types import Scenes
 from gg.types import GGError, Grasp6D, PixelGrasps
 
 __all__ = ["PlanarResult", "SceneGrasps", "planar_grasps", "scene_grasps", "ortho_grasps", "ortho_to_grasp", "jaws_of",
-           "execute_pixels", "usable", "first_usable", "choose", "scored_candidates", "ortho_analytic_grasps",
-           "sim_success", "NO_GRASP", "REASON_NO_PEAK", "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE",
-           "REASON_LOW"]
+           "execute_pixels", "usable", "first_usable", "choose", "with_fallback", "candidate_quality",
+           "scored_candidates", "ranking_scores", "ortho_analytic_grasps", "sim_success", "NO_GRASP", "REASON_NO_PEAK",
+           "REASON_TABLE", "REASON_NONFINITE", "REASON_NO_CANDIDATE", "REASON_LOW"]
 
 NO_GRASP = "no_grasp"
 REASON_NO_PEAK = "no peak above the quality threshold"
@@ -103,6 +106,31 @@ def choose(result: PlanarResult) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
     grasp = Grasp6D(*(np.asarray(x)[s, j] for x in result.grasp))
     found = result.choice >= 0
     return grasp, found, np.where(found, np.asarray(result.pixels.quality)[s, j], 0.0)
+
+
+def with_fallback(primary, found, fallback, fallback_found):
+    """(grasps, found (S,), used (S,)): `primary`'s entry of each image, `fallback`'s where `found` is False.
+
+    primary, fallback: pytrees of arrays with a leading (S,) axis and equal shapes (e.g. `Grasp6D` with
+    (S,) fields, or per-image verdicts). found, fallback_found: (S,) bool, the images each has an entry
+    for. used: (S,) bool, the images that take the fallback's entry (primary has none, fallback has one).
+    A scene neither has stays without a grasp: found is their union.
+    """
+    found = np.asarray(found, bool)
+    fallback_found = np.asarray(fallback_found, bool)
+    if found.ndim != 1 or fallback_found.shape != found.shape:
+        raise GGError(f"with_fallback needs found and fallback_found of one shape (S,), got {found.shape} and "
+                      f"{fallback_found.shape}")
+    used = ~found & fallback_found
+
+    def pick(a, b):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape or a.shape[:1] != found.shape:
+            raise GGError(f"with_fallback needs entries of equal shape (S, ...) with S = {len(found)}, got "
+                          f"{a.shape} and {b.shape}")
+        return np.where(used.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
+
+    return jax.tree.map(pick, primary, fallback), found | fallback_found, used
 
 
 def _scale_groups(arch, shape, scale) -> list[tuple[np.ndarray, float | None]]:
@@ -191,51 +219,92 @@ def planar_grasps(arch, params, depth_m, poses, camera: Camera, *, k: int = 1, m
     return PlanarResult(pixels=pixels, grasp=grasp, found=found, choice=choice, reason=reason)
 
 
+def candidate_quality(arch, params, depth_m, cand, *, scale: float | np.ndarray | None = None, batch: int = 64,
+                      **maps_kw) -> np.ndarray:
+    """(S, n) a planar network's smoothed quality at the centres of candidate grasps.
+
+    Args:
+      arch, params: a GG-CNN-family network.
+      depth_m: (S, H, W) float32 z-depth, metres. cand: `gg.sim.dataset.Candidates` with (S, n)
+        fields, pixels of depth_m.
+      scale: as `planar_grasps` (None, a float, or (S,) factors): the network sees each image
+        resampled by its factor, and a centre is looked up at its resampled pixel.
+      batch: images per network call. maps_kw: passed to `predict_maps` (sigmas, tta...).
+
+    Returns:
+      float64 scores; -inf for empty slots and non-finite quality.
+    """
+    from gg.nets.postprocess import predict_maps  # pylint: disable=import-outside-toplevel
+    from gg.nets.scale import predict_maps_scaled  # pylint: disable=import-outside-toplevel
+
+    depth_m = np.asarray(depth_m, np.float32)
+    rows, cols, valid = (np.asarray(x) for x in (cand.row, cand.col, cand.valid))
+    if depth_m.ndim != 3 or rows.shape[:1] != depth_m.shape[:1] or rows.shape != valid.shape:
+        raise GGError(f"candidate_quality needs (S, H, W) depth and (S, n) candidates, got {depth_m.shape} and "
+                      f"{rows.shape}")
+    scores = np.full(rows.shape, -np.inf)
+    for group, group_scale in _scale_groups(arch, depth_m.shape, scale):
+        for start in range(0, len(group), batch):
+            idx = group[start:start + batch]
+            if group_scale is None:
+                maps, (s_row, s_col) = predict_maps(arch, params, depth_m[idx], **maps_kw), (1.0, 1.0)
+            else:
+                maps, (s_row, s_col) = predict_maps_scaled(arch, params, depth_m[idx], scale=group_scale, **maps_kw)
+            q = np.asarray(maps.quality)
+            for j, i in enumerate(idx):
+                r = np.clip(np.rint((rows[i] + 0.5) * s_row - 0.5).astype(int), 0, q.shape[1] - 1)
+                c = np.clip(np.rint((cols[i] + 0.5) * s_col - 0.5).astype(int), 0, q.shape[2] - 1)
+                scores[i] = np.where(valid[i] & np.isfinite(q[j, r, c]), q[j, r, c], -np.inf)
+    return scores
+
+
 def scored_candidates(arch, params, depth_m, poses, camera: Camera, key: jax.Array, *, n: int = 64,
-                      scale: float | None = None, batch: int = 64, **maps_kw) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
+                      scale: float | np.ndarray | None = None, batch: int = 64, analytic_weight: float = 0.0,
+                      **maps_kw) -> tuple[Grasp6D, np.ndarray, np.ndarray]:
     """The antipodal candidate of each image that a planar network scores best, top-down.
 
     The candidates are `gg.sim.baselines.sample_image_candidates(depth_m, poses, camera, key, n=n)`
     (the sampler that labelled the training data); a candidate's score is the network's smoothed
-    quality (`gg.nets.predict_maps`, on the image resampled by `scale` if given) at the pixel of its
-    centre, and the pick is `gg.sim.baselines.best_candidate` (usable candidates only). The quality
-    head was trained to predict the success rate of candidates centred at a pixel, so this asks it
-    the question it was trained on, among grasps the sampler already found antipodal.
+    quality at the pixel of its centre (`candidate_quality`), plus `analytic_weight` times its
+    analytic score (`gg.sim.baselines.analytic_scores`; 0: the network alone; taken as 0 in an image
+    with no object silhouette, where it is -inf), and the pick is
+    `gg.sim.baselines.best_candidate` (usable candidates only). The quality head was trained to
+    predict the success rate of candidates centred at a pixel, so this asks it the question it was
+    trained on, among grasps the sampler already found antipodal.
 
     Args:
       arch, params: a GG-CNN-family network.
       depth_m: (S, H, W) float32 z-depth, metres. poses: (S, 4, 4) camera-to-world.
       camera: the images' camera. key: the sampler's key (scene s uses fold_in(key, s)).
       n: candidates per image. scale: as `planar_grasps`. batch: images per network call.
+      analytic_weight: the analytic score's weight (>= 0, finite).
       maps_kw: passed to `predict_maps` (sigmas, tta...).
 
     Returns:
       (Grasp6D with (S, 1) fields, world frame; found (S, 1) bool; score (S, 1), 0 where not found).
     """
-    from gg.nets.postprocess import predict_maps  # pylint: disable=import-outside-toplevel
-    from gg.nets.scale import predict_maps_scaled  # pylint: disable=import-outside-toplevel
-    from gg.sim.baselines import best_candidate, sample_image_candidates  # pylint: disable=import-outside-toplevel
+    from gg.sim.baselines import analytic_scores, best_candidate, sample_image_candidates  # pylint: disable=import-outside-toplevel
 
     depth_m = np.asarray(depth_m, np.float32)
     if depth_m.ndim != 3 or depth_m.shape[0] == 0:
         raise GGError(f"scored_candidates needs (S, H, W) depth with S >= 1, got shape {depth_m.shape}")
+    weight = as_float("analytic_weight", analytic_weight, lo=0.0)
     cand = sample_image_candidates(depth_m, poses, camera, key, n=n)
-    quality = []
-    for start in range(0, len(depth_m), batch):
-        d = depth_m[start:start + batch]
-        if scale is None:
-            maps, factors = predict_maps(arch, params, d, **maps_kw), (1.0, 1.0)
-        else:
-            maps, factors = predict_maps_scaled(arch, params, d, scale=scale, **maps_kw)
-        quality.append((np.asarray(maps.quality), factors))
-    scores = np.full(np.shape(cand.row), -np.inf)
-    for i in range(len(depth_m)):
-        q, (s_row, s_col) = quality[i // batch]
-        q = q[i % batch]
-        r = np.clip(np.rint((np.asarray(cand.row[i]) + 0.5) * s_row - 0.5).astype(int), 0, q.shape[0] - 1)
-        c = np.clip(np.rint((np.asarray(cand.col[i]) + 0.5) * s_col - 0.5).astype(int), 0, q.shape[1] - 1)
-        scores[i] = np.where(np.asarray(cand.valid[i]) & np.isfinite(q[r, c]), q[r, c], -np.inf)
+    scores = candidate_quality(arch, params, depth_m, cand, scale=scale, batch=batch, **maps_kw)
+    if weight:
+        scores = ranking_scores(scores, analytic_scores(depth_m, poses, camera, cand), weight)
     return best_candidate(depth_m, poses, camera, cand, scores)
+
+
+def ranking_scores(quality, analytic, weight: float) -> np.ndarray:
+    """(S, n) quality + weight × analytic: the score `scored_candidates` ranks candidates by.
+
+    quality: (S, n) the network's (`candidate_quality`; -inf for empty slots). analytic: (S, n)
+    `gg.sim.baselines.analytic_scores`, taken as 0 where it is not finite (an image without an object
+    silhouette is ranked by the network alone). weight: >= 0.
+    """
+    analytic = np.asarray(analytic, float)
+    return np.asarray(quality, float) + weight * np.where(np.isfinite(analytic), analytic, 0.0)
 
 
 def scene_grasps(result: PlanarResult) -> SceneGrasps:

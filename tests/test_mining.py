@@ -17,7 +17,7 @@ import pytest
 from gg import mining
 from gg.mining import (MiningConfig, Mined, chunk_path, load_mined, merge_candidates, mine_chunk, no_candidates,
                        run_mining)
-from gg.sim.datagen import EngineConfig, load_records, manifest_digest, render_records, run_engine
+from gg.sim.datagen import EngineConfig, load_records, manifest_digest, records_digest, render_records, run_engine
 from gg.sim.trials import STAGE_NAMES, STAGE_OK
 from gg.types import GGError
 from helpers import load_script  # noqa: E402
@@ -58,7 +58,7 @@ def engine(tmp_path_factory):
     depth = render_records(records, TINY)
     man = json.loads((folder / "manifest.json").read_text())
     return SimpleNamespace(folder=folder, records=records, depth=depth, camera=TINY.camera(),
-                           data_digest=manifest_digest(man), records_digest=tw.records_digest(records))
+                           data_digest=manifest_digest(man), records_digest=records_digest(records))
 
 
 @pytest.fixture(scope="module")

@@ -286,3 +286,51 @@ def test_scored_candidates_picks_the_candidate_the_network_scores_best(cube_scen
     np.testing.assert_allclose(same[2], plain[2])
     with pytest.raises(GGError, match="needs \\(S, H, W\\) depth"):
         pipelines.scored_candidates(HAND, hand(30), depth[0], poses, CAMERA, key)
+
+
+def test_candidate_quality_per_image_scales_and_the_analytic_weight(cube_scenes):
+    from gg.sim.baselines import analytic_choice, analytic_scores, best_candidate, sample_image_candidates
+
+    _, depth, poses = cube_scenes
+    key = jax.random.key(3)
+    cand = sample_image_candidates(depth, poses, CAMERA, key, n=16)
+    one = pipelines.candidate_quality(HAND, hand(30), depth, cand, scale=1.5)
+    each = pipelines.candidate_quality(HAND, hand(30), depth, cand, scale=np.array([1.5, 1.5]))
+    np.testing.assert_array_equal(one, each)
+    assert np.isneginf(one[~np.asarray(cand.valid)]).all() and np.isfinite(one[np.asarray(cand.valid)]).all()
+    mixed = pipelines.candidate_quality(HAND, hand(30), depth, cand, scale=np.array([1.0, 1.5]))
+    np.testing.assert_array_equal(mixed[1], one[1])  # image 1 at 1.5 as alone
+    np.testing.assert_array_equal(mixed[0], pipelines.candidate_quality(HAND, hand(30), depth, cand)[0])
+    # a weight on the analytic score: the pick maximises quality + w * analytic; a huge w is the analytic pick
+    q = pipelines.candidate_quality(HAND, hand(30), depth, cand)
+    a = analytic_scores(depth, poses, CAMERA, cand)
+    for w in (0.5, 1e6):
+        got = pipelines.scored_candidates(HAND, hand(30), depth, poses, CAMERA, key, n=16, analytic_weight=w)
+        want = best_candidate(depth, poses, CAMERA, cand, q + w * a)
+        np.testing.assert_allclose(np.asarray(got[0].position), np.asarray(want[0].position))
+    analytic = analytic_choice(depth, poses, CAMERA, cand)[0]
+    np.testing.assert_allclose(np.asarray(got[0].position), np.asarray(analytic.position))
+    with pytest.raises(GGError, match="analytic_weight"):
+        pipelines.scored_candidates(HAND, hand(30), depth, poses, CAMERA, key, analytic_weight=-1.0)
+    with pytest.raises(GGError, match="candidate_quality needs"):
+        pipelines.candidate_quality(HAND, hand(30), depth[:1], cand)
+
+
+def test_with_fallback_takes_the_fallback_only_where_the_primary_has_no_grasp():
+    s = 4
+    primary = Grasp6D(np.zeros((s, 3)), np.tile(np.eye(3), (s, 1, 1)), np.full(s, 0.01))
+    fallback = Grasp6D(np.ones((s, 3)), -np.tile(np.eye(3), (s, 1, 1)), np.full(s, 0.05))
+    found = np.array([True, False, False, True])
+    fallback_found = np.array([False, True, False, True])
+    (g, q), f, used = pipelines.with_fallback((primary, np.arange(s)), found, (fallback, -np.arange(s)),
+                                              fallback_found)
+    np.testing.assert_array_equal(used, [False, True, False, False])  # scene 2: neither; scene 3: the primary's
+    np.testing.assert_array_equal(f, [True, True, False, True])
+    np.testing.assert_array_equal(g.position[:, 0], [0, 1, 0, 0])
+    np.testing.assert_array_equal(g.rotation[:, 0, 0], [1, -1, 1, 1])
+    np.testing.assert_array_equal(g.width, [0.01, 0.05, 0.01, 0.01])
+    np.testing.assert_array_equal(q, [0, -1, 2, 3])
+    with pytest.raises(GGError, match="one shape"):
+        pipelines.with_fallback(primary, found, fallback, fallback_found[:3])
+    with pytest.raises(GGError, match="equal shape"):
+        pipelines.with_fallback(primary, found, fallback._replace(width=np.zeros(3)), fallback_found)

@@ -12,6 +12,8 @@ A dataset is a folder:
 Depth images are not stored: `render_records` re-renders them from the scenes and views with
 the batched JAX ray caster, which is deterministic. So a full dataset (4,500 scenes × 64
 candidates) is a few MB and survives a fresh clone.
+`engine_set` reads a folder's records with their depth, re-rendered once and cached under a
+name keyed by `records_digest`; `split_rows` splits its rows into training and validation objects.
 
 Cameras are randomised per scene so that one network serves every camera: the camera looks at
 the object from `distance_m` (log-uniform), at an elevation uniform in `elevation_deg` (near
@@ -407,13 +409,7 @@ def load_records(folder: str | Path, *, objects=None, require_complete: bool = F
     """
     from gg.sim.objects import load_objects, random_urdfs_paths  # pylint: disable=import-outside-toplevel
     folder = Path(folder)
-    path = folder / "manifest.json"
-    if not path.is_file():
-        raise GGError(f"{folder} is not a gg dataset folder (no manifest.json); make one with experiments/data_engine.py")
-    man = json.loads(path.read_text())
-    if man.get("format") != FORMAT:
-        raise GGError(f"{path}: format {man.get('format')!r}, this gg reads {FORMAT!r}")
-    cfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+    man, cfg = engine_config(folder)
     if objects is None:
         total = len(random_urdfs_paths(cfg.split))
         objects = load_objects(cfg.split, indices=spaced_indices(cfg.objects, total))
@@ -459,6 +455,71 @@ def render_records(records: Records, cfg_or_camera, *, batch: int = 64, progress
         bar.update(1)
     bar.close()
     return out
+
+
+def records_digest(records: Records) -> str:
+    """sha256 of the records' scenes, views and candidates with their verdicts: what a depth cache and
+    a mining folder (`gg.mining`) are keyed by."""
+    h = hashlib.sha256()
+    for a in (records.scene, records.view, records.row, records.col, records.angle, records.width_px,
+              records.valid, records.success):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def engine_config(folder: str | Path) -> tuple[dict, EngineConfig]:
+    """(manifest, `EngineConfig`) of a data-engine folder; GGError if it has no manifest or another format."""
+    path = Path(folder) / "manifest.json"
+    if not path.is_file():
+        raise GGError(f"{folder} is not a gg dataset folder (no manifest.json); make one with experiments/data_engine.py")
+    man = json.loads(path.read_text())
+    if man.get("format") != FORMAT:
+        raise GGError(f"{path}: format {man.get('format')!r}, this gg reads {FORMAT!r}")
+    return man, EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+
+
+def cached_depth(records: Records, cfg: EngineConfig, cache: Path, digest: str) -> np.ndarray:
+    """(S, H, W) depth of `records` (`render_records`), rendered once and cached at `cache`.npy with
+    `digest` (e.g. `records_digest(records)`) in `cache`.sha: a cache of another digest is rendered anew."""
+    from gg.io import commit_tmp, unique_tmp  # pylint: disable=import-outside-toplevel
+
+    npy, sha = cache.with_suffix(".npy"), cache.with_suffix(".sha")
+    if npy.is_file() and sha.is_file() and sha.read_text() == digest:
+        return np.asarray(np.load(npy, mmap_mode="r"))
+    depth = render_records(records, cfg, progress=True)
+    npy.parent.mkdir(parents=True, exist_ok=True)
+    tmp = unique_tmp(npy)
+    np.save(tmp, depth)
+    commit_tmp(tmp, npy)
+    write_bytes_atomic(sha, digest.encode())
+    return depth
+
+
+def engine_set(folder: str | Path, cache: Path, *, log: Callable[[str], None] = print):
+    """(records, manifest, EngineConfig, (S, H, W) depth, records digest) of a data-engine folder; the
+    depth is re-rendered once and cached at `cache`.npy (its digest in `cache`.sha), keyed by the records'
+    digest, so a cache of other records is never read."""
+    records = load_records(folder)
+    man, ecfg = engine_config(folder)
+    digest = records_digest(records)
+    depth = cached_depth(records, ecfg, cache, digest)
+    log(f"{folder}: {len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} "
+        "successes)")
+    return records, man, ecfg, depth, digest
+
+
+def split_rows(records, val_scenes: int):
+    """(train rows, validation rows): by object; validation rows are pass-major, capped at val_scenes."""
+    from gg.sim.objects import is_validation_object  # pylint: disable=import-outside-toplevel
+
+    names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
+    val = np.array([is_validation_object(n) for n in names])
+    if val.all() or not val.any():  # tiny sets (ci): hold out the last object
+        last = records.scenes.object_index[records.scene] == records.scenes.object_index[records.scene].max()
+        val = last
+    train_rows = np.flatnonzero(~val)
+    val_rows = np.flatnonzero(val)[:val_scenes]
+    return train_rows, val_rows
 
 
 def render_nadir(scenes: Scenes, distance_m: float, camera=None, *, batch: int = 50) -> tuple[np.ndarray, np.ndarray]:

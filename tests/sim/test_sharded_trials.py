@@ -60,10 +60,11 @@ def test_four_devices_match_one_device(tmp_path):
     # Verdicts and stages are identical. Trajectory summaries are not bitwise equal: a split batch
     # compiles to other kernel shapes, and contact dynamics amplify their float32 rounding
     # (~3e-8 m at the approach, ~0.1 mm at the close, centimetres after the drop into the bin, on
-    # the 2-core CI machine). So positions are compared tightly only before contact.
+    # the 2-core CI machine; 0 before contact on the 2-core AMD EPYC). So positions are compared only
+    # before contact, at 1e-7 m: about 3x the largest difference measured there.
     for name in trials.TrialResults._fields:
         want = np.asarray(getattr(one, name))
         if not np.issubdtype(want.dtype, np.floating):
             np.testing.assert_array_equal(four[name], want, err_msg=name)
         elif name in ("com_start", "com_approach"):
-            np.testing.assert_allclose(four[name], want, rtol=0, atol=1e-5, err_msg=name)
+            np.testing.assert_allclose(four[name], want, rtol=0, atol=1e-7, err_msg=name)
