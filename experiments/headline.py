@@ -6,7 +6,9 @@
 Rows: the published RSS 2018 weights, the shipped GG-CNN and GG-CNN+, the antipodal sampler's
 best candidate under an analytic score (`gg.sim.baselines`), and a random antipodal candidate.
 Optional rows `<net>_ranked` (e.g. `ggcnn_plus_ranked`): the same antipodal candidates, ranked
-by that network's quality at their centres (`gg.pipelines.scored_candidates`).
+by that network's quality at their centres (`gg.pipelines.scored_candidates`); rows
+`<net>_fallback` (e.g. `ggcnn_plus_fallback`): that network's grasp, and the analytic row's where
+the network has none (`gg.pipelines.with_fallback`).
 Columns: a nadir camera at the thesis's 1.5 m (objects ~25 px) and a close one at 0.5 m
 (~75 px), both 300 px, 40°. Every scene counts: a scene without a grasp is a failure.
 The learned rows also simulate their 2nd–5th peaks, for the calibration of the quality
@@ -39,7 +41,10 @@ LEARNED = ("rss", "ggcnn", "ggcnn_plus")
 LABELS = {"rss": "RSS 2018 weights (Cornell)", "ggcnn": "GG-CNN (ours)", "ggcnn_plus": "GG-CNN+ (ours)",
           "analytic": "antipodal + analytic score", "random": "random antipodal candidate"}
 RANKED = {f"{m}_ranked": m for m in LEARNED}  # the sampler's candidates, ranked by the network
+FALLBACK = {f"{m}_fallback": m for m in LEARNED}  # the network's grasp, the analytic one where it has none
+NET_OF = {**RANKED, **FALLBACK}  # a derived row -> the network it runs
 LABELS.update({r: f"antipodal + {LABELS[m].split(' (')[0]} score" for r, m in RANKED.items()})
+LABELS.update({r: f"{LABELS[m].split(' (')[0]}, analytic where it finds none" for r, m in FALLBACK.items()})
 
 
 def log(msg: str) -> None:
@@ -95,7 +100,7 @@ def run(cfg: Config, command: str) -> dict:
     if unknown:
         raise GGError(f"unknown models {unknown}; use some of {sorted(LABELS)}")
     nets = {m: load_model(m, weights_dir=cfg.weights_dir, rss_path=cfg.rss_weights)
-            for m in {RANKED.get(m, m) for m in cfg.models} if m in LEARNED}
+            for m in {NET_OF.get(m, m) for m in cfg.models} if m in LEARNED}
     if cfg.inference_from:
         cfg = inference_from_validation(cfg, nets)
     cells, calib, top1 = {}, {}, {}
@@ -154,7 +159,7 @@ def differences(top1: dict, objects, cfg: Config) -> dict:
     return {f"{cam_name}/{m} - {ref}": paired_difference(top1[f"{cam_name}/{m}"], top1[f"{cam_name}/{ref}"],
                                                          objects, seed=cfg.seed)
             for cam_name, _ in cfg.cameras
-            for m in cfg.models if m not in REFERENCES and RANKED.get(m, m) in LEARNED
+            for m in cfg.models if m not in REFERENCES and NET_OF.get(m, m) in LEARNED
             for ref in REFERENCES if ref in cfg.models}
 
 
@@ -166,7 +171,9 @@ def model_ident(cfg: Config, model: str, nets: dict, cam_name: str, distance: fl
     ident = {"model": model, "camera": [cam_name, distance], "scenes": scenes_digest, "simulator": sim_digest,
              "backend": cfg.backend, "seed": cfg.seed, "candidates": cfg.candidates,
              "peaks": cfg.peaks if model in LEARNED and model != "rss" else 1}
-    net = RANKED.get(model, model)
+    net = NET_OF.get(model, model)
+    if model in FALLBACK:  # the network's first usable peak among as many as its own row searches
+        ident["network_peaks"] = cfg.peaks if net != "rss" else 1
     predict_kw = {}
     if net in nets:
         ident["params"] = tree_digest(nets[net][1])
@@ -189,11 +196,11 @@ def chunk_trials(cfg: Config, model: str, nets: dict, scenes, idx: np.ndarray, d
     none), success / stage / found / quality (m, k_peaks).
     """
     from gg.nets.scale import scale_for_distance
-    from gg.pipelines import planar_grasps, scored_candidates, sim_success
+    from gg.pipelines import choose, planar_grasps, scored_candidates, sim_success, with_fallback
     from gg.sim.baselines import analytic_choice, random_choice, sample_image_candidates
     from gg.types import Grasp6D
 
-    net = RANKED.get(model, model)
+    net = NET_OF.get(model, model)
     key = jax.random.fold_in(jax.random.key(cfg.seed), int(idx[0]))
     ref = dict(cfg.scale_reference_m).get(net, 0.0)
     scale = scale_for_distance(distance, ref) if ref else None
@@ -208,6 +215,16 @@ def chunk_trials(cfg: Config, model: str, nets: dict, scenes, idx: np.ndarray, d
                                                   jax.random.fold_in(key, 1), n=cfg.candidates, scale=scale,
                                                   batch=batch, **predict_kw)
         choice = np.where(found[:, 0], 0, -1)
+    elif model in FALLBACK:  # the network's grasp; the analytic row's pick (same key) where it has none
+        res = planar_grasps(*nets[net], depth[idx], poses[idx], camera, k=cfg.peaks if net != "rss" else 1,
+                            scale=scale, batch=batch, **predict_kw)
+        g_net, f_net, q_net = choose(res)
+        cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1), n=cfg.candidates)
+        g_an, f_an, q_an = analytic_choice(depth[idx], poses[idx], camera, cand)
+        (g, q), f, used = with_fallback((g_net, q_net), f_net, (Grasp6D(*(np.asarray(x)[:, 0] for x in g_an)),
+                                                                np.asarray(q_an)[:, 0]), np.asarray(f_an)[:, 0])
+        grasp, found, quality = Grasp6D(*(np.asarray(x)[:, None] for x in g)), f[:, None], q[:, None]
+        choice = np.where(f, 0, -1)
     else:
         cand = sample_image_candidates(depth[idx], poses[idx], camera, jax.random.fold_in(key, 1), n=cfg.candidates)
         pick = analytic_choice if model == "analytic" else random_choice
@@ -221,9 +238,12 @@ def chunk_trials(cfg: Config, model: str, nets: dict, scenes, idx: np.ndarray, d
     rows_i = np.arange(len(idx))
     top1 = np.where(choice >= 0, succ[rows_i, np.maximum(choice, 0)], False)
     top1_stage = np.where(choice >= 0, stage[rows_i, np.maximum(choice, 0)], "no_grasp")
-    return {"top1": top1.tolist(), "top1_stage": top1_stage.tolist(), "choice": np.asarray(choice).tolist(),
+    cell = {"top1": top1.tolist(), "top1_stage": top1_stage.tolist(), "choice": np.asarray(choice).tolist(),
             "success": succ.tolist(), "stage": stage.tolist(), "found": np.asarray(found).tolist(),
             "quality": np.where(np.asarray(found), quality, 0.0).round(5).tolist()}
+    if model in FALLBACK:
+        cell["fallback"] = used.tolist()  # the scenes that took the analytic grasp
+    return cell
 
 
 def summarise(rows: list[dict], model: str, cam_name: str, distance: float, k_peaks: int) -> tuple[dict, dict | None]:
@@ -243,6 +263,8 @@ def summarise(rows: list[dict], model: str, cam_name: str, distance: float, k_pe
     stages = {s: int(np.sum(top1_stage == s)) for s in sorted(set(top1_stage.tolist()))}
     cell = {"model": model, "camera": cam_name, "distance_m": distance, "trials": n, "successes": ok,
             "success": ok / n, "wilson95": [lo, hi], "stages": stages}
+    if model in FALLBACK:
+        cell["fallback_scenes"] = int(sum(np.sum(r["fallback"]) for r in rows))
     calib = None
     q1 = np.where(choice >= 0, quality[np.arange(n), np.maximum(choice, 0)], 0.0)
     if k_peaks > 1:
@@ -335,6 +357,10 @@ def markdown(result: dict, calib: dict) -> str:
         + (", ".join(LABELS[m] for m in cfg.get("tta", [])) or "none"),
         "- `antipodal + <network> score` rows: the analytic row's candidates (same sampler, same key), the "
         "pick by the network's smoothed quality at each candidate's centre (`gg.pipelines.scored_candidates`)",
+        "- `<network>, analytic where it finds none` rows: the network's grasp (as its own row), and the analytic "
+        "row's where the network has none (`gg.pipelines.with_fallback`)"
+        + "".join(f"; {LABELS[m]}, {c}: {result['cells'][f'{c}/{m}']['fallback_scenes']} scenes"
+                  for m in cfg["models"] if m in FALLBACK for c in cams if f"{c}/{m}" in result["cells"]),
         "",
         "| model | " + " | ".join(f"{c}: success | 95 % CI" for c in cams) + " |",
         "|---|" + "---|---|" * len(cams),

@@ -208,12 +208,31 @@ def main(argv=None) -> int:
         "(`gg.sim.trials`).",
         *(["- The dataset of this card is the part of the full-scale engine run that had finished; see the data line."]
           if n_img < len(rec.scenes) else []),
+        *fallback_caveat(head["cells"]),
         "",
     ]
     text = "\n".join(lines)
     write_bytes_atomic(Path(a.weights_dir) / "MODEL_CARD.md", text.encode())
     print(f"wrote {Path(a.weights_dir) / 'MODEL_CARD.md'} ({len(text)} bytes)")
     return 0
+
+
+def fallback_caveat(cells: dict) -> list[str]:
+    """The caveat line on scenes where GG-CNN+ finds no grasp, from the headline's cells (none if it lacks
+    the `ggcnn_plus_fallback` row)."""
+    cams = [k.split("/")[0] for k in cells if k.endswith("/ggcnn_plus_fallback") and k.replace(
+        "_fallback", "") in cells]
+    if not cams:
+        return []
+    parts = []
+    for cam in cams:
+        net, fb = cells[f"{cam}/ggcnn_plus"], cells[f"{cam}/ggcnn_plus_fallback"]
+        parts.append(f"{cam} camera: no grasp on {net['stages'].get('no_grasp', 0)} of {net['trials']} scenes; "
+                     f"{pct(net['success'])} alone, {pct(fb['success'])} with the fallback")
+    return ["- GG-CNN+ finds no grasp on some scenes (no usable peak above the threshold; the training images where "
+            "this happens and their objects: `results/fallback_train.json`): " + "; ".join(parts)
+            + ". `gg.pipelines.with_fallback` gives those scenes the analytic "
+            "baseline's grasp (`gg.sim.baselines`; the headline's `ggcnn_plus_fallback` row)."]
 
 
 if __name__ == "__main__":

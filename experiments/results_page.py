@@ -139,6 +139,8 @@ SOURCES = {
               "python experiments/scale_select.py --preset mined"),
     "mined_seed1": ("mined_seed1/scale_select.json", "experiments/scale_select.py",
                     "python experiments/scale_select.py --preset mined_seed1"),
+    "fallback_train": ("fallback_train.json", "experiments/fallback_train.py", "python experiments/fallback_train.py"),
+    "rank_select": ("rank_select/rank_select.json", "experiments/rank_select.py", "python experiments/rank_select.py"),
     "search": ("search/search.json", "experiments/search_runs.py",
                "python experiments/search_runs.py --preset gpu --stage evaluate"),
     "search_cpu_thesis": ("search_cpu_thesis/search.json", "experiments/search_runs.py",
@@ -873,6 +875,49 @@ def pooled_section(runs: list[dict | None]) -> list[str]:
             "so the interval is optimistic):", ""] + table(["model", "scene pairs", "Δ (points, 95 %)"], body) + [""]
 
 
+def sampler_section(fallback: dict | None, rank: dict | None) -> list[str]:
+    """The network with the antipodal sampler: the analytic fallback on training images, and the
+    analytic score's weight in the ranking, on validation images (stored verdicts)."""
+    lines = ["## 4f. The network with the antipodal sampler: fallback and ranking, before the test table", ""]
+    if fallback is None:
+        lines += [not_run(SOURCES["fallback_train"][2]), ""]
+    else:
+        miss = fallback["on_network_no_grasp"]["analytic"]
+        lines += [provenance(fallback, SOURCES["fallback_train"][1], SOURCES["fallback_train"][0]),
+                  f"- the shipped GG-CNN+'s own top-5 grasps on the {fallback['images']} training images of "
+                  f"`{fallback['data']}` (simulated once: `{fallback['mined']}`); it has no usable grasp on "
+                  f"{fallback['network_no_grasp']}; the analytic baseline (as the headline's row) on every one", ""]
+        lines += table(["rule (training images)", "success", "95 %"],
+                       [[name, rate_cell(fallback[k]["success"], fallback[k]["n"]), ci(fallback[k]["ci95"])]
+                        for name, k in (("GG-CNN+ top-1 (no grasp = failure)", "network_top1"),
+                                        ("antipodal + analytic score", "analytic"),
+                                        ("GG-CNN+, analytic where it finds none", "hybrid"))]
+                       + ([["analytic, on the images where GG-CNN+ finds none", rate_cell(miss["success"], miss["n"]),
+                            ci(miss["ci95"])]] if miss else []))
+        lines.append("")
+    if rank is None:
+        lines += [not_run(SOURCES["rank_select"][2]), ""]
+    else:
+        sets = list(rank["sets"])
+        lines += [provenance(rank, SOURCES["rank_select"][1], SOURCES["rank_select"][0]),
+                  "- the sampler's stored candidates on the data engine's validation images ("
+                  + ", ".join(f"`{f}`: {rank['sets'][f]['info']['images']}" for f in sets)
+                  + f"), each pick scored by its stored verdict; score = {rank['network']}'s quality + w × analytic "
+                  f"score; best (pooled): **{rank['best']}**", ""]
+        lines += table(["score"] + [f"`{f}`" for f in sets] + ["pooled", "vs w=0 (95 %)", "vs analytic (95 %)"],
+                       [[k] + [pct(rank["sets"][f]["rules"][k]["rate"]) for f in sets]
+                        + [rate_cell(p["success"], p["n"])]
+                        + [f"{100 * d['diff']:+.1f} ({100 * d['paired95'][0]:+.1f}, {100 * d['paired95'][1]:+.1f})"
+                           for d in (p["vs_w0"], p["vs_analytic"])]
+                        for k, p in rank["pooled"].items()])
+        above = [k for k, p in rank["pooled"].items() if k != "w=0" and p["vs_w0"]["paired95"][0] > 0]
+        lines += ["", "Rule (as for the fine-tunes): a weight replaces the network's ranking alone only if its pooled "
+                  "interval against w=0 lies above 0: " + (", ".join(above) + " does." if above else
+                                                          "none does, so the headline keeps w=0 (its ranked row).")]
+        lines.append("")
+    return lines
+
+
 SEARCH_TITLES = {"search": "5a. Architecture search (beam search with Net2Net, thesis §5.2)",
                  "search_cpu_thesis": "5a (ii). Architecture search at the thesis's k, depth, e and r, on a CPU",
                  "search_gpu": "5a (iii). Architecture search at the thesis's full setting, on a GPU (as it stands)"}
@@ -1012,6 +1057,7 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
         lines += candidates_section(data[source], shipped, source)
         if source in POOLED:
             lines += pooled_section([data[x] for x in POOLED[source]])
+    lines += sampler_section(data["fallback_train"], data["rank_select"])
     for source in SEARCH_TITLES:
         lines += search_section(data[source], results, source)
     lines += agreement_section(results)

@@ -16,7 +16,8 @@ class Config:
     objects: int = 100
     scenes_per_object: int = 10
     cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
-    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus", "ggcnn_plus_ranked", "analytic", "random")
+    models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus", "ggcnn_plus_ranked", "ggcnn_plus_fallback", "analytic",
+                               "random")
     peaks: int = 5
     candidates: int = 64
     chunk: int = 250
