@@ -78,15 +78,14 @@ def run(cfg: Config) -> dict:
     from gg.provenance import machine, simulator_digest
     from gg.rundir import RunDir, tree_digest
     from gg.sim.camera import Camera
-    from gg.sim.datagen import EngineConfig, read_scenes, render_nadir, spaced_indices
+    from gg.sim.datagen import engine_config, read_scenes, render_nadir, spaced_indices
     from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
     from gg.types import Grasp6D
 
     t0 = time.perf_counter()
     if cfg.paired_with and cfg.paired_with not in cfg.models:
         raise GGError(f"paired_with={cfg.paired_with!r} is not one of the models {', '.join(cfg.models)}")
-    man = json.loads((Path(cfg.data) / "manifest.json").read_text())
-    ecfg = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+    _, ecfg = engine_config(cfg.data)
     objects = load_objects(ecfg.split, indices=spaced_indices(ecfg.objects, len(random_urdfs_paths(ecfg.split))))
     scenes = read_scenes(Path(cfg.data), objects)
     if scenes is None:

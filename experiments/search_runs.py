@@ -82,13 +82,12 @@ class Dataset:
     """data/simgrasp split by object: training rows, IoU validation rows, sim validation scenes, depth."""
 
     def __init__(self, cfg: Config):
-        from gg.sim.datagen import EngineConfig, load_records, manifest_digest
+        from gg.sim.datagen import engine_config, load_records, manifest_digest
         from gg.sim.objects import is_validation_object
 
         t0 = time.perf_counter()
         self.records = rec = load_records(cfg.data)
-        man = json.loads((Path(cfg.data) / "manifest.json").read_text())
-        self.engine = EngineConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in man["config"].items()})
+        man, self.engine = engine_config(cfg.data)
         names = [o.name for o in rec.scenes.objects]
         scene_val = np.array([is_validation_object(names[o]) for o in rec.scenes.object_index])
         if scene_val.all() or not scene_val.any():  # a tiny set (ci): hold out the last object

@@ -28,6 +28,24 @@ def pytest_configure(config):
     config.addinivalue_line("filterwarnings", GG_WARNINGS_ARE_ERRORS)
 
 
+MAX_WORKERS = 4  # each pytest-xdist worker holds its own JAX runtime and compiled programs (1-4 GiB)
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto` (pyproject's addopts): one worker a core, at most `MAX_WORKERS`."""
+    return max(1, min(os.cpu_count() or 1, MAX_WORKERS))
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Files holding a `slow` test first, the others after, each group in collection order.
+
+    Under `--dist loadfile` a worker takes whole files in this order, so the long files start first
+    and the run does not end waiting on one worker; files stay contiguous, so module fixtures are built once.
+    """
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)
+
+
 @pytest.fixture(scope="session")
 def shared_weights() -> Path:
     """The published GG-CNN weights folder; skips the test when ../shared is absent."""
