@@ -39,8 +39,8 @@ def pytest_xdist_auto_num_workers(config):
 def pytest_collection_modifyitems(session, config, items):
     """Files holding a `slow` test first, the others after, each group in collection order.
 
-    Under `--dist loadfile` a worker takes whole files in this order, so the long files start first
-    and the run does not end waiting on one worker; files stay contiguous, so module fixtures are built once.
+    Under `--dist loadfile` a worker takes whole files in this order, so the long files start at the
+    beginning of the run, not at its end; files stay contiguous, so module fixtures are built once.
     """
     slow_files = {item.path for item in items if item.get_closest_marker("slow")}
     items.sort(key=lambda item: item.path not in slow_files)
