@@ -41,13 +41,11 @@ def log(msg: str) -> None:
 def validation_set(folder: str, cache_dir: Path):
     """(records restricted to the validation rows, their (M, H, W) depth, EngineConfig) of an engine folder;
     the depth is cached in `cache_dir` (`gg.sim.datagen.cached_depth`)."""
-    from gg.sim.datagen import cached_depth, engine_config, load_records, records_digest
-    from gg.sim.objects import is_validation_object
+    from gg.sim.datagen import cached_depth, engine_config, load_records, records_digest, validation_mask
 
-    records = load_records(folder)
-    _, ecfg = engine_config(folder)
-    names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
-    rows = np.flatnonzero([is_validation_object(n) for n in names])
+    man, ecfg = engine_config(folder)
+    records = load_records(folder, config=(man, ecfg))
+    rows = np.flatnonzero(validation_mask(records))
     if not len(rows):
         raise GGError(f"{folder} has no validation images (objects whose folder number ends in 5)")
     per_row = ("scene", "view", "pose", "row", "col", "angle", "width_px", "valid", "success", "stage")

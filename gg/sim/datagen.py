@@ -13,7 +13,8 @@ Depth images are not stored: `render_records` re-renders them from the scenes an
 the batched JAX ray caster, which is deterministic. So a full dataset (4,500 scenes × 64
 candidates) is a few MB and survives a fresh clone.
 `engine_set` reads a folder's records with their depth, re-rendered once and cached under a
-name keyed by `records_digest`; `split_rows` splits its rows into training and validation objects.
+name keyed by `records_digest`; `split_rows` splits its rows into training and validation objects
+(`validation_mask`).
 
 Cameras are randomised per scene so that one network serves every camera: the camera looks at
 the object from `distance_m` (log-uniform), at an elevation uniform in `elevation_deg` (near
@@ -399,17 +400,20 @@ def run_engine(cfg: EngineConfig, folder: str | Path, *, max_chunks: int | None 
             "trials_per_s": n_trials / dt if dt > 0 and n_trials else None}
 
 
-def load_records(folder: str | Path, *, objects=None, require_complete: bool = False) -> Records:
+def load_records(folder: str | Path, *, objects=None, require_complete: bool = False,
+                 config: tuple[dict, EngineConfig] | None = None) -> Records:
     """The finished chunks of a dataset folder, concatenated (scene order of the chunk plan).
 
     Args:
       folder: a `run_engine` folder.
       objects: the object library, if already loaded (else loaded from the manifest's split).
       require_complete: raise if any planned chunk is missing.
+      config: the folder's (manifest, EngineConfig) as `engine_config(folder)` returns them, if already
+        read (else read here).
     """
     from gg.sim.objects import load_objects, random_urdfs_paths  # pylint: disable=import-outside-toplevel
     folder = Path(folder)
-    man, cfg = engine_config(folder)
+    man, cfg = engine_config(folder) if config is None else config
     if objects is None:
         total = len(random_urdfs_paths(cfg.split))
         objects = load_objects(cfg.split, indices=spaced_indices(cfg.objects, total))
@@ -499,8 +503,8 @@ def engine_set(folder: str | Path, cache: Path, *, log: Callable[[str], None] = 
     """(records, manifest, EngineConfig, (S, H, W) depth, records digest) of a data-engine folder; the
     depth is re-rendered once and cached at `cache`.npy (its digest in `cache`.sha), keyed by the records'
     digest, so a cache of other records is never read."""
-    records = load_records(folder)
     man, ecfg = engine_config(folder)
+    records = load_records(folder, config=(man, ecfg))
     digest = records_digest(records)
     depth = cached_depth(records, ecfg, cache, digest)
     log(f"{folder}: {len(records.scene)} images ({records.valid.sum()} candidates, {records.success.sum()} "
@@ -508,15 +512,22 @@ def engine_set(folder: str | Path, cache: Path, *, log: Callable[[str], None] = 
     return records, man, ecfg, depth, digest
 
 
-def split_rows(records, val_scenes: int):
-    """(train rows, validation rows): by object; validation rows are pass-major, capped at val_scenes."""
+def validation_mask(records) -> np.ndarray:
+    """(R,) bool over the R record rows: True where the row's object is a validation object
+    (`gg.sim.objects.is_validation_object` of its name). All False where the set has none."""
     from gg.sim.objects import is_validation_object  # pylint: disable=import-outside-toplevel
 
-    names = [records.scenes.objects[i].name for i in records.scenes.object_index[records.scene]]
-    val = np.array([is_validation_object(n) for n in names])
+    is_val = np.array([is_validation_object(o.name) for o in records.scenes.objects], bool)
+    return is_val[np.asarray(records.scenes.object_index)[records.scene]]
+
+
+def split_rows(records, val_scenes: int):
+    """(train rows, validation rows): by object (`validation_mask`); validation rows are pass-major, capped
+    at val_scenes. Where `validation_mask` is all True or all False, the last object's rows are held out."""
+    val = validation_mask(records)
     if val.all() or not val.any():  # tiny sets (ci): hold out the last object
-        last = records.scenes.object_index[records.scene] == records.scenes.object_index[records.scene].max()
-        val = last
+        obj = records.scenes.object_index[records.scene]
+        val = obj == obj.max()
     train_rows = np.flatnonzero(~val)
     val_rows = np.flatnonzero(val)[:val_scenes]
     return train_rows, val_rows

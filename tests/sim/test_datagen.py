@@ -143,3 +143,67 @@ def test_kill_9_mid_generation_loses_no_finished_chunk(full_run, tmp_path):
     a, b = _arrays(load_records(folder)), _arrays(load_records(out))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def _named_records(names, object_index, scene):
+    """Records-like rows: `scene` indexes scenes of objects `object_index` into a library named `names`."""
+    from types import SimpleNamespace
+
+    objects = [SimpleNamespace(name=n) for n in names]
+    return SimpleNamespace(scenes=SimpleNamespace(objects=objects, object_index=np.asarray(object_index)),
+                           scene=np.asarray(scene))
+
+
+def test_validation_mask_is_split_rows_validation_rows_without_its_fallback():
+    # 4 objects × 2 scenes, rows pass-major; objects 1 and 3 (folder numbers ending in 5) are validation objects.
+    r = _named_records(["random_urdfs/003", "random_urdfs/015", "random_urdfs/020", "random_urdfs/025"],
+                       [0, 0, 1, 1, 2, 2, 3, 3], [0, 2, 4, 6, 1, 3, 5, 7])
+    mask = datagen.validation_mask(r)
+    assert mask.dtype == bool and mask.shape == (8,)
+    np.testing.assert_array_equal(mask, [False, True, False, True, False, True, False, True])
+    for cap in (0, 1, 3, 100):
+        train, val = datagen.split_rows(r, cap)
+        np.testing.assert_array_equal(val, np.flatnonzero(mask)[:cap])
+        np.testing.assert_array_equal(train, np.flatnonzero(~mask))
+    # No validation object: the mask is all False; split_rows alone holds out the last object.
+    none = _named_records(["random_urdfs/003", "random_urdfs/010"], [0, 1, 1], [2, 0, 1])
+    np.testing.assert_array_equal(datagen.validation_mask(none), [False, False, False])
+    train, val = datagen.split_rows(none, 100)
+    assert train.tolist() == [1] and val.tolist() == [0, 2]
+    # Only validation objects: the mask is all True; split_rows again holds out the last object.
+    every = _named_records(["random_urdfs/005", "random_urdfs/015"], [0, 1, 1], [2, 0, 1])
+    np.testing.assert_array_equal(datagen.validation_mask(every), [True, True, True])
+    train, val = datagen.split_rows(every, 100)
+    assert train.tolist() == [1] and val.tolist() == [0, 2]
+
+
+def test_validation_mask_on_engine_records(full_run):
+    from gg.sim.objects import is_validation_object
+
+    folder, _ = full_run
+    r = load_records(folder)
+    want = [is_validation_object(r.scenes.objects[r.scenes.object_index[s]].name) for s in r.scene]
+    np.testing.assert_array_equal(datagen.validation_mask(r), want)
+
+
+def test_engine_set_reads_the_manifest_once_and_caches_the_depth(full_run, tmp_path, monkeypatch):
+    folder, _ = full_run
+    reads = []
+    engine_config = datagen.engine_config
+
+    def counted(f):
+        reads.append(f)
+        return engine_config(f)
+
+    monkeypatch.setattr(datagen, "engine_config", counted)
+    records, man, ecfg, depth, digest = datagen.engine_set(folder, tmp_path / "depth", log=_quiet)
+    assert len(reads) == 1
+    assert ecfg == TINY and man == engine_config(folder)[0]
+    for k, v in _arrays(load_records(folder)).items():
+        np.testing.assert_array_equal(getattr(records, k), v, err_msg=k)
+    assert digest == datagen.records_digest(records) == (tmp_path / "depth.sha").read_text()
+    np.testing.assert_array_equal(depth, render_records(records, TINY))
+    again = datagen.engine_set(folder, tmp_path / "depth", log=_quiet)[3]
+    np.testing.assert_array_equal(again, depth)
+    with pytest.raises(GGError, match="not a gg dataset folder"):
+        datagen.engine_set(tmp_path / "nothing", tmp_path / "depth", log=_quiet)

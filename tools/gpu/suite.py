@@ -213,9 +213,9 @@ PARTS: dict[str, Part] = {p.name: p for p in (
            "speed_box_warp.json", keep=BATCH, log="/tmp/warp.log", counts=("(cached)", "(compiled)")),
     )),
     Part("repeat", "run-to-run repeatability of Warp and JAX, and JAX with deterministic scatters (what they cost)", (
-        py(90, REPEAT_ARGS + " --backends warp,mjx", "repeat_test13.json", keep=REPEAT),
-        py(70, REPEAT_ARGS + " --backends mjx", "repeat_test13_det.json", keep=REPEAT, env=DET),
-        py(100, "benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1",
+        py(120, REPEAT_ARGS + " --backends warp,mjx", "repeat_test13.json", keep=REPEAT),
+        py(150, REPEAT_ARGS + " --backends mjx", "repeat_test13_det.json", keep=REPEAT, env=DET),
+        py(170, "benchmarks/sim_throughput.py --object box --batches 16384 --backends mjx --repeats 1",
            "speed_box16k_det.json", keep=BATCH, env=DET),
     )),
     Part("sidebyside", "`warp`, `headline`, Warp and JAX on random_urdfs/130, then `repeat` (after `stage`, carrying"
@@ -247,9 +247,9 @@ PARTS: dict[str, Part] = {p.name: p for p in (
     Part("all", "`nets`, then `sim`", ("nets", "sim"), one_call=False),
     Part("mixed", "trials/s of a batch mixing the 100 test objects (the headline's scenes): the JAX implementation"
          " on the GPU, MuJoCo C on the host's cores, side by side; `predict_grasp`'s host overhead by stage", (
-        py(380, "benchmarks/sim_throughput.py --object mixed:100 --batches 16000 --backends mjx --repeats 1",
+        py(400, "benchmarks/sim_throughput.py --object mixed:100 --batches 4000 --backends mjx --repeats 1",
            "mixed_mjx.json", keep=BATCH),
-        py(100, "benchmarks/sim_throughput.py --object mixed:100 --batches 4000 --backends c --c-max 4000"
+        py(90, "benchmarks/sim_throughput.py --object mixed:100 --batches 4000 --backends c --c-max 4000"
            " --repeats 1", "mixed_c.json", keep=BATCH),
         py(90, "benchmarks/predict_overhead.py --size 300 --stages --rounds 200 --weights ggcnn_plus",
            "predict_overhead_gpu.json", tail=3),
