@@ -24,7 +24,7 @@ class Config:
     data: str = "data/simgrasp"
     scenes: int = 450
     cameras: tuple[tuple[str, float], ...] = (("thesis", 1.5), ("close", 0.5))
-    references_m: tuple[float, ...] = (0.0, 0.75, 1.0)
+    references_m: tuple[float, ...] = (0.0, 0.75, 1.0, 1.25, 1.5)
     models: tuple[str, ...] = ("rss", "ggcnn", "ggcnn_plus")
     # (name, threshold, tta) of `predict_grasp`, tried at each model's chosen reference; the first
     # is the default the references are compared with
