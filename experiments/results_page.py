@@ -115,7 +115,14 @@ SOURCES = {
                       "python experiments/offnadir.py --elevations 30 60 --pipelines straight_in ortho --backend c "
                       "--out results/offnadir_1000"),
     "offnadir_1000_pad125": ("offnadir_1000_pad125.json", "experiments/offnadir.py",
-                             "python experiments/offnadir.py --backend c --out results/offnadir_1000_pad125"),
+                             "python experiments/offnadir.py --backend c --padding 125 --out "
+                             "results/offnadir_1000_pad125"),
+    "offnadir_1000_pad120": ("offnadir_1000_pad120.json", "experiments/offnadir.py",
+                             "python experiments/offnadir.py --backend c --pipelines ortho --out "
+                             "results/offnadir_1000_pad120"),
+    "offnadir_1000_top120": ("offnadir_1000_top120.json", "experiments/offnadir.py",
+                             "python experiments/offnadir.py --backend c --elevations 30 45 60 90 --pipelines ortho "
+                             "--view top --models ggcnn ggcnn_plus rss --out results/offnadir_1000_top120"),
     "offnadir_1000_top": ("offnadir_1000_top.json", "experiments/offnadir.py",
                           "python experiments/offnadir.py --backend c --elevations 30 60 --pipelines ortho --view top "
                           "--models ggcnn ggcnn_plus rss --out results/offnadir_1000_top"),
@@ -524,8 +531,10 @@ def offnadir_1000_section(runs: list[tuple[str, dict | None]], shipped) -> list[
                          f"{e:g}°", pad if r["pipeline"] == "ortho" else "—", view if r["pipeline"] == "ortho" else "—",
                          ("validated" if key[3] else "defaults") + key[4], rate_cell(r["success"], r["n"]),
                          ci(r.get("ci95")), pct(t), gap(r["rate"], t)])
-    lines += ["- the orthographic views' padding (px of 300; the thesis's 80, or 125 chosen on validation "
-              "objects: `results/offnadir_padding_val/`); every scene counts (no grasp = failure)",
+    lines += ["- the orthographic views' padding (px of 300; the thesis's 80, or the padding chosen on validation "
+              "objects, 125 until 2026-12-25 and 120 since, §2d: `results/padding_val/`); every scene counts (no grasp "
+              "= failure); a file whose recorded command has no `--padding` ran with the default of its day (its "
+              "padding column)",
               "- inference: `defaults` = predict_grasp's (no resampling, no TTA); `validated` = each network's "
               "settings chosen on validation objects (`results/scale/scale_select.json`: the image resampled by "
               "1.5 m / its reference distance, TTA), the way the headline runs them; `peaks ≥ 5 mm above the "
@@ -670,7 +679,7 @@ def ablation_section(results: Path, shipped) -> list[str]:
     return lines + ([""] + missing if missing else []) + [""]
 
 
-PADDINGS = (80, 110, 125, 145)
+PADDINGS = (80, 110, 120, 125, 130, 145)
 
 
 def padding_section(results: Path, shipped) -> list[str]:
@@ -701,6 +710,11 @@ def padding_section(results: Path, shipped) -> list[str]:
             r = next((r for r in (files[p] or {}).get("rows", []) if r["key"] == key), None)
             cells.append(rate_cell(r["success"], r["n"]) if r else "—")
         body.append([MODELS.get(model, model), f"{elev:g}°", *cells])
+    means = []
+    for p in PADDINGS:  # the rule's figure: the mean rate over every model and elevation of the file
+        rates = [r["success"] / r["n"] for r in (files[p] or {}).get("rows", []) if r.get("n")]
+        means.append(f"{100 * sum(rates) / len(rates):.2f} %" if rates else "—")
+    body.append(["mean of the rows", "", *means])
     lines += table(["model", "elev.", *(f"padding {p} px" for p in PADDINGS)], body)
     return lines + [""]
 
@@ -1044,7 +1058,8 @@ def markdown(cfg: Config, data: dict, plots: dict[str, str], shipped: dict[str, 
              "comparable number.", ""]
     lines += headline_section(data["headline"], data["calibration"], plots.get("headline.png"), shipped)
     lines += offnadir_section(data["offnadir"], data["clearance"], plots.get("offnadir.png"), shipped)
-    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad125", "offnadir_1000_top",
+    lines += offnadir_1000_section([(n, data[n]) for n in ("offnadir_1000_pad120", "offnadir_1000_top120",
+                                                           "offnadir_1000_pad125", "offnadir_1000_top",
                                                            "offnadir_1000_validated", "offnadir_1000_onobject",
                                                            "offnadir_1000")], shipped)
     lines += ablation_section(results, shipped)

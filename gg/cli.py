@@ -890,7 +890,8 @@ def _predict6d_args(p: argparse.ArgumentParser) -> None:
                    help="view selection: entropy (default, thesis Eq. 4.5) or mass score, or force one view")
     p.add_argument("--k", type=int, default=5, help="candidates tried in the chosen view, best first (default 5)")
     p.add_argument("--view-size", type=int, default=300, help="synthetic view side, pixels (default 300)")
-    p.add_argument("--padding", type=int, default=80, help="synthetic view padding, pixels (default 80, Eq. 4.4)")
+    p.add_argument("--padding", type=int, help="synthetic view padding, pixels (default: the shipped weights', "
+                   "gg.ortho.SHIPPED_PADDING; the thesis used 80, Eq. 4.4)")
     p.add_argument("--seed", type=int, default=0, help="RANSAC seed (same seed, same result)")
     p.add_argument("--out", required=True, help="overlay picture to write (.png): the input with the grasp and "
                                                 "the three views with their scores; its folder must exist")
@@ -917,7 +918,7 @@ def _predict6d(args: argparse.Namespace) -> int:
     import jax
 
     from gg.geometry import Intrinsics
-    from gg.ortho import STATUS_NAMES, VIEW_NAMES, OrthoSettings
+    from gg.ortho import SHIPPED_PADDING, STATUS_NAMES, VIEW_NAMES, OrthoSettings
     from gg.predict6d import (camera_height_m, elevation_extrinsics, predict_6dof_frame, table_extrinsics,
                               write_views_overlay)
 
@@ -935,8 +936,9 @@ def _predict6d(args: argparse.Namespace) -> int:
         frame, source = "world", str(args.extrinsics)
     else:
         extrinsics, frame, source = np.eye(4), "camera_optical", None
+    padding = SHIPPED_PADDING if args.padding is None else args.padding
     pred = predict_6dof_frame(arch, params, depth, k, extrinsics, key, view=args.view, k=args.k,
-                              padding=args.padding, view_size=args.view_size)
+                              padding=padding, view_size=args.view_size)
     r = pred.result
     grasps = []
     if pred.ok:
@@ -954,7 +956,7 @@ def _predict6d(args: argparse.Namespace) -> int:
               "view_selection": args.view, "view": VIEW_NAMES[int(r.view)],
               "scores": dict(zip(VIEW_NAMES, _vector(r.scores))),
               "entropy": dict(zip(VIEW_NAMES, _vector(r.entropy))), "mass": dict(zip(VIEW_NAMES, _vector(r.mass))),
-              "view_size": args.view_size, "padding": args.padding, "pixel_size_m": float(r.pixel_size),
+              "view_size": args.view_size, "padding": padding, "pixel_size_m": float(r.pixel_size),
               "n_object_points": int(r.n_object), "plane_normal": _vector(r.plane_normal),
               "object_to_frame": _vector(r.object_to_world), "seed": args.seed, "grasps": grasps}
     write_views_overlay(out, depth, pred, k, extrinsics)

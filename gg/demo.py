@@ -55,7 +55,8 @@ class DemoConfig:
     backend: trial backend, "c" (MuJoCo C, fast on a CPU), "mjx" or "warp".
     size: camera image side, pixels; None = 500 for "ortho" (thesis), 300 otherwise.
     view_size, padding: synthetic view side and padding, pixels, of the orthographic pipeline
-        (`gg.ortho.OrthoSettings.size`, Eq. 4.4); thesis 300 and 80.
+        (`gg.ortho.OrthoSettings.size`, Eq. 4.4); thesis 300 and 80; padding None = the shipped weights'
+        (`gg.ortho.SHIPPED_PADDING`).
     k: peaks tried per image, best first.
     scale_reference_m: "top-down" only: run the network on the image resampled by distance /
         this (`gg.nets.scale`); 0 = the image as it is.
@@ -79,7 +80,7 @@ class DemoConfig:
     backend: str = "c"
     size: int | None = None
     view_size: int = 300
-    padding: int = 80
+    padding: int | None = None
     k: int = 5
     scale_reference_m: float | None = None
     tta: bool | None = None
@@ -210,12 +211,13 @@ def _network(cfg: DemoConfig):
 
 def _ortho(arch, params, depth, camera, pose, key, cfg: DemoConfig):
     """Orthographic pipeline -> (grasp (1,) or None, info dict)."""
-    from gg.ortho import VIEW_NAMES, OrthoSettings, predict_grasp_6dof
+    from gg.ortho import SHIPPED_PADDING, VIEW_NAMES, OrthoSettings, predict_grasp_6dof
     from gg.pipelines import ortho_to_grasp
     from gg.sim import intrinsics
 
     settings = OrthoSettings(size=cfg.view_size)
-    r = predict_grasp_6dof(arch, params, depth, intrinsics(camera), pose, key, k=cfg.k, padding=cfg.padding,
+    r = predict_grasp_6dof(arch, params, depth, intrinsics(camera), pose, key, k=cfg.k,
+                           padding=SHIPPED_PADDING if cfg.padding is None else cfg.padding,
                            settings=settings, raw_status=True)
     r = jax.tree.map(np.asarray, r)
     view = VIEW_NAMES[int(r.view)]

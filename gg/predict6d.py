@@ -140,7 +140,8 @@ class Prediction6D(NamedTuple):
 
 
 def predict_6dof_frame(arch, params, depth_m: np.ndarray, intrinsics: Any, extrinsics: np.ndarray, key: jax.Array,
-                       *, view: str = "entropy", k: int = 5, padding: int = 80, view_size: int = 300) -> Prediction6D:
+                       *, view: str = "entropy", k: int = 5, padding: int | None = None,
+                       view_size: int = 300) -> Prediction6D:
     """The orthographic pipeline on one frame of any size, with its grasp in standard pose form.
 
     Args:
@@ -150,7 +151,8 @@ def predict_6dof_frame(arch, params, depth_m: np.ndarray, intrinsics: Any, extri
         for the camera frame).
       key: RANSAC key (same key, same result).
       view: "entropy" / "mass" selection or a forced "front" / "side" / "top" view.
-      k: candidates tried, best first; padding, view_size: synthetic views (`gg.ortho.OrthoSettings`).
+      k: candidates tried, best first; padding, view_size: synthetic views (`gg.ortho.OrthoSettings`);
+        padding None = `gg.ortho.SHIPPED_PADDING`, the shipped weights' padding.
 
     Returns:
       Prediction6D; a scene without a grasp has ok False and its status, never an exception.
@@ -160,7 +162,9 @@ def predict_6dof_frame(arch, params, depth_m: np.ndarray, intrinsics: Any, extri
     """
     from gg.geometry import Intrinsics
     from gg.nets.pose import matrix_to_quaternion_xyzw
-    from gg.ortho import OK, STATUS_NAMES, OrthoSettings, predict_grasp_6dof
+    from gg.ortho import OK, SHIPPED_PADDING, STATUS_NAMES, OrthoSettings, predict_grasp_6dof
+
+    padding = SHIPPED_PADDING if padding is None else padding
 
     cam = Intrinsics(*(float(getattr(intrinsics, f)) for f in ("fx", "fy", "cx", "cy")))
     r = predict_grasp_6dof(arch, params, np.asarray(depth_m, np.float32), cam, np.asarray(extrinsics, np.float32), key,

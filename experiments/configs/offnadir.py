@@ -54,7 +54,7 @@ class Config:
     min_height_mm: float = 0.0  # planar pipelines: > 0 skips peaks whose grasp point is lower above the table
     # (gg.pipelines.planar_grasps min_height_m: a peak on the bare table); 0 keeps every peak
     view: str = "entropy"  # orthographic view selection
-    padding: int = 125  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
+    padding: int = 120  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
     # results/offnadir_padding_val; the thesis evaluation used 80, too large an object for the shipped weights)
     net_batch: int = 32  # images per predict_grasp call
     ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call

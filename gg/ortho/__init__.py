@@ -11,9 +11,9 @@ from gg.ortho.pipeline import (COLLISIONS, EMPTY_OBJECT, NO_DEPTH, NO_GRASP, NO_
                                OrthoResult, OrthoScene, OrthoSettings, check_status, grasp_6dof, grasp_6dof_views,
                                ortho_scene, predict_grasp_6dof, predict_grasp_6dof_batch,
                                predict_grasp_6dof_views_batch, select_view_by_quality, settings_record)
-from gg.ortho.views import VIEW_NAMES
+from gg.ortho.views import SHIPPED_PADDING, VIEW_NAMES
 
-__all__ = ["COLLISIONS", "EMPTY_OBJECT", "NO_DEPTH", "NO_GRASP", "NO_PLANE", "OK", "OUTSIDE_ROI", "STATUS_NAMES",
-           "VIEW_NAMES", "Jaws", "OrthoResult", "OrthoScene", "OrthoSettings", "check_status", "grasp_6dof",
-           "grasp_6dof_views", "ortho_scene", "predict_grasp_6dof", "predict_grasp_6dof_batch",
+__all__ = ["COLLISIONS", "EMPTY_OBJECT", "NO_DEPTH", "NO_GRASP", "NO_PLANE", "OK", "OUTSIDE_ROI", "SHIPPED_PADDING",
+           "STATUS_NAMES", "VIEW_NAMES", "Jaws", "OrthoResult", "OrthoScene", "OrthoSettings", "check_status",
+           "grasp_6dof", "grasp_6dof_views", "ortho_scene", "predict_grasp_6dof", "predict_grasp_6dof_batch",
            "predict_grasp_6dof_views_batch", "select_view_by_quality", "settings_record"]

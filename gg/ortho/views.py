@@ -29,6 +29,9 @@ from gg.geometry import dot_rows
 from gg.image import gaussian_filter, max_filter
 
 VIEW_NAMES = ("front", "side", "top")
+# padding (px each side of the object in a 300-px view) that the shipped weights were validated with
+# (experiments/offnadir.py --padding on validation objects, docs/results.md §2d); the thesis used 80
+SHIPPED_PADDING = 120
 FRONT, SIDE, TOP = 0, 1, 2
 _N_DUMP = 1024  # scatter slots for masked-out points, spread to avoid one hot atomic on GPUs
 
