@@ -55,7 +55,7 @@ class Config:
     # (gg.pipelines.planar_grasps min_height_m: a peak on the bare table); 0 keeps every peak
     view: str = "entropy"  # orthographic view selection
     padding: int = 120  # orthographic views: px of 300 on each side of the object (chosen on validation objects:
-    # results/offnadir_padding_val; the thesis evaluation used 80, too large an object for the shipped weights)
+    # results/padding_val, docs/results.md §2d; the thesis evaluation used 80, too large for the shipped weights)
     net_batch: int = 32  # images per predict_grasp call
     ortho_batch: int = 8  # scenes per predict_grasp_6dof_batch call
     trial_chunk: int = 100  # scenes of a row per run_trials call and per stored verdict file (resume unit)
