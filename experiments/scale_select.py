@@ -78,8 +78,8 @@ def run(cfg: Config) -> dict:
     from gg.provenance import machine, simulator_digest
     from gg.rundir import RunDir, tree_digest
     from gg.sim.camera import Camera
-    from gg.sim.datagen import engine_config, read_scenes, render_nadir, spaced_indices
-    from gg.sim.objects import is_validation_object, load_objects, random_urdfs_paths
+    from gg.sim.datagen import engine_config, read_scenes, render_nadir, spaced_indices, validation_scenes
+    from gg.sim.objects import load_objects, random_urdfs_paths
     from gg.types import Grasp6D
 
     t0 = time.perf_counter()
@@ -90,8 +90,7 @@ def run(cfg: Config) -> dict:
     scenes = read_scenes(Path(cfg.data), objects)
     if scenes is None:
         raise GGError(f"{cfg.data}/scenes.npz is missing; run experiments/data_engine.py first")
-    names = [scenes.objects[i].name for i in scenes.object_index]
-    val = np.flatnonzero([is_validation_object(n) for n in names])
+    val = np.flatnonzero(validation_scenes(scenes))
     if len(val) == 0:  # tiny sets (ci): the last object
         val = np.flatnonzero(scenes.object_index == scenes.object_index.max())
     val = val[:cfg.scenes]

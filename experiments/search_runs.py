@@ -82,14 +82,12 @@ class Dataset:
     """data/simgrasp split by object: training rows, IoU validation rows, sim validation scenes, depth."""
 
     def __init__(self, cfg: Config):
-        from gg.sim.datagen import engine_config, load_records, manifest_digest
-        from gg.sim.objects import is_validation_object
+        from gg.sim.datagen import engine_config, load_records, manifest_digest, validation_scenes
 
         t0 = time.perf_counter()
-        self.records = rec = load_records(cfg.data)
         man, self.engine = engine_config(cfg.data)
-        names = [o.name for o in rec.scenes.objects]
-        scene_val = np.array([is_validation_object(names[o]) for o in rec.scenes.object_index])
+        self.records = rec = load_records(cfg.data, config=(man, self.engine))
+        scene_val = validation_scenes(rec.scenes)
         if scene_val.all() or not scene_val.any():  # a tiny set (ci): hold out the last object
             scene_val = rec.scenes.object_index == rec.scenes.object_index.max()
         row_val = scene_val[rec.scene]
@@ -102,7 +100,7 @@ class Dataset:
                                               rec.valid, rec.success),
                             "train_rows": digest(self.train_rows)}
         self._cache_dir = Path(cfg.cache)
-        log(f"{len(rec.scene)} images of {len(names)} objects loaded in {time.perf_counter() - t0:.0f} s; "
+        log(f"{len(rec.scene)} images of {len(rec.scenes.objects)} objects loaded in {time.perf_counter() - t0:.0f} s; "
             f"train {len(self.train_rows)} of {len(self.train_all)} images, IoU validation {len(self.val_rows)} "
             f"images, sim validation {len(self.val_scenes)} scenes (held-out objects)")
 

@@ -14,7 +14,7 @@ the batched JAX ray caster, which is deterministic. So a full dataset (4,500 sce
 candidates) is a few MB and survives a fresh clone.
 `engine_set` reads a folder's records with their depth, re-rendered once and cached under a
 name keyed by `records_digest`; `split_rows` splits its rows into training and validation objects
-(`validation_mask`).
+(`validation_scenes`, `validation_mask`).
 
 Cameras are randomised per scene so that one network serves every camera: the camera looks at
 the object from `distance_m` (log-uniform), at an elevation uniform in `elevation_deg` (near
@@ -512,13 +512,18 @@ def engine_set(folder: str | Path, cache: Path, *, log: Callable[[str], None] = 
     return records, man, ecfg, depth, digest
 
 
-def validation_mask(records) -> np.ndarray:
-    """(R,) bool over the R record rows: True where the row's object is a validation object
+def validation_scenes(scenes) -> np.ndarray:
+    """(S,) bool over the S scenes: True where the scene's object is a validation object
     (`gg.sim.objects.is_validation_object` of its name). All False where the set has none."""
     from gg.sim.objects import is_validation_object  # pylint: disable=import-outside-toplevel
 
-    is_val = np.array([is_validation_object(o.name) for o in records.scenes.objects], bool)
-    return is_val[np.asarray(records.scenes.object_index)[records.scene]]
+    is_val = np.array([is_validation_object(o.name) for o in scenes.objects], bool)
+    return is_val[np.asarray(scenes.object_index)]
+
+
+def validation_mask(records) -> np.ndarray:
+    """(R,) bool over the R record rows: `validation_scenes` of each row's scene."""
+    return validation_scenes(records.scenes)[records.scene]
 
 
 def split_rows(records, val_scenes: int):
